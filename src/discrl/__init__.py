@@ -1,0 +1,21 @@
+"""discrl: DISC, PPO and PPO-AMBER for continuous control (Han & Sung, ICML 2019)."""
+
+__version__ = "0.1.0"
+
+from discrl.callbacks import Callback  # noqa: E402
+from discrl.config import DISCSettings, PPOAMBERSettings, PPOSettings, Settings, SettingsError  # noqa: E402
+from discrl.trainer import DISC, PPO, PPOAMBER, Trainer  # noqa: E402
+
+__all__ = [
+    "DISC",
+    "PPO",
+    "PPOAMBER",
+    "Trainer",
+    "Callback",
+    "Settings",
+    "DISCSettings",
+    "PPOSettings",
+    "PPOAMBERSettings",
+    "SettingsError",
+    "__version__",
+]

@@ -1,0 +1,176 @@
+"""The ``discrl`` command: train, resume, evaluate, plot and tabulate runs."""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["main"]
+
+ALGO_NAMES = ("disc", "ppo", "ppo-amber")
+
+
+class UsageError(Exception):
+    """A user mistake: printed as one line on stderr, exit status 2."""
+
+
+def _fail(message: str) -> int:
+    print(f"discrl: error: {message}", file=sys.stderr)
+    return 2
+
+
+def _default_out(algo: str, env_id: str, seed: int) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{algo}_{env_id}_s{seed}_{stamp}"
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import torch
+
+    from discrl.config import SETTINGS_BY_ALGO, SettingsError, parse_overrides
+    from discrl.envs import EnvError
+    from discrl.trainer import ALGORITHMS, Trainer
+
+    if args.resume:
+        run_dir = Path(args.resume)
+        ckpt = run_dir / "checkpoints" / "latest.pt"
+        if not ckpt.is_file():
+            raise UsageError(f"{run_dir} has no checkpoints/latest.pt to resume from")
+        model = Trainer.load(ckpt, run_dir=run_dir)
+        remaining = model.target_timesteps - model.num_timesteps
+        if remaining <= 0:
+            raise UsageError(f"{run_dir} already reached its {model.target_timesteps} steps")
+        print(f"resuming {run_dir} at step {model.num_timesteps} of {model.target_timesteps}", file=sys.stderr)
+        model.learn(remaining, progress_bar=not args.no_progress, reset_num_timesteps=False)
+        model.close()
+        return 0
+
+    if args.algo is None or args.env is None:
+        raise UsageError("train needs --algo and --env (or --resume RUN)")
+    settings_cls = SETTINGS_BY_ALGO[args.algo]
+    out = Path(args.out) if args.out else _default_out(args.algo, args.env, args.seed)
+    if out.exists() and any(out.iterdir()):
+        raise UsageError(f"output folder {out} exists and is not empty (use --resume to continue a run)")
+    created = not out.exists()
+    try:
+        overrides = parse_overrides(args.set or [], settings_cls)
+        overrides["seed"] = args.seed
+        settings = settings_cls(**overrides)
+        model = ALGORITHMS[args.algo](args.env, settings=settings, run_dir=out)
+    except (SettingsError, EnvError) as exc:
+        raise UsageError(str(exc)) from None
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        model.learn(args.timesteps, progress_bar=not args.no_progress)
+    except BaseException:
+        model.close()
+        if created and not (out / "metrics.csv").exists():
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+    model.close()
+    print(f"run folder: {out}")
+    return 0
+
+
+def _resolve_checkpoint(path: Path) -> Path:
+    if path.is_dir():
+        for name in ("final.pt", "latest.pt"):
+            candidate = path / "checkpoints" / name
+            if candidate.is_file():
+                return candidate
+        raise UsageError(f"{path} holds no checkpoints/final.pt or checkpoints/latest.pt")
+    if not path.is_file():
+        raise UsageError(f"no run folder or checkpoint at {path}")
+    return path
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from discrl.trainer import Trainer
+
+    ckpt = _resolve_checkpoint(Path(args.run))
+    model = Trainer.load(ckpt)
+    mean, returns, steps = model.evaluate(args.episodes)
+    model.close()
+    print(f"{model.settings.algo} {model.env_id} step {model.num_timesteps}: "
+          f"mean return {mean:.2f} over {len(returns)} episodes ({steps} steps)")
+    print("returns: " + " ".join(f"{r:.2f}" for r in returns))
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from discrl.plotting import plot_runs
+
+    runs = [Path(r) for r in args.runs]
+    for r in runs:
+        if not (r / "eval.csv").is_file():
+            raise UsageError(f"{r} has no eval.csv")
+    out = plot_runs(runs, Path(args.output), window=args.window, title=args.title)
+    print(f"figure: {out}")
+    return 0
+
+
+def cmd_table(args: argparse.Namespace) -> int:
+    from discrl.plotting import summarize_runs
+
+    runs = [Path(r) for r in args.runs]
+    for r in runs:
+        if not (r / "eval.csv").is_file():
+            raise UsageError(f"{r} has no eval.csv")
+    print(summarize_runs(runs))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from discrl import __version__
+
+    parser = argparse.ArgumentParser(prog="discrl", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"discrl {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    train = sub.add_parser("train", help="train DISC, PPO or PPO-AMBER into a run folder")
+    train.add_argument("--algo", choices=ALGO_NAMES)
+    train.add_argument("--env", help="Gymnasium id with a Box action space, e.g. Hopper-v5")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--timesteps", type=int, default=1_000_000)
+    train.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting (repeatable)")
+    train.add_argument("--out", help="run folder (default runs/ALGO_ENV_sSEED_TIME)")
+    train.add_argument("--resume", metavar="RUN", help="continue a run folder from checkpoints/latest.pt")
+    train.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser("eval", help="evaluate a run folder or checkpoint deterministically")
+    ev.add_argument("run", metavar="RUN_OR_CHECKPOINT")
+    ev.add_argument("--episodes", type=int, default=10)
+    ev.set_defaults(func=cmd_eval)
+
+    plot = sub.add_parser("plot", help="learning curves of runs (seeds of one algorithm are averaged)")
+    plot.add_argument("runs", nargs="+")
+    plot.add_argument("--output", "-o", default="curve.png")
+    plot.add_argument("--window", type=int, default=10, help="moving-average window in evaluation points")
+    plot.add_argument("--title", default=None)
+    plot.set_defaults(func=cmd_plot)
+
+    table = sub.add_parser("table", help="max average return (Tables 1-2) of runs, grouped by algorithm")
+    table.add_argument("runs", nargs="+")
+    table.set_defaults(func=cmd_table)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except UsageError as exc:
+        return _fail(str(exc))
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,246 @@
+"""Settings: one validated dataclass per algorithm, with SPEC section 2's defaults.
+
+The three algorithms differ only in the defaults of these switches (SPEC section 1):
+``replay_batches``, ``objective``, ``clip_eps``, ``estimator``, ``inclusion``,
+``batch_eps`` and ``penalty``. Every ablation of the paper is a change of fields.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+__all__ = [
+    "Settings",
+    "DISCSettings",
+    "PPOSettings",
+    "PPOAMBERSettings",
+    "SettingsError",
+    "parse_overrides",
+    "SETTINGS_BY_ALGO",
+]
+
+
+class SettingsError(ValueError):
+    """A setting is unknown or out of its allowed range; the message names the field."""
+
+
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "estimator": ("gae", "gae_v"),
+    "objective": ("joint_clip", "dim_clip"),
+    "penalty": ("is", "kl", "none"),
+    "inclusion": ("joint", "dim"),
+    "minibatch_sampling": ("replacement", "shuffle"),
+}
+
+# field -> (low, high, low inclusive, high inclusive); None means unbounded
+_RANGES: dict[str, tuple[float | None, float | None, bool, bool]] = {
+    "n_steps": (1, None, True, True),
+    "num_envs": (1, None, True, True),
+    "epochs": (1, None, True, True),
+    "grad_steps": (1, None, True, True),
+    "minibatch_size": (1, None, True, True),
+    "replay_batches": (1, None, True, True),
+    "clip_eps": (0.0, 1.0, False, False),
+    "batch_eps": (0.0, None, True, True),
+    "j_targ": (0.0, None, False, True),
+    "gamma": (0.0, 1.0, True, True),
+    "lam": (0.0, 1.0, True, True),
+    "lr": (0.0, None, False, True),
+    "lr_min": (0.0, None, True, True),
+    "max_grad_norm": (0.0, None, True, True),
+    "eval_interval": (0, None, True, True),
+    "eval_episodes": (1, None, True, True),
+    "eval_max_steps": (1, None, True, True),
+    "alpha_is_init": (0.0, None, False, True),
+    "alpha_is_min": (0.0, None, False, True),
+    "alpha_is_max": (0.0, None, False, True),
+    "vf_coef": (0.0, None, True, True),
+    "adam_eps": (0.0, None, False, True),
+    "hidden_size": (1, None, True, True),
+    "hidden_layers": (1, None, True, True),
+    "obs_clip": (0.0, None, False, True),
+    "reward_clip": (0.0, None, False, True),
+    "checkpoint_interval": (0, None, True, True),
+    "torch_threads": (0, None, True, True),
+}
+
+
+def _describe_range(name: str) -> str:
+    low, high, low_inc, high_inc = _RANGES[name]
+    left = "(-inf" if low is None else ("[" if low_inc else "(") + f"{low}"
+    right = "inf)" if high is None else f"{high}" + ("]" if high_inc else ")")
+    return f"{left}, {right}"
+
+
+@dataclass
+class Settings:
+    """Settings shared by all three algorithms (defaults of the paper's reference runs)."""
+
+    # sampling
+    n_steps: int = 2048  # steps per environment per iteration (N when num_envs = 1)
+    num_envs: int = 1
+    # update
+    epochs: int = 10
+    grad_steps: int = 32  # gradient steps per epoch
+    minibatch_size: int = 64  # on-policy part of a minibatch; 64 more per included old batch
+    minibatch_sampling: str = "replacement"  # "shuffle": the usual split (only with one batch)
+    replay_batches: int = 1  # L, the current batch included
+    clip_eps: float = 0.2
+    batch_eps: float = 0.1  # epsilon_b; 0 means only the current batch is used
+    inclusion: str = "joint"  # "joint" = eq. (4), "dim" = eq. (5)
+    estimator: str = "gae"
+    objective: str = "joint_clip"
+    penalty: str = "none"
+    j_targ: float = 0.001
+    alpha_is_init: float = 1.0
+    alpha_is_min: float = 2.0**-10
+    alpha_is_max: float = 64.0
+    self_normalize: bool = True
+    vf_coef: float = 0.5
+    gamma: float = 0.99
+    lam: float = 0.95
+    lr: float = 3e-4
+    lr_min: float = 1e-4
+    adam_eps: float = 1e-5
+    max_grad_norm: float = 0.0  # 0 disables gradient-norm clipping (the reference)
+    # what the reference did differently (ours by default)
+    timeout_as_terminal: bool = False  # True: truncation is termination (the reference)
+    clip_actions: bool = True  # False: the environment gets the raw Gaussian sample (the reference)
+    always_use_current: bool = True  # False: the current batch also faces the inclusion rule
+    # networks
+    hidden_size: int = 64
+    hidden_layers: int = 2
+    # normalisation
+    normalize_obs: bool = True
+    normalize_reward: bool = True
+    obs_clip: float = 10.0
+    reward_clip: float = 10.0
+    # evaluation and bookkeeping
+    eval_interval: int = 1  # iterations between evaluations; 0 turns evaluation off
+    eval_episodes: int = 10
+    eval_max_steps: int = 20480
+    checkpoint_interval: int = 50  # iterations between checkpoints in a run folder; 0: final only
+    device: str = "cpu"
+    torch_threads: int = 0  # 0 leaves torch's default
+    seed: int = 0
+
+    algo: ClassVar[str] = "base"
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Check types and ranges; raise ``SettingsError`` naming the field."""
+        for f in fields(self):
+            value = getattr(self, f.name)
+            expected = f.type if isinstance(f.type, type) else {"int": int, "float": float, "bool": bool, "str": str}[f.type]
+            if expected is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+                setattr(self, f.name, value)
+            if expected is int and isinstance(value, bool) or not isinstance(value, expected):
+                raise SettingsError(f"{f.name}: expected {expected.__name__}, got {value!r}")
+            if f.name in _CHOICES and value not in _CHOICES[f.name]:
+                raise SettingsError(f"{f.name}: must be one of {', '.join(_CHOICES[f.name])}; got {value!r}")
+            if f.name in _RANGES:
+                low, high, low_inc, high_inc = _RANGES[f.name]
+                bad_low = low is not None and (value < low or (value == low and not low_inc))
+                bad_high = high is not None and (value > high or (value == high and not high_inc))
+                if bad_low or bad_high:
+                    raise SettingsError(f"{f.name}: must be in {_describe_range(f.name)}; got {value!r}")
+        if self.lr_min > self.lr:
+            raise SettingsError(f"lr_min: must not exceed lr ({self.lr}); got {self.lr_min!r}")
+        if not self.alpha_is_min <= self.alpha_is_init <= self.alpha_is_max:
+            raise SettingsError("alpha_is_init: must lie in [alpha_is_min, alpha_is_max]")
+        if self.device != "cpu" and not self.device.startswith("cuda"):
+            raise SettingsError(f"device: must be 'cpu' or 'cuda[:N]'; got {self.device!r}")
+        if self.minibatch_sampling == "shuffle" and self.replay_batches != 1:
+            raise SettingsError("minibatch_sampling: 'shuffle' needs replay_batches = 1")
+
+    # -- conversions ---------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes: Any) -> Settings:
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise SettingsError(f"{sorted(unknown)[0]}: unknown setting for {self.algo}")
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> Settings:
+        known = {f.name for f in fields(cls)}
+        unknown = set(values) - known
+        if unknown:
+            raise SettingsError(f"{sorted(unknown)[0]}: unknown setting for {cls.algo}")
+        return cls(**values)
+
+
+@dataclass
+class PPOSettings(Settings):
+    """PPO (Schulman et al., 2017) as the paper ran it: one batch, joint clip 0.2, GAE."""
+
+    algo: ClassVar[str] = "ppo"
+
+
+@dataclass
+class PPOAMBERSettings(Settings):
+    """PPO-AMBER (Han & Sung, 2017): PPO plus 64 stored batches chosen by eq. (4)."""
+
+    replay_batches: int = 64
+    inclusion: str = "joint"
+    batch_eps: float = 0.1
+    algo: ClassVar[str] = "ppo-amber"
+
+
+@dataclass
+class DISCSettings(Settings):
+    """DISC (Han & Sung, 2019): dimension-wise clip 0.4, GAE-V, eq. (5) reuse, adaptive IS loss."""
+
+    replay_batches: int = 64
+    clip_eps: float = 0.4
+    batch_eps: float = 0.1
+    inclusion: str = "dim"
+    estimator: str = "gae_v"
+    objective: str = "dim_clip"
+    penalty: str = "is"
+    algo: ClassVar[str] = "disc"
+
+
+SETTINGS_BY_ALGO: dict[str, type[Settings]] = {
+    "disc": DISCSettings,
+    "ppo": PPOSettings,
+    "ppo-amber": PPOAMBERSettings,
+}
+
+
+def _parse_value(raw: str) -> Any:
+    lowered = raw.strip().lower()
+    if lowered in ("true", "yes", "on"):
+        return True
+    if lowered in ("false", "no", "off"):
+        return False
+    try:
+        return json.loads(raw)
+    except json.JSONDecodeError:
+        return raw
+
+
+def parse_overrides(items: list[str], settings_cls: type[Settings]) -> dict[str, Any]:
+    """Turn ``["key=value", ...]`` into typed keyword arguments for ``settings_cls``."""
+    types = {f.name: f.type for f in fields(settings_cls)}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise SettingsError(f"--set {item!r}: expected key=value")
+        if key not in types:
+            raise SettingsError(f"{key}: unknown setting for {settings_cls.algo}")
+        value = _parse_value(raw)
+        if types[key] in ("str", str):
+            value = raw.strip()
+        out[key] = value
+    return out

@@ -1,0 +1,90 @@
+"""Deterministic evaluation and the paper's aggregate statistics (SPEC section 5)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from discrl.envs import _make
+
+__all__ = ["Evaluator", "moving_average", "align_on_grid", "max_average_return"]
+
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+class Evaluator:
+    """Runs ``episodes`` episodes side by side, one batched forward per step for the live ones.
+
+    ``policy`` maps a batch of *raw* observations to actions; the caller freezes the
+    normalisation statistics inside it. At most ``max_steps`` environment steps in all.
+    """
+
+    def __init__(self, env_id: str, episodes: int, max_steps: int = 20480) -> None:
+        self.envs: list[gym.Env] = [_make(env_id) for _ in range(episodes)]
+        self.max_steps = max_steps
+        space = self.envs[0].action_space
+        self.low, self.high = space.low, space.high  # type: ignore[attr-defined]
+
+    def run(self, policy: Policy, seed: int) -> tuple[float, list[float], int]:
+        """Return ``(mean return, per-episode returns, environment steps used)``."""
+        obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(self.envs)])
+        returns = np.zeros(len(self.envs))
+        live = np.ones(len(self.envs), dtype=bool)
+        finished: list[float] = []
+        steps = 0
+        while live.any() and steps < self.max_steps:
+            idx = np.flatnonzero(live)
+            actions = np.clip(policy(obs[idx]), self.low, self.high)
+            for j, i in enumerate(idx):
+                o, r, terminated, truncated, _ = self.envs[i].step(actions[j])
+                obs[i] = o
+                returns[i] += float(r)
+                steps += 1
+                if terminated or truncated:
+                    live[i] = False
+                    finished.append(float(returns[i]))
+        episode_returns = finished if finished else [float(r) for r in returns]
+        return float(np.mean(episode_returns)), episode_returns, steps
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+def moving_average(values: np.ndarray, window: int = 10) -> np.ndarray:
+    """Trailing moving average over ``window`` points (shorter at the start), same length."""
+    values = np.asarray(values, dtype=np.float64)
+    csum = np.cumsum(np.insert(values, 0, 0.0))
+    idx = np.arange(1, len(values) + 1)
+    lo = np.maximum(idx - window, 0)
+    return (csum[idx] - csum[lo]) / (idx - lo)
+
+
+def align_on_grid(
+    runs: Sequence[tuple[np.ndarray, np.ndarray]], grid: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Put every seed's ``(steps, returns)`` on one grid of training steps by linear interpolation.
+
+    The default grid is the first run's evaluation steps, cut to the range all runs cover.
+    Returns ``(grid, matrix [seeds, len(grid)])``.
+    """
+    if grid is None:
+        last = min(float(s[-1]) for s, _ in runs)
+        first = max(float(s[0]) for s, _ in runs)
+        base = np.asarray(runs[0][0], dtype=np.float64)
+        grid = base[(base >= first) & (base <= last)]
+    matrix = np.stack([np.interp(grid, s, r) for s, r in runs])
+    return grid, matrix
+
+
+def max_average_return(runs: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float, float]:
+    """Tables 1 and 2: average over seeds on one grid, take the max over the grid.
+
+    Returns ``(max average return, std across seeds at that point, training step of it)``.
+    """
+    grid, matrix = align_on_grid(runs)
+    mean = matrix.mean(axis=0)
+    best = int(np.argmax(mean))
+    return float(mean[best]), float(matrix[:, best].std()), float(grid[best])

@@ -1,0 +1,144 @@
+"""The run folder: config.json, metrics.csv, eval.csv and TensorBoard events."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import platform
+import subprocess
+from pathlib import Path
+from typing import Any
+
+__all__ = ["RunLogger", "METRIC_COLUMNS", "TIMING_COLUMNS", "environment_versions"]
+
+# One row per iteration (SPEC section 6), in this order.
+METRIC_COLUMNS: tuple[str, ...] = (
+    "iteration",
+    "global_step",
+    "wall_time",
+    "steps_per_second",
+    "lr",
+    "alpha_is",
+    "j_is",
+    "j_kl",
+    "kl",
+    "entropy",
+    "policy_loss",
+    "value_loss",
+    "explained_variance",
+    "rho_dev",
+    "rho_dev_dim",
+    "vanish_frac",
+    "clip_dim_frac",
+    "batches_used",
+    "rho_dev_dim_age0",
+    "rho_dev_dim_age1",
+    "rho_dev_dim_age2",
+    "rho_dev_dim_age3",
+    "train_return",
+    "train_episodes",
+    "eval_return",
+    "eval_steps",
+    "time_sample",
+    "time_prepare",
+    "time_update",
+    "time_eval",
+)
+# Columns that measure the clock; everything else is a function of the seed.
+TIMING_COLUMNS: frozenset[str] = frozenset(
+    {"wall_time", "steps_per_second", "time_sample", "time_prepare", "time_update", "time_eval"}
+)
+
+
+def _git_commit() -> str | None:
+    try:
+        here = Path(__file__).resolve().parent
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5, check=False
+        )
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def environment_versions() -> dict[str, Any]:
+    """Versions of the package and of what it runs on, for config.json."""
+    import gymnasium
+    import torch
+
+    import discrl
+
+    try:
+        import mujoco
+
+        mujoco_version: str | None = mujoco.__version__
+    except ImportError:
+        mujoco_version = None
+    return {
+        "discrl": discrl.__version__,
+        "torch": torch.__version__,
+        "gymnasium": gymnasium.__version__,
+        "mujoco": mujoco_version,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "git_commit": _git_commit(),
+    }
+
+
+def _format(value: Any) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return ""
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+class RunLogger:
+    """Writes one run folder. Rows go to metrics.csv and TensorBoard as they come."""
+
+    def __init__(self, run_dir: str | Path, config: dict[str, Any], tensorboard: bool = True) -> None:
+        self.dir = Path(run_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        (self.dir / "checkpoints").mkdir(exist_ok=True)
+        (self.dir / "config.json").write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+        self._metrics_path = self.dir / "metrics.csv"
+        self._eval_path = self.dir / "eval.csv"
+        new = not self._metrics_path.exists()
+        self._metrics = self._metrics_path.open("a", newline="")
+        self._writer = csv.writer(self._metrics)
+        if new:
+            self._writer.writerow(METRIC_COLUMNS)
+        new_eval = not self._eval_path.exists()
+        self._eval = self._eval_path.open("a", newline="")
+        self._eval_writer = csv.writer(self._eval)
+        if new_eval:
+            self._eval_writer.writerow(["global_step", "iteration", "eval_return", "episode_returns"])
+        self._tb = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(log_dir=str(self.dir / "tb"))
+
+    def log(self, row: dict[str, Any], episode_returns: list[float] | None = None) -> None:
+        self._writer.writerow([_format(row.get(c)) for c in METRIC_COLUMNS])
+        self._metrics.flush()
+        if episode_returns is not None:
+            self._eval_writer.writerow(
+                [row["global_step"], row["iteration"], _format(row["eval_return"]),
+                 " ".join(f"{r:.3f}" for r in episode_returns)]
+            )
+            self._eval.flush()
+        if self._tb is not None:
+            step = int(row["global_step"])
+            for key, value in row.items():
+                if key in ("iteration", "global_step") or value is None:
+                    continue
+                if isinstance(value, (int, float)) and not (isinstance(value, float) and math.isnan(value)):
+                    self._tb.add_scalar(f"discrl/{key}", value, step)
+
+    def close(self) -> None:
+        self._metrics.close()
+        self._eval.close()
+        if self._tb is not None:
+            self._tb.close()

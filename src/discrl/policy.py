@@ -1,0 +1,70 @@
+"""Gaussian MLP policy and separate MLP value function (SPEC section 2)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+__all__ = ["ActorCritic", "NumpyActor", "mlp"]
+
+
+def mlp(in_dim: int, out_dim: int, hidden: int, layers: int, out_gain: float) -> nn.Sequential:
+    """``layers`` tanh hidden layers, then a linear head; orthogonal init, zero biases."""
+    modules: list[nn.Module] = []
+    dim = in_dim
+    for _ in range(layers):
+        linear = nn.Linear(dim, hidden)
+        nn.init.orthogonal_(linear.weight, gain=math.sqrt(2.0))
+        nn.init.zeros_(linear.bias)
+        modules += [linear, nn.Tanh()]
+        dim = hidden
+    head = nn.Linear(dim, out_dim)
+    nn.init.orthogonal_(head.weight, gain=out_gain)
+    nn.init.zeros_(head.bias)
+    modules.append(head)
+    return nn.Sequential(*modules)
+
+
+class ActorCritic(nn.Module):
+    """Policy ``N(mean(s), diag(exp(log_std))^2)`` with a state-independent ``log_std`` and a value net."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 64, layers: int = 2) -> None:
+        super().__init__()
+        self.mean_net = mlp(obs_dim, act_dim, hidden, layers, out_gain=0.01)
+        self.log_std = nn.Parameter(torch.zeros(act_dim))
+        self.value_net = mlp(obs_dim, 1, hidden, layers, out_gain=1.0)
+
+    def mean(self, obs: Tensor) -> Tensor:
+        return self.mean_net(obs)
+
+    def value(self, obs: Tensor) -> Tensor:
+        return self.value_net(obs).squeeze(-1)
+
+    def numpy_actor(self) -> NumpyActor:
+        """A frozen NumPy copy of the mean network, for sampling without torch overhead."""
+        linears = [m for m in self.mean_net if isinstance(m, nn.Linear)]
+        weights = [m.weight.detach().cpu().numpy().T.copy() for m in linears]
+        biases = [m.bias.detach().cpu().numpy().copy() for m in linears]
+        return NumpyActor(weights, biases, self.log_std.detach().cpu().numpy().copy())
+
+
+class NumpyActor:
+    """The mean network as NumPy matrix products: one observation costs a few microseconds."""
+
+    def __init__(self, weights: list[np.ndarray], biases: list[np.ndarray], log_std: np.ndarray) -> None:
+        self.weights = weights
+        self.biases = biases
+        self.log_std = log_std.astype(np.float32)
+        self.std = np.exp(self.log_std)
+
+    def mean(self, obs: np.ndarray) -> np.ndarray:
+        h = obs
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = h @ w + b
+            if i < last:
+                h = np.tanh(h)
+        return h

@@ -1,0 +1,567 @@
+"""One on-policy trainer for DISC, PPO and PPO-AMBER (SPEC sections 1-3 and 6).
+
+An iteration reads top to bottom in ``learn``: collect, store, recompute, update,
+adapt, evaluate. The three algorithms are the same code with different settings;
+DISC's difference from PPO is confined to ``_policy_terms`` and the choice of
+estimator and inclusion rule in ``_prepare``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from discrl import checkpoint
+from discrl.callbacks import CallbackLike, as_callback
+from discrl.config import DISCSettings, PPOAMBERSettings, PPOSettings, Settings, SettingsError
+from discrl.envs import action_bounds, check_env_id, make_vec_env
+from discrl.estimators import gae, gae_v
+from discrl.evaluation import Evaluator
+from discrl.logging import RunLogger, environment_versions
+from discrl.normalization import ObservationNormalizer, RewardScaler
+from discrl.objectives import (
+    clipped_dim_fraction,
+    clipped_value_loss,
+    dim_inclusion_stat,
+    disc_policy_loss,
+    gaussian_log_prob_per_dim,
+    is_loss,
+    joint_inclusion_stat,
+    kl_loss,
+    ppo_policy_loss,
+    vanishing_fraction,
+)
+from discrl.policy import ActorCritic
+from discrl.replay import Batch, ReplayStore
+
+__all__ = ["Trainer", "DISC", "PPO", "PPOAMBER", "learning_rate", "adapt_alpha", "normalize_advantages"]
+
+
+def learning_rate(iteration: int, total_iterations: int, lr: float, lr_min: float) -> float:
+    """``lr_k = max(lr_min, lr * (1 - k / K))`` with ``k`` counted from 0."""
+    frac = 1.0 - iteration / max(total_iterations, 1)
+    return max(lr_min, lr * frac)
+
+
+def normalize_advantages(adv: Tensor, c: Tensor) -> Tensor:
+    """SPEC step 5: ``(A - sum(c A) / sum(c)) / (std(c A) + 1e-8)``, ``c = min(1, rho)``; plain with rho = 1."""
+    return (adv - (c * adv).sum() / c.sum()) / ((c * adv).std(correction=0) + 1e-8)
+
+
+def adapt_alpha(alpha: float, j_mean: float, j_targ: float, low: float, high: float) -> float:
+    """Eq. (3): double above ``1.5 * J_targ``, halve below ``J_targ / 1.5``, clamp to ``[low, high]``."""
+    if j_mean > 1.5 * j_targ:
+        alpha *= 2.0
+    elif j_mean < j_targ / 1.5:
+        alpha /= 2.0
+    return float(min(max(alpha, low), high))
+
+
+@dataclass
+class Prepared:
+    """Step 3's results over the flattened store ``[T*E]`` (current batch last)."""
+
+    obs: Tensor  # normalised observations [T*E, obs_dim]
+    actions: Tensor  # [T*E, D]
+    behaviour_logp: Tensor  # per-dimension log mu(a|s) [T*E, D]
+    mu_mean: Tensor
+    mu_log_std: Tensor
+    values: Tensor  # V_old [T*E]
+    advantages: Tensor
+    targets: Tensor
+    trace_c: Tensor  # min(1, rho_t) at the start of the iteration [T*E]
+    current: tuple[int, int]  # flat index range of the current batch
+    old_pool: Tensor  # flat indices of the included old batches
+    use_current: bool
+    batches_used: int
+    rho_dev_dim_by_age: list[float]
+    explained_variance: float
+
+
+class Trainer:
+    """Shared trainer. Use ``DISC``, ``PPO`` or ``PPOAMBER``; keyword arguments are settings."""
+
+    settings_cls: ClassVar[type[Settings]] = Settings
+
+    def __init__(
+        self,
+        env: str,
+        seed: int | None = None,
+        settings: Settings | None = None,
+        run_dir: str | Path | None = None,
+        tensorboard: bool = True,
+        **overrides: Any,
+    ) -> None:
+        if settings is None:
+            settings = self.settings_cls(**overrides) if overrides else self.settings_cls()
+        elif overrides:
+            settings = settings.replace(**overrides)
+        if seed is not None:
+            settings = settings.replace(seed=seed)
+        if settings.device.startswith("cuda") and not torch.cuda.is_available():
+            raise SettingsError(f"device: {settings.device!r} requested but CUDA is not available")
+        self.settings = settings
+        self.env_id = env
+        self.obs_dim, self.act_dim = check_env_id(env)
+        self.device = torch.device(settings.device)
+        if settings.torch_threads > 0:
+            torch.set_num_threads(settings.torch_threads)
+        torch.manual_seed(settings.seed)
+        self.np_rng = np.random.default_rng(settings.seed)
+
+        s = settings
+        self.policy = ActorCritic(self.obs_dim, self.act_dim, s.hidden_size, s.hidden_layers).to(self.device)
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=s.lr, eps=s.adam_eps)
+        self.obs_norm = ObservationNormalizer((self.obs_dim,), s.obs_clip, s.normalize_obs)
+        self.reward_scaler = RewardScaler(s.num_envs, s.gamma, s.reward_clip, s.normalize_reward)
+        self.store = ReplayStore(s.replay_batches)
+        self.alpha_is = s.alpha_is_init
+        self.iteration = 0
+        self.num_timesteps = 0
+        self.target_timesteps = 0
+        self.run_dir = Path(run_dir) if run_dir is not None else None
+        self.tensorboard = tensorboard
+        self._env = None
+        self._obs: np.ndarray | None = None
+        self._ep_return = np.zeros(s.num_envs)
+        self._evaluator: Evaluator | None = None
+        self._logger: RunLogger | None = None
+        self._eval_count = 0
+        self._wall_offset = 0.0
+        self.last_metrics: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ the training loop
+    def learn(
+        self,
+        total_timesteps: int,
+        callback: CallbackLike = None,
+        progress_bar: bool = False,
+        reset_num_timesteps: bool = True,
+    ) -> Trainer:
+        """Train for ``total_timesteps`` environment steps (more, when continuing a run)."""
+        s = self.settings
+        samples = s.n_steps * s.num_envs
+        if reset_num_timesteps:
+            self.num_timesteps, self.iteration = 0, 0
+            self.target_timesteps = int(total_timesteps)
+        else:
+            self.target_timesteps = self.num_timesteps + int(total_timesteps)
+        total_iterations = self.target_timesteps // samples
+        self._start_envs()
+        cb = as_callback(callback)
+        cb.on_training_start(self)
+        bar = self._progress_bar(progress_bar)
+        start = time.perf_counter() - self._wall_offset
+        try:
+            while self.num_timesteps < self.target_timesteps:
+                lr = learning_rate(self.iteration, total_iterations, s.lr, s.lr_min)
+                for group in self.optimizer.param_groups:
+                    group["lr"] = lr
+
+                t0 = time.perf_counter()
+                batch, train_returns = self._collect()  # 1. sample N steps with pi_theta_i
+                self.store.append(batch)  # 2. keep the newest L batches
+                t1 = time.perf_counter()
+                prepared = self._prepare()  # 3. V, rho, advantages, inclusion
+                t2 = time.perf_counter()
+                stats = self._update(prepared)  # 4-6. epochs of minibatch steps
+                if s.penalty != "none":  # 7. adapt alpha_IS
+                    self.alpha_is = adapt_alpha(
+                        self.alpha_is, stats["j_penalty"], s.j_targ, s.alpha_is_min, s.alpha_is_max
+                    )
+                t3 = time.perf_counter()
+                evaluation = self._maybe_evaluate()  # 8. deterministic evaluation
+                t4 = time.perf_counter()
+
+                self.num_timesteps += samples
+                self.iteration += 1
+                wall = time.perf_counter() - start
+                row = {
+                    "iteration": self.iteration,
+                    "global_step": self.num_timesteps,
+                    "wall_time": wall,
+                    "steps_per_second": samples / (t4 - t0),
+                    "lr": lr,
+                    "alpha_is": self.alpha_is,
+                    **{k: v for k, v in stats.items() if k != "j_penalty"},
+                    "batches_used": prepared.batches_used,
+                    "explained_variance": prepared.explained_variance,
+                    **{f"rho_dev_dim_age{i}": v for i, v in enumerate(prepared.rho_dev_dim_by_age)},
+                    "train_return": float(np.mean(train_returns)) if train_returns else None,
+                    "train_episodes": len(train_returns),
+                    "eval_return": evaluation[0] if evaluation else None,
+                    "eval_steps": evaluation[2] if evaluation else None,
+                    "time_sample": t1 - t0,
+                    "time_prepare": t2 - t1,
+                    "time_update": t3 - t2,
+                    "time_eval": t4 - t3,
+                }
+                self.last_metrics = row
+                if self._logger is not None:
+                    self._logger.log(row, evaluation[1] if evaluation else None)
+                    every = s.checkpoint_interval
+                    if every and self.iteration % every == 0:
+                        self._wall_offset = wall
+                        self.save(self._logger.dir / "checkpoints" / "latest.pt", include_replay=True)
+                if bar is not None:
+                    bar.update(samples)
+                    if evaluation:
+                        bar.set_postfix(eval_return=f"{evaluation[0]:.1f}", refresh=False)
+                if cb.on_iteration(self, row) is False:
+                    break
+        finally:
+            self._wall_offset = time.perf_counter() - start
+            if bar is not None:
+                bar.close()
+        cb.on_training_end(self)
+        if self._logger is not None:
+            self.save(self._logger.dir / "checkpoints" / "final.pt")
+        return self
+
+    # ------------------------------------------------------------------ 1. sampling
+    def _start_envs(self) -> None:
+        if self._env is not None:
+            return
+        s = self.settings
+        self._env = make_vec_env(self.env_id, s.num_envs)
+        self._low, self._high = action_bounds(self._env)
+        reset_seed = s.seed + 104_729 * self.iteration  # a fresh episode on resume
+        self._obs, _ = self._env.reset(seed=reset_seed)
+        self._env.action_space.seed(reset_seed)
+        self._ep_return[:] = 0.0
+        if self.run_dir is not None and self._logger is None:
+            config = {
+                "algo": self.settings.algo,
+                "env_id": self.env_id,
+                "settings": self.settings.to_dict(),
+                "versions": environment_versions(),
+            }
+            self._logger = RunLogger(self.run_dir, config, self.tensorboard)
+
+    def _collect(self) -> tuple[Batch, list[float]]:
+        """Run the current policy for ``n_steps``; return the raw batch and finished-episode returns."""
+        s = self.settings
+        n, e, d = s.n_steps, s.num_envs, self.act_dim
+        actor = self.policy.numpy_actor()
+        noise = self.np_rng.standard_normal((n, e, d), dtype=np.float32)
+        obs_buf = np.empty((n, e, self.obs_dim), np.float32)
+        act_buf = np.empty((n, e, d), np.float32)
+        mean_buf = np.empty((n, e, d), np.float32)
+        rew_buf = np.empty((n, e), np.float32)
+        term_buf = np.empty((n, e), bool)
+        trunc_buf = np.empty((n, e), bool)
+        trunc_index: list[int] = []
+        trunc_obs: list[np.ndarray] = []
+        returns: list[float] = []
+        obs = self._obs
+        assert obs is not None and self._env is not None
+        for t in range(n):
+            self.obs_norm.update(obs)
+            mean = actor.mean(self.obs_norm.normalize_np(obs))
+            action = mean + actor.std * noise[t]
+            env_action = np.clip(action, self._low, self._high) if s.clip_actions else action
+            next_obs, reward, terminated, truncated, info = self._env.step(env_action)
+            ended = terminated | truncated
+            self.reward_scaler.update(reward, ended)
+            obs_buf[t], act_buf[t], mean_buf[t] = obs, action, mean
+            rew_buf[t], term_buf[t], trunc_buf[t] = reward, terminated, truncated & ~terminated
+            self._ep_return += reward
+            if ended.any():
+                for i in np.flatnonzero(ended):
+                    returns.append(float(self._ep_return[i]))
+                    self._ep_return[i] = 0.0
+                    if truncated[i] and not terminated[i]:
+                        trunc_index.append(t * e + int(i))
+                        trunc_obs.append(np.asarray(info["final_obs"][i], np.float32))
+            obs = next_obs
+        self._obs = obs
+        dev = self.device
+        batch = Batch(
+            obs=torch.from_numpy(obs_buf).to(dev),
+            actions=torch.from_numpy(act_buf).to(dev),
+            rewards=torch.from_numpy(rew_buf).to(dev),
+            terminated=torch.from_numpy(term_buf).to(dev),
+            truncated=torch.from_numpy(trunc_buf).to(dev),
+            mu_mean=torch.from_numpy(mean_buf).to(dev),
+            mu_log_std=torch.from_numpy(np.broadcast_to(actor.log_std, (n, e, d)).copy()).to(dev),
+            trunc_index=torch.tensor(trunc_index, dtype=torch.long, device=dev),
+            trunc_obs=torch.from_numpy(np.asarray(trunc_obs, np.float32).reshape(-1, self.obs_dim)).to(dev),
+            last_next_obs=torch.from_numpy(np.asarray(obs, np.float32)).to(dev),
+        )
+        return batch, returns
+
+    # ------------------------------------------------------------------ 3. recomputation
+    @torch.no_grad()
+    def _prepare(self) -> Prepared:
+        """Values, IS weights, advantages and batch inclusion over the whole store, once."""
+        s, store, pol = self.settings, self.store, self.policy
+        e = s.num_envs
+        obs = self.obs_norm.normalize_torch(store.cat("obs").reshape(-1, self.obs_dim))
+        actions = store.cat("actions").reshape(-1, self.act_dim)
+        mu_mean = store.cat("mu_mean").reshape(-1, self.act_dim)
+        mu_log_std = store.cat("mu_log_std").reshape(-1, self.act_dim)
+        behaviour_logp = gaussian_log_prob_per_dim(actions, mu_mean, mu_log_std)
+        log_rho_dim = gaussian_log_prob_per_dim(actions, pol.mean(obs), pol.log_std) - behaviour_logp
+        rho = torch.exp(log_rho_dim.sum(-1))
+
+        values = pol.value(obs)
+        last_value = pol.value(self.obs_norm.normalize_torch(store.current.last_next_obs))
+        next_values = torch.cat([values[e:], last_value])
+        terminated = store.cat("terminated").reshape(-1)
+        truncated = store.cat("truncated").reshape(-1)
+        if s.timeout_as_terminal:
+            next_values = next_values.masked_fill(terminated | truncated, 0.0)
+        else:
+            next_values = next_values.masked_fill(terminated, 0.0)
+            trunc_index, trunc_obs = store.truncations()
+            if len(trunc_index):
+                next_values[trunc_index] = pol.value(self.obs_norm.normalize_torch(trunc_obs))
+        rewards = self.reward_scaler.scale_torch(store.cat("rewards").reshape(-1))
+
+        def column(x: Tensor) -> Tensor:  # [T*E] -> [T, E]: the estimators run per environment
+            return x.reshape(-1, e)
+
+        ends = column(terminated | truncated)
+        if s.estimator == "gae_v":
+            adv, targets = gae_v(column(rewards), column(values), column(next_values), ends, column(rho), s.gamma, s.lam)
+        else:
+            adv, targets = gae(column(rewards), column(values), column(next_values), ends, s.gamma, s.lam)
+
+        # inclusion of old batches: eq. (5) on rho_{t,d} for DISC, eq. (4) on rho_t for PPO-AMBER
+        stat_fn = dim_inclusion_stat if s.inclusion == "dim" else joint_inclusion_stat
+        sizes = [b.n_steps * b.num_envs for b in store]
+        offsets = np.concatenate([[0], np.cumsum(sizes)])
+        included, dev_by_age = [], []
+        for i in range(len(store)):
+            chunk = log_rho_dim[offsets[i] : offsets[i + 1]]
+            age = len(store) - 1 - i
+            if age < 4:
+                dev_by_age.append(float(dim_inclusion_stat(chunk)) + 1.0)
+            passes = s.batch_eps > 0 and float(stat_fn(chunk)) <= s.batch_eps
+            included.append(passes)
+        dev_by_age = dev_by_age[::-1] + [math.nan] * (4 - len(dev_by_age))
+        current = (int(offsets[-2]), int(offsets[-1]))
+        use_current = s.always_use_current or included[-1] or not any(included[:-1])
+        old = [torch.arange(offsets[i], offsets[i + 1], device=self.device) for i in range(len(store) - 1) if included[i]]
+        old_pool = torch.cat(old) if old else torch.empty(0, dtype=torch.long, device=self.device)
+
+        cur = slice(*current)
+        v_cur, t_cur = values[cur], targets.reshape(-1)[cur]
+        var_t = torch.var(t_cur)
+        explained = float(1.0 - torch.var(t_cur - v_cur) / var_t) if var_t > 0 else math.nan
+        return Prepared(
+            obs=obs,
+            actions=actions,
+            behaviour_logp=behaviour_logp,
+            mu_mean=mu_mean,
+            mu_log_std=mu_log_std,
+            values=values,
+            advantages=adv.reshape(-1),
+            targets=targets.reshape(-1),
+            trace_c=torch.clamp(rho, max=1.0),
+            current=current,
+            old_pool=old_pool,
+            use_current=use_current,
+            batches_used=len(old) + int(use_current),
+            rho_dev_dim_by_age=dev_by_age,
+            explained_variance=explained,
+        )
+
+    # ------------------------------------------------------------------ 4-6. the update
+    def _minibatches(self, p: Prepared) -> list[Tensor]:
+        """One epoch of minibatch indices: ``minibatch_size`` on-policy samples first, then the old ones."""
+        s = self.settings
+        lo, hi = p.current
+        if s.minibatch_sampling == "shuffle":
+            perm = torch.randperm(hi - lo, device=self.device) + lo
+            return list(perm.chunk(s.grad_steps))
+        n_old = s.minibatch_size * (p.batches_used - int(p.use_current))
+        out = []
+        for _ in range(s.grad_steps):
+            on = torch.randint(lo, hi, (s.minibatch_size,), device=self.device)
+            if n_old:
+                old = p.old_pool[torch.randint(0, len(p.old_pool), (n_old,), device=self.device)]
+                on = torch.cat([on, old])
+            out.append(on)
+        return out
+
+    def _policy_terms(self, ratio_dim: Tensor, adv: Tensor) -> Tensor:
+        """The one place DISC and PPO differ in the loss: dimension-wise or joint clipping."""
+        s = self.settings
+        if s.objective == "dim_clip":
+            return disc_policy_loss(ratio_dim, adv, s.clip_eps, s.self_normalize)
+        return ppo_policy_loss(ratio_dim.prod(dim=-1), adv, s.clip_eps)
+
+    def _update(self, p: Prepared) -> dict[str, float]:
+        s, pol = self.settings, self.policy
+        zero = torch.zeros((), device=self.device)
+        sums = {k: zero.clone() for k in ("j_is", "j_kl", "policy_loss", "value_loss", "j_penalty")}
+        last = {k: zero.clone() for k in ("rho_dev", "rho_dev_dim", "vanish_frac", "clip_dim_frac", "kl")}
+        steps = 0
+        last_steps = 0
+        for epoch in range(s.epochs):
+            for idx in self._minibatches(p):
+                # the first n_on samples are on-policy; they feed the penalty, and the
+                # losses unless the current batch failed the inclusion rule (reference switch)
+                n_on = min(s.minibatch_size, len(idx))
+                first = 0 if p.use_current else n_on
+                adv = normalize_advantages(p.advantages[idx], p.trace_c[idx])  # step 5
+
+                obs = p.obs[idx]
+                mean = pol.mean(obs)
+                log_ratio_dim = gaussian_log_prob_per_dim(p.actions[idx], mean, pol.log_std) - p.behaviour_logp[idx]
+                ratio_dim = torch.exp(log_ratio_dim)
+                policy_loss = self._policy_terms(ratio_dim[first:], adv[first:])
+
+                on_idx, on_mean, on_log_ratio = idx[:n_on], mean[:n_on], log_ratio_dim[:n_on].sum(-1)
+                j_is = is_loss(on_log_ratio)
+                j_kl = kl_loss(on_mean, pol.log_std.expand_as(on_mean), p.mu_mean[on_idx], p.mu_log_std[on_idx])
+                penalty = {"is": j_is, "kl": j_kl, "none": zero}[s.penalty]
+
+                used = idx[first:]
+                value_loss = clipped_value_loss(pol.value(obs[first:]), p.values[used], p.targets[used], s.clip_eps)
+                loss = policy_loss + self.alpha_is * penalty + s.vf_coef * value_loss  # step 6
+
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if s.max_grad_norm > 0:
+                    torch.nn.utils.clip_grad_norm_(pol.parameters(), s.max_grad_norm)
+                self.optimizer.step()
+
+                with torch.no_grad():
+                    steps += 1
+                    sums["j_is"] += j_is.detach()
+                    sums["j_kl"] += j_kl.detach()
+                    sums["j_penalty"] += penalty.detach()
+                    sums["policy_loss"] += policy_loss.detach()
+                    sums["value_loss"] += value_loss.detach()
+                    if epoch == s.epochs - 1:  # SPEC section 6: diagnostics over the last epoch
+                        last_steps += 1
+                        ratio = ratio_dim.prod(dim=-1)
+                        last["rho_dev"] += (ratio - 1).abs().mean() + 1
+                        last["rho_dev_dim"] += (ratio_dim - 1).abs().mean() + 1
+                        dim_wise = s.objective == "dim_clip"
+                        last["vanish_frac"] += vanishing_fraction(ratio_dim, adv, s.clip_eps, dim_wise)
+                        last["clip_dim_frac"] += clipped_dim_fraction(ratio_dim, adv, s.clip_eps)
+                        # estimator of KL(mu || pi) from log-ratios of the on-policy samples
+                        last["kl"] += (torch.expm1(on_log_ratio) - on_log_ratio).mean()
+        out = {k: float(v) / steps for k, v in sums.items()}
+        out.update({k: float(v) / max(last_steps, 1) for k, v in last.items()})
+        log_std = pol.log_std.detach()
+        out["entropy"] = float((log_std + 0.5 * math.log(2 * math.pi * math.e)).sum())
+        return out
+
+    # ------------------------------------------------------------------ 8. evaluation
+    def _maybe_evaluate(self) -> tuple[float, list[float], int] | None:
+        s = self.settings
+        if s.eval_interval == 0 or (self.iteration + 1) % s.eval_interval != 0:
+            return None
+        return self.evaluate(s.eval_episodes)
+
+    def evaluate(self, episodes: int | None = None) -> tuple[float, list[float], int]:
+        """Deterministic policy, frozen observation statistics: ``(mean, returns, env steps)``."""
+        s = self.settings
+        episodes = episodes or s.eval_episodes
+        if self._evaluator is None or len(self._evaluator.envs) != episodes:
+            self._evaluator = Evaluator(self.env_id, episodes, s.eval_max_steps)
+        actor = self.policy.numpy_actor()
+        mean, inv_std = self.obs_norm.scale()
+        clip = self.obs_norm.clip
+
+        def policy(obs: np.ndarray) -> np.ndarray:
+            return actor.mean(np.clip((obs.astype(np.float32) - mean) * inv_std, -clip, clip))
+
+        seed = (s.seed * 1_000_003 + self._eval_count * episodes + 1) % (2**31)
+        self._eval_count += 1
+        return self._evaluator.run(policy, seed)
+
+    # ------------------------------------------------------------------ acting
+    @torch.no_grad()
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, Any]:
+        """Stable-Baselines3's ``predict``: raw observation(s) in, clipped action(s) and ``state`` out."""
+        obs = np.asarray(observation, dtype=np.float32)
+        single = obs.ndim == 1
+        x = torch.as_tensor(self.obs_norm.normalize_np(obs.reshape(-1, self.obs_dim)), device=self.device)
+        mean = self.policy.mean(x)
+        action = mean if deterministic else mean + torch.exp(self.policy.log_std) * torch.randn_like(mean)
+        low, high = _bounds(self.env_id)
+        out = np.clip(action.cpu().numpy(), low, high)
+        return (out[0] if single else out), state
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | Path, include_replay: bool = False) -> None:
+        """Everything needed to act and to continue training; the replay store on request."""
+        checkpoint.save_trainer(self, Path(path), include_replay)
+
+    @classmethod
+    def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None) -> Trainer:
+        """Rebuild a trainer from ``save``; ``DISC.load`` and friends check the algorithm."""
+        return checkpoint.load_trainer(cls, Path(path), device, run_dir)
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+            self._env = None
+        if self._evaluator is not None:
+            self._evaluator.close()
+            self._evaluator = None
+        if self._logger is not None:
+            self._logger.close()
+            self._logger = None
+
+    def _progress_bar(self, enabled: bool):  # noqa: ANN202 - tqdm type
+        if not enabled:
+            return None
+        from tqdm.auto import tqdm
+
+        return tqdm(
+            total=self.target_timesteps, initial=self.num_timesteps, unit="step", dynamic_ncols=True,
+            desc=f"{self.settings.algo} {self.env_id}",
+        )
+
+
+_BOUNDS: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _bounds(env_id: str) -> tuple[np.ndarray, np.ndarray]:
+    if env_id not in _BOUNDS:
+        from discrl.envs import _make
+
+        env = _make(env_id)
+        _BOUNDS[env_id] = (env.action_space.low, env.action_space.high)  # type: ignore[attr-defined]
+        env.close()
+    return _BOUNDS[env_id]
+
+
+class DISC(Trainer):
+    """DISC: dimension-wise IS clipping, GAE-V and reuse of old batches (Han & Sung, 2019)."""
+
+    settings_cls = DISCSettings
+
+
+class PPO(Trainer):
+    """PPO with the paper's settings: one batch, joint clip, GAE."""
+
+    settings_cls = PPOSettings
+
+
+class PPOAMBER(Trainer):
+    """PPO-AMBER: PPO reusing old batches that pass eq. (4)."""
+
+    settings_cls = PPOAMBERSettings
+
+
+ALGORITHMS: dict[str, type[Trainer]] = {"disc": DISC, "ppo": PPO, "ppo-amber": PPOAMBER}
