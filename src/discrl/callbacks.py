@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, Union
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from discrl.trainer import Trainer
@@ -53,7 +53,7 @@ class CallbackList(Callback):
             cb.on_training_end(model)
 
 
-CallbackLike = Union[Callback, Callable[..., Any], list, None]
+CallbackLike = Callback | Callable[..., Any] | list | None
 
 
 def as_callback(callback: CallbackLike) -> Callback:

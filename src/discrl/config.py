@@ -68,6 +68,9 @@ _RANGES: dict[str, tuple[float | None, float | None, bool, bool]] = {
 }
 
 
+_TYPES: dict[str, type] = {"int": int, "float": float, "bool": bool, "str": str}
+
+
 def _describe_range(name: str) -> str:
     low, high, low_inc, high_inc = _RANGES[name]
     left = "(-inf" if low is None else ("[" if low_inc else "(") + f"{low}"
@@ -136,7 +139,7 @@ class Settings:
         """Check types and ranges; raise ``SettingsError`` naming the field."""
         for f in fields(self):
             value = getattr(self, f.name)
-            expected = f.type if isinstance(f.type, type) else {"int": int, "float": float, "bool": bool, "str": str}[f.type]
+            expected = f.type if isinstance(f.type, type) else _TYPES[f.type]
             if expected is float and isinstance(value, int) and not isinstance(value, bool):
                 value = float(value)
                 setattr(self, f.name, value)

@@ -53,7 +53,7 @@ def disc_policy_loss(
     clipped = torch.clamp(ratio_per_dim, 1.0 - clip_eps, 1.0 + clip_eps)
     positive = (advantages > 0).unsqueeze(-1)
     per_dim = torch.where(positive, torch.min(ratio_per_dim, clipped), torch.max(ratio_per_dim, clipped))
-    weights = per_dim.prod(dim=-1)
+    weights = per_dim.prod(dim=-1) * (advantages != 0)  # kappa = sign(A) = 0 gives w = 0, as the reference
     objective = weights * advantages
     if self_normalize:
         objective = objective / weights.mean().detach()

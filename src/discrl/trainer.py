@@ -328,11 +328,11 @@ class Trainer:
         def column(x: Tensor) -> Tensor:  # [T*E] -> [T, E]: the estimators run per environment
             return x.reshape(-1, e)
 
-        ends = column(terminated | truncated)
-        if s.estimator == "gae_v":
-            adv, targets = gae_v(column(rewards), column(values), column(next_values), ends, column(rho), s.gamma, s.lam)
+        args = (column(rewards), column(values), column(next_values), column(terminated | truncated))
+        if s.estimator == "gae_v":  # DISC: V-trace corrects the old batches' traces
+            adv, targets = gae_v(*args, column(rho), s.gamma, s.lam)
         else:
-            adv, targets = gae(column(rewards), column(values), column(next_values), ends, s.gamma, s.lam)
+            adv, targets = gae(*args, s.gamma, s.lam)
 
         # inclusion of old batches: eq. (5) on rho_{t,d} for DISC, eq. (4) on rho_t for PPO-AMBER
         stat_fn = dim_inclusion_stat if s.inclusion == "dim" else joint_inclusion_stat
@@ -349,7 +349,11 @@ class Trainer:
         dev_by_age = dev_by_age[::-1] + [math.nan] * (4 - len(dev_by_age))
         current = (int(offsets[-2]), int(offsets[-1]))
         use_current = s.always_use_current or included[-1] or not any(included[:-1])
-        old = [torch.arange(offsets[i], offsets[i + 1], device=self.device) for i in range(len(store) - 1) if included[i]]
+        old = [
+            torch.arange(offsets[i], offsets[i + 1], device=self.device)
+            for i in range(len(store) - 1)
+            if included[i]
+        ]
         old_pool = torch.cat(old) if old else torch.empty(0, dtype=torch.long, device=self.device)
 
         cur = slice(*current)

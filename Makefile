@@ -1,0 +1,41 @@
+# discrl: `make demo` trains DISC on Hopper-v5 briefly; `make test` runs the test suite.
+# Both create .venv and install everything on first use.
+
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+# The CPU build of torch; a GPU user sets TORCH_SPEC (e.g. TORCH_SPEC=torch) or installs torch first.
+TORCH_SPEC ?= torch==2.13.0
+DEMO_STEPS ?= 100000
+DEMO_DIR ?= runs/demo
+
+.PHONY: install demo test lint bench clean
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet "$(TORCH_SPEC)"
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	touch $@
+
+install: $(BIN)/.installed
+
+demo: install
+	rm -rf $(DEMO_DIR)
+	$(BIN)/discrl train --algo disc --env Hopper-v5 --seed 0 --timesteps $(DEMO_STEPS) --threads 1 --out $(DEMO_DIR)
+	$(BIN)/discrl plot $(DEMO_DIR) --output $(DEMO_DIR)/curve.png
+	$(BIN)/discrl table $(DEMO_DIR)
+	@echo "demo run folder: $(DEMO_DIR) (metrics.csv, eval.csv, tb/, checkpoints/); curve: $(DEMO_DIR)/curve.png"
+
+test: install
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q
+
+lint: install
+	$(BIN)/ruff check src tests bench experiments
+
+bench: install
+	$(BIN)/python -m pip install --quiet -e ".[bench]"
+	OMP_NUM_THREADS=1 $(BIN)/python bench/speed.py
+
+clean:
+	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .ruff_cache

@@ -1,0 +1,98 @@
+"""Learning curves and max-average-return tables from run folders (SPEC section 5)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from discrl.evaluation import align_on_grid, max_average_return, moving_average
+
+__all__ = ["read_eval", "group_runs", "plot_runs", "summarize_runs"]
+
+LABELS = {"disc": "DISC", "ppo": "PPO", "ppo-amber": "PPO-AMBER"}
+
+
+def read_eval(run: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``(training steps, mean evaluation return)`` of one run folder."""
+    with (run / "eval.csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if r["eval_return"] != ""]
+    steps = np.array([float(r["global_step"]) for r in rows])
+    returns = np.array([float(r["eval_return"]) for r in rows])
+    return steps, returns
+
+
+def _label(run: Path) -> tuple[str, str]:
+    config = json.loads((run / "config.json").read_text())
+    algo = config["algo"]
+    label = LABELS.get(algo, algo)
+    if algo == "ppo-amber":
+        label += f" (eps_b={config['settings']['batch_eps']})"
+    return config["env_id"], label
+
+
+def group_runs(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
+    """Runs of one environment and algorithm (the seeds) together."""
+    groups: dict[tuple[str, str], list[Path]] = defaultdict(list)
+    for run in runs:
+        groups[_label(run)].append(run)
+    return dict(groups)
+
+
+def plot_runs(runs: list[Path], output: Path, window: int = 10, title: str | None = None) -> Path:
+    """Mean over seeds, shaded one standard deviation, moving average over ``window`` points."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = group_runs(runs)
+    envs = sorted({env for env, _ in groups})
+    fig, axes = plt.subplots(1, len(envs), figsize=(6 * len(envs), 4), squeeze=False)
+    for ax, env in zip(axes[0], envs):
+        for (group_env, label), members in sorted(groups.items()):
+            if group_env != env:
+                continue
+            grid, matrix = align_on_grid([read_eval(r) for r in members])
+            smooth = np.stack([moving_average(row, window) for row in matrix])
+            mean, std = smooth.mean(axis=0), smooth.std(axis=0)
+            ax.plot(grid, mean, label=f"{label} ({len(members)} seed{'s' if len(members) > 1 else ''})")
+            ax.fill_between(grid, mean - std, mean + std, alpha=0.25)
+        ax.set_title(title or env)
+        ax.set_xlabel("training steps")
+        ax.set_ylabel("evaluation return (deterministic)")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    output.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(output, dpi=110)
+    plt.close(fig)
+    return output
+
+
+def _wall_time(run: Path) -> float:
+    with (run / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    return float(rows[-1]["wall_time"]) if rows else float("nan")
+
+
+def summarize_runs(runs: list[Path]) -> str:
+    """A Markdown table: max average return +- std across seeds, where it was reached, wall time."""
+    lines = [
+        "| env | algorithm | seeds | steps | max average return | at step | final eval (mean of last 10) | wall time |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for (env, label), members in sorted(group_runs(runs).items()):
+        data = [read_eval(r) for r in members]
+        best, std, at = max_average_return(data)
+        final = np.mean([np.mean(r[-10:]) for _, r in data])
+        steps = int(min(s[-1] for s, _ in data))
+        wall = np.mean([_wall_time(r) for r in members])
+        lines.append(
+            f"| {env} | {label} | {len(members)} | {steps:,} | {best:.1f} ± {std:.1f} | {int(at):,} | {final:.1f} "
+            f"| {wall / 60:.1f} min |"
+        )
+    return "\n".join(lines)

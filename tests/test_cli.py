@@ -1,0 +1,102 @@
+"""The ``discrl`` command line: errors, run folders, eval, resume, plot and table."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from discrl.cli import main
+
+TINY_SET = ["n_steps=64", "epochs=1", "grad_steps=2", "minibatch_size=16", "eval_episodes=2",
+            "eval_max_steps=400", "checkpoint_interval=1"]
+
+
+def _train_args(out: Path, algo: str = "disc", steps: int = 192) -> list[str]:
+    args = ["train", "--algo", algo, "--env", "Pendulum-v1", "--seed", "0", "--timesteps", str(steps),
+            "--out", str(out), "--no-progress"]
+    for item in TINY_SET:
+        args += ["--set", item]
+    return args
+
+
+@pytest.mark.parametrize(
+    "extra,message",
+    [
+        (["--env", "NoSuchEnv-v0"], "unknown environment id"),
+        (["--env", "CartPole-v1"], "not continuous"),
+        (["--env", "Pendulum-v1", "--set", "clip_eps=2"], "clip_eps: must be in"),
+        (["--env", "Pendulum-v1", "--set", "wat=1"], "wat: unknown setting"),
+        (["--env", "Pendulum-v1", "--set", "noequals"], "expected key=value"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_no_folder(extra, message, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "discrl.cli", "train", "--algo", "disc", "--timesteps", "64", "--out", str(out), *extra],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+def test_non_flat_observations_are_refused(capsys) -> None:
+    pytest.importorskip("gymnasium.envs.box2d")
+    assert main(["train", "--algo", "ppo", "--env", "CarRacing-v3", "--timesteps", "64"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not continuous" not in err[0] and "flat Box" in err[0]
+
+
+def test_train_eval_resume_plot_table(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "run"
+    assert main(_train_args(out)) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["algo"] == "disc" and config["env_id"] == "Pendulum-v1"
+    assert config["settings"]["n_steps"] == 64 and config["settings"]["clip_eps"] == 0.4
+    for key in ("discrl", "torch", "gymnasium", "mujoco", "git_commit"):
+        assert key in config["versions"]
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert len(rows) == 3
+    assert any(p.name.startswith("events.out.tfevents") for p in (out / "tb").iterdir())
+    assert (out / "checkpoints" / "final.pt").is_file() and (out / "checkpoints" / "latest.pt").is_file()
+
+    capsys.readouterr()
+    assert main(["eval", str(out), "--episodes", "2"]) == 0
+    assert "mean return" in capsys.readouterr().out
+
+    # a second run into the same folder is refused; --resume continues to the original target
+    assert main(_train_args(out)) == 2
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 2  # already at its target
+
+    out2 = tmp_path / "run2"
+    assert main(_train_args(out2, steps=320)) == 0
+    rows = list(csv.DictReader((out2 / "metrics.csv").open()))
+    assert len(rows) == 5
+    assert main(["plot", str(out), str(out2), "-o", str(tmp_path / "curve.png")]) == 0
+    assert (tmp_path / "curve.png").stat().st_size > 1000
+    capsys.readouterr()
+    assert main(["table", str(out), str(out2)]) == 0
+    table = capsys.readouterr().out
+    assert "| Pendulum-v1 | DISC | 2 |" in table
+
+
+def test_resume_continues_an_interrupted_run(tmp_path: Path) -> None:
+    from discrl import DISC, DISCSettings
+    from discrl.config import parse_overrides
+
+    out = tmp_path / "run"
+    settings = DISCSettings(**parse_overrides(TINY_SET, DISCSettings))
+    model = DISC("Pendulum-v1", seed=0, settings=settings, run_dir=out, tensorboard=False)
+    # an interruption after 2 of 5 iterations; latest.pt is written every iteration here
+    model.learn(320, callback=lambda m, row: row["iteration"] < 2)
+    model.close()
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4, 5]
+    assert int(rows[-1]["global_step"]) == 320

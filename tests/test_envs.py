@@ -1,0 +1,45 @@
+"""Every task of the paper builds, steps and trains a few iterations (SPEC section 5)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from discrl import DISC, PPOAMBER
+from discrl.envs import PAPER_TASKS, EnvError, check_env_id
+
+EXPECTED_DIMS = {
+    "Hopper-v5": (11, 3),
+    "Walker2d-v5": (17, 6),
+    "HalfCheetah-v5": (17, 6),
+    "Ant-v5": (105, 8),
+    "Humanoid-v5": (348, 17),
+    "HumanoidStandup-v5": (348, 17),
+    "BipedalWalker-v3": (24, 4),
+    "BipedalWalkerHardcore-v3": (24, 4),
+}
+
+
+@pytest.mark.parametrize("env_id", sorted(PAPER_TASKS))
+def test_paper_task_trains(env_id: str, tiny) -> None:
+    assert check_env_id(env_id) == EXPECTED_DIMS[env_id]
+    model = DISC(env_id, seed=0, **{**tiny, "eval_episodes": 1, "eval_max_steps": 100})
+    model.learn(64 * 2)
+    row = model.last_metrics
+    assert row["global_step"] == 128 and row["batches_used"] in (1, 2)
+    assert np.isfinite(row["value_loss"]) and np.isfinite(row["eval_return"])
+    assert model.store.current.actions.shape == (64, 1, EXPECTED_DIMS[env_id][1])
+    model.close()
+
+
+def test_amber_on_a_mujoco_task(tiny) -> None:
+    model = PPOAMBER("Hopper-v5", seed=0, **{**tiny, "eval_interval": 0})
+    model.learn(64 * 3)
+    assert model.last_metrics["eval_return"] is None and len(model.store) == 3
+
+
+def test_unsupported_envs_are_refused() -> None:
+    with pytest.raises(EnvError, match="unknown"):
+        check_env_id("Hopper-v0-nope")
+    with pytest.raises(EnvError, match="not continuous"):
+        check_env_id("MountainCar-v0")

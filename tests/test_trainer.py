@@ -1,0 +1,257 @@
+"""The trainer: settings, normalisation, determinism, persistence and the SB3-style API."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from discrl import DISC, PPO, PPOAMBER, DISCSettings, PPOAMBERSettings, PPOSettings, SettingsError
+from discrl.config import parse_overrides
+from discrl.logging import METRIC_COLUMNS, TIMING_COLUMNS
+from discrl.normalization import ObservationNormalizer, RewardScaler
+
+ALGOS = [DISC, PPO, PPOAMBER]
+
+
+# ---------------------------------------------------------------- settings
+def test_defaults_follow_spec_table() -> None:
+    d, p, a = DISCSettings(), PPOSettings(), PPOAMBERSettings()
+    assert (p.replay_batches, a.replay_batches, d.replay_batches) == (1, 64, 64)
+    assert (p.objective, a.objective, d.objective) == ("joint_clip", "joint_clip", "dim_clip")
+    assert (p.clip_eps, a.clip_eps, d.clip_eps) == (0.2, 0.2, 0.4)
+    assert (p.estimator, a.estimator, d.estimator) == ("gae", "gae", "gae_v")
+    assert (a.inclusion, d.inclusion) == ("joint", "dim")
+    assert (p.penalty, a.penalty, d.penalty) == ("none", "none", "is")
+    assert d.j_targ == 0.001 and d.batch_eps == 0.1 and d.self_normalize
+    for s in (d, p, a):
+        assert (s.n_steps, s.epochs, s.grad_steps, s.minibatch_size) == (2048, 10, 32, 64)
+        assert (s.gamma, s.lam, s.lr, s.lr_min, s.adam_eps, s.max_grad_norm) == (0.99, 0.95, 3e-4, 1e-4, 1e-5, 0.0)
+        assert (s.alpha_is_init, s.alpha_is_min, s.alpha_is_max) == (1.0, 2.0**-10, 64.0)
+
+
+@pytest.mark.parametrize(
+    "field,value",
+    [("clip_eps", 0.0), ("clip_eps", 1.5), ("n_steps", 0), ("gamma", 1.2), ("estimator", "td"),
+     ("objective", "x"), ("penalty", "l2"), ("j_targ", -1.0), ("eval_interval", -1), ("lr", 0.0),
+     ("device", "tpu"), ("self_normalize", "yes"), ("n_steps", 1.5)],
+)
+def test_bad_setting_names_field(field: str, value: object) -> None:
+    with pytest.raises(SettingsError, match=f"^{field}:"):
+        DISCSettings(**{field: value})
+
+
+def test_parse_overrides_types() -> None:
+    got = parse_overrides(["clip_eps=0.3", "n_steps=128", "self_normalize=false", "estimator=gae"], DISCSettings)
+    assert got == {"clip_eps": 0.3, "n_steps": 128, "self_normalize": False, "estimator": "gae"}
+    assert DISCSettings(**got).clip_eps == 0.3
+    with pytest.raises(SettingsError, match="^nope:"):
+        parse_overrides(["nope=1"], DISCSettings)
+    with pytest.raises(SettingsError):
+        parse_overrides(["clip_eps"], DISCSettings)
+
+
+# ---------------------------------------------------------------- normalisation
+def test_observation_normalizer_matches_numpy() -> None:
+    rng = np.random.default_rng(0)
+    data = rng.normal(3.0, 2.0, size=(500, 4))
+    norm = ObservationNormalizer((4,), clip=10.0)
+    for row in data:
+        norm.update(row[None])
+    np.testing.assert_allclose(norm.rms.mean, data.mean(0), rtol=1e-4)
+    np.testing.assert_allclose(norm.rms.var, data.var(0), rtol=1e-3)
+    x = data[:5].astype(np.float32)
+    expected = np.clip((x - data.mean(0)) / np.sqrt(data.var(0) + 1e-8), -10, 10)
+    np.testing.assert_allclose(norm.normalize_np(x), expected, rtol=1e-3, atol=1e-4)
+    torch.testing.assert_close(norm.normalize_torch(torch.from_numpy(x)), torch.from_numpy(norm.normalize_np(x)))
+
+
+def test_reward_scaler_tracks_discounted_return_variance() -> None:
+    rng = np.random.default_rng(1)
+    rewards = rng.normal(1.0, 1.0, size=(300, 2))
+    ends = rng.random((300, 2)) < 0.05
+    scaler = RewardScaler(num_envs=2, gamma=0.9, clip=10.0)
+    returns, seen = np.zeros(2), []
+    for r, e in zip(rewards, ends):
+        scaler.update(r, e)
+        returns = returns * 0.9 + r
+        seen.extend(returns)
+        returns[e] = 0.0
+    np.testing.assert_allclose(scaler.rms.var, np.var(seen), rtol=1e-3)
+    scaled = scaler.scale_torch(torch.tensor([1.0, -1e6]))
+    assert scaled[0] == pytest.approx(1.0 / np.sqrt(np.var(seen) + 1e-8), rel=1e-3)
+    assert scaled[1] == -10.0  # clipped, and no mean is subtracted
+
+
+# ---------------------------------------------------------------- training runs
+def _metrics(run: Path) -> list[dict[str, str]]:
+    with (run / "metrics.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("cls", ALGOS)
+def test_every_algorithm_trains_and_logs_spec_columns(cls, tiny, tmp_path: Path) -> None:
+    model = cls("Pendulum-v1", seed=0, run_dir=tmp_path / "run", tensorboard=False, **tiny)
+    model.learn(64 * 5)
+    model.close()
+    rows = _metrics(tmp_path / "run")
+    assert len(rows) == 5 and list(rows[0]) == list(METRIC_COLUMNS)
+    assert [int(r["global_step"]) for r in rows] == [64 * k for k in range(1, 6)]
+    last = rows[-1]
+    for col in ("rho_dev", "rho_dev_dim", "vanish_frac", "clip_dim_frac", "j_is", "kl", "entropy",
+                "value_loss", "explained_variance", "lr", "eval_return", "alpha_is"):
+        assert last[col] != "", col
+    assert float(last["rho_dev"]) >= 1.0 and float(last["rho_dev_dim"]) >= 1.0
+    assert 0.0 <= float(last["vanish_frac"]) <= 1.0
+    used = [int(r["batches_used"]) for r in rows]
+    assert used[0] == 1 and max(used) <= (1 if cls is PPO else 5)
+    assert (tmp_path / "run" / "checkpoints" / "final.pt").is_file()
+    assert (tmp_path / "run" / "checkpoints" / "latest.pt").is_file()
+    assert (tmp_path / "run" / "config.json").is_file()
+    evals = (tmp_path / "run" / "eval.csv").read_text().splitlines()
+    assert len(evals) == 6
+
+
+def test_disc_reuses_batches_and_adapts_alpha(tiny) -> None:
+    model = DISC("Pendulum-v1", seed=0, batch_eps=10.0, **tiny)  # every stored batch passes
+    seen = []
+    model.learn(64 * 6, callback=lambda m, row: seen.append((row["batches_used"], row["alpha_is"])))
+    assert [b for b, _ in seen] == [1, 2, 3, 4, 5, 6]
+    assert all(a in [2.0**k for k in range(-10, 7)] for _, a in seen)
+    assert len({a for _, a in seen}) > 1  # alpha moved
+
+
+def test_batch_eps_zero_means_current_batch_only(tiny) -> None:
+    model = DISC("Pendulum-v1", seed=0, batch_eps=0.0, **tiny)
+    seen = []
+    model.learn(64 * 4, callback=lambda m, row: seen.append(row["batches_used"]))
+    assert seen == [1, 1, 1, 1]
+
+
+def test_learning_rate_schedule_reaches_floor(tiny) -> None:
+    model = PPO("Pendulum-v1", seed=0, **tiny)
+    lrs = []
+    model.learn(64 * 8, callback=lambda m, row: lrs.append(row["lr"]))
+    expected = [max(1e-4, 3e-4 * (1 - k / 8)) for k in range(8)]
+    np.testing.assert_allclose(lrs, expected)
+    assert lrs[-1] == 1e-4
+
+
+def test_callback_false_stops_training(tiny) -> None:
+    model = PPO("Pendulum-v1", seed=0, **tiny)
+    model.learn(64 * 10, callback=lambda m, row: row["iteration"] < 3)
+    assert model.iteration == 3 and model.num_timesteps == 192
+
+
+def test_two_runs_with_one_seed_give_identical_metrics(tiny, tmp_path: Path) -> None:
+    for name in ("a", "b"):
+        DISC("Pendulum-v1", seed=3, run_dir=tmp_path / name, tensorboard=False, **tiny).learn(64 * 4)
+    a, b = _metrics(tmp_path / "a"), _metrics(tmp_path / "b")
+    strip = [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in a]
+    assert strip == [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in b]
+    assert (tmp_path / "a" / "eval.csv").read_text() == (tmp_path / "b" / "eval.csv").read_text()
+    c = DISC("Pendulum-v1", seed=4, tensorboard=False, **tiny)
+    c.learn(64 * 4)
+    assert c.last_metrics["value_loss"] != float(a[-1]["value_loss"])
+
+
+def test_several_envs_per_iteration(tiny) -> None:
+    model = DISC("Pendulum-v1", seed=0, num_envs=3, **tiny)
+    model.learn(64 * 3 * 3)
+    assert model.num_timesteps == 576 and model.store.current.obs.shape == (64, 3, 3)
+    assert model.last_metrics["batches_used"] >= 1
+
+
+def test_truncation_bootstraps_unless_timeout_as_terminal(tiny) -> None:
+    # Pendulum-v1 only ever truncates (200 steps), so the switch changes the targets.
+    results = {}
+    for flag in (False, True):
+        model = PPO("Pendulum-v1", seed=0, timeout_as_terminal=flag, **{**tiny, "n_steps": 256})
+        model._start_envs()
+        model.store.append(model._collect()[0])
+        prepared = model._prepare()
+        results[flag] = prepared
+        assert int(model.store.current.truncated.sum()) == 1
+    t = 199  # the truncated step of the first episode
+    diff = results[False].targets[t] - results[True].targets[t]
+    assert abs(float(diff)) > 1e-4
+    torch.testing.assert_close(results[False].targets[t + 1 :], results[True].targets[t + 1 :])
+
+
+def test_cuda_request_without_gpu_is_a_settings_error() -> None:
+    if torch.cuda.is_available():
+        pytest.skip("a GPU is present")
+    with pytest.raises(SettingsError, match="^device:"):
+        PPO("Pendulum-v1", device="cuda")
+
+
+# ---------------------------------------------------------------- persistence and acting
+def test_save_load_round_trip(tiny, tmp_path: Path) -> None:
+    model = DISC("Pendulum-v1", seed=0, **tiny)
+    model.learn(64 * 3)
+    path = tmp_path / "m.pt"
+    model.save(path, include_replay=True)
+    loaded = DISC.load(path)
+    obs = np.random.default_rng(0).normal(size=(7, 3)).astype(np.float32)
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    torch.manual_seed(123)
+    a = model.predict(obs)[0]
+    torch.manual_seed(123)
+    np.testing.assert_array_equal(a, loaded.predict(obs)[0])
+    assert loaded.alpha_is == model.alpha_is and loaded.iteration == 3 and loaded.num_timesteps == 192
+    assert loaded.settings == model.settings
+    np.testing.assert_array_equal(loaded.obs_norm.rms.mean, model.obs_norm.rms.mean)
+    assert loaded.reward_scaler.rms.var == model.reward_scaler.rms.var
+    assert len(loaded.store) == 3
+    torch.testing.assert_close(loaded.store.batches[0].obs, model.store.batches[0].obs)
+    sa, sb = model.optimizer.state_dict(), loaded.optimizer.state_dict()
+    for k in sa["state"]:
+        torch.testing.assert_close(sa["state"][k]["exp_avg"], sb["state"][k]["exp_avg"])
+    assert loaded.np_rng.bit_generator.state == model.np_rng.bit_generator.state
+    loaded.learn(64 * 2, reset_num_timesteps=False)  # continues training
+    assert loaded.num_timesteps == 320 and loaded.iteration == 5
+    with pytest.raises(ValueError, match="disc"):
+        PPO.load(path)
+
+
+def test_predict_shapes_and_bounds(tiny) -> None:
+    model = PPO("Pendulum-v1", seed=0, **tiny)
+    action, state = model.predict(np.zeros(3, np.float32), deterministic=True)
+    assert action.shape == (1,) and state is None
+    actions, _ = model.predict(np.zeros((5, 3), np.float32), state="s")
+    assert actions.shape == (5, 1)
+    big = model.predict(np.full((50, 3), 1e3, np.float32))[0]
+    assert np.all(np.abs(big) <= 2.0)
+
+
+def test_stable_baselines3_evaluate_policy_accepts_our_model(tiny) -> None:
+    sb3 = pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    model = PPO("Pendulum-v1", seed=0, **tiny)
+    model.learn(128)
+    env = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
+    mean, std = evaluate_policy(model, env, n_eval_episodes=2, deterministic=True)
+    assert sb3 is not None and -2000 < mean < 0 and std >= 0
+
+
+def test_evaluation_is_deterministic_mean_policy(tiny) -> None:
+    model = PPO("Pendulum-v1", seed=0, **{**tiny, "eval_interval": 0, "eval_max_steps": 1000})
+    model.learn(128)
+    mean, returns, steps = model.evaluate(2)
+    assert len(returns) == 2 and steps == 400 and mean == pytest.approx(np.mean(returns))
+    # episode 0 again by hand, through predict (which freezes the statistics): the same return
+    env = gym.make("Pendulum-v1")
+    obs, _ = env.reset(seed=1)  # the first evaluation's first seed for seed 0
+    total, done = 0.0, False
+    while not done:
+        obs, r, term, trunc, _ = env.step(model.predict(obs, deterministic=True)[0])
+        total += float(r)
+        done = term or trunc
+    assert total == pytest.approx(returns[0], rel=1e-4)
+    assert model.obs_norm.rms.count == pytest.approx(128 + 1e-4)  # evaluation did not update the statistics
