@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-__all__ = ["EnvError", "check_env_id", "make_vec_env", "PAPER_TASKS"]
+__all__ = ["EnvError", "EnvColumns", "check_env_id", "make_vec_env", "PAPER_TASKS"]
 
 # The paper's tasks in today's versions (SPEC section 5), with the paper's budgets.
 PAPER_TASKS: dict[str, int] = {
@@ -56,12 +56,50 @@ def check_env_id(env_id: str) -> tuple[int, int]:
 
 
 def make_vec_env(env_id: str, num_envs: int) -> SyncVectorEnv:
-    """Synchronous vector env; a finished episode resets in the same step, with ``final_obs`` in infos."""
+    """Gymnasium's synchronous vector env with same-step autoreset (``final_obs`` in infos)."""
     fns: list[Callable[[], gym.Env]] = [lambda: _make(env_id) for _ in range(num_envs)]
     return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
 
 
-def action_bounds(env: SyncVectorEnv) -> tuple[np.ndarray, np.ndarray]:
-    space = env.single_action_space
-    assert isinstance(space, spaces.Box)
-    return space.low.astype(np.float32), space.high.astype(np.float32)
+class EnvColumns:
+    """``num_envs`` environments stepped in turn, each a column of the time-major store.
+
+    The semantics of ``SyncVectorEnv`` with same-step autoreset, without its per-step
+    bookkeeping of infos (measured at about a third of a Hopper step; docs/performance.md):
+    ``step`` returns the reset observation for a finished episode and its final
+    observation in ``final_obs[i]``.
+    """
+
+    def __init__(self, env_id: str, num_envs: int) -> None:
+        self.envs = [_make(env_id) for _ in range(num_envs)]
+        space = self.envs[0].action_space
+        assert isinstance(space, spaces.Box)
+        self.low, self.high = space.low.astype(np.float32), space.high.astype(np.float32)
+        self.obs_dim = int(self.envs[0].observation_space.shape[0])  # type: ignore[index]
+
+    def reset(self, seed: int) -> np.ndarray:
+        for i, env in enumerate(self.envs):
+            env.action_space.seed(seed + i)
+        return np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(self.envs)]).astype(np.float32)
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+        n = len(self.envs)
+        obs = np.empty((n, self.obs_dim), np.float32)
+        rewards = np.empty(n, np.float64)
+        terminated = np.empty(n, bool)
+        truncated = np.empty(n, bool)
+        final_obs: dict[int, np.ndarray] = {}
+        for i, env in enumerate(self.envs):
+            o, r, term, trunc, _ = env.step(actions[i])
+            rewards[i], terminated[i], truncated[i] = r, term, trunc
+            if term or trunc:
+                final_obs[i] = np.asarray(o, np.float32)
+                o, _ = env.reset()
+            obs[i] = o
+        return obs, rewards, terminated, truncated, final_obs
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()

@@ -19,6 +19,15 @@ __all__ = ["ObservationNormalizer", "RewardScaler"]
 EPS = 1e-8
 
 
+def _update_one(rms: RunningMeanStd, x: np.ndarray) -> None:
+    """``rms.update(x[None])`` for a single sample, without the batch moments (same result)."""
+    count = rms.count + 1.0
+    delta = x - rms.mean
+    rms.mean = rms.mean + delta / count
+    rms.var = (rms.var * rms.count + delta * delta * (rms.count / count)) / count
+    rms.count = count
+
+
 def _rms_state(rms: RunningMeanStd) -> dict[str, Any]:
     return {"mean": np.array(rms.mean, copy=True), "var": np.array(rms.var, copy=True), "count": float(rms.count)}
 
@@ -39,7 +48,11 @@ class ObservationNormalizer:
 
     def update(self, obs: np.ndarray) -> None:
         """Add a batch ``[E, obs_dim]`` of raw observations to the statistics."""
-        if self.enabled:
+        if not self.enabled:
+            return
+        if obs.shape[0] == 1:  # the common single-environment case, on every step
+            _update_one(self.rms, obs[0])
+        else:
             self.rms.update(obs)
 
     def scale(self) -> tuple[np.ndarray, np.ndarray]:
@@ -81,7 +94,10 @@ class RewardScaler:
         if not self.enabled:
             return
         self.returns = self.returns * self.gamma + rewards
-        self.rms.update(self.returns)
+        if len(self.returns) == 1:
+            _update_one(self.rms, self.returns[0])
+        else:
+            self.rms.update(self.returns)
         self.returns[episode_ends] = 0.0
 
     def inv_std(self) -> float:

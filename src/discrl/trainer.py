@@ -21,7 +21,7 @@ from torch import Tensor
 from discrl import checkpoint
 from discrl.callbacks import CallbackLike, as_callback
 from discrl.config import DISCSettings, PPOAMBERSettings, PPOSettings, Settings, SettingsError
-from discrl.envs import action_bounds, check_env_id, make_vec_env
+from discrl.envs import EnvColumns, check_env_id
 from discrl.estimators import gae, gae_v
 from discrl.evaluation import Evaluator
 from discrl.logging import RunLogger, environment_versions
@@ -230,11 +230,8 @@ class Trainer:
         if self._env is not None:
             return
         s = self.settings
-        self._env = make_vec_env(self.env_id, s.num_envs)
-        self._low, self._high = action_bounds(self._env)
-        reset_seed = s.seed + 104_729 * self.iteration  # a fresh episode on resume
-        self._obs, _ = self._env.reset(seed=reset_seed)
-        self._env.action_space.seed(reset_seed)
+        self._env = EnvColumns(self.env_id, s.num_envs)
+        self._obs = self._env.reset(seed=s.seed + 104_729 * self.iteration)  # a fresh episode on resume
         self._ep_return[:] = 0.0
         if self.run_dir is not None and self._logger is None:
             config = {
@@ -266,8 +263,8 @@ class Trainer:
             self.obs_norm.update(obs)
             mean = actor.mean(self.obs_norm.normalize_np(obs))
             action = mean + actor.std * noise[t]
-            env_action = np.clip(action, self._low, self._high) if s.clip_actions else action
-            next_obs, reward, terminated, truncated, info = self._env.step(env_action)
+            env_action = np.clip(action, self._env.low, self._env.high) if s.clip_actions else action
+            next_obs, reward, terminated, truncated, final_obs = self._env.step(env_action)
             ended = terminated | truncated
             self.reward_scaler.update(reward, ended)
             obs_buf[t], act_buf[t], mean_buf[t] = obs, action, mean
@@ -279,7 +276,7 @@ class Trainer:
                     self._ep_return[i] = 0.0
                     if truncated[i] and not terminated[i]:
                         trunc_index.append(t * e + int(i))
-                        trunc_obs.append(np.asarray(info["final_obs"][i], np.float32))
+                        trunc_obs.append(final_obs[int(i)])
             obs = next_obs
         self._obs = obs
         dev = self.device
