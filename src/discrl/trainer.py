@@ -64,6 +64,9 @@ def adapt_alpha(alpha: float, j_mean: float, j_targ: float, low: float, high: fl
     return float(min(max(alpha, low), high))
 
 
+PHASES = ("sample", "prepare", "update", "eval")
+
+
 @dataclass
 class Prepared:
     """Step 3's results over the flattened store ``[T*E]`` (current batch last)."""
@@ -164,52 +167,23 @@ class Trainer:
                 lr = learning_rate(self.iteration, total_iterations, s.lr, s.lr_min)
                 for group in self.optimizer.param_groups:
                     group["lr"] = lr
-
-                t0 = time.perf_counter()
+                clock = [time.perf_counter()]
                 batch, train_returns = self._collect()  # 1. sample N steps with pi_theta_i
                 self.store.append(batch)  # 2. keep the newest L batches
-                t1 = time.perf_counter()
-                prepared = self._prepare()  # 3. V, rho, advantages, inclusion
-                t2 = time.perf_counter()
-                stats = self._update(prepared)  # 4-6. epochs of minibatch steps
-                if s.penalty != "none":  # 7. adapt alpha_IS
-                    self.alpha_is = adapt_alpha(
-                        self.alpha_is, stats["j_penalty"], s.j_targ, s.alpha_is_min, s.alpha_is_max
-                    )
-                t3 = time.perf_counter()
+                clock.append(time.perf_counter())
+                prepared = self._prepare()  # 3. V, rho, advantages, inclusion, once
+                clock.append(time.perf_counter())
+                stats = self._update(prepared)  # 4-6. epochs of minibatch gradient steps
+                if s.penalty != "none":  # 7. adapt alpha_IS, eq. (3)
+                    self.alpha_is = adapt_alpha(self.alpha_is, stats.pop("j_penalty"), s.j_targ,
+                                                s.alpha_is_min, s.alpha_is_max)
+                clock.append(time.perf_counter())
                 evaluation = self._maybe_evaluate()  # 8. deterministic evaluation
-                t4 = time.perf_counter()
+                clock.append(time.perf_counter())
 
                 self.num_timesteps += samples
                 self.iteration += 1
-                wall = time.perf_counter() - start
-                row = {
-                    "iteration": self.iteration,
-                    "global_step": self.num_timesteps,
-                    "wall_time": wall,
-                    "steps_per_second": samples / (t4 - t0),
-                    "lr": lr,
-                    "alpha_is": self.alpha_is,
-                    **{k: v for k, v in stats.items() if k != "j_penalty"},
-                    "batches_used": prepared.batches_used,
-                    "explained_variance": prepared.explained_variance,
-                    **{f"rho_dev_dim_age{i}": v for i, v in enumerate(prepared.rho_dev_dim_by_age)},
-                    "train_return": float(np.mean(train_returns)) if train_returns else None,
-                    "train_episodes": len(train_returns),
-                    "eval_return": evaluation[0] if evaluation else None,
-                    "eval_steps": evaluation[2] if evaluation else None,
-                    "time_sample": t1 - t0,
-                    "time_prepare": t2 - t1,
-                    "time_update": t3 - t2,
-                    "time_eval": t4 - t3,
-                }
-                self.last_metrics = row
-                if self._logger is not None:
-                    self._logger.log(row, evaluation[1] if evaluation else None)
-                    every = s.checkpoint_interval
-                    if every and self.iteration % every == 0:
-                        self._wall_offset = wall
-                        self.save(self._logger.dir / "checkpoints" / "latest.pt", include_replay=True)
+                row = self._record(lr, prepared, stats, train_returns, evaluation, clock, start)
                 if bar is not None:
                     bar.update(samples)
                     if evaluation:
@@ -224,6 +198,45 @@ class Trainer:
         if self._logger is not None:
             self.save(self._logger.dir / "checkpoints" / "final.pt")
         return self
+
+    def _record(
+        self,
+        lr: float,
+        prepared: Prepared,
+        stats: dict[str, float],
+        train_returns: list[float],
+        evaluation: tuple[float, list[float], int] | None,
+        clock: list[float],
+        start: float,
+    ) -> dict[str, Any]:
+        """Build the metrics row (SPEC section 6), write it and the periodic checkpoint."""
+        wall = time.perf_counter() - start
+        stats.pop("j_penalty", None)
+        row = {
+            "iteration": self.iteration,
+            "global_step": self.num_timesteps,
+            "wall_time": wall,
+            "steps_per_second": self.settings.n_steps * self.settings.num_envs / (clock[-1] - clock[0]),
+            "lr": lr,
+            "alpha_is": self.alpha_is,
+            **stats,
+            "batches_used": prepared.batches_used,
+            "explained_variance": prepared.explained_variance,
+            **{f"rho_dev_dim_age{i}": v for i, v in enumerate(prepared.rho_dev_dim_by_age)},
+            "train_return": float(np.mean(train_returns)) if train_returns else None,
+            "train_episodes": len(train_returns),
+            "eval_return": evaluation[0] if evaluation else None,
+            "eval_steps": evaluation[2] if evaluation else None,
+            **{f"time_{phase}": clock[i + 1] - clock[i] for i, phase in enumerate(PHASES)},
+        }
+        self.last_metrics = row
+        if self._logger is not None:
+            self._logger.log(row, evaluation[1] if evaluation else None)
+            every = self.settings.checkpoint_interval
+            if every and self.iteration % every == 0:
+                self._wall_offset = wall
+                self.save(self._logger.dir / "checkpoints" / "latest.pt", include_replay=True)
+        return row
 
     # ------------------------------------------------------------------ 1. sampling
     def _start_envs(self) -> None:

@@ -1,0 +1,631 @@
+"""Speed benchmarks for discrl, side by side with Stable-Baselines3, in one process.
+
+    python bench/speed.py [--quick] [--out docs]
+
+writes ``OUT/benchmarks.md`` (tables, each row with its target and whether it is met) and
+``OUT/benchmarks.json`` (every raw figure). Sections:
+
+1. raw environment step rate with random actions (the ceiling for sampling);
+2. Stable-Baselines3 PPO with settings matched to ours;
+3. discrl PPO and DISC: steps/s, per-phase split, ratio to SB3, sampling rate against section 1;
+4. the update's arithmetic rate against the machine's sgemm rate, and the per-iteration
+   recomputation over L stored batches;
+5. GAE-V alone over 64 x 2048 steps.
+
+Everything runs on one torch thread unless a section says otherwise. Timings use
+``time.perf_counter`` and medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import platform
+import shlex
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+N_STEPS = 2048  # steps per iteration, ours and SB3's
+RAW_ENVS = ("Hopper-v5", "Ant-v5", "Humanoid-v5")
+TRAIN_ENVS = ("Hopper-v5", "Humanoid-v5")
+TASK_DIMS = {"Hopper": (11, 3), "Humanoid": (348, 17)}  # (obs_dim, act_dim)
+BATCHES = (1, 8, 64)  # n (grad step on 64 * n samples) and L (stored batches)
+GRAD_STEPS_PER_ITERATION = 10 * 32  # epochs x grad_steps, our defaults
+
+TARGET_SPEEDUP = 2.0  # ours / SB3 steps per second
+TARGET_SAMPLING = 0.75  # sampling steps/s / raw env steps/s
+TARGET_FLOOR_RATIO = 1.5  # grad step time / (FLOPs / sgemm rate), Humanoid, n = 64
+TARGET_GAE_V_MS = 20.0
+
+NO_TARGET = ("—", "no target")
+
+
+# ---------------------------------------------------------------------- helpers
+def verdict(ok: bool) -> str:
+    return "met" if ok else "missed"
+
+
+def time_calls(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> list[float]:
+    """Seconds per call of ``fn``, ``repeats`` times after ``warmup`` untimed calls."""
+    for _ in range(warmup):
+        fn()
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def table(headers: list[str], rows: list[list[Any]]) -> list[str]:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return lines + [""]
+
+
+def fmt(x: float, digits: int = 0) -> str:
+    return f"{x:,.{digits}f}"
+
+
+def jsonable(obj: Any) -> Any:
+    """Plain JSON: NaN and infinities become null, NumPy scalars Python numbers."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def machine_info() -> dict[str, Any]:
+    import mujoco
+    import stable_baselines3
+
+    import discrl
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+        if names:
+            cpu = names[0]
+    except OSError:
+        pass
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).resolve().parent,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        commit = None
+    return {
+        "platform": platform.platform(),
+        "cpu": cpu,
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "numpy": np.__version__,
+        "gymnasium": gym.__version__,
+        "mujoco": mujoco.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "discrl": discrl.__version__,
+        "git_commit": commit,
+        "load_average_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+    }
+
+
+# ---------------------------------------------------------------------- 1. raw env
+def section_raw_env(steps: int, repeats: int = 3) -> tuple[dict[str, Any], list[str]]:
+    """Random actions, reset on done: steps per second, median of ``repeats``."""
+    results: dict[str, Any] = {}
+    rows = []
+    for env_id in RAW_ENVS:
+        env = gym.make(env_id)
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        rates = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+                if terminated or truncated:
+                    env.reset()
+            rates.append(steps / (time.perf_counter() - t0))
+        env.close()
+        med = statistics.median(rates)
+        results[env_id] = {"steps": steps, "rates": rates, "median_steps_per_s": med}
+        rows.append([env_id, fmt(med), ", ".join(fmt(r) for r in rates), *NO_TARGET])
+    md = [
+        "## 1. Raw environment step rate (random actions)",
+        "",
+        f"`gymnasium.make(env_id)`, `action_space.sample()`, reset on done; {steps:,} steps per repeat, "
+        f"median of {repeats}. This is the ceiling for sampling in section 3.",
+        "",
+        *table(["env", "steps/s (median)", "repeats", "target", "status"], rows),
+    ]
+    return results, md
+
+
+# ---------------------------------------------------------------------- 2. SB3
+def section_sb3(timesteps: int) -> tuple[dict[str, Any], list[str]]:
+    """SB3 PPO with our settings, one env, no evaluation: wall time around ``learn``."""
+    from stable_baselines3 import PPO as SB3PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    results: dict[str, Any] = {}
+    rows = []
+    for env_id in TRAIN_ENVS:
+        torch.set_num_threads(1)
+        venv = VecNormalize(
+            DummyVecEnv([lambda env_id=env_id: gym.make(env_id)]),
+            norm_obs=True,
+            norm_reward=True,
+            clip_obs=10.0,
+            gamma=0.99,
+        )
+        model = SB3PPO(
+            "MlpPolicy",
+            venv,
+            n_steps=N_STEPS,
+            batch_size=64,
+            n_epochs=10,
+            learning_rate=3e-4,
+            gamma=0.99,
+            gae_lambda=0.95,
+            clip_range=0.2,
+            ent_coef=0.0,
+            vf_coef=0.5,
+            max_grad_norm=0.5,
+            policy_kwargs=dict(
+                net_arch=dict(pi=[64, 64], vf=[64, 64]),
+                activation_fn=torch.nn.Tanh,
+                log_std_init=0.0,
+                ortho_init=True,
+            ),
+            device="cpu",
+            seed=0,
+            verbose=0,
+        )
+        t0 = time.perf_counter()
+        model.learn(timesteps)
+        wall = time.perf_counter() - t0
+        venv.close()
+        rate = timesteps / wall
+        results[env_id] = {"timesteps": timesteps, "wall_s": wall, "steps_per_s": rate}
+        rows.append([env_id, fmt(timesteps), fmt(wall, 2), fmt(rate), *NO_TARGET])
+    md = [
+        "## 2. Stable-Baselines3 PPO, settings matched to ours",
+        "",
+        '`PPO("MlpPolicy", VecNormalize(DummyVecEnv([make env]), norm_obs=True, norm_reward=True, clip_obs=10, '
+        "gamma=0.99), n_steps=2048, batch_size=64, n_epochs=10, learning_rate=3e-4, gamma=0.99, gae_lambda=0.95, "
+        "clip_range=0.2, ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5, policy_kwargs=dict(net_arch=dict(pi=[64, 64], "
+        'vf=[64, 64]), activation_fn=Tanh, log_std_init=0.0, ortho_init=True), device="cpu", seed=0)`, one '
+        "environment, no evaluation, one torch thread; wall time around `model.learn(T)`, a single cold run.",
+        "",
+        "Differences that remain: SB3 clips the gradient norm at 0.5 (its default; ours is off, "
+        "`max_grad_norm=0`), keeps the learning rate constant (ours anneals linearly to 1e-4) and shuffles "
+        "minibatches (ours samples with replacement); the arithmetic per iteration is the same "
+        "(10 epochs x 32 minibatches of 64).",
+        "",
+        *table(["env", "T (steps)", "wall s", "steps/s", "target", "status"], rows),
+    ]
+    return results, md
+
+
+# ---------------------------------------------------------------------- 3. discrl
+def section_discrl(timesteps: int, raw: dict[str, Any], sb3: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """discrl PPO and DISC: wall time around ``learn`` and the per-phase split from the metrics rows."""
+    from discrl import DISC, PPO
+
+    phases = ("time_sample", "time_prepare", "time_update", "time_eval")
+    results: dict[str, Any] = {}
+    speed_rows, phase_rows = [], []
+    for env_id in TRAIN_ENVS:
+        for name, cls in (("PPO", PPO), ("DISC", DISC)):
+            torch.set_num_threads(1)
+            rows: list[dict[str, Any]] = []
+            model = cls(env_id, seed=0, eval_interval=0, torch_threads=1)
+            t0 = time.perf_counter()
+            model.learn(timesteps, callback=lambda m, row, rows=rows: rows.append(row))
+            wall = time.perf_counter() - t0
+            model.close()
+            split = {p: sum(r[p] for r in rows) for p in phases}
+            rate = timesteps / wall
+            speedup = rate / sb3[env_id]["steps_per_s"]
+            sampling = timesteps / split["time_sample"]
+            raw_rate = raw[env_id]["median_steps_per_s"]
+            results[f"{name}/{env_id}"] = {
+                "timesteps": timesteps,
+                "wall_s": wall,
+                "steps_per_s": rate,
+                "phase_s": split,
+                "speedup_vs_sb3": speedup,
+                "sampling_steps_per_s": sampling,
+                "sampling_fraction_of_raw": sampling / raw_rate,
+                "rows": rows,
+            }
+            speed_rows.append(
+                [
+                    name,
+                    env_id,
+                    fmt(rate),
+                    fmt(sb3[env_id]["steps_per_s"]),
+                    f"{speedup:.2f}x",
+                    f">= {TARGET_SPEEDUP:.0f}x",
+                    verdict(speedup >= TARGET_SPEEDUP),
+                    fmt(sampling),
+                    f"{100 * sampling / raw_rate:.0f}%",
+                    f">= {100 * TARGET_SAMPLING:.0f}%",
+                    verdict(sampling / raw_rate >= TARGET_SAMPLING),
+                ]
+            )
+            phase_rows.append(
+                [
+                    name,
+                    env_id,
+                    fmt(wall, 2),
+                    *[f"{split[p]:.2f} ({100 * split[p] / wall:.0f}%)" for p in phases],
+                    fmt(wall - sum(split.values()), 2),
+                    *NO_TARGET,
+                ]
+            )
+    iterations = timesteps // N_STEPS
+    md = [
+        "## 3. discrl PPO and DISC",
+        "",
+        f"`PPO(env_id, seed=0, eval_interval=0, torch_threads=1)` and `DISC(env_id, seed=0, eval_interval=0, "
+        f"torch_threads=1)` (DISC otherwise at its defaults), T = {timesteps:,} steps ({iterations} iteration(s)); "
+        "steps/s from the wall time around `learn()`, phases summed over the iterations' metrics rows. "
+        "Sampling rate = T / time_sample, against the raw rate of section 1. Our wall time includes building the "
+        "environment (done inside `learn()`); SB3's does not (built before `learn()`).",
+        "",
+        *table(
+            [
+                "algo",
+                "env",
+                "steps/s",
+                "SB3 steps/s",
+                "ours/SB3",
+                "target",
+                "status",
+                "sampling steps/s",
+                "of raw",
+                "target",
+                "status",
+            ],
+            speed_rows,
+        ),
+        "Per-phase split (seconds, share of wall time):",
+        "",
+        *table(
+            ["algo", "env", "wall s", "sample", "prepare", "update", "eval", "other s", "target", "status"], phase_rows
+        ),
+        f"DISC's per-iteration cost grows with the number of stored batches L (its minibatches are 64 per "
+        f"included batch and the recomputation covers all L x 2048 steps); a run this short holds at most "
+        f"{iterations} batch(es), so it understates DISC's steady-state cost. Section 4 measures it at L = 64.",
+        "",
+    ]
+    return results, md
+
+
+# ---------------------------------------------------------------------- 4. update arithmetic
+def sgemm_rate(threads: int, size: int, repeats: int) -> dict[str, Any]:
+    torch.set_num_threads(threads)
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    times = time_calls(lambda: a @ b, repeats, warmup=2)
+    torch.set_num_threads(1)
+    med = statistics.median(times)
+    return {"threads": threads, "size": size, "times_s": times, "median_s": med, "gflops": 2 * size**3 / med / 1e9}
+
+
+def mlp_macs(in_dim: int, out_dim: int, hidden: int = 64, layers: int = 2) -> int:
+    dims = [in_dim] + [hidden] * layers + [out_dim]
+    return sum(a * b for a, b in zip(dims[:-1], dims[1:]))
+
+
+def flops_per_sample(obs_dim: int, act_dim: int) -> int:
+    """Forward + backward (= 3 x forward, 2 FLOPs per multiply-add) of the mean and value MLPs."""
+    return 3 * 2 * (mlp_macs(obs_dim, act_dim) + mlp_macs(obs_dim, 1))
+
+
+def disc_grad_step(obs_dim: int, act_dim: int, m: int) -> Callable[[], None]:
+    """One DISC gradient step on ``m`` samples, as in the trainer's update (index gathering excluded)."""
+    from discrl.objectives import clipped_value_loss, disc_policy_loss, gaussian_log_prob_per_dim, is_loss
+    from discrl.policy import ActorCritic
+
+    torch.manual_seed(0)
+    pol = ActorCritic(obs_dim, act_dim)
+    opt = torch.optim.Adam(pol.parameters(), lr=3e-4, eps=1e-5)
+    obs = torch.randn(m, obs_dim)
+    with torch.no_grad():
+        mu_mean = pol.mean(obs) + 0.05 * torch.randn(m, act_dim)
+        mu_log_std = torch.zeros(m, act_dim)
+        actions = mu_mean + torch.randn(m, act_dim)
+        behaviour_logp = gaussian_log_prob_per_dim(actions, mu_mean, mu_log_std)
+        old_values = pol.value(obs)
+    adv = torch.randn(m)
+    targets = old_values + torch.randn(m)
+
+    def step() -> None:
+        log_ratio_dim = gaussian_log_prob_per_dim(actions, pol.mean(obs), pol.log_std) - behaviour_logp
+        policy_loss = disc_policy_loss(torch.exp(log_ratio_dim), adv, 0.4, True)
+        j_is = is_loss(log_ratio_dim[:64].sum(-1))
+        value_loss = clipped_value_loss(pol.value(obs), old_values, targets, 0.4)
+        loss = policy_loss + 1.0 * j_is + 0.5 * value_loss
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    return step
+
+
+def recompute(obs_dim: int, act_dim: int, steps: int) -> Callable[[], None]:
+    """The per-iteration recomputation over ``steps`` stored steps: normalise, mean and value, rho, GAE-V."""
+    from discrl.estimators import gae_v
+    from discrl.normalization import ObservationNormalizer
+    from discrl.objectives import gaussian_log_prob_per_dim
+    from discrl.policy import ActorCritic
+
+    torch.manual_seed(0)
+    pol = ActorCritic(obs_dim, act_dim)
+    norm = ObservationNormalizer((obs_dim,), 10.0)
+    norm.update(np.random.default_rng(0).standard_normal((1000, obs_dim)) * 3 + 1)
+    raw_obs = torch.randn(steps, obs_dim) * 3 + 1
+    actions = torch.randn(steps, act_dim)
+    mu_mean = torch.randn(steps, act_dim) * 0.01
+    mu_log_std = torch.zeros(steps, act_dim)
+    rewards = torch.randn(steps, 1)
+    ends = torch.rand(steps) < 1e-3
+
+    @torch.no_grad()
+    def run() -> None:
+        obs = norm.normalize_torch(raw_obs)
+        log_rho = gaussian_log_prob_per_dim(actions, pol.mean(obs), pol.log_std) - gaussian_log_prob_per_dim(
+            actions, mu_mean, mu_log_std
+        )
+        rho = torch.exp(log_rho.sum(-1))
+        values = pol.value(obs)
+        next_values = torch.cat([values[1:], values[-1:]]).masked_fill(ends, 0.0)
+        gae_v(rewards, values[:, None], next_values[:, None], ends[:, None], rho[:, None], 0.99, 0.95)
+
+    return run
+
+
+def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
+    results: dict[str, Any] = {"sgemm": {}, "grad_step": {}, "recompute": {}}
+    size = 1024
+    for threads in (1, 2):
+        results["sgemm"][str(threads)] = sgemm_rate(threads, size, 5 if quick else 15)
+    rate1 = results["sgemm"]["1"]["gflops"]
+    sgemm_rows = [
+        [t, f"{size}x{size} @ {size}x{size}", f"{r['median_s'] * 1e3:.2f}", f"{r['gflops']:.1f}", *NO_TARGET]
+        for t, r in results["sgemm"].items()
+    ]
+
+    grad_reps = {1: 50, 8: 15, 64: 5} if quick else {1: 200, 8: 60, 64: 20}
+    grad_rows = []
+    for task, (obs_dim, act_dim) in TASK_DIMS.items():
+        fps = flops_per_sample(obs_dim, act_dim)
+        for n in BATCHES:
+            m = 64 * n
+            times = time_calls(disc_grad_step(obs_dim, act_dim, m), grad_reps[n], warmup=3)
+            med = statistics.median(times)
+            floor = m * fps / (rate1 * 1e9)
+            ratio = med / floor
+            results["grad_step"][f"{task}/{n}"] = {
+                "obs_dim": obs_dim,
+                "act_dim": act_dim,
+                "samples": m,
+                "flops_per_sample": fps,
+                "times_s": times,
+                "median_s": med,
+                "gflops": m * fps / med / 1e9,
+                "floor_s": floor,
+                "ratio_to_floor": ratio,
+                "iteration_update_s": GRAD_STEPS_PER_ITERATION * med,
+            }
+            has_target = task == "Humanoid" and n == 64
+            grad_rows.append(
+                [
+                    task,
+                    n,
+                    fmt(m),
+                    fmt(fps),
+                    f"{med * 1e3:.2f}",
+                    f"{m * fps / med / 1e9:.1f}",
+                    f"{floor * 1e3:.2f}",
+                    f"{ratio:.2f}x",
+                    f"{GRAD_STEPS_PER_ITERATION * med:.2f}",
+                    *((f"<= {TARGET_FLOOR_RATIO}x", verdict(ratio <= TARGET_FLOOR_RATIO)) if has_target else NO_TARGET),
+                ]
+            )
+
+    rec_reps = {1: 5, 8: 3, 64: 2} if quick else {1: 20, 8: 10, 64: 5}
+    rec_rows = []
+    for task, (obs_dim, act_dim) in TASK_DIMS.items():
+        base = None
+        for n in BATCHES:
+            steps = n * N_STEPS
+            times = time_calls(recompute(obs_dim, act_dim, steps), rec_reps[n], warmup=1)
+            med = statistics.median(times)
+            base = base or med
+            results["recompute"][f"{task}/{n}"] = {
+                "obs_dim": obs_dim,
+                "act_dim": act_dim,
+                "stored_steps": steps,
+                "times_s": times,
+                "median_s": med,
+            }
+            rec_rows.append(
+                [
+                    task,
+                    n,
+                    fmt(steps),
+                    f"{med * 1e3:.1f}",
+                    f"{med * 1e6 / steps:.2f}",
+                    f"{med / base:.1f}x",
+                    *NO_TARGET,
+                ]
+            )
+    torch.set_num_threads(1)
+
+    md = [
+        "## 4. The update's arithmetic rate",
+        "",
+        "Machine sgemm rate (float32 matmul, median):",
+        "",
+        *table(["threads", "shape", "ms", "GFLOP/s", "target", "status"], sgemm_rows),
+        "One DISC gradient step (`discrl.policy.ActorCritic`, 2x64 tanh MLPs: forward of the mean and value "
+        "nets, `disc_policy_loss` (eps 0.4, self-normalised) + `is_loss` on the first 64 samples + "
+        "`clipped_value_loss`, backward, Adam step; index gathering excluded) on M = 64 n samples, one thread. "
+        "FLOPs per sample = 3 x (forward) with 2 in out FLOPs (one multiply-add = 2 FLOPs) per Linear, both "
+        "networks (the backward is counted as 2x forward, although the first layer needs no input gradient). "
+        'Floor = FLOPs / 1-thread sgemm rate. "Iteration update" = 10 epochs x 32 steps of that size, '
+        "i.e. DISC's update with n batches included.",
+        "",
+        *table(
+            [
+                "task",
+                "n",
+                "M",
+                "FLOPs/sample",
+                "ms/step",
+                "GFLOP/s",
+                "floor ms",
+                "time/floor",
+                "iteration update s",
+                "target",
+                "status",
+            ],
+            grad_rows,
+        ),
+        "Per-iteration recomputation over L x 2048 stored steps (`torch.no_grad`: observation normalisation, "
+        "mean and value forward, per-dimension log-ratios and rho, `discrl.estimators.gae_v` over [L x 2048, 1]; "
+        "the store's concatenation is excluded), one thread:",
+        "",
+        *table(["task", "L", "steps", "ms", "us/step", "vs L=1", "target", "status"], rec_rows),
+    ]
+    return results, md
+
+
+# ---------------------------------------------------------------------- 5. GAE-V
+def section_gae_v(calls: int = 20) -> tuple[dict[str, Any], list[str]]:
+    from discrl.estimators import gae_v
+
+    torch.set_num_threads(1)
+    gen = torch.Generator().manual_seed(0)
+    t = 64 * N_STEPS
+    rewards, values, next_values = (torch.randn(t, 1, generator=gen) for _ in range(3))
+    ends = torch.rand(t, 1, generator=gen) < 1e-3
+    rho = torch.rand(t, 1, generator=gen) * 2
+    times = time_calls(lambda: gae_v(rewards, values, next_values, ends, rho, 0.99, 0.95), calls, warmup=2)
+    med_ms = statistics.median(times) * 1e3
+    results = {"steps": t, "calls": calls, "times_s": times, "median_ms": med_ms}
+    md = [
+        "## 5. GAE-V alone",
+        "",
+        f"`discrl.estimators.gae_v` on [{t:,}, 1] float32 tensors (64 x 2048 steps), median of {calls} calls, "
+        "one thread.",
+        "",
+        *table(
+            ["steps", "median ms", "target", "status"],
+            [[fmt(t), f"{med_ms:.2f}", f"< {TARGET_GAE_V_MS:.0f} ms", verdict(med_ms < TARGET_GAE_V_MS)]],
+        ),
+    ]
+    return results, md
+
+
+# ---------------------------------------------------------------------- main
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="1 training iteration and fewer repeats (< 3 minutes)")
+    parser.add_argument("--out", default="docs", help="folder for benchmarks.md and benchmarks.json (default: docs)")
+    args = parser.parse_args(argv)
+
+    torch.set_num_threads(1)
+    started = time.perf_counter()
+    command = shlex.join(["python", *(sys.argv if argv is None else ["bench/speed.py", *argv])])
+    date = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+    info = machine_info()
+    timesteps = N_STEPS * (1 if args.quick else 3)
+
+    results: dict[str, Any] = {}
+    markdown: list[str] = []
+
+    def run(name: str, fn: Callable[[], tuple[dict[str, Any], list[str]]]) -> dict[str, Any]:
+        t0 = time.perf_counter()
+        res, md = fn()
+        print(f"[{time.perf_counter() - started:6.1f}s] {name} done in {time.perf_counter() - t0:.1f}s", flush=True)
+        results[name] = res
+        markdown.extend(md)
+        return res
+
+    raw = run("raw_env", lambda: section_raw_env(3_000 if args.quick else 20_000))
+    sb3 = run("sb3_ppo", lambda: section_sb3(timesteps))
+    run("discrl", lambda: section_discrl(timesteps, raw, sb3))
+    run("update", lambda: section_update(args.quick))
+    run("gae_v", section_gae_v)
+
+    info["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    total = time.perf_counter() - started
+    header = [
+        "# Speed benchmarks",
+        "",
+        f"- date: {date}",
+        f"- command: `{command}`" + (" (quick mode: 1 iteration, fewer repeats)" if args.quick else ""),
+        f"- machine: {info['platform']}, {info['cpu']}, os.cpu_count() = {info['cpu_count']}, Python {info['python']}",
+        f"- versions: torch {info['torch']}, numpy {info['numpy']}, gymnasium {info['gymnasium']}, "
+        f"mujoco {info['mujoco']}, stable-baselines3 {info['stable_baselines3']}, discrl {info['discrl']}"
+        + (f" (commit {info['git_commit']})" if info["git_commit"] else ""),
+        "- torch threads: 1 (`torch.set_num_threads(1)`) unless a section says otherwise",
+        "- load average (1, 5, 15 min) at start / end: "
+        + (
+            f"{', '.join(f'{x:.2f}' for x in info['load_average_start'])} / "
+            f"{', '.join(f'{x:.2f}' for x in info['load_average_end'])}"
+            if info["load_average_start"] is not None
+            else "unavailable"
+        ),
+        f"- total benchmark time: {total:.0f} s",
+        "",
+        'Timings use `time.perf_counter`; "median" is over repeats within this one process. Every row states its '
+        "target and whether it is met; rows without a target are reference figures.",
+        "",
+    ]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "benchmarks.md").write_text("\n".join(header + markdown).rstrip() + "\n")
+    payload = {
+        "date": date,
+        "command": command,
+        "quick": args.quick,
+        "timesteps": timesteps,
+        "machine": info,
+        "total_s": total,
+        **results,
+    }
+    (out / "benchmarks.json").write_text(json.dumps(jsonable(payload), indent=1) + "\n")
+    print(f"wrote {out / 'benchmarks.md'} and {out / 'benchmarks.json'} in {total:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,38 @@
+"""Turn run folders into docs/results/: curves (PNG), the max-average-return table, copies of the CSVs.
+
+Usage: python experiments/make_results.py RUNS_DIR [--docs docs]
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from pathlib import Path
+
+from discrl.plotting import group_runs, plot_runs, summarize_runs
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("runs_dir", type=Path)
+    parser.add_argument("--docs", type=Path, default=Path("docs"))
+    args = parser.parse_args()
+    runs = sorted(p for p in args.runs_dir.iterdir() if (p / "eval.csv").is_file())
+    out = args.docs / "results"
+    out.mkdir(parents=True, exist_ok=True)
+    envs = sorted({env for env, _ in group_runs(runs)})
+    for env in envs:
+        members = [r for r in runs if group_runs([r]).popitem()[0][0] == env]
+        plot_runs(members, out / f"{env}.png")
+    for run in runs:  # the small files of each run, for re-plotting without re-training
+        dest = out / "runs" / run.name
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in ("config.json", "metrics.csv", "eval.csv"):
+            shutil.copy(run / name, dest / name)
+    table = summarize_runs(runs)
+    (out / "table.md").write_text(table + "\n")
+    print(table)
+
+
+if __name__ == "__main__":
+    main()
