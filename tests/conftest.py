@@ -16,6 +16,7 @@ TINY = dict(
     eval_episodes=2,
     eval_max_steps=300,
     checkpoint_interval=2,
+    eval_async=False,  # test_trainer.py checks the background evaluator against this
 )
 
 

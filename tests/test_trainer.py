@@ -159,6 +159,21 @@ def test_two_runs_with_one_seed_give_identical_metrics(tiny, tmp_path: Path) -> 
     assert c.last_metrics["value_loss"] != float(a[-1]["value_loss"])
 
 
+def test_background_evaluation_gives_the_same_rows(tiny, tmp_path: Path) -> None:
+    for name, background in (("sync", False), ("async", True)):
+        model = DISC("Pendulum-v1", seed=5, run_dir=tmp_path / name, tensorboard=False,
+                     **{**tiny, "eval_async": background})
+        seen: list[int] = []
+        model.learn(64 * 5, callback=lambda m, row, seen=seen: seen.append(row["iteration"]))
+        model.close()
+        assert seen == [1, 2, 3, 4, 5]  # every row reaches the callback, in order, with its evaluation
+    a, b = _metrics(tmp_path / "sync"), _metrics(tmp_path / "async")
+    assert all(r["eval_return"] != "" for r in b)
+    strip = [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in a]
+    assert strip == [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in b]
+    assert (tmp_path / "sync" / "eval.csv").read_text() == (tmp_path / "async" / "eval.csv").read_text()
+
+
 def test_several_envs_per_iteration(tiny) -> None:
     model = DISC("Pendulum-v1", seed=0, num_envs=3, **tiny)
     model.learn(64 * 3 * 3)

@@ -125,6 +125,7 @@ class Settings:
     eval_interval: int = 1  # iterations between evaluations; 0 turns evaluation off
     eval_episodes: int = 10
     eval_max_steps: int = 20480
+    eval_async: bool = True  # evaluate in a child process while training goes on (same results)
     checkpoint_interval: int = 50  # iterations between checkpoints in a run folder; 0: final only
     device: str = "cpu"
     torch_threads: int = 0  # 0 leaves torch's default

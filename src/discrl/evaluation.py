@@ -2,16 +2,45 @@
 
 from __future__ import annotations
 
+import contextlib
+import multiprocessing as mp
+import traceback
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from discrl.envs import _make
+from discrl.policy import NumpyActor
 
-__all__ = ["Evaluator", "moving_average", "align_on_grid", "max_average_return"]
+__all__ = [
+    "Evaluator",
+    "BackgroundEvaluator",
+    "FrozenPolicy",
+    "EvalResult",
+    "moving_average",
+    "align_on_grid",
+    "max_average_return",
+]
 
 Policy = Callable[[np.ndarray], np.ndarray]
+EvalResult = tuple[float, list[float], int]  # (mean return, per-episode returns, environment steps)
+
+
+@dataclass
+class FrozenPolicy:
+    """The deterministic policy (the mean) with frozen observation statistics; picklable."""
+
+    actor: NumpyActor
+    obs_mean: np.ndarray
+    obs_inv_std: np.ndarray
+    obs_clip: float
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = np.clip((obs.astype(np.float32) - self.obs_mean) * self.obs_inv_std, -self.obs_clip, self.obs_clip)
+        return self.actor.mean(x)
 
 
 class Evaluator:
@@ -27,7 +56,7 @@ class Evaluator:
         space = self.envs[0].action_space
         self.low, self.high = space.low, space.high  # type: ignore[attr-defined]
 
-    def run(self, policy: Policy, seed: int) -> tuple[float, list[float], int]:
+    def run(self, policy: Policy, seed: int) -> EvalResult:
         """Return ``(mean return, per-episode returns, environment steps used)``."""
         obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(self.envs)])
         returns = np.zeros(len(self.envs))
@@ -51,6 +80,61 @@ class Evaluator:
     def close(self) -> None:
         for env in self.envs:
             env.close()
+
+
+def _worker(env_id: str, episodes: int, max_steps: int, conn: Any) -> None:
+    """Child process: evaluate each ``(ticket, policy, seed)`` received, send ``(ticket, result)`` back."""
+    evaluator = Evaluator(env_id, episodes, max_steps)
+    while True:
+        message = conn.recv()
+        if message is None:
+            break
+        ticket, policy, seed = message
+        try:
+            conn.send((ticket, evaluator.run(policy, seed), None))
+        except Exception:  # report, keep serving
+            conn.send((ticket, None, traceback.format_exc()))
+    evaluator.close()
+
+
+class BackgroundEvaluator:
+    """Runs evaluations in a child process, so training continues on the other core.
+
+    Results are the same as ``Evaluator.run`` with the same policy snapshot and seed.
+    """
+
+    def __init__(self, env_id: str, episodes: int, max_steps: int) -> None:
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._process = ctx.Process(target=_worker, args=(env_id, episodes, max_steps, child), daemon=True)
+        self._process.start()
+        child.close()
+        self.episodes = episodes
+        self.in_flight = 0
+
+    def submit(self, ticket: int, policy: FrozenPolicy, seed: int) -> None:
+        self._conn.send((ticket, policy, seed))
+        self.in_flight += 1
+
+    def collect(self, block: bool) -> list[tuple[int, EvalResult]]:
+        """Finished results, oldest first; with ``block``, wait for at least one."""
+        out = []
+        while self.in_flight and (self._conn.poll() or (block and not out)):
+            ticket, result, error = self._conn.recv()
+            self.in_flight -= 1
+            if error is not None:
+                raise RuntimeError(f"background evaluation failed:\n{error}")
+            out.append((ticket, result))
+        return out
+
+    def close(self) -> None:
+        if self._process.is_alive():
+            with contextlib.suppress(BrokenPipeError, OSError):
+                self._conn.send(None)
+            self._process.join(timeout=5)
+            if self._process.is_alive():
+                self._process.terminate()
+        self._conn.close()
 
 
 def moving_average(values: np.ndarray, window: int = 10) -> np.ndarray:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -23,7 +24,7 @@ from discrl.callbacks import CallbackLike, as_callback
 from discrl.config import DISCSettings, PPOAMBERSettings, PPOSettings, Settings, SettingsError
 from discrl.envs import EnvColumns, check_env_id
 from discrl.estimators import gae, gae_v
-from discrl.evaluation import Evaluator
+from discrl.evaluation import BackgroundEvaluator, EvalResult, Evaluator, FrozenPolicy
 from discrl.logging import RunLogger, environment_versions
 from discrl.normalization import ObservationNormalizer, RewardScaler
 from discrl.objectives import (
@@ -65,6 +66,7 @@ def adapt_alpha(alpha: float, j_mean: float, j_targ: float, low: float, high: fl
 
 
 PHASES = ("sample", "prepare", "update", "eval")
+MAX_WAITING_ROWS = 2  # background evaluations may lag training by this many iterations
 
 
 @dataclass
@@ -135,6 +137,8 @@ class Trainer:
         self._obs: np.ndarray | None = None
         self._ep_return = np.zeros(s.num_envs)
         self._evaluator: Evaluator | None = None
+        self._background: BackgroundEvaluator | None = None
+        self._waiting: deque[tuple[dict[str, Any], bool]] = deque()  # rows whose evaluation is running
         self._logger: RunLogger | None = None
         self._eval_count = 0
         self._wall_offset = 0.0
@@ -183,13 +187,17 @@ class Trainer:
 
                 self.num_timesteps += samples
                 self.iteration += 1
-                row = self._record(lr, prepared, stats, train_returns, evaluation, clock, start)
                 if bar is not None:
                     bar.update(samples)
-                    if evaluation:
-                        bar.set_postfix(eval_return=f"{evaluation[0]:.1f}", refresh=False)
-                if cb.on_iteration(self, row) is False:
+                stop = False
+                for row in self._record(lr, prepared, stats, train_returns, evaluation, clock, start):
+                    if bar is not None and row["eval_return"] is not None:
+                        bar.set_postfix(eval_return=f"{row['eval_return']:.1f}", refresh=False)
+                    stop |= cb.on_iteration(self, row) is False
+                if stop:
                     break
+            for row in self._finish_rows(block=True):  # evaluations still running in the background
+                cb.on_iteration(self, row)
         finally:
             self._wall_offset = time.perf_counter() - start
             if bar is not None:
@@ -205,13 +213,18 @@ class Trainer:
         prepared: Prepared,
         stats: dict[str, float],
         train_returns: list[float],
-        evaluation: tuple[float, list[float], int] | None,
+        evaluation: EvalResult | bool | None,
         clock: list[float],
         start: float,
-    ) -> dict[str, Any]:
-        """Build the metrics row (SPEC section 6), write it and the periodic checkpoint."""
+    ) -> list[dict[str, Any]]:
+        """Build the metrics row (SPEC section 6); return the rows now complete, in order.
+
+        ``evaluation`` is a result, ``None`` (no evaluation this iteration) or ``True``
+        (running in the background: the row waits for it).
+        """
         wall = time.perf_counter() - start
         stats.pop("j_penalty", None)
+        result = evaluation if isinstance(evaluation, tuple) else None
         row = {
             "iteration": self.iteration,
             "global_step": self.num_timesteps,
@@ -225,18 +238,47 @@ class Trainer:
             **{f"rho_dev_dim_age{i}": v for i, v in enumerate(prepared.rho_dev_dim_by_age)},
             "train_return": float(np.mean(train_returns)) if train_returns else None,
             "train_episodes": len(train_returns),
-            "eval_return": evaluation[0] if evaluation else None,
-            "eval_steps": evaluation[2] if evaluation else None,
+            "eval_return": result[0] if result else None,
+            "eval_steps": result[2] if result else None,
+            "eval_episode_returns": result[1] if result else None,
             **{f"time_{phase}": clock[i + 1] - clock[i] for i, phase in enumerate(PHASES)},
         }
-        self.last_metrics = row
-        if self._logger is not None:
-            self._logger.log(row, evaluation[1] if evaluation else None)
-            every = self.settings.checkpoint_interval
-            if every and self.iteration % every == 0:
-                self._wall_offset = wall
-                self.save(self._logger.dir / "checkpoints" / "latest.pt", include_replay=True)
-        return row
+        self._waiting.append((row, evaluation is True))
+        every = self.settings.checkpoint_interval
+        checkpoint_due = self._logger is not None and every and self.iteration % every == 0
+        finished = self._finish_rows(block=checkpoint_due or len(self._waiting) > MAX_WAITING_ROWS)
+        if checkpoint_due:
+            assert self._logger is not None
+            self._wall_offset = wall
+            self.save(self._logger.dir / "checkpoints" / "latest.pt", include_replay=True)
+        return finished
+
+    def _finish_rows(self, block: bool) -> list[dict[str, Any]]:
+        """Fill in background results, write the rows that are complete; ``block`` waits for all."""
+        if self._background is not None:
+            for ticket, (mean, returns, steps) in self._background.collect(block=False):
+                self._fill(ticket, mean, returns, steps)
+            while block and self._background.in_flight:
+                for ticket, (mean, returns, steps) in self._background.collect(block=True):
+                    self._fill(ticket, mean, returns, steps)
+        done = []
+        while self._waiting and not self._waiting[0][1]:
+            row, _ = self._waiting.popleft()
+            episode_returns = row.pop("eval_episode_returns")
+            if self._logger is not None:
+                self._logger.log(row, episode_returns)
+            done.append(row)
+        if done:
+            self.last_metrics = done[-1]
+        return done
+
+    def _fill(self, ticket: int, mean: float, returns: list[float], steps: int) -> None:
+        for i, (row, _) in enumerate(self._waiting):
+            if row["iteration"] == ticket:
+                row.update(eval_return=mean, eval_steps=steps, eval_episode_returns=returns)
+                self._waiting[i] = (row, False)
+                return
+        raise RuntimeError(f"evaluation result for unknown iteration {ticket}")
 
     # ------------------------------------------------------------------ 1. sampling
     def _start_envs(self) -> None:
@@ -426,21 +468,26 @@ class Trainer:
                 # losses unless the current batch failed the inclusion rule (reference switch)
                 n_on = min(s.minibatch_size, len(idx))
                 first = 0 if p.use_current else n_on
-                adv = normalize_advantages(p.advantages[idx], p.trace_c[idx])  # step 5
 
-                obs = p.obs[idx]
+                def take(x: Tensor, rows: Tensor = idx) -> Tensor:  # index_select: ~3x faster than x[rows]
+                    return x.index_select(0, rows)
+
+                adv = normalize_advantages(take(p.advantages), take(p.trace_c))  # step 5
+                obs = take(p.obs)
                 mean = pol.mean(obs)
-                log_ratio_dim = gaussian_log_prob_per_dim(p.actions[idx], mean, pol.log_std) - p.behaviour_logp[idx]
+                log_ratio_dim = gaussian_log_prob_per_dim(take(p.actions), mean, pol.log_std) - take(p.behaviour_logp)
                 ratio_dim = torch.exp(log_ratio_dim)
                 policy_loss = self._policy_terms(ratio_dim[first:], adv[first:])
 
                 on_idx, on_mean, on_log_ratio = idx[:n_on], mean[:n_on], log_ratio_dim[:n_on].sum(-1)
                 j_is = is_loss(on_log_ratio)
-                j_kl = kl_loss(on_mean, pol.log_std.expand_as(on_mean), p.mu_mean[on_idx], p.mu_log_std[on_idx])
+                j_kl = kl_loss(on_mean, pol.log_std.expand_as(on_mean), take(p.mu_mean, on_idx),
+                               take(p.mu_log_std, on_idx))
                 penalty = {"is": j_is, "kl": j_kl, "none": zero}[s.penalty]
 
                 used = idx[first:]
-                value_loss = clipped_value_loss(pol.value(obs[first:]), p.values[used], p.targets[used], s.clip_eps)
+                value_loss = clipped_value_loss(pol.value(obs[first:]), take(p.values, used), take(p.targets, used),
+                                                s.clip_eps)
                 loss = policy_loss + self.alpha_is * penalty + s.vf_coef * value_loss  # step 6
 
                 self.optimizer.zero_grad(set_to_none=True)
@@ -473,28 +520,34 @@ class Trainer:
         return out
 
     # ------------------------------------------------------------------ 8. evaluation
-    def _maybe_evaluate(self) -> tuple[float, list[float], int] | None:
+    def _maybe_evaluate(self) -> EvalResult | bool | None:
+        """Evaluate after this iteration if due: the result, ``True`` if sent to the background, or ``None``."""
         s = self.settings
         if s.eval_interval == 0 or (self.iteration + 1) % s.eval_interval != 0:
             return None
-        return self.evaluate(s.eval_episodes)
+        if not s.eval_async:
+            return self.evaluate(s.eval_episodes)
+        if self._background is None:
+            self._background = BackgroundEvaluator(self.env_id, s.eval_episodes, s.eval_max_steps)
+        self._background.submit(self.iteration + 1, self._frozen_policy(), self._next_eval_seed(s.eval_episodes))
+        return True
 
-    def evaluate(self, episodes: int | None = None) -> tuple[float, list[float], int]:
+    def _frozen_policy(self) -> FrozenPolicy:
+        mean, inv_std = self.obs_norm.scale()
+        return FrozenPolicy(self.policy.numpy_actor(), mean, inv_std, self.obs_norm.clip)
+
+    def _next_eval_seed(self, episodes: int) -> int:
+        seed = (self.settings.seed * 1_000_003 + self._eval_count * episodes + 1) % (2**31)
+        self._eval_count += 1
+        return seed
+
+    def evaluate(self, episodes: int | None = None) -> EvalResult:
         """Deterministic policy, frozen observation statistics: ``(mean, returns, env steps)``."""
         s = self.settings
         episodes = episodes or s.eval_episodes
         if self._evaluator is None or len(self._evaluator.envs) != episodes:
             self._evaluator = Evaluator(self.env_id, episodes, s.eval_max_steps)
-        actor = self.policy.numpy_actor()
-        mean, inv_std = self.obs_norm.scale()
-        clip = self.obs_norm.clip
-
-        def policy(obs: np.ndarray) -> np.ndarray:
-            return actor.mean(np.clip((obs.astype(np.float32) - mean) * inv_std, -clip, clip))
-
-        seed = (s.seed * 1_000_003 + self._eval_count * episodes + 1) % (2**31)
-        self._eval_count += 1
-        return self._evaluator.run(policy, seed)
+        return self._evaluator.run(self._frozen_policy(), self._next_eval_seed(episodes))
 
     # ------------------------------------------------------------------ acting
     @torch.no_grad()
@@ -532,6 +585,9 @@ class Trainer:
         if self._evaluator is not None:
             self._evaluator.close()
             self._evaluator = None
+        if self._background is not None:
+            self._background.close()
+            self._background = None
         if self._logger is not None:
             self._logger.close()
             self._logger = None
