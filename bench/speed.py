@@ -554,6 +554,49 @@ def section_gae_v(calls: int = 20) -> tuple[dict[str, Any], list[str]]:
     return results, md
 
 
+# ---------------------------------------------------------------------- 6. evaluation overhead
+EVAL_CHECKPOINTS = ("docs/results/checkpoints/ppo_Hopper-v5_s0.pt", "docs/results/checkpoints/disc_Hopper-v5_s0.pt")
+
+
+def section_eval(iterations: int) -> tuple[dict[str, Any], list[str]]:
+    """The paper's protocol (10 episodes after every iteration) from a trained Hopper policy, three ways."""
+    from discrl import Trainer
+
+    results: dict[str, Any] = {}
+    rows = []
+    for path in EVAL_CHECKPOINTS:
+        if not Path(path).is_file():
+            continue
+        walls = {}
+        for mode, overrides in (("off", {"eval_interval": 0}), ("foreground", {"eval_async": False}),
+                                ("background", {"eval_async": True})):
+            model = Trainer.load(path)
+            model.settings = model.settings.replace(**overrides)
+            model.learn(N_STEPS * 1, reset_num_timesteps=False)  # warm-up: envs, child process, store
+            t0 = time.perf_counter()
+            model.learn(N_STEPS * iterations, reset_num_timesteps=False)
+            walls[mode] = (time.perf_counter() - t0) / iterations
+            model.close()
+        name = f"{Path(path).stem}"
+        share = {m: (walls[m] - walls["off"]) / walls[m] for m in ("foreground", "background")}
+        results[name] = {"s_per_iteration": walls, "eval_share": share}
+        for mode in ("foreground", "background"):
+            rows.append([name, mode, fmt(walls["off"], 2), fmt(walls[mode], 2), f"{100 * share[mode]:.0f}%",
+                         "< 25%", verdict(share[mode] < 0.25)])
+    md = [
+        "## 6. Evaluation under the paper's protocol",
+        "",
+        f"A trained Hopper-v5 policy (checkpoints from docs/results), {iterations} iterations of 2,048 steps after "
+        "one warm-up iteration, evaluating 10 episodes after every iteration in the foreground "
+        "(`eval_async=false`) or in a background process (`eval_async=true`, the default). Share = the wall time "
+        "evaluation adds, over the wall time per iteration.",
+        "",
+        *(table(["checkpoint", "evaluation", "s/iteration, eval off", "s/iteration", "eval share", "target",
+                 "status"], rows) if rows else ["(no checkpoints found: run experiments/paper_runs.sh first)", ""]),
+    ]
+    return results, md
+
+
 # ---------------------------------------------------------------------- main
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -584,6 +627,7 @@ def main(argv: list[str] | None = None) -> int:
     run("discrl", lambda: section_discrl(timesteps, raw, sb3))
     run("update", lambda: section_update(args.quick))
     run("gae_v", section_gae_v)
+    run("evaluation", lambda: section_eval(2 if args.quick else 5))
 
     info["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     total = time.perf_counter() - started

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import traceback
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -100,41 +101,73 @@ def _worker(env_id: str, episodes: int, max_steps: int, conn: Any) -> None:
 class BackgroundEvaluator:
     """Runs evaluations in a child process, so training continues on the other core.
 
-    Results are the same as ``Evaluator.run`` with the same policy snapshot and seed.
+    Results are the same as ``Evaluator.run`` with the same policy snapshot and seed. If the
+    child cannot start or dies (for example a script fed through stdin, which ``spawn``
+    cannot re-import), the jobs run in the foreground instead, with one warning.
     """
 
     def __init__(self, env_id: str, episodes: int, max_steps: int) -> None:
+        self._args = (env_id, episodes, max_steps)
+        self._jobs: dict[int, tuple[FrozenPolicy, int]] = {}  # in flight, kept for the fallback
+        self._done: list[tuple[int, EvalResult]] = []  # finished in the foreground
+        self._local: Evaluator | None = None
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_worker, args=(env_id, episodes, max_steps, child), daemon=True)
+        self._process = ctx.Process(target=_worker, args=(*self._args, child), daemon=True)
         self._process.start()
         child.close()
-        self.episodes = episodes
-        self.in_flight = 0
+
+    @property
+    def in_flight(self) -> int:
+        return len(self._jobs) + len(self._done)
 
     def submit(self, ticket: int, policy: FrozenPolicy, seed: int) -> None:
-        self._conn.send((ticket, policy, seed))
-        self.in_flight += 1
+        self._jobs[ticket] = (policy, seed)
+        if self._local is None:
+            try:
+                self._conn.send((ticket, policy, seed))
+                return
+            except OSError:
+                self._fall_back()
+        self._run_locally()
 
     def collect(self, block: bool) -> list[tuple[int, EvalResult]]:
         """Finished results, oldest first; with ``block``, wait for at least one."""
-        out = []
-        while self.in_flight and (self._conn.poll() or (block and not out)):
-            ticket, result, error = self._conn.recv()
-            self.in_flight -= 1
-            if error is not None:
-                raise RuntimeError(f"background evaluation failed:\n{error}")
-            out.append((ticket, result))
+        out, self._done = self._done, []
+        try:
+            while self._local is None and self._jobs and (self._conn.poll() or (block and not out)):
+                ticket, result, error = self._conn.recv()
+                if error is not None:
+                    raise RuntimeError(f"background evaluation failed:\n{error}")
+                del self._jobs[ticket]
+                out.append((ticket, result))
+        except (EOFError, OSError):
+            self._fall_back()
+            self._run_locally()
+            out, self._done = out + self._done, []
         return out
+
+    def _fall_back(self) -> None:
+        warnings.warn("background evaluation unavailable; evaluating in the foreground", RuntimeWarning,
+                      stacklevel=3)
+        self._local = Evaluator(*self._args)
+
+    def _run_locally(self) -> None:
+        assert self._local is not None
+        for ticket in sorted(self._jobs):
+            policy, seed = self._jobs.pop(ticket)
+            self._done.append((ticket, self._local.run(policy, seed)))
 
     def close(self) -> None:
         if self._process.is_alive():
-            with contextlib.suppress(BrokenPipeError, OSError):
+            with contextlib.suppress(OSError):
                 self._conn.send(None)
             self._process.join(timeout=5)
             if self._process.is_alive():
                 self._process.terminate()
         self._conn.close()
+        if self._local is not None:
+            self._local.close()
 
 
 def moving_average(values: np.ndarray, window: int = 10) -> np.ndarray:
