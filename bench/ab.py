@@ -1,6 +1,7 @@
 """A/B timing of two revisions of discrl in alternating subprocesses (noise-robust ratios).
 
 Usage: python bench/ab.py REV_A REV_B [--env Hopper-v5] [--algo ppo] [--rounds 5] [--what collect|update]
+       [--batches L]
 
 Each revision is checked out into a temporary git worktree; each round runs one subprocess
 per revision (A, B, A, B, ...) that times ``_collect`` (sampling 2,048 steps) or one
@@ -21,10 +22,12 @@ CHILD = r"""
 import sys, time, torch
 torch.set_num_threads(1)
 from discrl.trainer import ALGORITHMS
-algo, env_id, what = sys.argv[1:4]
+algo, env_id, what, batches = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
 model = ALGORITHMS[algo](env_id, seed=0, eval_interval=0)
 model._start_envs()
-model.store.append(model._collect()[0])  # warm-up
+first = model._collect()[0]
+for _ in range(batches):  # copies of one batch: all pass the inclusion rule, so M = 64 * batches
+    model.store.append(first)
 times = []
 for _ in range(3):
     t = time.perf_counter()
@@ -45,6 +48,7 @@ def main() -> int:
     parser.add_argument("--algo", default="ppo", choices=("ppo", "disc", "ppo-amber"))
     parser.add_argument("--what", default="collect", choices=("collect", "update"))
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--batches", type=int, default=1, help="stored batches for --what update (DISC: 64)")
     args = parser.parse_args()
     repo = Path(__file__).resolve().parents[1]
     results: dict[str, list[float]] = {args.rev_a: [], args.rev_b: []}
@@ -58,8 +62,8 @@ def main() -> int:
             for _ in range(args.rounds):
                 for rev, tree in trees.items():
                     env = {**os.environ, "PYTHONPATH": str(tree / "src"), "OMP_NUM_THREADS": "1"}
-                    out = subprocess.run([sys.executable, "-c", CHILD, args.algo, args.env, args.what], env=env,
-                                         capture_output=True, text=True, check=True)
+                    command = [sys.executable, "-c", CHILD, args.algo, args.env, args.what, str(args.batches)]
+                    out = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
                     results[rev].append(float(out.stdout.strip().splitlines()[-1]))
         finally:
             for tree in trees.values():

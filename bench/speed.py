@@ -349,7 +349,7 @@ def flops_per_sample(obs_dim: int, act_dim: int) -> int:
 
 def disc_grad_step(obs_dim: int, act_dim: int, m: int) -> Callable[[], None]:
     """One DISC gradient step on ``m`` samples, as in the trainer's update (index gathering excluded)."""
-    from discrl.objectives import clipped_value_loss, disc_policy_loss, gaussian_log_prob_per_dim, is_loss
+    from discrl.objectives import clipped_value_loss, disc_policy_loss_from_log, gaussian_log_prob_per_dim, is_loss
     from discrl.policy import ActorCritic
 
     torch.manual_seed(0)
@@ -367,7 +367,7 @@ def disc_grad_step(obs_dim: int, act_dim: int, m: int) -> Callable[[], None]:
 
     def step() -> None:
         log_ratio_dim = gaussian_log_prob_per_dim(actions, pol.mean(obs), pol.log_std) - behaviour_logp
-        policy_loss = disc_policy_loss(torch.exp(log_ratio_dim), adv, 0.4, True)
+        policy_loss = disc_policy_loss_from_log(log_ratio_dim, adv, 0.4, True)  # as the trainer does
         j_is = is_loss(log_ratio_dim[:64].sum(-1))
         value_loss = clipped_value_loss(pol.value(obs), old_values, targets, 0.4)
         loss = policy_loss + 1.0 * j_is + 0.5 * value_loss

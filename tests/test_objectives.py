@@ -19,6 +19,7 @@ from discrl.objectives import (
     clipped_value_loss,
     dim_inclusion_stat,
     disc_policy_loss,
+    disc_policy_loss_from_log,
     gaussian_log_prob_per_dim,
     is_loss,
     joint_inclusion_stat,
@@ -519,3 +520,19 @@ def test_normalize_advantages_matches_spec_step5(m, seed):
     a, cn = adv.numpy(), c.numpy()
     expected = (a - np.sum(cn * a) / np.sum(cn)) / (np.std(cn * a) + 1e-8)
     torch.testing.assert_close(out, torch.from_numpy(expected), **TOL)
+
+
+@FAST
+@given(m=sizes_m, d=sizes_d, seed=seeds, eps=clip_eps, self_norm=st.booleans())
+def test_disc_loss_from_log_ratios_equals_the_linear_product(m, d, seed, eps, self_norm) -> None:
+    gen = torch.Generator().manual_seed(seed)
+    log_ratio = (torch.randn(m, d, generator=gen, dtype=DTYPE) * 0.4).requires_grad_()
+    adv = torch.randn(m, generator=gen, dtype=DTYPE)
+    adv[torch.rand(m, generator=gen) < 0.1] = 0.0  # kappa = 0 samples too
+    linear = disc_policy_loss(log_ratio.exp(), adv, eps, self_normalize=self_norm)
+    (g_linear,) = torch.autograd.grad(linear, log_ratio)
+    logged = disc_policy_loss_from_log(log_ratio, adv, eps, self_normalize=self_norm)
+    (g_logged,) = torch.autograd.grad(logged, log_ratio)
+    if bool((adv != 0).any()) or not self_norm:
+        torch.testing.assert_close(logged, linear, rtol=1e-9, atol=1e-12)
+        torch.testing.assert_close(g_logged, g_linear, rtol=1e-9, atol=1e-12)

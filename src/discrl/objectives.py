@@ -6,12 +6,15 @@ dimensions.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
 __all__ = [
     "ppo_policy_loss",
     "disc_policy_loss",
+    "disc_policy_loss_from_log",
     "is_loss",
     "kl_loss",
     "clipped_value_loss",
@@ -54,6 +57,27 @@ def disc_policy_loss(
     positive = (advantages > 0).unsqueeze(-1)
     per_dim = torch.where(positive, torch.min(ratio_per_dim, clipped), torch.max(ratio_per_dim, clipped))
     weights = per_dim.prod(dim=-1) * (advantages != 0)  # kappa = sign(A) = 0 gives w = 0, as the reference
+    objective = weights * advantages
+    if self_normalize:
+        objective = objective / weights.mean().detach()
+    return -objective.mean()
+
+
+def disc_policy_loss_from_log(
+    log_ratio_per_dim: Tensor, advantages: Tensor, clip_eps: float, self_normalize: bool = True
+) -> Tensor:
+    """``disc_policy_loss`` from per-dimension log-ratios: the same value and gradient, faster.
+
+    A clipped factor is the constant ``c = 1+eps`` (``A > 0``, ``rho_d > c``) or ``1-eps``
+    (``A < 0``, ``rho_d < c``) and every other factor is ``rho_d`` itself, so
+    ``w = exp(sum_d where(clipped_d, log c, log rho_d))``. This skips the product's backward
+    and the min/max masks, which cost a quarter of a DISC gradient step (docs/performance.md).
+    """
+    positive = advantages > 0
+    low, high = math.log1p(-clip_eps), math.log1p(clip_eps)
+    bound = (low + (high - low) * positive.to(log_ratio_per_dim.dtype)).unsqueeze(-1)
+    clipped = torch.where(positive.unsqueeze(-1), log_ratio_per_dim > bound, log_ratio_per_dim < bound)
+    weights = torch.exp(torch.where(clipped, bound, log_ratio_per_dim).sum(dim=-1)) * (advantages != 0)
     objective = weights * advantages
     if self_normalize:
         objective = objective / weights.mean().detach()

@@ -31,7 +31,7 @@ from discrl.objectives import (
     clipped_dim_fraction,
     clipped_value_loss,
     dim_inclusion_stat,
-    disc_policy_loss,
+    disc_policy_loss_from_log,
     gaussian_log_prob_per_dim,
     is_loss,
     joint_inclusion_stat,
@@ -448,12 +448,12 @@ class Trainer:
             out.append(on)
         return out
 
-    def _policy_terms(self, ratio_dim: Tensor, adv: Tensor) -> Tensor:
+    def _policy_terms(self, log_ratio_dim: Tensor, adv: Tensor) -> Tensor:
         """The one place DISC and PPO differ in the loss: dimension-wise or joint clipping."""
         s = self.settings
-        if s.objective == "dim_clip":
-            return disc_policy_loss(ratio_dim, adv, s.clip_eps, s.self_normalize)
-        return ppo_policy_loss(ratio_dim.prod(dim=-1), adv, s.clip_eps)
+        if s.objective == "dim_clip":  # eq. (2), computed as disc_policy_loss from log-ratios
+            return disc_policy_loss_from_log(log_ratio_dim, adv, s.clip_eps, s.self_normalize)
+        return ppo_policy_loss(torch.exp(log_ratio_dim.sum(dim=-1)), adv, s.clip_eps)  # eq. (1)
 
     def _update(self, p: Prepared) -> dict[str, float]:
         s, pol = self.settings, self.policy
@@ -476,8 +476,7 @@ class Trainer:
                 obs = take(p.obs)
                 mean = pol.mean(obs)
                 log_ratio_dim = gaussian_log_prob_per_dim(take(p.actions), mean, pol.log_std) - take(p.behaviour_logp)
-                ratio_dim = torch.exp(log_ratio_dim)
-                policy_loss = self._policy_terms(ratio_dim[first:], adv[first:])
+                policy_loss = self._policy_terms(log_ratio_dim[first:], adv[first:])
 
                 on_idx, on_mean, on_log_ratio = idx[:n_on], mean[:n_on], log_ratio_dim[:n_on].sum(-1)
                 j_is = is_loss(on_log_ratio)
@@ -505,6 +504,7 @@ class Trainer:
                     sums["value_loss"] += value_loss.detach()
                     if epoch == s.epochs - 1:  # SPEC section 6: diagnostics over the last epoch
                         last_steps += 1
+                        ratio_dim = torch.exp(log_ratio_dim)
                         ratio = ratio_dim.prod(dim=-1)
                         last["rho_dev"] += (ratio - 1).abs().mean() + 1
                         last["rho_dev_dim"] += (ratio_dim - 1).abs().mean() + 1
