@@ -9,7 +9,7 @@ import argparse
 import shutil
 from pathlib import Path
 
-from discrl.plotting import group_runs, plot_runs, summarize_runs
+from discrl.plotting import group_runs, plot_diagnostics, plot_runs, summarize_runs
 
 
 def main() -> None:
@@ -24,6 +24,7 @@ def main() -> None:
     for env in envs:
         members = [r for r in runs if group_runs([r]).popitem()[0][0] == env]
         plot_runs(members, out / f"{env}.png")
+        plot_diagnostics(members, out / f"{env}_diagnostics.png")
     for run in runs:  # the small files of each run, for re-plotting without re-training
         dest = out / "runs" / run.name
         dest.mkdir(parents=True, exist_ok=True)

@@ -11,7 +11,16 @@ import numpy as np
 
 from discrl.evaluation import align_on_grid, max_average_return, moving_average
 
-__all__ = ["read_eval", "group_runs", "plot_runs", "summarize_runs"]
+__all__ = ["read_eval", "read_metrics", "group_runs", "plot_runs", "plot_diagnostics", "summarize_runs"]
+
+DIAGNOSTICS = (
+    ("rho_dev", "mean |rho_t - 1| + 1 (Fig. 1 left)"),
+    ("vanish_frac", "fraction of zero-gradient samples (Fig. 1 right)"),
+    ("batches_used", "batches used, current included (Fig. 3)"),
+    ("rho_dev_dim", "mean |rho_t,d - 1| + 1 (Fig. 2 right)"),
+    ("alpha_is", "alpha_IS"),
+    ("explained_variance", "explained variance of V"),
+)
 
 LABELS = {"disc": "DISC", "ppo": "PPO", "ppo-amber": "PPO-AMBER"}
 
@@ -69,6 +78,40 @@ def plot_runs(runs: list[Path], output: Path, window: int = 10, title: str | Non
     fig.tight_layout()
     output.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(output, dpi=110)
+    plt.close(fig)
+    return output
+
+
+def read_metrics(run: Path, column: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(training steps, column)`` from a run's metrics.csv, empty cells skipped."""
+    with (run / "metrics.csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if r.get(column, "") != ""]
+    return np.array([float(r["global_step"]) for r in rows]), np.array([float(r[column]) for r in rows])
+
+
+def plot_diagnostics(runs: list[Path], output: Path, window: int = 10) -> Path:
+    """The paper's diagnostic curves (SPEC section 6) per run, smoothed over ``window`` iterations."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(16, 8))
+    for ax, (column, title) in zip(axes.flat, DIAGNOSTICS):
+        for run in runs:
+            env, label = _label(run)
+            steps, values = read_metrics(run, column)
+            if len(steps):
+                ax.plot(steps, moving_average(values, window), label=f"{label} {env}")
+        ax.set_title(title)
+        ax.set_xlabel("training steps")
+        ax.grid(alpha=0.3)
+        if column == "alpha_is":
+            ax.set_yscale("log", base=2)
+    axes.flat[0].legend(fontsize=8)
+    fig.tight_layout()
+    output.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(output, dpi=100)
     plt.close(fig)
     return output
 
