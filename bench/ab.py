@@ -29,7 +29,7 @@ first = model._collect()[0]
 for _ in range(batches):  # copies of one batch: all pass the inclusion rule, so M = 64 * batches
     model.store.append(first)
 times = []
-for _ in range(3):
+for _ in range(3 if what == "collect" else 1):  # one update only: it moves the policy off the copies
     t = time.perf_counter()
     if what == "collect":
         model._collect()

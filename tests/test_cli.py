@@ -100,3 +100,11 @@ def test_resume_continues_an_interrupted_run(tmp_path: Path) -> None:
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4, 5]
     assert int(rows[-1]["global_step"]) == 320
+
+
+def test_stop_after_keeps_the_schedule_of_the_full_budget(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert main([*_train_args(out, steps=640), "--stop-after", "128"]) == 0
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [int(r["global_step"]) for r in rows] == [64, 128]
+    assert float(rows[1]["lr"]) == pytest.approx(3e-4 * (1 - 1 / 10))  # K = 640 // 64 = 10 iterations

@@ -34,6 +34,7 @@ def save_trainer(model: Trainer, path: Path, include_replay: bool) -> None:
         "iteration": model.iteration,
         "num_timesteps": model.num_timesteps,
         "target_timesteps": model.target_timesteps,
+        "schedule_timesteps": model.schedule_timesteps,
         "eval_count": model._eval_count,
         "wall_time": model._wall_offset,
         "torch_rng": torch.get_rng_state(),
@@ -75,6 +76,7 @@ def load_trainer(cls: type[Trainer], path: Path, device: str | None, run_dir: st
     model.iteration = int(state["iteration"])
     model.num_timesteps = int(state["num_timesteps"])
     model.target_timesteps = int(state["target_timesteps"])
+    model.schedule_timesteps = int(state.get("schedule_timesteps", model.target_timesteps))
     model._eval_count = int(state["eval_count"])
     model._wall_offset = float(state.get("wall_time", 0.0))
     torch.set_rng_state(state["torch_rng"])

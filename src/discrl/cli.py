@@ -64,8 +64,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     if args.threads:
         torch.set_num_threads(args.threads)
+    steps = min(args.stop_after, args.timesteps) if args.stop_after else args.timesteps
     try:
-        model.learn(args.timesteps, progress_bar=not args.no_progress)
+        model.learn(steps, progress_bar=not args.no_progress, schedule_timesteps=args.timesteps)
     except BaseException:
         model.close()
         if created and not (out / "metrics.csv").exists():
@@ -140,6 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--out", help="run folder (default runs/ALGO_ENV_sSEED_TIME)")
     train.add_argument("--resume", metavar="RUN", help="continue a run folder from checkpoints/latest.pt")
     train.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    train.add_argument("--stop-after", type=int, default=0, metavar="STEPS",
+                       help="stop after STEPS, keeping the learning-rate schedule of --timesteps")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train)
 

@@ -131,6 +131,7 @@ class Trainer:
         self.iteration = 0
         self.num_timesteps = 0
         self.target_timesteps = 0
+        self.schedule_timesteps = 0  # the learning rate anneals over this many steps
         self.run_dir = Path(run_dir) if run_dir is not None else None
         self.tensorboard = tensorboard
         self._env = None
@@ -151,8 +152,13 @@ class Trainer:
         callback: CallbackLike = None,
         progress_bar: bool = False,
         reset_num_timesteps: bool = True,
+        schedule_timesteps: int | None = None,
     ) -> Trainer:
-        """Train for ``total_timesteps`` environment steps (more, when continuing a run)."""
+        """Train for ``total_timesteps`` environment steps (more, when continuing a run).
+
+        The learning rate anneals over ``schedule_timesteps`` (default: the run's target), so
+        the first 1M steps of a 10M-step schedule can be run on their own.
+        """
         s = self.settings
         samples = s.n_steps * s.num_envs
         if reset_num_timesteps:
@@ -160,7 +166,13 @@ class Trainer:
             self.target_timesteps = int(total_timesteps)
         else:
             self.target_timesteps = self.num_timesteps + int(total_timesteps)
-        total_iterations = self.target_timesteps // samples
+        if schedule_timesteps is not None:
+            self.schedule_timesteps = int(schedule_timesteps)
+        elif reset_num_timesteps:
+            self.schedule_timesteps = self.target_timesteps
+        else:  # continuing: a resumed run keeps its schedule, a longer one stretches it
+            self.schedule_timesteps = max(self.schedule_timesteps, self.target_timesteps)
+        total_iterations = self.schedule_timesteps // samples
         self._start_envs()
         cb = as_callback(callback)
         cb.on_training_start(self)
