@@ -125,8 +125,9 @@ def _wall_time(run: Path) -> float:
 def summarize_runs(runs: list[Path]) -> str:
     """A Markdown table: max average return +- std across seeds, where it was reached, wall time."""
     lines = [
-        "| env | algorithm | seeds | steps | max average return | at step | final eval (mean of last 10) | wall time |",
-        "|---|---|---|---|---|---|---|---|",
+        "| env | algorithm | seeds | steps | max average return | at step | max of 10-point moving average "
+        "| final (mean of last 10) | wall time |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for (env, label), members in sorted(group_runs(runs).items()):
         data = [read_eval(r) for r in members]
@@ -134,8 +135,10 @@ def summarize_runs(runs: list[Path]) -> str:
         final = np.mean([np.mean(r[-10:]) for _, r in data])
         steps = int(min(s[-1] for s, _ in data))
         wall = np.mean([_wall_time(r) for r in members])
+        _, matrix = align_on_grid(data)
+        smooth = np.stack([moving_average(row, 10) for row in matrix]).mean(axis=0).max()
         lines.append(
-            f"| {env} | {label} | {len(members)} | {steps:,} | {best:.1f} ± {std:.1f} | {int(at):,} | {final:.1f} "
-            f"| {wall / 60:.1f} min |"
+            f"| {env} | {label} | {len(members)} | {steps:,} | {best:.1f} ± {std:.1f} | {int(at):,} | {smooth:.1f} "
+            f"| {final:.1f} | {wall / 60:.1f} min |"
         )
     return "\n".join(lines)
