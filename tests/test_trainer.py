@@ -189,12 +189,12 @@ def test_truncation_bootstraps_unless_timeout_as_terminal(tiny) -> None:
         model._start_envs()
         model.store.append(model._collect()[0])
         prepared = model._prepare()
-        results[flag] = prepared
+        results[flag] = prepared.samples.column("targets")
         assert int(model.store.current.truncated.sum()) == 1
     t = 199  # the truncated step of the first episode
-    diff = results[False].targets[t] - results[True].targets[t]
+    diff = results[False][t] - results[True][t]
     assert abs(float(diff)) > 1e-4
-    torch.testing.assert_close(results[False].targets[t + 1 :], results[True].targets[t + 1 :])
+    torch.testing.assert_close(results[False][t + 1 :], results[True][t + 1 :])
 
 
 def test_cuda_request_without_gpu_is_a_settings_error() -> None:

@@ -10,7 +10,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-__all__ = ["Batch", "ReplayStore"]
+__all__ = ["Batch", "ReplayStore", "PackedColumns"]
 
 
 @dataclass
@@ -99,3 +99,26 @@ class ReplayStore:
     def load_state_dict(self, state: dict[str, Any], device: torch.device | str) -> None:
         self.capacity = int(state["capacity"])
         self.batches = deque((Batch(**b).to(device) for b in state["batches"]), maxlen=self.capacity)
+
+
+class PackedColumns:
+    """Per-sample tensors side by side in one ``[rows, width]`` table, so one ``index_select``
+    gathers a minibatch of all of them (instead of one gather per tensor)."""
+
+    def __init__(self, **columns: Tensor) -> None:
+        self.slices: dict[str, tuple[int, int, bool]] = {}
+        parts, start = [], 0
+        for name, column in columns.items():
+            flat = column.reshape(column.shape[0], -1)
+            self.slices[name] = (start, start + flat.shape[1], column.dim() == 1)
+            parts.append(flat)
+            start += flat.shape[1]
+        self.table = torch.cat(parts, dim=1)
+
+    def column(self, name: str) -> Tensor:
+        start, stop, scalar = self.slices[name]
+        return self.table[:, start] if scalar else self.table[:, start:stop]
+
+    def gather(self, rows: Tensor) -> dict[str, Tensor]:
+        block = self.table.index_select(0, rows)
+        return {n: block[:, a] if scalar else block[:, a:b] for n, (a, b, scalar) in self.slices.items()}

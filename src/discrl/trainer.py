@@ -40,9 +40,18 @@ from discrl.objectives import (
     vanishing_fraction,
 )
 from discrl.policy import ActorCritic
-from discrl.replay import Batch, ReplayStore
+from discrl.replay import Batch, PackedColumns, ReplayStore
 
 __all__ = ["Trainer", "DISC", "PPO", "PPOAMBER", "learning_rate", "adapt_alpha", "normalize_advantages"]
+
+
+def _adam(params: Any, lr: float, eps: float) -> torch.optim.Adam:
+    """One Adam over both networks; the fused kernel where this torch has it (the same update, fewer ops)."""
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, eps=eps, fused=True)
+    except (RuntimeError, TypeError):
+        return torch.optim.Adam(params, lr=lr, eps=eps)
 
 
 def learning_rate(iteration: int, total_iterations: int, lr: float, lr_min: float) -> float:
@@ -73,15 +82,9 @@ MAX_WAITING_ROWS = 2  # background evaluations may lag training by this many ite
 class Prepared:
     """Step 3's results over the flattened store ``[T*E]`` (current batch last)."""
 
-    obs: Tensor  # normalised observations [T*E, obs_dim]
-    actions: Tensor  # [T*E, D]
-    behaviour_logp: Tensor  # per-dimension log mu(a|s) [T*E, D]
-    mu_mean: Tensor
-    mu_log_std: Tensor
-    values: Tensor  # V_old [T*E]
-    advantages: Tensor
-    targets: Tensor
-    trace_c: Tensor  # min(1, rho_t) at the start of the iteration [T*E]
+    # per sample [T*E]: normalised obs, actions, per-dimension log mu(a|s), mu's mean and
+    # log-std, V_old, advantages, value targets and c = min(1, rho_t) at the iteration's start
+    samples: PackedColumns
     current: tuple[int, int]  # flat index range of the current batch
     old_pool: Tensor  # flat indices of the included old batches
     use_current: bool
@@ -123,7 +126,7 @@ class Trainer:
 
         s = settings
         self.policy = ActorCritic(self.obs_dim, self.act_dim, s.hidden_size, s.hidden_layers).to(self.device)
-        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=s.lr, eps=s.adam_eps)
+        self.optimizer = _adam(self.policy.parameters(), lr=s.lr, eps=s.adam_eps)
         self.obs_norm = ObservationNormalizer((self.obs_dim,), s.obs_clip, s.normalize_obs)
         self.reward_scaler = RewardScaler(s.num_envs, s.gamma, s.reward_clip, s.normalize_reward)
         self.store = ReplayStore(s.replay_batches)
@@ -424,7 +427,7 @@ class Trainer:
         v_cur, t_cur = values[cur], targets.reshape(-1)[cur]
         var_t = torch.var(t_cur)
         explained = float(1.0 - torch.var(t_cur - v_cur) / var_t) if var_t > 0 else math.nan
-        return Prepared(
+        samples = PackedColumns(
             obs=obs,
             actions=actions,
             behaviour_logp=behaviour_logp,
@@ -434,6 +437,9 @@ class Trainer:
             advantages=adv.reshape(-1),
             targets=targets.reshape(-1),
             trace_c=torch.clamp(rho, max=1.0),
+        )
+        return Prepared(
+            samples=samples,
             current=current,
             old_pool=old_pool,
             use_current=use_current,
@@ -480,25 +486,20 @@ class Trainer:
                 # losses unless the current batch failed the inclusion rule (reference switch)
                 n_on = min(s.minibatch_size, len(idx))
                 first = 0 if p.use_current else n_on
+                mb = p.samples.gather(idx)
 
-                def take(x: Tensor, rows: Tensor = idx) -> Tensor:  # index_select: ~3x faster than x[rows]
-                    return x.index_select(0, rows)
-
-                adv = normalize_advantages(take(p.advantages), take(p.trace_c))  # step 5
-                obs = take(p.obs)
-                mean = pol.mean(obs)
-                log_ratio_dim = gaussian_log_prob_per_dim(take(p.actions), mean, pol.log_std) - take(p.behaviour_logp)
+                adv = normalize_advantages(mb["advantages"], mb["trace_c"])  # step 5
+                mean = pol.mean(mb["obs"])
+                log_ratio_dim = gaussian_log_prob_per_dim(mb["actions"], mean, pol.log_std) - mb["behaviour_logp"]
                 policy_loss = self._policy_terms(log_ratio_dim[first:], adv[first:])
 
-                on_idx, on_mean, on_log_ratio = idx[:n_on], mean[:n_on], log_ratio_dim[:n_on].sum(-1)
+                on_mean, on_log_ratio = mean[:n_on], log_ratio_dim[:n_on].sum(-1)
                 j_is = is_loss(on_log_ratio)
-                j_kl = kl_loss(on_mean, pol.log_std.expand_as(on_mean), take(p.mu_mean, on_idx),
-                               take(p.mu_log_std, on_idx))
+                j_kl = kl_loss(on_mean, pol.log_std.expand_as(on_mean), mb["mu_mean"][:n_on], mb["mu_log_std"][:n_on])
                 penalty = {"is": j_is, "kl": j_kl, "none": zero}[s.penalty]
 
-                used = idx[first:]
-                value_loss = clipped_value_loss(pol.value(obs[first:]), take(p.values, used), take(p.targets, used),
-                                                s.clip_eps)
+                values = pol.value(mb["obs"][first:])
+                value_loss = clipped_value_loss(values, mb["values"][first:], mb["targets"][first:], s.clip_eps)
                 loss = policy_loss + self.alpha_is * penalty + s.vf_coef * value_loss  # step 6
 
                 self.optimizer.zero_grad(set_to_none=True)
