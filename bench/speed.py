@@ -205,8 +205,9 @@ def section_sb3(timesteps: int) -> tuple[dict[str, Any], list[str]]:
             seed=0,
             verbose=0,
         )
+        model.learn(N_STEPS)  # warm-up iteration, not timed
         t0 = time.perf_counter()
-        model.learn(timesteps)
+        model.learn(timesteps, reset_num_timesteps=False)
         wall = time.perf_counter() - t0
         venv.close()
         rate = timesteps / wall
@@ -219,7 +220,8 @@ def section_sb3(timesteps: int) -> tuple[dict[str, Any], list[str]]:
         "gamma=0.99), n_steps=2048, batch_size=64, n_epochs=10, learning_rate=3e-4, gamma=0.99, gae_lambda=0.95, "
         "clip_range=0.2, ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5, policy_kwargs=dict(net_arch=dict(pi=[64, 64], "
         'vf=[64, 64]), activation_fn=Tanh, log_std_init=0.0, ortho_init=True), device="cpu", seed=0)`, one '
-        "environment, no evaluation, one torch thread; wall time around `model.learn(T)`, a single cold run.",
+        "environment, no evaluation, one torch thread; wall time around `model.learn(T)` after one untimed "
+        "warm-up iteration.",
         "",
         "Differences that remain: SB3 clips the gradient norm at 0.5 (its default; ours is off, "
         "`max_grad_norm=0`), keeps the learning rate constant (ours anneals linearly to 1e-4) and shuffles "
@@ -244,8 +246,9 @@ def section_discrl(timesteps: int, raw: dict[str, Any], sb3: dict[str, Any]) -> 
             torch.set_num_threads(1)
             rows: list[dict[str, Any]] = []
             model = cls(env_id, seed=0, eval_interval=0, torch_threads=1)
+            model.learn(N_STEPS)  # warm-up iteration, not timed (it also builds the environment)
             t0 = time.perf_counter()
-            model.learn(timesteps, callback=lambda m, row, rows=rows: rows.append(row))
+            model.learn(timesteps, callback=lambda m, row, rows=rows: rows.append(row), reset_num_timesteps=False)
             wall = time.perf_counter() - t0
             model.close()
             split = {p: sum(r[p] for r in rows) for p in phases}
@@ -295,8 +298,8 @@ def section_discrl(timesteps: int, raw: dict[str, Any], sb3: dict[str, Any]) -> 
         f"`PPO(env_id, seed=0, eval_interval=0, torch_threads=1)` and `DISC(env_id, seed=0, eval_interval=0, "
         f"torch_threads=1)` (DISC otherwise at its defaults), T = {timesteps:,} steps ({iterations} iteration(s)); "
         "steps/s from the wall time around `learn()`, phases summed over the iterations' metrics rows. "
-        "Sampling rate = T / time_sample, against the raw rate of section 1. Our wall time includes building the "
-        "environment (done inside `learn()`); SB3's does not (built before `learn()`).",
+        "Sampling rate = T / time_sample, against the raw rate of section 1. Both libraries get one untimed "
+        "warm-up iteration first.",
         "",
         *table(
             [
