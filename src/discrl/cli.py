@@ -102,14 +102,18 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_plot(args: argparse.Namespace) -> int:
-    from discrl.plotting import plot_runs
-
-    runs = [Path(r) for r in args.runs]
+def _run_folders(paths: list[str]) -> list[Path]:
+    runs = [Path(r) for r in paths]
     for r in runs:
         if not (r / "eval.csv").is_file():
             raise UsageError(f"{r} has no eval.csv")
-    out = plot_runs(runs, Path(args.output), window=args.window, title=args.title)
+    return runs
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from discrl.plotting import plot_runs
+
+    out = plot_runs(_run_folders(args.runs), Path(args.output), window=args.window, title=args.title)
     print(f"figure: {out}")
     return 0
 
@@ -117,11 +121,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_table(args: argparse.Namespace) -> int:
     from discrl.plotting import summarize_runs
 
-    runs = [Path(r) for r in args.runs]
-    for r in runs:
-        if not (r / "eval.csv").is_file():
-            raise UsageError(f"{r} has no eval.csv")
-    print(summarize_runs(runs))
+    print(summarize_runs(_run_folders(args.runs)))
     return 0
 
 
