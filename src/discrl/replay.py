@@ -73,6 +73,16 @@ class ReplayStore:
         """One field of all stored batches, oldest first, concatenated along time."""
         return torch.cat([getattr(b, name) for b in self.batches], dim=0)
 
+    def cat_into(self, name: str, out: Tensor) -> Tensor:
+        """``cat(name)`` flattened to ``[T*E, ...]``, written into ``out`` (a column view) without a temporary."""
+        offset = 0
+        for b in self.batches:
+            chunk = getattr(b, name)
+            rows = chunk.shape[0] * chunk.shape[1]
+            out[offset : offset + rows].copy_(chunk.reshape(rows, *out.shape[1:]))
+            offset += rows
+        return out
+
     def truncations(self) -> tuple[Tensor, Tensor]:
         """Flat indices (into the concatenated ``[T*E]`` store) and final observations of truncated steps."""
         indices, observations = [], []
@@ -102,20 +112,20 @@ class ReplayStore:
 
 
 class PackedColumns:
-    """Per-sample tensors side by side in one ``[rows, width]`` table, so one ``index_select``
-    gathers a minibatch of all of them (instead of one gather per tensor)."""
+    """Per-sample columns side by side in one ``[rows, width]`` table, filled in place, so that
+    one ``index_select`` gathers a minibatch of all of them (instead of one gather per tensor)."""
 
-    def __init__(self, **columns: Tensor) -> None:
+    def __init__(self, rows: int, widths: dict[str, int], device: torch.device | str) -> None:
+        """``widths[name]`` is a column's width; 0 makes a scalar column (one value per row)."""
         self.slices: dict[str, tuple[int, int, bool]] = {}
-        parts, start = [], 0
-        for name, column in columns.items():
-            flat = column.reshape(column.shape[0], -1)
-            self.slices[name] = (start, start + flat.shape[1], column.dim() == 1)
-            parts.append(flat)
-            start += flat.shape[1]
-        self.table = torch.cat(parts, dim=1)
+        start = 0
+        for name, width in widths.items():
+            self.slices[name] = (start, start + max(width, 1), width == 0)
+            start += max(width, 1)
+        self.table = torch.empty(rows, start, device=device)
 
     def column(self, name: str) -> Tensor:
+        """A writable view of one column: ``[rows]`` or ``[rows, width]``."""
         start, stop, scalar = self.slices[name]
         return self.table[:, start] if scalar else self.table[:, start:stop]
 

@@ -369,16 +369,25 @@ class Trainer:
     def _prepare(self) -> Prepared:
         """Values, IS weights, advantages and batch inclusion over the whole store, once."""
         s, store, pol = self.settings, self.store, self.policy
-        e = s.num_envs
-        obs = self.obs_norm.normalize_torch(store.cat("obs").reshape(-1, self.obs_dim))
-        actions = store.cat("actions").reshape(-1, self.act_dim)
-        mu_mean = store.cat("mu_mean").reshape(-1, self.act_dim)
-        mu_log_std = store.cat("mu_log_std").reshape(-1, self.act_dim)
-        behaviour_logp = gaussian_log_prob_per_dim(actions, mu_mean, mu_log_std)
+        e, d = s.num_envs, self.act_dim
+        rows = sum(b.n_steps * b.num_envs for b in store)
+        samples = PackedColumns(
+            rows,
+            {"obs": self.obs_dim, "actions": d, "behaviour_logp": d, "mu_mean": d, "mu_log_std": d,
+             "values": 0, "advantages": 0, "targets": 0, "trace_c": 0},
+            self.device,
+        )
+        obs = self.obs_norm.normalize_(store.cat_into("obs", samples.column("obs")))  # today's statistics
+        actions = store.cat_into("actions", samples.column("actions"))
+        mu_mean = store.cat_into("mu_mean", samples.column("mu_mean"))
+        mu_log_std = store.cat_into("mu_log_std", samples.column("mu_log_std"))
+        behaviour_logp = samples.column("behaviour_logp")
+        behaviour_logp.copy_(gaussian_log_prob_per_dim(actions, mu_mean, mu_log_std))
         log_rho_dim = gaussian_log_prob_per_dim(actions, pol.mean(obs), pol.log_std) - behaviour_logp
         rho = torch.exp(log_rho_dim.sum(-1))
 
-        values = pol.value(obs)
+        values = samples.column("values")
+        values.copy_(pol.value(obs))
         last_value = pol.value(self.obs_norm.normalize_torch(store.current.last_next_obs))
         next_values = torch.cat([values[e:], last_value])
         terminated = store.cat("terminated").reshape(-1)
@@ -427,17 +436,9 @@ class Trainer:
         v_cur, t_cur = values[cur], targets.reshape(-1)[cur]
         var_t = torch.var(t_cur)
         explained = float(1.0 - torch.var(t_cur - v_cur) / var_t) if var_t > 0 else math.nan
-        samples = PackedColumns(
-            obs=obs,
-            actions=actions,
-            behaviour_logp=behaviour_logp,
-            mu_mean=mu_mean,
-            mu_log_std=mu_log_std,
-            values=values,
-            advantages=adv.reshape(-1),
-            targets=targets.reshape(-1),
-            trace_c=torch.clamp(rho, max=1.0),
-        )
+        samples.column("advantages").copy_(adv.reshape(-1))
+        samples.column("targets").copy_(targets.reshape(-1))
+        samples.column("trace_c").copy_(torch.clamp(rho, max=1.0))
         return Prepared(
             samples=samples,
             current=current,
