@@ -381,6 +381,20 @@ def disc_grad_step(obs_dim: int, act_dim: int, m: int) -> Callable[[], None]:
     return step
 
 
+def networks_only(obs_dim: int, act_dim: int, m: int) -> Callable[[], None]:
+    """Forward and backward of both MLPs alone (sum as the loss, no optimiser): the GEMM-shaped part."""
+    from discrl.policy import ActorCritic
+
+    pol = ActorCritic(obs_dim, act_dim)
+    obs = torch.randn(m, obs_dim)
+
+    def step() -> None:
+        pol.zero_grad(set_to_none=True)
+        (pol.mean(obs).sum() + pol.value(obs).sum()).backward()
+
+    return step
+
+
 def recompute(obs_dim: int, act_dim: int, steps: int) -> Callable[[], None]:
     """The per-iteration recomputation over ``steps`` stored steps: normalise, mean and value, rho, GAE-V."""
     from discrl.estimators import gae_v
@@ -434,6 +448,7 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
             med = statistics.median(times)
             floor = m * fps / (rate1 * 1e9)
             ratio = med / floor
+            nets = statistics.median(time_calls(networks_only(obs_dim, act_dim, m), grad_reps[n], warmup=3))
             results["grad_step"][f"{task}/{n}"] = {
                 "obs_dim": obs_dim,
                 "act_dim": act_dim,
@@ -445,6 +460,7 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
                 "floor_s": floor,
                 "ratio_to_floor": ratio,
                 "iteration_update_s": GRAD_STEPS_PER_ITERATION * med,
+                "networks_only_s": nets,
             }
             has_target = task == "Humanoid" and n == 64
             grad_rows.append(
@@ -457,6 +473,7 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
                     f"{m * fps / med / 1e9:.1f}",
                     f"{floor * 1e3:.2f}",
                     f"{ratio:.2f}x",
+                    f"{nets * 1e3:.2f} ({m * fps / nets / 1e9:.0f} GFLOP/s)",
                     f"{GRAD_STEPS_PER_ITERATION * med:.2f}",
                     *((f"<= {TARGET_FLOOR_RATIO}x", verdict(ratio <= TARGET_FLOOR_RATIO)) if has_target else NO_TARGET),
                 ]
@@ -498,12 +515,15 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
         "",
         *table(["threads", "shape", "ms", "GFLOP/s", "target", "status"], sgemm_rows),
         "One DISC gradient step (`discrl.policy.ActorCritic`, 2x64 tanh MLPs: forward of the mean and value "
-        "nets, `disc_policy_loss` (eps 0.4, self-normalised) + `is_loss` on the first 64 samples + "
+        "nets, `disc_policy_loss_from_log` (eps 0.4, self-normalised; the trainer's form) + `is_loss` on the "
+        "first 64 samples + "
         "`clipped_value_loss`, backward, Adam step; index gathering excluded) on M = 64 n samples, one thread. "
         "FLOPs per sample = 3 x (forward) with 2 in out FLOPs (one multiply-add = 2 FLOPs) per Linear, both "
         "networks (the backward is counted as 2x forward, although the first layer needs no input gradient). "
         'Floor = FLOPs / 1-thread sgemm rate. "Iteration update" = 10 epochs x 32 steps of that size, '
-        "i.e. DISC's update with n batches included.",
+        "i.e. DISC's update with n batches included. \"Networks alone\" = forward and backward of the two MLPs "
+        "with a plain sum as the loss and no optimiser: the GEMM-shaped part of the step, at the rate these "
+        "skinny shapes reach (well below the square 1024 x 1024 sgemm rate).",
         "",
         *table(
             [
@@ -515,6 +535,7 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
                 "GFLOP/s",
                 "floor ms",
                 "time/floor",
+                "networks alone ms",
                 "iteration update s",
                 "target",
                 "status",
