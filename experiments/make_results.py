@@ -1,6 +1,8 @@
 """Turn run folders into docs/results/: curves (PNG), the max-average-return table, copies of the CSVs.
 
-Usage: python experiments/make_results.py RUNS_DIR [--docs docs]
+Usage: python experiments/make_results.py RUNS_DIR [RUNS_DIR ...] [--out docs/results]
+
+Runs of one environment and algorithm across the folders are seeds of one curve.
 """
 
 from __future__ import annotations
@@ -14,11 +16,11 @@ from discrl.plotting import group_runs, plot_diagnostics, plot_runs, summarize_r
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("runs_dir", type=Path)
-    parser.add_argument("--docs", type=Path, default=Path("docs"))
+    parser.add_argument("runs_dirs", type=Path, nargs="+")
+    parser.add_argument("--out", type=Path, default=Path("docs/results"))
     args = parser.parse_args()
-    runs = sorted(p for p in args.runs_dir.iterdir() if (p / "eval.csv").is_file())
-    out = args.docs / "results"
+    runs = sorted(p for d in args.runs_dirs for p in d.iterdir() if (p / "eval.csv").is_file())
+    out = args.out
     out.mkdir(parents=True, exist_ok=True)
     envs = sorted({env for env, _ in group_runs(runs)})
     for env in envs:

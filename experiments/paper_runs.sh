@@ -15,4 +15,4 @@ mkdir -p "$out"
 run disc Humanoid-v5 &
 { run ppo Hopper-v5; run disc Hopper-v5; run ppo Humanoid-v5; } &
 wait
-python experiments/make_results.py "$out"
+python experiments/make_results.py "$out"  # add more folders (other seeds) to average them
