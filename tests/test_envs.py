@@ -38,6 +38,33 @@ def test_amber_on_a_mujoco_task(tiny) -> None:
     assert model.last_metrics["eval_return"] is None and len(model.store) == 3
 
 
+def test_env_columns_match_gymnasium_same_step_autoreset() -> None:
+    import gymnasium as gym
+    from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+    from discrl.envs import EnvColumns
+
+    ours = EnvColumns("InvertedPendulum-v5", 2)
+    theirs = SyncVectorEnv([lambda: gym.make("InvertedPendulum-v5")] * 2, autoreset_mode=AutoresetMode.SAME_STEP)
+    np.testing.assert_array_equal(ours.reset(seed=3), theirs.reset(seed=[3, 4])[0].astype(np.float32))
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(300):
+        action = rng.uniform(-3, 3, size=(2, 1)).astype(np.float32)
+        o1, r1, te1, tr1, final = ours.step(action)
+        o2, r2, te2, tr2, info = theirs.step(action)
+        np.testing.assert_array_equal(o1, o2.astype(np.float32))
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(te1, te2)
+        np.testing.assert_array_equal(tr1, tr2)
+        for i in np.flatnonzero(te2 | tr2):
+            np.testing.assert_array_equal(final[int(i)], info["final_obs"][i].astype(np.float32))
+            ends += 1
+    assert ends > 5  # episodes ended and were reset on the way
+    ours.close()
+    theirs.close()
+
+
 def test_unsupported_envs_are_refused() -> None:
     with pytest.raises(EnvError, match="unknown"):
         check_env_id("Hopper-v0-nope")

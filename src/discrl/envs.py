@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-__all__ = ["EnvError", "EnvColumns", "check_env_id", "make_vec_env", "PAPER_TASKS"]
+__all__ = ["EnvError", "EnvColumns", "check_env_id", "PAPER_TASKS"]
 
 # The paper's tasks in today's versions (SPEC section 5), with the paper's budgets.
 PAPER_TASKS: dict[str, int] = {
@@ -53,12 +50,6 @@ def check_env_id(env_id: str) -> tuple[int, int]:
         return int(obs.shape[0]), int(act.shape[0])
     finally:
         env.close()
-
-
-def make_vec_env(env_id: str, num_envs: int) -> SyncVectorEnv:
-    """Gymnasium's synchronous vector env with same-step autoreset (``final_obs`` in infos)."""
-    fns: list[Callable[[], gym.Env]] = [lambda: _make(env_id) for _ in range(num_envs)]
-    return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
 
 
 class EnvColumns:
