@@ -611,8 +611,11 @@ class Trainer:
             return None
         from tqdm.auto import tqdm
 
+        samples = self.settings.n_steps * self.settings.num_envs
+        iterations = -(-(self.target_timesteps - self.num_timesteps) // samples)  # whole iterations run
         return tqdm(
-            total=self.target_timesteps, initial=self.num_timesteps, unit="step", dynamic_ncols=True,
+            total=self.num_timesteps + iterations * samples, initial=self.num_timesteps, unit="step",
+            dynamic_ncols=True,
             desc=f"{self.settings.algo} {self.env_id}",
         )
 
