@@ -197,6 +197,25 @@ def test_truncation_bootstraps_unless_timeout_as_terminal(tiny) -> None:
     torch.testing.assert_close(results[False][t + 1 :], results[True][t + 1 :])
 
 
+def test_automatic_threads_only_for_large_minibatches(tiny, monkeypatch) -> None:
+    from types import SimpleNamespace
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")
+    before = torch.get_num_threads()
+    try:
+        model = DISC("Pendulum-v1", seed=0, **{**tiny, "minibatch_size": 64, "torch_threads": 0})
+        assert model._max_threads == 2
+        model._set_update_threads(SimpleNamespace(batches_used=1))  # 64 samples a step
+        assert torch.get_num_threads() == 1
+        model._set_update_threads(SimpleNamespace(batches_used=32))  # 2,048 samples a step
+        assert torch.get_num_threads() == 2
+        fixed = DISC("Pendulum-v1", seed=0, **{**tiny, "torch_threads": 1})
+        fixed._set_update_threads(SimpleNamespace(batches_used=64))
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_cuda_request_without_gpu_is_a_settings_error() -> None:
     if torch.cuda.is_available():
         pytest.skip("a GPU is present")

@@ -28,7 +28,6 @@ def _default_out(algo: str, env_id: str, seed: int) -> Path:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    import torch
 
     from discrl.config import SETTINGS_BY_ALGO, SettingsError, parse_overrides
     from discrl.envs import EnvError
@@ -58,12 +57,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:
         overrides = parse_overrides(args.set or [], settings_cls)
         overrides["seed"] = args.seed
+        if args.threads:
+            overrides["torch_threads"] = args.threads
         settings = settings_cls(**overrides)
         model = ALGORITHMS[args.algo](args.env, settings=settings, run_dir=out)
     except (SettingsError, EnvError) as exc:
         raise UsageError(str(exc)) from None
-    if args.threads:
-        torch.set_num_threads(args.threads)
     steps = min(args.stop_after, args.timesteps) if args.stop_after else args.timesteps
     try:
         model.learn(steps, progress_bar=not args.no_progress, schedule_timesteps=args.timesteps)
@@ -140,7 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting (repeatable)")
     train.add_argument("--out", help="run folder (default runs/ALGO_ENV_sSEED_TIME)")
     train.add_argument("--resume", metavar="RUN", help="continue a run folder from checkpoints/latest.pt")
-    train.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    train.add_argument("--threads", type=int, default=0,
+                       help="torch threads, the torch_threads setting (0: automatic; give 1 when runs share cores)")
     train.add_argument("--stop-after", type=int, default=0, metavar="STEPS",
                        help="stop after STEPS, keeping the learning-rate schedule of --timesteps")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")

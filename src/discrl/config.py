@@ -128,7 +128,7 @@ class Settings:
     eval_async: bool = True  # evaluate in a child process while training goes on (same results)
     checkpoint_interval: int = 50  # iterations between checkpoints in a run folder; 0: final only
     device: str = "cpu"
-    torch_threads: int = 0  # 0 leaves torch's default
+    torch_threads: int = 0  # 0: automatic, one thread for minibatches under 2,048 samples, all cores above
     seed: int = 0
 
     algo: ClassVar[str] = "base"

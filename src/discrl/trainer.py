@@ -9,6 +9,7 @@ estimator and inclusion rule in ``_prepare``.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -54,6 +55,14 @@ def _adam(params: Any, lr: float, eps: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, eps=eps)
 
 
+def _available_threads() -> int:
+    """Threads for ``torch_threads=0``: ``OMP_NUM_THREADS`` if set, else the cores this process may use."""
+    env = os.environ.get("OMP_NUM_THREADS", "")
+    if env.isdigit() and int(env) > 0:
+        return int(env)
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def learning_rate(iteration: int, total_iterations: int, lr: float, lr_min: float) -> float:
     """``lr_k = max(lr_min, lr * (1 - k / K))`` with ``k`` counted from 0."""
     frac = 1.0 - iteration / max(total_iterations, 1)
@@ -75,6 +84,7 @@ def adapt_alpha(alpha: float, j_mean: float, j_targ: float, low: float, high: fl
 
 
 PHASES = ("sample", "prepare", "update", "eval")
+AUTO_THREADS_MIN_SAMPLES = 2048  # minibatch size from which the update uses every torch thread
 MAX_WAITING_ROWS = 2  # background evaluations may lag training by this many iterations
 
 
@@ -119,8 +129,8 @@ class Trainer:
         self.env_id = env
         self.obs_dim, self.act_dim = check_env_id(env)
         self.device = torch.device(settings.device)
-        if settings.torch_threads > 0:
-            torch.set_num_threads(settings.torch_threads)
+        self._max_threads = settings.torch_threads or _available_threads()
+        torch.set_num_threads(self._max_threads)
         torch.manual_seed(settings.seed)
         self.np_rng = np.random.default_rng(settings.seed)
 
@@ -192,7 +202,9 @@ class Trainer:
                 clock.append(time.perf_counter())
                 prepared = self._prepare()  # 3. V, rho, advantages, inclusion, once
                 clock.append(time.perf_counter())
+                self._set_update_threads(prepared)
                 stats = self._update(prepared)  # 4-6. epochs of minibatch gradient steps
+                torch.set_num_threads(self._max_threads)
                 if s.penalty != "none":  # 7. adapt alpha_IS, eq. (3)
                     self.alpha_is = adapt_alpha(self.alpha_is, stats.pop("j_penalty"), s.j_targ,
                                                 s.alpha_is_min, s.alpha_is_max)
@@ -466,6 +478,16 @@ class Trainer:
                 on = torch.cat([on, old])
             out.append(on)
         return out
+
+    def _set_update_threads(self, p: Prepared) -> None:
+        """Automatic threads (``torch_threads=0``): a second thread only pays from ~2,048 samples a step.
+
+        Measured here at 4,096 Humanoid samples: 14 ms on one thread, 9-10 ms on two; at 64 samples
+        the second thread is slower (docs/performance.md).
+        """
+        if self.settings.torch_threads == 0:
+            per_step = self.settings.minibatch_size * p.batches_used
+            torch.set_num_threads(self._max_threads if per_step >= AUTO_THREADS_MIN_SAMPLES else 1)
 
     def _policy_terms(self, log_ratio_dim: Tensor, adv: Tensor) -> Tensor:
         """The one place DISC and PPO differ in the loss: dimension-wise or joint clipping."""
