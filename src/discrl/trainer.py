@@ -205,9 +205,9 @@ class Trainer:
                 self._set_update_threads(prepared)
                 stats = self._update(prepared)  # 4-6. epochs of minibatch gradient steps
                 torch.set_num_threads(self._max_threads)
+                j_penalty = stats.pop("j_penalty")
                 if s.penalty != "none":  # 7. adapt alpha_IS, eq. (3)
-                    self.alpha_is = adapt_alpha(self.alpha_is, stats.pop("j_penalty"), s.j_targ,
-                                                s.alpha_is_min, s.alpha_is_max)
+                    self.alpha_is = adapt_alpha(self.alpha_is, j_penalty, s.j_targ, s.alpha_is_min, s.alpha_is_max)
                 clock.append(time.perf_counter())
                 evaluation = self._maybe_evaluate()  # 8. deterministic evaluation
                 clock.append(time.perf_counter())
@@ -250,7 +250,6 @@ class Trainer:
         (running in the background: the row waits for it).
         """
         wall = time.perf_counter() - start
-        stats.pop("j_penalty", None)
         result = evaluation if isinstance(evaluation, tuple) else None
         row = {
             "iteration": self.iteration,
