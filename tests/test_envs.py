@@ -70,3 +70,56 @@ def test_unsupported_envs_are_refused() -> None:
         check_env_id("Hopper-v0-nope")
     with pytest.raises(EnvError, match="not continuous"):
         check_env_id("MountainCar-v0")
+
+
+envpool = pytest.importorskip("envpool")  # the optional sampler; installed by the dev extras on Linux
+
+
+def test_envpool_columns_reset_finished_episodes_in_the_same_step() -> None:
+    from discrl.envs import EnvPoolColumns
+
+    env = EnvPoolColumns("Hopper-v5", 3)
+    obs = env.reset(seed=1)
+    assert obs.shape == (3, 11) and obs.dtype == np.float32
+    np.testing.assert_allclose(obs[:, 0], 1.25, atol=0.01)  # torso height at reset
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(400):
+        obs, rewards, terminated, truncated, final = env.step(rng.uniform(-1, 1, (3, 3)).astype(np.float32))
+        assert rewards.shape == (3,) and set(final) == set(np.flatnonzero(terminated | truncated).tolist())
+        for i, last in final.items():
+            ends += 1
+            assert not np.allclose(last, obs[i])
+            # a fresh episode at once: the reset height, not the fallen one
+            np.testing.assert_allclose(obs[i, 0], 1.25, atol=0.01)
+    assert ends > 10
+    env.close()
+
+
+def test_envpool_columns_truncate_at_the_gymnasium_time_limit() -> None:
+    from discrl.envs import EnvPoolColumns
+
+    env = EnvPoolColumns("HalfCheetah-v5", 2)  # never terminates
+    env.reset(seed=0)
+    zeros = np.zeros((2, 6), np.float32)
+    for t in range(1, 1001):
+        _, _, terminated, truncated, final = env.step(zeros)
+        assert not terminated.any()
+        assert truncated.all() == (t == 1000) and truncated.any() == (t == 1000)
+    assert sorted(final) == [0, 1]
+    env.close()
+
+
+def test_trainer_with_the_envpool_sampler(tiny) -> None:
+    model = DISC("Hopper-v5", seed=0, **{**tiny, "sampler": "envpool", "num_envs": 2, "n_steps": 32})
+    model.learn(64 * 4)
+    row = model.last_metrics
+    assert row["global_step"] == 256 and np.isfinite(row["value_loss"]) and np.isfinite(row["eval_return"])
+    assert row["train_episodes"] > 0 and model.store.current.actions.shape == (32, 2, 3)
+    model.close()
+
+
+def test_envpool_sampler_refuses_a_task_it_lacks(monkeypatch, tiny) -> None:
+    monkeypatch.setattr(envpool, "list_all_envs", lambda: ["Hopper-v5"])
+    with pytest.raises(EnvError, match="envpool has no task"):
+        DISC("Walker2d-v5", seed=0, **{**tiny, "sampler": "envpool"})

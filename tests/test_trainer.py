@@ -38,7 +38,7 @@ def test_defaults_follow_spec_table() -> None:
     "field,value",
     [("clip_eps", 0.0), ("clip_eps", 1.5), ("n_steps", 0), ("gamma", 1.2), ("estimator", "td"),
      ("objective", "x"), ("penalty", "l2"), ("j_targ", -1.0), ("eval_interval", -1), ("lr", 0.0),
-     ("device", "tpu"), ("self_normalize", "yes"), ("n_steps", 1.5)],
+     ("device", "tpu"), ("self_normalize", "yes"), ("n_steps", 1.5), ("sampler", "ray")],
 )
 def test_bad_setting_names_field(field: str, value: object) -> None:
     with pytest.raises(SettingsError, match=f"^{field}:"):
@@ -207,13 +207,33 @@ def test_automatic_threads_only_for_large_minibatches(tiny, monkeypatch) -> None
         assert model._max_threads == 2
         model._set_update_threads(SimpleNamespace(batches_used=1))  # 64 samples a step
         assert torch.get_num_threads() == 1
-        model._set_update_threads(SimpleNamespace(batches_used=32))  # 2,048 samples a step
+        model._set_update_threads(SimpleNamespace(batches_used=15))  # 960 samples a step
+        assert torch.get_num_threads() == 1
+        model._set_update_threads(SimpleNamespace(batches_used=16))  # 1,024 samples a step
         assert torch.get_num_threads() == 2
         fixed = DISC("Pendulum-v1", seed=0, **{**tiny, "torch_threads": 1})
         fixed._set_update_threads(SimpleNamespace(batches_used=64))
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+def test_matmul_precision_applies_to_the_update_only(tiny, monkeypatch) -> None:
+    from discrl import trainer as trainer_module
+
+    seen: list[str] = []
+    update = trainer_module.Trainer._update
+
+    def spy(self, p):  # noqa: ANN001, ANN202
+        seen.append(torch.get_float32_matmul_precision())
+        return update(self, p)
+
+    monkeypatch.setattr(trainer_module.Trainer, "_update", spy)
+    assert torch.get_float32_matmul_precision() == "highest"
+    DISC("Pendulum-v1", seed=0, **{**tiny, "matmul_precision": "medium"}).learn(64 * 2)
+    assert seen == ["medium", "medium"] and torch.get_float32_matmul_precision() == "highest"
+    with pytest.raises(SettingsError, match="^matmul_precision:"):
+        DISC("Pendulum-v1", matmul_precision="low")
 
 
 def test_cuda_request_without_gpu_is_a_settings_error() -> None:

@@ -33,6 +33,8 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "penalty": ("is", "kl", "none"),
     "inclusion": ("joint", "dim"),
     "minibatch_sampling": ("replacement", "shuffle"),
+    "sampler": ("gymnasium", "envpool"),
+    "matmul_precision": ("highest", "high", "medium"),
 }
 
 # field -> (low, high, low inclusive, high inclusive); None means unbounded
@@ -85,6 +87,7 @@ class Settings:
     # sampling
     n_steps: int = 2048  # steps per environment per iteration (N when num_envs = 1)
     num_envs: int = 1
+    sampler: str = "gymnasium"  # "envpool": EnvPool's C++ thread pool steps the num_envs environments
     # update
     epochs: int = 10
     grad_steps: int = 32  # gradient steps per epoch
@@ -128,7 +131,10 @@ class Settings:
     eval_async: bool = True  # evaluate in a child process while training goes on (same results)
     checkpoint_interval: int = 50  # iterations between checkpoints in a run folder; 0: final only
     device: str = "cpu"
-    torch_threads: int = 0  # 0: automatic, one thread for minibatches under 2,048 samples, all cores above
+    torch_threads: int = 0  # 0: automatic, one thread for minibatches under 1,024 samples, all cores above
+    # torch.set_float32_matmul_precision during recomputation and update; "medium" lets CPUs with
+    # AMX (and GPUs) multiply in bfloat16: about 2x faster GEMMs, log-ratio noise ~1e-3 (docs/performance.md)
+    matmul_precision: str = "highest"
     seed: int = 0
 
     algo: ClassVar[str] = "base"

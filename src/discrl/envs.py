@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["EnvError", "EnvColumns", "check_env_id", "PAPER_TASKS"]
+__all__ = ["EnvError", "EnvColumns", "EnvPoolColumns", "make_sampler", "check_env_id", "check_envpool", "PAPER_TASKS"]
 
 # The paper's tasks in today's versions (SPEC section 5), with the paper's budgets.
 PAPER_TASKS: dict[str, int] = {
@@ -94,3 +94,69 @@ class EnvColumns:
     def close(self) -> None:
         for env in self.envs:
             env.close()
+
+
+def check_envpool(env_id: str) -> None:
+    """Raise ``EnvError`` unless EnvPool is installed and provides ``env_id``."""
+    try:
+        import envpool
+    except ImportError:
+        raise EnvError("sampler 'envpool' needs the envpool package: pip install 'discrl[envpool]'") from None
+    if env_id not in envpool.list_all_envs():
+        raise EnvError(f"envpool has no task {env_id!r}; use sampler=gymnasium")
+
+
+class EnvPoolColumns:
+    """``num_envs`` environments stepped together by EnvPool's C++ thread pool (optional sampler).
+
+    The interface and the same-step autoreset of ``EnvColumns``: EnvPool resets a finished
+    environment on the *next* step, so a finished one is reset at once (``reset(env_id)``)
+    and ``final_obs[i]`` keeps its last observation. EnvPool ships its own MuJoCo build and
+    seeds its own reset noise, so runs match Gymnasium's in distribution, not bit for bit.
+    """
+
+    def __init__(self, env_id: str, num_envs: int) -> None:
+        check_envpool(env_id)
+        space = _make(env_id).action_space  # the Gymnasium task's bounds and time limit
+        assert isinstance(space, spaces.Box)
+        self.env_id, self.num_envs = env_id, num_envs
+        self.low, self.high = space.low.astype(np.float32), space.high.astype(np.float32)
+        self.pool = None
+        self.obs_dim = check_env_id(env_id)[0]
+
+    def reset(self, seed: int) -> np.ndarray:
+        import envpool
+
+        if self.pool is not None:
+            self.pool.close()
+        spec = gym.spec("BipedalWalker-v3" if self.env_id == "BipedalWalkerHardcore-v3" else self.env_id)
+        kwargs = {"max_episode_steps": spec.max_episode_steps} if spec.max_episode_steps else {}
+        self.pool = envpool.make_gymnasium(self.env_id, num_envs=self.num_envs, seed=seed, **kwargs)
+        obs, _ = self.pool.reset()
+        return np.asarray(obs, np.float32)
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+        assert self.pool is not None, "reset first"
+        obs, rewards, terminated, truncated, _ = self.pool.step(np.asarray(actions, np.float64))
+        obs = np.asarray(obs, np.float32)
+        terminated, truncated = np.asarray(terminated, bool), np.asarray(truncated, bool)
+        final_obs: dict[int, np.ndarray] = {}
+        ended = np.flatnonzero(terminated | truncated)
+        if len(ended):
+            for i in ended:
+                final_obs[int(i)] = obs[i].copy()
+            reset_obs, info = self.pool.reset(ended.astype(np.int32))
+            obs[np.asarray(info["env_id"])] = reset_obs
+        return obs, np.asarray(rewards, np.float64), terminated, truncated, final_obs
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.close()
+            self.pool = None
+
+
+def make_sampler(sampler: str, env_id: str, num_envs: int) -> EnvColumns | EnvPoolColumns:
+    """The training environments: ``"gymnasium"`` (``EnvColumns``) or ``"envpool"``."""
+    return EnvPoolColumns(env_id, num_envs) if sampler == "envpool" else EnvColumns(env_id, num_envs)

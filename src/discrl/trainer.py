@@ -12,6 +12,7 @@ import math
 import os
 import time
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -23,7 +24,7 @@ from torch import Tensor
 from discrl import checkpoint
 from discrl.callbacks import CallbackLike, as_callback
 from discrl.config import DISCSettings, PPOAMBERSettings, PPOSettings, Settings, SettingsError
-from discrl.envs import EnvColumns, check_env_id
+from discrl.envs import check_env_id, check_envpool, make_sampler
 from discrl.estimators import gae, gae_v
 from discrl.evaluation import BackgroundEvaluator, EvalResult, Evaluator, FrozenPolicy
 from discrl.logging import RunLogger, environment_versions
@@ -55,6 +56,17 @@ def _adam(params: Any, lr: float, eps: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, eps=eps)
 
 
+@contextmanager
+def matmul_precision(precision: str):  # noqa: ANN201 - a context manager
+    """``torch.set_float32_matmul_precision`` for a block, restored after (it is process-wide)."""
+    previous = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision(precision)
+    try:
+        yield
+    finally:
+        torch.set_float32_matmul_precision(previous)
+
+
 def _available_threads() -> int:
     """Threads for ``torch_threads=0``: ``OMP_NUM_THREADS`` if set, else the cores this process may use."""
     env = os.environ.get("OMP_NUM_THREADS", "")
@@ -84,7 +96,7 @@ def adapt_alpha(alpha: float, j_mean: float, j_targ: float, low: float, high: fl
 
 
 PHASES = ("sample", "prepare", "update", "eval")
-AUTO_THREADS_MIN_SAMPLES = 2048  # minibatch size from which the update uses every torch thread
+AUTO_THREADS_MIN_SAMPLES = 1024  # minibatch size from which the update uses every torch thread
 MAX_WAITING_ROWS = 2  # background evaluations may lag training by this many iterations
 
 
@@ -128,6 +140,8 @@ class Trainer:
         self.settings = settings
         self.env_id = env
         self.obs_dim, self.act_dim = check_env_id(env)
+        if settings.sampler == "envpool":
+            check_envpool(env)
         self.device = torch.device(settings.device)
         self._max_threads = settings.torch_threads or _available_threads()
         torch.set_num_threads(self._max_threads)
@@ -200,10 +214,11 @@ class Trainer:
                 batch, train_returns = self._collect()  # 1. sample N steps with pi_theta_i
                 self.store.append(batch)  # 2. keep the newest L batches
                 clock.append(time.perf_counter())
-                prepared = self._prepare()  # 3. V, rho, advantages, inclusion, once
-                clock.append(time.perf_counter())
-                self._set_update_threads(prepared)
-                stats = self._update(prepared)  # 4-6. epochs of minibatch gradient steps
+                with matmul_precision(s.matmul_precision):
+                    prepared = self._prepare()  # 3. V, rho, advantages, inclusion, once
+                    clock.append(time.perf_counter())
+                    self._set_update_threads(prepared)
+                    stats = self._update(prepared)  # 4-6. epochs of minibatch gradient steps
                 torch.set_num_threads(self._max_threads)
                 j_penalty = stats.pop("j_penalty")
                 if s.penalty != "none":  # 7. adapt alpha_IS, eq. (3)
@@ -311,7 +326,7 @@ class Trainer:
         if self._env is not None:
             return
         s = self.settings
-        self._env = EnvColumns(self.env_id, s.num_envs)
+        self._env = make_sampler(s.sampler, self.env_id, s.num_envs)
         self._obs = self._env.reset(seed=s.seed + 104_729 * self.iteration)  # a fresh episode on resume
         self._ep_return[:] = 0.0
         if self.run_dir is not None and self._logger is None:
@@ -479,10 +494,10 @@ class Trainer:
         return out
 
     def _set_update_threads(self, p: Prepared) -> None:
-        """Automatic threads (``torch_threads=0``): a second thread only pays from ~2,048 samples a step.
+        """Automatic threads (``torch_threads=0``): a second thread only pays from ~1,024 samples a step.
 
-        Measured here at 4,096 Humanoid samples: 14 ms on one thread, 9-10 ms on two; at 64 samples
-        the second thread is slower (docs/performance.md).
+        Measured here on Humanoid, two threads against one: 0.76x the time at 2,048 samples, 0.82x at
+        1,024, 0.94x at 512, no gain at 256 and below (docs/performance.md).
         """
         if self.settings.torch_threads == 0:
             per_step = self.settings.minibatch_size * p.batches_used
