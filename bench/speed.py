@@ -10,7 +10,9 @@ writes ``OUT/benchmarks.md`` (tables, each row with its target and whether it is
 3. discrl PPO and DISC: steps/s, per-phase split, ratio to SB3, sampling rate against section 1;
 4. the update's arithmetic rate against the machine's sgemm rate, and the per-iteration
    recomputation over L stored batches;
-5. GAE-V alone over 64 x 2048 steps.
+5. GAE-V alone over 64 x 2048 steps;
+6. evaluation's share of the wall time under the paper's protocol;
+7. sampling with the optional EnvPool sampler against Gymnasium.
 
 Everything runs on one torch thread unless a section says otherwise. Timings use
 ``time.perf_counter`` and medians.
@@ -92,6 +94,13 @@ def jsonable(obj: Any) -> Any:
     return obj
 
 
+def _version(module: str) -> str | None:
+    try:
+        return __import__(module).__version__
+    except ImportError:
+        return None
+
+
 def machine_info() -> dict[str, Any]:
     import mujoco
     import stable_baselines3
@@ -126,6 +135,7 @@ def machine_info() -> dict[str, Any]:
         "numpy": np.__version__,
         "gymnasium": gym.__version__,
         "mujoco": mujoco.__version__,
+        "envpool": _version("envpool"),
         "stable_baselines3": stable_baselines3.__version__,
         "discrl": discrl.__version__,
         "git_commit": commit,
@@ -479,6 +489,33 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
                 ]
             )
 
+    # the Humanoid n = 64 step with a second thread and with bfloat16 GEMMs (matmul_precision="medium")
+    obs_dim, act_dim = TASK_DIMS["Humanoid"]
+    m, fps = 64 * 64, flops_per_sample(*TASK_DIMS["Humanoid"])
+    floors = {t: m * fps / (results["sgemm"][str(t)]["gflops"] * 1e9) for t in (1, 2)}
+    variant_rows = []
+    results["grad_step_variants"] = {}
+    for threads, precision in ((1, "highest"), (2, "highest"), (1, "medium"), (2, "medium")):
+        torch.set_num_threads(threads)
+        torch.set_float32_matmul_precision(precision)
+        try:
+            times = time_calls(disc_grad_step(obs_dim, act_dim, m), grad_reps[64], warmup=3)
+        finally:
+            torch.set_float32_matmul_precision("highest")
+            torch.set_num_threads(1)
+        med = statistics.median(times)
+        results["grad_step_variants"][f"{threads}/{precision}"] = {"times_s": times, "median_s": med}
+        variant_rows.append(
+            [
+                threads,
+                precision,
+                f"{med * 1e3:.2f}",
+                f"{med / floors[1]:.2f}x",
+                f"{med / floors[threads]:.2f}x",
+                *NO_TARGET,
+            ]
+        )
+
     rec_reps = {1: 5, 8: 3, 64: 2} if quick else {1: 20, 8: 10, 64: 5}
     rec_rows = []
     for task, (obs_dim, act_dim) in TASK_DIMS.items():
@@ -541,6 +578,16 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
                 "status",
             ],
             grad_rows,
+        ),
+        "The Humanoid n = 64 step again, with two threads and with `torch.set_float32_matmul_precision"
+        '("medium")` (what `matmul_precision="medium"` sets: oneDNN multiplies in bfloat16 on CPUs with AMX; '
+        "not the float32 arithmetic the target is about), against the float32 floor at one thread and at the "
+        "row's thread count:",
+        "",
+        *table(
+            ["threads", "matmul precision", "ms/step", "time / 1-thread floor", "time / floor at these threads",
+             "target", "status"],
+            variant_rows,
         ),
         "Per-iteration recomputation over L x 2048 stored steps (`torch.no_grad`: observation normalisation, "
         "mean and value forward, per-dimension log-ratios and rho, `discrl.estimators.gae_v` over [L x 2048, 1]; "
@@ -621,6 +668,58 @@ def section_eval(iterations: int) -> tuple[dict[str, Any], list[str]]:
     return results, md
 
 
+# ---------------------------------------------------------------------- 7. EnvPool
+ENVPOOL_ENVS = (1, 8)
+
+
+def section_envpool(raw: dict[str, Any], repeats: int) -> tuple[dict[str, Any], list[str]]:
+    """Our sampling phase (``_collect`` of 2,048 steps) with ``sampler="envpool"`` against Gymnasium."""
+    try:
+        import envpool  # noqa: F401
+    except ImportError:
+        return {"skipped": "envpool not installed"}, ["## 7. Sampling with EnvPool", "", "Not installed.", ""]
+    from discrl import PPO
+
+    results: dict[str, Any] = {}
+    rows = []
+    for env_id in TRAIN_ENVS:
+        configs = [("gymnasium", 1)] + [("envpool", e) for e in ENVPOOL_ENVS]
+        models = {
+            c: PPO(env_id, seed=0, eval_interval=0, torch_threads=1,
+                   sampler=c[0], num_envs=c[1], n_steps=N_STEPS // c[1])
+            for c in configs
+        }
+        rates: dict[tuple[str, int], list[float]] = {c: [] for c in configs}
+        for model in models.values():
+            model._start_envs()
+            model._collect()  # warm-up
+        for _ in range(repeats):  # alternate, so that load changes hit every configuration alike
+            for c, model in models.items():
+                t0 = time.perf_counter()
+                model._collect()
+                rates[c].append(N_STEPS / (time.perf_counter() - t0))
+        for c, model in models.items():
+            model.close()
+            med = statistics.median(rates[c])
+            results[f"{env_id}/{c[0]}/{c[1]}"] = {"rates": rates[c], "median_steps_per_s": med}
+            raw_rate = raw[env_id]["median_steps_per_s"]
+            base = statistics.median(rates[("gymnasium", 1)])
+            rows.append(
+                [env_id, c[0], c[1], fmt(med), f"{med / base:.2f}x", f"{med / raw_rate:.0%}", *NO_TARGET]
+            )
+    md = [
+        "## 7. Sampling with EnvPool",
+        "",
+        f"The trainer's sampling phase (`PPO(env, sampler=..., num_envs=E, n_steps={N_STEPS} // E)._collect()`: "
+        "policy forward, observation and reward statistics, stepping, storing) for 2,048 steps, "
+        f"median of {repeats} alternating repeats. EnvPool steps its E environments in a C++ thread pool; "
+        "a finished one is reset in the same step.",
+        "",
+        *table(["env", "sampler", "envs", "steps/s", "vs gymnasium x1", "of raw (sec. 1)", "target", "status"], rows),
+    ]
+    return results, md
+
+
 # ---------------------------------------------------------------------- main
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -652,6 +751,7 @@ def main(argv: list[str] | None = None) -> int:
     run("update", lambda: section_update(args.quick))
     run("gae_v", section_gae_v)
     run("evaluation", lambda: section_eval(2 if args.quick else 5))
+    run("envpool", lambda: section_envpool(raw, 3 if args.quick else 7))
 
     info["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     total = time.perf_counter() - started
@@ -662,7 +762,8 @@ def main(argv: list[str] | None = None) -> int:
         f"- command: `{command}`" + (" (quick mode: 1 iteration, fewer repeats)" if args.quick else ""),
         f"- machine: {info['platform']}, {info['cpu']}, os.cpu_count() = {info['cpu_count']}, Python {info['python']}",
         f"- versions: torch {info['torch']}, numpy {info['numpy']}, gymnasium {info['gymnasium']}, "
-        f"mujoco {info['mujoco']}, stable-baselines3 {info['stable_baselines3']}, discrl {info['discrl']}"
+        f"mujoco {info['mujoco']}, stable-baselines3 {info['stable_baselines3']}, envpool {info['envpool']}, "
+        f"discrl {info['discrl']}"
         + (f" (commit {info['git_commit']})" if info["git_commit"] else ""),
         "- torch threads: 1 (`torch.set_num_threads(1)`) unless a section says otherwise",
         "- load average (1, 5, 15 min) at start / end: "
