@@ -175,54 +175,95 @@ def section_raw_env(steps: int, repeats: int = 3) -> tuple[dict[str, Any], list[
     return results, md
 
 
-# ---------------------------------------------------------------------- 2. SB3
-def section_sb3(timesteps: int) -> tuple[dict[str, Any], list[str]]:
-    """SB3 PPO with our settings, one env, no evaluation: wall time around ``learn``."""
+# ---------------------------------------------------------------------- 2 and 3. training speed
+def sb3_run(env_id: str, timesteps: int) -> dict[str, Any]:
+    """SB3 PPO with our settings, one env, no evaluation: wall time around ``learn`` after a warm-up."""
     from stable_baselines3 import PPO as SB3PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+    torch.set_num_threads(1)
+    venv = VecNormalize(
+        DummyVecEnv([lambda env_id=env_id: gym.make(env_id)]),
+        norm_obs=True,
+        norm_reward=True,
+        clip_obs=10.0,
+        gamma=0.99,
+    )
+    model = SB3PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=N_STEPS,
+        batch_size=64,
+        n_epochs=10,
+        learning_rate=3e-4,
+        gamma=0.99,
+        gae_lambda=0.95,
+        clip_range=0.2,
+        ent_coef=0.0,
+        vf_coef=0.5,
+        max_grad_norm=0.5,
+        policy_kwargs=dict(
+            net_arch=dict(pi=[64, 64], vf=[64, 64]),
+            activation_fn=torch.nn.Tanh,
+            log_std_init=0.0,
+            ortho_init=True,
+        ),
+        device="cpu",
+        seed=0,
+        verbose=0,
+    )
+    model.learn(N_STEPS)  # warm-up iteration, not timed
+    t0 = time.perf_counter()
+    model.learn(timesteps, reset_num_timesteps=False)
+    wall = time.perf_counter() - t0
+    venv.close()
+    return {"wall_s": wall, "steps_per_s": timesteps / wall}
+
+
+PHASES = ("time_sample", "time_prepare", "time_update", "time_eval")
+
+
+def discrl_run(cls: Any, env_id: str, timesteps: int) -> dict[str, Any]:
+    """Our PPO or DISC, one thread, no evaluation: wall time around ``learn`` and the per-phase split."""
+    torch.set_num_threads(1)
+    rows: list[dict[str, Any]] = []
+    model = cls(env_id, seed=0, eval_interval=0, torch_threads=1)
+    model.learn(N_STEPS)  # warm-up iteration, not timed (it also builds the environment)
+    t0 = time.perf_counter()
+    model.learn(timesteps, callback=lambda m, row: rows.append(row), reset_num_timesteps=False)
+    wall = time.perf_counter() - t0
+    model.close()
+    split = {p: sum(r[p] for r in rows) for p in PHASES}
+    return {"wall_s": wall, "steps_per_s": timesteps / wall, "phase_s": split}
+
+
+def measure_training(timesteps: int, rounds: int) -> dict[str, Any]:
+    """SB3 PPO, our PPO and our DISC in turn, ``rounds`` times, so that load changes hit all alike."""
+    from discrl import DISC, PPO
+
+    runs: dict[str, list[dict[str, Any]]] = {}
+    for _ in range(rounds):
+        for env_id in TRAIN_ENVS:
+            runs.setdefault(f"SB3/{env_id}", []).append(sb3_run(env_id, timesteps))
+            for name, cls in (("PPO", PPO), ("DISC", DISC)):
+                runs.setdefault(f"{name}/{env_id}", []).append(discrl_run(cls, env_id, timesteps))
+    return runs
+
+
+def median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The run with the median wall time (its phases stay consistent with its wall time)."""
+    return sorted(runs, key=lambda r: r["wall_s"])[len(runs) // 2]
+
+
+def section_sb3(runs: dict[str, Any], timesteps: int) -> tuple[dict[str, Any], list[str]]:
     results: dict[str, Any] = {}
     rows = []
     for env_id in TRAIN_ENVS:
-        torch.set_num_threads(1)
-        venv = VecNormalize(
-            DummyVecEnv([lambda env_id=env_id: gym.make(env_id)]),
-            norm_obs=True,
-            norm_reward=True,
-            clip_obs=10.0,
-            gamma=0.99,
-        )
-        model = SB3PPO(
-            "MlpPolicy",
-            venv,
-            n_steps=N_STEPS,
-            batch_size=64,
-            n_epochs=10,
-            learning_rate=3e-4,
-            gamma=0.99,
-            gae_lambda=0.95,
-            clip_range=0.2,
-            ent_coef=0.0,
-            vf_coef=0.5,
-            max_grad_norm=0.5,
-            policy_kwargs=dict(
-                net_arch=dict(pi=[64, 64], vf=[64, 64]),
-                activation_fn=torch.nn.Tanh,
-                log_std_init=0.0,
-                ortho_init=True,
-            ),
-            device="cpu",
-            seed=0,
-            verbose=0,
-        )
-        model.learn(N_STEPS)  # warm-up iteration, not timed
-        t0 = time.perf_counter()
-        model.learn(timesteps, reset_num_timesteps=False)
-        wall = time.perf_counter() - t0
-        venv.close()
-        rate = timesteps / wall
-        results[env_id] = {"timesteps": timesteps, "wall_s": wall, "steps_per_s": rate}
-        rows.append([env_id, fmt(timesteps), fmt(wall, 2), fmt(rate), *NO_TARGET])
+        all_runs = runs[f"SB3/{env_id}"]
+        med = median_run(all_runs)
+        results[env_id] = {"timesteps": timesteps, **med, "rounds": all_runs}
+        repeats = ", ".join(fmt(r["steps_per_s"]) for r in all_runs)
+        rows.append([env_id, fmt(timesteps), fmt(med["wall_s"], 2), fmt(med["steps_per_s"]), repeats, *NO_TARGET])
     md = [
         "## 2. Stable-Baselines3 PPO, settings matched to ours",
         "",
@@ -231,50 +272,42 @@ def section_sb3(timesteps: int) -> tuple[dict[str, Any], list[str]]:
         "clip_range=0.2, ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5, policy_kwargs=dict(net_arch=dict(pi=[64, 64], "
         'vf=[64, 64]), activation_fn=Tanh, log_std_init=0.0, ortho_init=True), device="cpu", seed=0)`, one '
         "environment, no evaluation, one torch thread; wall time around `model.learn(T)` after one untimed "
-        "warm-up iteration.",
+        f"warm-up iteration; the round with the median wall time of {len(all_runs)}, run in turn with ours "
+        "(section 3).",
         "",
         "Differences that remain: SB3 clips the gradient norm at 0.5 (its default; ours is off, "
         "`max_grad_norm=0`), keeps the learning rate constant (ours anneals linearly to 1e-4) and shuffles "
         "minibatches (ours samples with replacement); the arithmetic per iteration is the same "
         "(10 epochs x 32 minibatches of 64).",
         "",
-        *table(["env", "T (steps)", "wall s", "steps/s", "target", "status"], rows),
+        *table(["env", "T (steps)", "wall s", "steps/s", "steps/s of each round", "target", "status"], rows),
     ]
     return results, md
 
 
-# ---------------------------------------------------------------------- 3. discrl
-def section_discrl(timesteps: int, raw: dict[str, Any], sb3: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
-    """discrl PPO and DISC: wall time around ``learn`` and the per-phase split from the metrics rows."""
-    from discrl import DISC, PPO
-
-    phases = ("time_sample", "time_prepare", "time_update", "time_eval")
+def section_discrl(
+    runs: dict[str, Any], timesteps: int, raw: dict[str, Any], sb3: dict[str, Any]
+) -> tuple[dict[str, Any], list[str]]:
+    """discrl PPO and DISC: steps/s against SB3 and the per-phase split of the median round."""
     results: dict[str, Any] = {}
     speed_rows, phase_rows = [], []
     for env_id in TRAIN_ENVS:
-        for name, cls in (("PPO", PPO), ("DISC", DISC)):
-            torch.set_num_threads(1)
-            rows: list[dict[str, Any]] = []
-            model = cls(env_id, seed=0, eval_interval=0, torch_threads=1)
-            model.learn(N_STEPS)  # warm-up iteration, not timed (it also builds the environment)
-            t0 = time.perf_counter()
-            model.learn(timesteps, callback=lambda m, row, rows=rows: rows.append(row), reset_num_timesteps=False)
-            wall = time.perf_counter() - t0
-            model.close()
-            split = {p: sum(r[p] for r in rows) for p in phases}
-            rate = timesteps / wall
+        for name in ("PPO", "DISC"):
+            all_runs = runs[f"{name}/{env_id}"]
+            med = median_run(all_runs)
+            wall, split, rate = med["wall_s"], med["phase_s"], med["steps_per_s"]
             speedup = rate / sb3[env_id]["steps_per_s"]
-            sampling = timesteps / split["time_sample"]
+            sampling_rates = sorted(timesteps / r["phase_s"]["time_sample"] for r in all_runs)
+            sampling = statistics.median(sampling_rates)
             raw_rate = raw[env_id]["median_steps_per_s"]
+            shares = ", ".join(f"{100 * x / raw_rate:.0f}" for x in sampling_rates)
             results[f"{name}/{env_id}"] = {
                 "timesteps": timesteps,
-                "wall_s": wall,
-                "steps_per_s": rate,
-                "phase_s": split,
+                **med,
                 "speedup_vs_sb3": speedup,
                 "sampling_steps_per_s": sampling,
                 "sampling_fraction_of_raw": sampling / raw_rate,
-                "rows": rows,
+                "rounds": all_runs,
             }
             speed_rows.append(
                 [
@@ -286,7 +319,7 @@ def section_discrl(timesteps: int, raw: dict[str, Any], sb3: dict[str, Any]) -> 
                     f">= {TARGET_SPEEDUP:.0f}x",
                     verdict(speedup >= TARGET_SPEEDUP),
                     fmt(sampling),
-                    f"{100 * sampling / raw_rate:.0f}%",
+                    f"{100 * sampling / raw_rate:.0f}% ({shares})",
                     f">= {100 * TARGET_SAMPLING:.0f}%",
                     verdict(sampling / raw_rate >= TARGET_SAMPLING),
                 ]
@@ -296,20 +329,22 @@ def section_discrl(timesteps: int, raw: dict[str, Any], sb3: dict[str, Any]) -> 
                     name,
                     env_id,
                     fmt(wall, 2),
-                    *[f"{split[p]:.2f} ({100 * split[p] / wall:.0f}%)" for p in phases],
+                    *[f"{split[p]:.2f} ({100 * split[p] / wall:.0f}%)" for p in PHASES],
                     fmt(wall - sum(split.values()), 2),
                     *NO_TARGET,
                 ]
             )
     iterations = timesteps // N_STEPS
+    rounds = len(all_runs)
     md = [
         "## 3. discrl PPO and DISC",
         "",
         f"`PPO(env_id, seed=0, eval_interval=0, torch_threads=1)` and `DISC(env_id, seed=0, eval_interval=0, "
         f"torch_threads=1)` (DISC otherwise at its defaults), T = {timesteps:,} steps ({iterations} iteration(s)); "
         "steps/s from the wall time around `learn()`, phases summed over the iterations' metrics rows. "
-        "Sampling rate = T / time_sample, against the raw rate of section 1. Both libraries get one untimed "
-        "warm-up iteration first.",
+        "Sampling rate = T / time_sample, against the raw rate of section 1 (median over the rounds; each round's "
+        "share in brackets). Both libraries get one untimed warm-up iteration first; "
+        f"{rounds} round(s) of SB3, PPO and DISC in turn, the round with the median wall time shown.",
         "",
         *table(
             [
@@ -327,7 +362,7 @@ def section_discrl(timesteps: int, raw: dict[str, Any], sb3: dict[str, Any]) -> 
             ],
             speed_rows,
         ),
-        "Per-phase split (seconds, share of wall time):",
+        "Per-phase split of that round (seconds, share of wall time):",
         "",
         *table(
             ["algo", "env", "wall s", "sample", "prepare", "update", "eval", "other s", "target", "status"], phase_rows
@@ -746,8 +781,11 @@ def main(argv: list[str] | None = None) -> int:
         return res
 
     raw = run("raw_env", lambda: section_raw_env(3_000 if args.quick else 20_000))
-    sb3 = run("sb3_ppo", lambda: section_sb3(timesteps))
-    run("discrl", lambda: section_discrl(timesteps, raw, sb3))
+    t0 = time.perf_counter()
+    training = measure_training(timesteps, 1 if args.quick else 3)
+    print(f"[{time.perf_counter() - started:6.1f}s] training runs done in {time.perf_counter() - t0:.1f}s", flush=True)
+    sb3 = run("sb3_ppo", lambda: section_sb3(training, timesteps))
+    run("discrl", lambda: section_discrl(training, timesteps, raw, sb3))
     run("update", lambda: section_update(args.quick))
     run("gae_v", section_gae_v)
     run("evaluation", lambda: section_eval(2 if args.quick else 5))

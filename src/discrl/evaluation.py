@@ -87,7 +87,10 @@ def _worker(env_id: str, episodes: int, max_steps: int, conn: Any) -> None:
     """Child process: evaluate each ``(ticket, policy, seed)`` received, send ``(ticket, result)`` back."""
     evaluator = Evaluator(env_id, episodes, max_steps)
     while True:
-        message = conn.recv()
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):  # the trainer is gone (killed): nothing left to serve
+            break
         if message is None:
             break
         ticket, policy, seed = message
