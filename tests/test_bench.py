@@ -1,0 +1,23 @@
+"""The benchmark's own arithmetic: FLOP counts and the choice of the median round."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+spec = importlib.util.spec_from_file_location("speed", Path(__file__).parents[1] / "bench" / "speed.py")
+speed = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(speed)
+
+
+def test_flops_per_sample_counts_both_networks_forward_and_backward() -> None:
+    actor = 348 * 64 + 64 * 64 + 64 * 17
+    critic = 348 * 64 + 64 * 64 + 64 * 1
+    assert speed.flops_per_sample(348, 17) == 3 * 2 * (actor + critic) == 323_328
+    assert speed.flops_per_sample(11, 3) == 59_136
+
+
+def test_median_run_keeps_a_whole_round() -> None:
+    runs = [{"wall_s": 3.0, "tag": "a"}, {"wall_s": 1.0, "tag": "b"}, {"wall_s": 2.0, "tag": "c"}]
+    assert speed.median_run(runs)["tag"] == "c"
+    assert speed.median_run(runs[:1])["tag"] == "a"
