@@ -132,8 +132,9 @@ class Settings:
     checkpoint_interval: int = 50  # iterations between checkpoints in a run folder; 0: final only
     device: str = "cpu"
     torch_threads: int = 0  # 0: automatic, one thread for minibatches under 1,024 samples, all cores above
-    # torch.set_float32_matmul_precision during recomputation and update; "medium" lets CPUs with
-    # AMX (and GPUs) multiply in bfloat16: about 2x faster GEMMs, log-ratio noise ~1e-3 (docs/performance.md)
+    # torch.set_float32_matmul_precision during recomputation and update; "medium" lets CPUs with AMX
+    # multiply in bfloat16: a 4,096-sample DISC step 0.8x the time, a 64-sample one 1.3x, and log-ratios
+    # off by ~2e-3 per dimension (docs/performance.md); "high" is TF32 on recent GPUs
     matmul_precision: str = "highest"
     seed: int = 0
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -117,20 +119,22 @@ class EnvPoolColumns:
 
     def __init__(self, env_id: str, num_envs: int) -> None:
         check_envpool(env_id)
-        space = _make(env_id).action_space  # the Gymnasium task's bounds and time limit
+        reference = _make(env_id)  # the Gymnasium task: action bounds, observation size, time limit
+        space = reference.action_space
         assert isinstance(space, spaces.Box)
         self.env_id, self.num_envs = env_id, num_envs
         self.low, self.high = space.low.astype(np.float32), space.high.astype(np.float32)
-        self.pool = None
-        self.obs_dim = check_env_id(env_id)[0]
+        self.obs_dim = int(reference.observation_space.shape[0])  # type: ignore[index]
+        self.max_episode_steps = reference.spec.max_episode_steps if reference.spec else None
+        reference.close()
+        self.pool: Any = None
 
     def reset(self, seed: int) -> np.ndarray:
         import envpool
 
         if self.pool is not None:
             self.pool.close()
-        spec = gym.spec("BipedalWalker-v3" if self.env_id == "BipedalWalkerHardcore-v3" else self.env_id)
-        kwargs = {"max_episode_steps": spec.max_episode_steps} if spec.max_episode_steps else {}
+        kwargs = {"max_episode_steps": self.max_episode_steps} if self.max_episode_steps else {}
         self.pool = envpool.make_gymnasium(self.env_id, num_envs=self.num_envs, seed=seed, **kwargs)
         obs, _ = self.pool.reset()
         return np.asarray(obs, np.float32)
