@@ -301,6 +301,9 @@ def section_discrl(
             sampling = statistics.median(sampling_rates)
             raw_rate = raw[env_id]["median_steps_per_s"]
             shares = ", ".join(f"{100 * x / raw_rate:.0f}" for x in sampling_rates)
+            # the speed target is for our PPO; DISC's ratio is a reference figure
+            target = (f">= {TARGET_SPEEDUP:.0f}x", verdict(speedup >= TARGET_SPEEDUP))
+            speed_target = target if name == "PPO" else NO_TARGET
             results[f"{name}/{env_id}"] = {
                 "timesteps": timesteps,
                 **med,
@@ -316,8 +319,7 @@ def section_discrl(
                     fmt(rate),
                     fmt(sb3[env_id]["steps_per_s"]),
                     f"{speedup:.2f}x",
-                    f">= {TARGET_SPEEDUP:.0f}x",
-                    verdict(speedup >= TARGET_SPEEDUP),
+                    *speed_target,
                     fmt(sampling),
                     f"{100 * sampling / raw_rate:.0f}% ({shares})",
                     f">= {100 * TARGET_SAMPLING:.0f}%",
