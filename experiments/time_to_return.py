@@ -1,12 +1,14 @@
 """When did a run first reach a return, how was its time spent, and what is the arithmetic floor of that work?
 
 Usage: python experiments/time_to_return.py RUN [RUN ...] [--return 700] [--bench docs/benchmarks.json]
+                                            [--plot FIGURE.png] [--sb3-minutes M]
 
 For each run folder: the first evaluation at or above the return (steps and wall time), the time
 of each phase up to that iteration (from metrics.csv), and two lower bounds for the same work on
 this machine, taken from the benchmark's measured rates: the update's FLOPs (every gradient step
 of 64 x batches_used samples, 3 x forward FLOPs per sample) at the sgemm rate with one and two
-threads, and the sampled steps at the raw environment rate.
+threads, and the sampled steps at the raw environment rate. ``--plot`` draws the evaluation
+return against wall-clock minutes, with the return and, given ``--sb3-minutes``, half of SB3's time.
 """
 
 from __future__ import annotations
@@ -55,11 +57,42 @@ def analyse(run: Path, threshold: float, bench: dict) -> dict:
     }
 
 
+def plot(runs: list[Path], output: Path, threshold: float, sb3_minutes: float | None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from discrl.evaluation import moving_average
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for run in runs:
+        wall = {int(r["global_step"]): float(r["wall_time"]) for r in csv.DictReader((run / "metrics.csv").open())}
+        evals = [e for e in csv.DictReader((run / "eval.csv").open()) if int(e["global_step"]) in wall]
+        minutes = [wall[int(e["global_step"])] / 60 for e in evals]
+        raw = [float(e["eval_return"]) for e in evals]
+        (line,) = ax.plot(minutes, moving_average(raw, 10), label=f"{run.parent.name}/{run.name}")
+        ax.plot(minutes, raw, color=line.get_color(), alpha=0.25, lw=0.6)
+    ax.axhline(threshold, color="grey", lw=0.8, ls="--", label=f"return {threshold:g}")
+    if sb3_minutes:
+        label = f"half of SB3's 1M steps ({sb3_minutes / 2:.1f} min)"
+        ax.axvline(sb3_minutes / 2, color="red", lw=0.8, ls=":", label=label)
+    ax.set_xlabel("wall-clock minutes")
+    ax.set_ylabel("evaluation return (bold: 10-point mean)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    output.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(output, dpi=110)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", type=Path, nargs="+")
     parser.add_argument("--return", dest="threshold", type=float, default=700.0)
     parser.add_argument("--bench", type=Path, default=Path("docs/benchmarks.json"))
+    parser.add_argument("--plot", type=Path, help="figure of return against wall-clock minutes")
+    parser.add_argument("--sb3-minutes", type=float, help="SB3 PPO's wall time for 1M steps, for the figure")
     args = parser.parse_args()
     bench = json.loads(args.bench.read_text())
     print(
@@ -67,7 +100,8 @@ def main() -> None:
         "| mean L | update floor min (1 / 2 threads) | sampling floor min |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for run in (r for r in args.runs if (r / "metrics.csv").is_file()):
+    runs = [r for r in args.runs if (r / "metrics.csv").is_file()]
+    for run in runs:
         a = analyse(run, args.threshold, bench)
         ph = a["phases_min"]
         reached = f"{a['steps']:,} steps" if a["reached"] else f"not by {a['steps']:,} steps"
@@ -77,6 +111,10 @@ def main() -> None:
             f"| {ph['time_update']:.1f} | {ph['time_eval']:.1f} | {a['mean_batches_used']:.1f} "
             f"| {a['update_floor_min']['1']:.1f} / {a['update_floor_min']['2']:.1f} | {sampling} |"
         )
+
+    if args.plot:
+        plot(runs, args.plot, args.threshold, args.sb3_minutes)
+        print(f"wrote {args.plot}")
 
 
 if __name__ == "__main__":
