@@ -28,7 +28,6 @@ def _default_out(algo: str, env_id: str, seed: int) -> Path:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-
     from discrl.config import SETTINGS_BY_ALGO, SettingsError, parse_overrides
     from discrl.envs import EnvError
     from discrl.trainer import ALGORITHMS, Trainer

@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from discrl.envs import _make
+from discrl.normalization import normalize_array
 from discrl.policy import NumpyActor
 
 __all__ = [
@@ -40,8 +41,7 @@ class FrozenPolicy:
     obs_clip: float
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        x = np.clip((obs.astype(np.float32) - self.obs_mean) * self.obs_inv_std, -self.obs_clip, self.obs_clip)
-        return self.actor.mean(x)
+        return self.actor.mean(normalize_array(obs, self.obs_mean, self.obs_inv_std, self.obs_clip))
 
 
 class Evaluator:

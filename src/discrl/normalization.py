@@ -14,9 +14,14 @@ import torch
 from gymnasium.wrappers.utils import RunningMeanStd
 from torch import Tensor
 
-__all__ = ["ObservationNormalizer", "RewardScaler"]
+__all__ = ["ObservationNormalizer", "RewardScaler", "normalize_array"]
 
 EPS = 1e-8
+
+
+def normalize_array(obs: np.ndarray, mean: np.ndarray, inv_std: np.ndarray, clip: float) -> np.ndarray:
+    """``clip((obs - mean) / std, -clip, clip)`` in float32, from ``ObservationNormalizer.scale()``."""
+    return np.clip((obs.astype(np.float32, copy=False) - mean) * inv_std, -clip, clip)
 
 
 def _update_one(rms: RunningMeanStd, x: np.ndarray) -> None:
@@ -63,8 +68,7 @@ class ObservationNormalizer:
         return self.rms.mean.astype(np.float32), (1.0 / np.sqrt(self.rms.var + EPS)).astype(np.float32)
 
     def normalize_np(self, obs: np.ndarray) -> np.ndarray:
-        mean, inv_std = self.scale()
-        return np.clip((obs - mean) * inv_std, -self.clip, self.clip).astype(np.float32)
+        return normalize_array(obs, *self.scale(), self.clip)
 
     def normalize_torch(self, obs: Tensor) -> Tensor:
         mean, inv_std = self.scale()
