@@ -39,6 +39,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from discrl.trainer import PHASES as TRAINER_PHASES
+
 N_STEPS = 2048  # steps per iteration, ours and SB3's
 RAW_ENVS = ("Hopper-v5", "Ant-v5", "Humanoid-v5")
 TRAIN_ENVS = ("Hopper-v5", "Humanoid-v5")
@@ -220,7 +222,7 @@ def sb3_run(env_id: str, timesteps: int) -> dict[str, Any]:
     return {"wall_s": wall, "steps_per_s": timesteps / wall}
 
 
-PHASES = ("time_sample", "time_prepare", "time_update", "time_eval")
+PHASES = tuple(f"time_{phase}" for phase in TRAINER_PHASES)  # the metrics rows' timing columns
 
 
 def discrl_run(cls: Any, env_id: str, timesteps: int) -> dict[str, Any]:

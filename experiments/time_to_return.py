@@ -20,11 +20,9 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "bench"))
-from speed import flops_per_sample  # noqa: E402
+from speed import PHASES, flops_per_sample  # noqa: E402
 
 from discrl.envs import check_env_id  # noqa: E402
-
-PHASES = ("time_sample", "time_prepare", "time_update", "time_eval")
 
 
 def analyse(run: Path, threshold: float, bench: dict) -> dict:
@@ -64,13 +62,14 @@ def plot(runs: list[Path], output: Path, threshold: float, sb3_minutes: float | 
     import matplotlib.pyplot as plt
 
     from discrl.evaluation import moving_average
+    from discrl.plotting import read_eval, read_metrics
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for run in runs:
-        wall = {int(r["global_step"]): float(r["wall_time"]) for r in csv.DictReader((run / "metrics.csv").open())}
-        evals = [e for e in csv.DictReader((run / "eval.csv").open()) if int(e["global_step"]) in wall]
-        minutes = [wall[int(e["global_step"])] / 60 for e in evals]
-        raw = [float(e["eval_return"]) for e in evals]
+        wall = dict(zip(*read_metrics(run, "wall_time")))
+        steps, returns = read_eval(run)
+        minutes = [wall[s] / 60 for s in steps if s in wall]
+        raw = [r for s, r in zip(steps, returns) if s in wall]
         (line,) = ax.plot(minutes, moving_average(raw, 10), label=f"{run.parent.name}/{run.name}")
         ax.plot(minutes, raw, color=line.get_color(), alpha=0.25, lw=0.6)
     ax.axhline(threshold, color="grey", lw=0.8, ls="--", label=f"return {threshold:g}")
