@@ -46,6 +46,7 @@ RAW_ENVS = ("Hopper-v5", "Ant-v5", "Humanoid-v5")
 TRAIN_ENVS = ("Hopper-v5", "Humanoid-v5")
 TASK_DIMS = {"Hopper": (11, 3), "Humanoid": (348, 17)}  # (obs_dim, act_dim)
 BATCHES = (1, 8, 64)  # n (grad step on 64 * n samples) and L (stored batches)
+ACTION_DIMS = (1, 3, 8, 17, 32, 64)  # the action-dimension sweep of section 4
 GRAD_STEPS_PER_ITERATION = 10 * 32  # epochs x grad_steps, our defaults
 
 TARGET_SPEEDUP = 2.0  # ours / SB3 steps per second
@@ -403,10 +404,11 @@ def disc_grad_step(obs_dim: int, act_dim: int, m: int) -> Callable[[], None]:
     """One DISC gradient step on ``m`` samples, as in the trainer's update (index gathering excluded)."""
     from discrl.objectives import clipped_value_loss, disc_policy_loss_from_log, gaussian_log_prob_per_dim, is_loss
     from discrl.policy import ActorCritic
+    from discrl.trainer import _adam
 
     torch.manual_seed(0)
     pol = ActorCritic(obs_dim, act_dim)
-    opt = torch.optim.Adam(pol.parameters(), lr=3e-4, eps=1e-5)
+    opt = _adam(pol.parameters(), lr=3e-4, eps=1e-5)  # the trainer's optimiser (fused Adam)
     obs = torch.randn(m, obs_dim)
     with torch.no_grad():
         mu_mean = pol.mean(obs) + 0.05 * torch.randn(m, act_dim)
@@ -476,6 +478,37 @@ def recompute(obs_dim: int, act_dim: int, steps: int) -> Callable[[], None]:
     return run
 
 
+def trainer_iteration(env_id: str, batches: int, update_repeats: int) -> dict[str, Any]:
+    """DISC's own ``_prepare`` and ``_update`` on one thread, the store holding ``batches`` copies of one batch.
+
+    Copies all pass the inclusion rule, so every gradient step draws M = 64 x ``batches`` samples;
+    this is the trainer's whole update (index gathering, advantage normalisation, diagnostics).
+    """
+    from discrl import DISC
+
+    model = DISC(env_id, seed=0, eval_interval=0, torch_threads=1)
+    try:
+        model._start_envs()
+        batch = model._collect()[0]
+        for _ in range(batches):
+            model.store.append(batch)
+        prepare = time_calls(model._prepare, 2 if batches > 8 else 5)
+        prepared = model._prepare()
+        update = time_calls(lambda: model._update(prepared), update_repeats, warmup=0)
+    finally:
+        model.close()
+        torch.set_num_threads(1)
+    return {
+        "batches_used": prepared.batches_used,
+        "samples_per_step": 64 * prepared.batches_used,
+        "prepare_times_s": prepare,
+        "prepare_s": statistics.median(prepare),
+        "update_times_s": update,
+        "update_s": statistics.median(update),
+        "step_s": statistics.median(update) / GRAD_STEPS_PER_ITERATION,
+    }
+
+
 def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
     results: dict[str, Any] = {"sgemm": {}, "grad_step": {}, "recompute": {}}
     size = 1024
@@ -511,7 +544,6 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
                 "iteration_update_s": GRAD_STEPS_PER_ITERATION * med,
                 "networks_only_s": nets,
             }
-            has_target = task == "Humanoid" and n == 64
             grad_rows.append(
                 [
                     task,
@@ -524,7 +556,40 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
                     f"{ratio:.2f}x",
                     f"{nets * 1e3:.2f} ({m * fps / nets / 1e9:.0f} GFLOP/s)",
                     f"{GRAD_STEPS_PER_ITERATION * med:.2f}",
-                    *((f"<= {TARGET_FLOOR_RATIO}x", verdict(ratio <= TARGET_FLOOR_RATIO)) if has_target else NO_TARGET),
+                    *NO_TARGET,
+                ]
+            )
+
+    # the trainer's own recomputation and update with L stored batches, all included (n = L)
+    results["trainer"] = {}
+    trainer_rows = []
+    for task, (obs_dim, act_dim) in TASK_DIMS.items():
+        fps = flops_per_sample(obs_dim, act_dim)
+        for n in BATCHES:
+            res = trainer_iteration(f"{task}-v5", n, 1 if quick else 3)
+            m = res["samples_per_step"]
+            floor = m * fps / (rate1 * 1e9)
+            res.update(floor_s=floor, ratio_to_floor=res["step_s"] / floor)
+            results["trainer"][f"{task}/{n}"] = res
+            isolated = results["grad_step"][f"{task}/{n}"]["median_s"]
+            has_target = task == "Humanoid" and n == 64
+            trainer_rows.append(
+                [
+                    task,
+                    n,
+                    fmt(m),
+                    f"{res['prepare_s']:.3f}",
+                    f"{res['update_s']:.2f}",
+                    f"{res['prepare_s'] + res['update_s']:.2f}",
+                    f"{res['step_s'] * 1e3:.2f}",
+                    f"{isolated * 1e3:.2f}",
+                    f"{floor * 1e3:.2f}",
+                    f"{res['ratio_to_floor']:.2f}x",
+                    *(
+                        (f"<= {TARGET_FLOOR_RATIO}x", verdict(res["ratio_to_floor"] <= TARGET_FLOOR_RATIO))
+                        if has_target
+                        else NO_TARGET
+                    ),
                 ]
             )
 
@@ -582,6 +647,40 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
                     *NO_TARGET,
                 ]
             )
+    # per-iteration cost against the action dimension D, Humanoid's observation size
+    obs_dim = TASK_DIMS["Humanoid"][0]
+    results["action_dim"] = {}
+    dim_rows = []
+    for n in (8, 64):
+        base = None
+        for d in ACTION_DIMS:
+            step = statistics.median(time_calls(disc_grad_step(obs_dim, d, 64 * n), grad_reps[n], warmup=3))
+            rec = statistics.median(time_calls(recompute(obs_dim, d, n * N_STEPS), rec_reps[n], warmup=1))
+            iteration = GRAD_STEPS_PER_ITERATION * step + rec
+            fps = flops_per_sample(obs_dim, d)
+            base = base or (iteration, fps)
+            results["action_dim"][f"{n}/{d}"] = {
+                "obs_dim": obs_dim,
+                "act_dim": d,
+                "batches": n,
+                "step_s": step,
+                "recompute_s": rec,
+                "iteration_s": iteration,
+                "flops_per_sample": fps,
+            }
+            dim_rows.append(
+                [
+                    n,
+                    d,
+                    fmt(fps),
+                    f"{fps / base[1]:.2f}x",
+                    f"{step * 1e3:.2f}",
+                    f"{rec * 1e3:.1f}",
+                    f"{iteration:.2f}",
+                    f"{iteration / base[0]:.2f}x",
+                    *NO_TARGET,
+                ]
+            )
     torch.set_num_threads(1)
 
     md = [
@@ -593,7 +692,8 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
         "One DISC gradient step (`discrl.policy.ActorCritic`, 2x64 tanh MLPs: forward of the mean and value "
         "nets, `disc_policy_loss_from_log` (eps 0.4, self-normalised; the trainer's form) + `is_loss` on the "
         "first 64 samples + "
-        "`clipped_value_loss`, backward, Adam step; index gathering excluded) on M = 64 n samples, one thread. "
+        "`clipped_value_loss`, backward, the trainer's fused Adam step; index gathering excluded) on M = 64 n "
+        "samples, one thread. "
         "FLOPs per sample = 3 x (forward) with 2 in out FLOPs (one multiply-add = 2 FLOPs) per Linear, both "
         "networks (the backward is counted as 2x forward, although the first layer needs no input gradient). "
         'Floor = FLOPs / 1-thread sgemm rate. "Iteration update" = 10 epochs x 32 steps of that size, '
@@ -617,6 +717,29 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
                 "status",
             ],
             grad_rows,
+        ),
+        "DISC's own recomputation (`Trainer._prepare`) and update (`Trainer._update`, 10 x 32 gradient steps) "
+        "on one thread, with the store holding L copies of one sampled batch, so that all L pass the inclusion "
+        "rule and every step draws M = 64 L samples: the per-iteration cost as training meets it, index "
+        "gathering, advantage normalisation and the last epoch's diagnostics included. Medians of "
+        f"{1 if quick else 3} update(s). \"Isolated step\" is the table above. The target applies here, to the "
+        "trainer's update per gradient step against the floor.",
+        "",
+        *table(
+            ["task", "L = n", "M", "prepare s", "update s", "iteration s", "ms/step", "isolated step ms",
+             "floor ms", "time/floor", "target", "status"],
+            trainer_rows,
+        ),
+        "Per-iteration cost against the action dimension D at Humanoid's observation size "
+        f"({TASK_DIMS['Humanoid'][0]}): 320 x the isolated step above on M = 64 n samples, plus the recomputation "
+        "over n x 2,048 stored steps (section 4's functions, one thread), with n batches stored and included. "
+        "D enters the FLOPs only through the mean head; it enters DISC's dimension-wise ratios, clipping and "
+        "product as M x D elementwise work.",
+        "",
+        *table(
+            ["n = L", "D", "FLOPs/sample", "FLOPs vs D=1", "step ms", "recompute ms", "iteration s", "vs D=1",
+             "target", "status"],
+            dim_rows,
         ),
         "The Humanoid n = 64 step again, with two threads and with `torch.set_float32_matmul_precision"
         '("medium")` (what `matmul_precision="medium"` sets: oneDNN multiplies in bfloat16 on CPUs with AMX; '

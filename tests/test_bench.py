@@ -21,3 +21,10 @@ def test_median_run_keeps_a_whole_round() -> None:
     runs = [{"wall_s": 3.0, "tag": "a"}, {"wall_s": 1.0, "tag": "b"}, {"wall_s": 2.0, "tag": "c"}]
     assert speed.median_run(runs)["tag"] == "c"
     assert speed.median_run(runs[:1])["tag"] == "a"
+
+
+def test_trainer_iteration_draws_64_samples_per_stored_copy() -> None:
+    res = speed.trainer_iteration("Hopper-v5", batches=2, update_repeats=1)
+    assert res["batches_used"] == 2  # copies of one batch all pass the inclusion rule
+    assert res["samples_per_step"] == 128
+    assert res["update_s"] > 0 and res["step_s"] == res["update_s"] / speed.GRAD_STEPS_PER_ITERATION
