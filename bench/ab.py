@@ -1,11 +1,11 @@
 """A/B timing of two revisions of discrl in alternating subprocesses (noise-robust ratios).
 
-Usage: python bench/ab.py REV_A REV_B [--env Hopper-v5] [--algo ppo] [--rounds 5] [--what collect|update]
+Usage: python bench/ab.py REV_A REV_B [--env Hopper-v5] [--algo ppo] [--rounds 5] [--what collect|prepare|update]
        [--batches L]
 
 Each revision is checked out into a temporary git worktree; each round runs one subprocess
-per revision (A, B, A, B, ...) that times ``_collect`` (sampling 2,048 steps) or one
-iteration's ``_update`` and prints seconds. The median of each side and their ratio are reported.
+per revision (A, B, A, B, ...) that times ``_collect`` (sampling 2,048 steps), the
+recomputation ``_prepare`` or one iteration's ``_update`` and prints seconds. The median of each side and their ratio are reported.
 """
 
 from __future__ import annotations
@@ -29,10 +29,12 @@ first = model._collect()[0]
 for _ in range(batches):  # copies of one batch: all pass the inclusion rule, so M = 64 * batches
     model.store.append(first)
 times = []
-for _ in range(3 if what == "collect" else 1):  # one update only: it moves the policy off the copies
+for _ in range(1 if what == "update" else 3):  # one update only: it moves the policy off the copies
     t = time.perf_counter()
     if what == "collect":
         model._collect()
+    elif what == "prepare":
+        model._prepare()
     else:
         model._update(model._prepare())
     times.append(time.perf_counter() - t)
@@ -46,9 +48,9 @@ def main() -> int:
     parser.add_argument("rev_b")
     parser.add_argument("--env", default="Hopper-v5")
     parser.add_argument("--algo", default="ppo", choices=("ppo", "disc", "ppo-amber"))
-    parser.add_argument("--what", default="collect", choices=("collect", "update"))
+    parser.add_argument("--what", default="collect", choices=("collect", "prepare", "update"))
     parser.add_argument("--rounds", type=int, default=5)
-    parser.add_argument("--batches", type=int, default=1, help="stored batches for --what update (DISC: 64)")
+    parser.add_argument("--batches", type=int, default=1, help="stored batches for --what prepare/update (DISC: 64)")
     args = parser.parse_args()
     repo = Path(__file__).resolve().parents[1]
     results: dict[str, list[float]] = {args.rev_a: [], args.rev_b: []}

@@ -76,11 +76,12 @@ class ObservationNormalizer:
         inv_t = torch.as_tensor(inv_std, device=obs.device)
         return torch.clamp((obs - mean_t) * inv_t, -self.clip, self.clip)
 
-    def normalize_(self, obs: Tensor) -> Tensor:
-        """``normalize_torch`` in place (for the whole replay store, without temporaries)."""
+    def normalize_into(self, obs: Tensor, out: Tensor) -> Tensor:
+        """``normalize_torch(obs)`` written into ``out`` (a view of the replay table), without temporaries."""
         mean, inv_std = self.scale()
-        obs.sub_(torch.as_tensor(mean, device=obs.device)).mul_(torch.as_tensor(inv_std, device=obs.device))
-        return obs.clamp_(-self.clip, self.clip)
+        torch.sub(obs, torch.as_tensor(mean, device=out.device), out=out)
+        out.mul_(torch.as_tensor(inv_std, device=out.device))
+        return out.clamp_(-self.clip, self.clip)
 
     def state_dict(self) -> dict[str, Any]:
         return _rms_state(self.rms)

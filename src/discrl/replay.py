@@ -73,16 +73,6 @@ class ReplayStore:
         """One field of all stored batches, oldest first, concatenated along time."""
         return torch.cat([getattr(b, name) for b in self.batches], dim=0)
 
-    def cat_into(self, name: str, out: Tensor) -> Tensor:
-        """``cat(name)`` flattened to ``[T*E, ...]``, written into ``out`` (a column view) without a temporary."""
-        offset = 0
-        for b in self.batches:
-            chunk = getattr(b, name)
-            rows = chunk.shape[0] * chunk.shape[1]
-            out[offset : offset + rows].copy_(chunk.reshape(rows, *out.shape[1:]))
-            offset += rows
-        return out
-
     def truncations(self) -> tuple[Tensor, Tensor]:
         """Flat indices (into the concatenated ``[T*E]`` store) and final observations of truncated steps."""
         indices, observations = [], []

@@ -403,17 +403,22 @@ class Trainer:
              "values": 0, "advantages": 0, "targets": 0, "trace_c": 0},
             self.device,
         )
-        obs = self.obs_norm.normalize_(store.cat_into("obs", samples.column("obs")))  # today's statistics
-        actions = store.cat_into("actions", samples.column("actions"))
-        mu_mean = store.cat_into("mu_mean", samples.column("mu_mean"))
-        mu_log_std = store.cat_into("mu_log_std", samples.column("mu_log_std"))
+        obs, actions, values = samples.column("obs"), samples.column("actions"), samples.column("values")
+        mu_mean, mu_log_std = samples.column("mu_mean"), samples.column("mu_log_std")
         behaviour_logp = samples.column("behaviour_logp")
-        behaviour_logp.copy_(gaussian_log_prob_per_dim(actions, mu_mean, mu_log_std))
-        log_rho_dim = gaussian_log_prob_per_dim(actions, pol.mean(obs), pol.log_std) - behaviour_logp
+        log_rho_dim = torch.empty(rows, d, device=self.device)
+        start = 0
+        for b in store:  # one stored batch at a time: its rows stay in cache from the copy to the forward passes
+            r = slice(start, start + b.n_steps * b.num_envs)
+            start = r.stop
+            self.obs_norm.normalize_into(b.obs.flatten(0, 1), obs[r])  # today's statistics
+            for name, column in (("actions", actions), ("mu_mean", mu_mean), ("mu_log_std", mu_log_std)):
+                column[r] = getattr(b, name).flatten(0, 1)
+            behaviour_logp[r] = gaussian_log_prob_per_dim(actions[r], mu_mean[r], mu_log_std[r])
+            log_rho_dim[r] = gaussian_log_prob_per_dim(actions[r], pol.mean(obs[r]), pol.log_std) - behaviour_logp[r]
+            values[r] = pol.value(obs[r])
         rho = torch.exp(log_rho_dim.sum(-1))
 
-        values = samples.column("values")
-        values.copy_(pol.value(obs))
         last_value = pol.value(self.obs_norm.normalize_torch(store.current.last_next_obs))
         next_values = torch.cat([values[e:], last_value])
         terminated = store.cat("terminated").reshape(-1)
