@@ -5,7 +5,8 @@ Usage: python bench/ab.py REV_A REV_B [--env Hopper-v5] [--algo ppo] [--rounds 5
 
 Each revision is checked out into a temporary git worktree; each round runs one subprocess
 per revision (A, B, A, B, ...) that times ``_collect`` (sampling 2,048 steps), the
-recomputation ``_prepare`` or one iteration's ``_update`` and prints seconds. The median of each side and their ratio are reported.
+recomputation ``_prepare`` or one iteration's ``_update`` and prints seconds. The median of
+each side and their ratio are reported.
 """
 
 from __future__ import annotations
