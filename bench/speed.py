@@ -464,14 +464,18 @@ def recompute(obs_dim: int, act_dim: int, steps: int) -> Callable[[], None]:
     rewards = torch.randn(steps, 1)
     ends = torch.rand(steps) < 1e-3
 
+    obs = torch.empty(steps, obs_dim)
+    values, log_rho = torch.empty(steps), torch.empty(steps, act_dim)
+
     @torch.no_grad()
     def run() -> None:
-        obs = norm.normalize_torch(raw_obs)
-        log_rho = gaussian_log_prob_per_dim(actions, pol.mean(obs), pol.log_std) - gaussian_log_prob_per_dim(
-            actions, mu_mean, mu_log_std
-        )
+        for start in range(0, steps, N_STEPS):  # batch by batch, as the trainer's _prepare
+            r = slice(start, start + N_STEPS)
+            norm.normalize_into(raw_obs[r], obs[r])
+            behaviour = gaussian_log_prob_per_dim(actions[r], mu_mean[r], mu_log_std[r])
+            log_rho[r] = gaussian_log_prob_per_dim(actions[r], pol.mean(obs[r]), pol.log_std) - behaviour
+            values[r] = pol.value(obs[r])
         rho = torch.exp(log_rho.sum(-1))
-        values = pol.value(obs)
         next_values = torch.cat([values[1:], values[-1:]]).masked_fill(ends, 0.0)
         gae_v(rewards, values[:, None], next_values[:, None], ends[:, None], rho[:, None], 0.99, 0.95)
 
@@ -651,11 +655,18 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
     obs_dim = TASK_DIMS["Humanoid"][0]
     results["action_dim"] = {}
     dim_rows = []
+    rounds = 1 if quick else 3  # all D in turn, each round a share of the repeats: slow drifts hit every D alike
     for n in (8, 64):
         base = None
+        step_times: dict[int, list[float]] = {d: [] for d in ACTION_DIMS}
+        rec_times: dict[int, list[float]] = {d: [] for d in ACTION_DIMS}
+        steps = {d: disc_grad_step(obs_dim, d, 64 * n) for d in ACTION_DIMS}
+        for _ in range(rounds):
+            for d in ACTION_DIMS:
+                step_times[d] += time_calls(steps[d], max(grad_reps[n] // rounds, 3), warmup=3)
+                rec_times[d] += time_calls(recompute(obs_dim, d, n * N_STEPS), max(rec_reps[n] // rounds, 1))
         for d in ACTION_DIMS:
-            step = statistics.median(time_calls(disc_grad_step(obs_dim, d, 64 * n), grad_reps[n], warmup=3))
-            rec = statistics.median(time_calls(recompute(obs_dim, d, n * N_STEPS), rec_reps[n], warmup=1))
+            step, rec = statistics.median(step_times[d]), statistics.median(rec_times[d])
             iteration = GRAD_STEPS_PER_ITERATION * step + rec
             fps = flops_per_sample(obs_dim, d)
             base = base or (iteration, fps)
@@ -732,7 +743,8 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
         ),
         "Per-iteration cost against the action dimension D at Humanoid's observation size "
         f"({TASK_DIMS['Humanoid'][0]}): 320 x the isolated step above on M = 64 n samples, plus the recomputation "
-        "over n x 2,048 stored steps (section 4's functions, one thread), with n batches stored and included. "
+        "over n x 2,048 stored steps (section 4's functions, one thread), with n batches stored and included; "
+        f"{1 if quick else 3} round(s) over all D in turn, medians over the rounds' repeats. "
         "D enters the FLOPs only through the mean head; it enters DISC's dimension-wise ratios, clipping and "
         "product as M x D elementwise work.",
         "",
@@ -751,9 +763,10 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
              "target", "status"],
             variant_rows,
         ),
-        "Per-iteration recomputation over L x 2048 stored steps (`torch.no_grad`: observation normalisation, "
-        "mean and value forward, per-dimension log-ratios and rho, `discrl.estimators.gae_v` over [L x 2048, 1]; "
-        "the store's concatenation is excluded), one thread:",
+        "Per-iteration recomputation over L x 2048 stored steps (`torch.no_grad`, batch by batch as in "
+        "`Trainer._prepare`: observation normalisation, mean and value forward, per-dimension log-ratios; then rho "
+        "and `discrl.estimators.gae_v` over [L x 2048, 1]; the copy of the other stored fields is excluded), one "
+        "thread:",
         "",
         *table(["task", "L", "steps", "ms", "us/step", "vs L=1", "target", "status"], rec_rows),
     ]

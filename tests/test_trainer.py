@@ -68,6 +68,10 @@ def test_observation_normalizer_matches_numpy() -> None:
     expected = np.clip((x - data.mean(0)) / np.sqrt(data.var(0) + 1e-8), -10, 10)
     np.testing.assert_allclose(norm.normalize_np(x), expected, rtol=1e-3, atol=1e-4)
     torch.testing.assert_close(norm.normalize_torch(torch.from_numpy(x)), torch.from_numpy(norm.normalize_np(x)))
+    table = torch.full((5, 7), -1.0)
+    column = norm.normalize_into(torch.from_numpy(x), table[:, 1:5])  # a strided view, as in the replay table
+    torch.testing.assert_close(column, norm.normalize_torch(torch.from_numpy(x)), rtol=0, atol=0)
+    assert torch.equal(table[:, 1:5], column) and bool((table[:, [0, 5, 6]] == -1).all())
 
 
 def test_reward_scaler_tracks_discounted_return_variance() -> None:
@@ -179,6 +183,37 @@ def test_several_envs_per_iteration(tiny) -> None:
     model.learn(64 * 3 * 3)
     assert model.num_timesteps == 576 and model.store.current.obs.shape == (64, 3, 3)
     assert model.last_metrics["batches_used"] >= 1
+
+
+def test_prepare_batch_by_batch_equals_the_whole_store_formulas(tiny) -> None:
+    from discrl.estimators import gae_v
+    from discrl.objectives import gaussian_log_prob_per_dim
+
+    model = DISC("Pendulum-v1", seed=0, **tiny)
+    model.learn(64 * 3)  # three stored batches, each from a different policy
+    p = model._prepare()
+    store, pol = model.store, model.policy
+    flat = {k: store.cat(k).flatten(0, 1) for k in ("obs", "actions", "mu_mean", "mu_log_std", "rewards")}
+    with torch.no_grad():
+        obs = model.obs_norm.normalize_torch(flat["obs"])
+        behaviour = gaussian_log_prob_per_dim(flat["actions"], flat["mu_mean"], flat["mu_log_std"])
+        rho = torch.exp((gaussian_log_prob_per_dim(flat["actions"], pol.mean(obs), pol.log_std) - behaviour).sum(-1))
+        values = pol.value(obs)
+        last = pol.value(model.obs_norm.normalize_torch(store.current.last_next_obs))
+        next_values = torch.cat([values[1:], last])
+    ends = (store.cat("terminated") | store.cat("truncated")).flatten()
+    index, final_obs = store.truncations()
+    with torch.no_grad():
+        next_values[index] = pol.value(model.obs_norm.normalize_torch(final_obs))  # Pendulum only truncates
+    rewards = model.reward_scaler.scale_torch(flat["rewards"].flatten())
+    args = (rewards, values, next_values, ends, rho)
+    adv, targets = gae_v(*(x[:, None] for x in args), 0.99, 0.95)
+    col = p.samples.column
+    expected = {"obs": obs, "behaviour_logp": behaviour, "values": values, "trace_c": rho.clamp(max=1.0),
+                "advantages": adv.flatten(), "targets": targets.flatten()}
+    for name, value in expected.items():
+        torch.testing.assert_close(col(name), value, msg=name)
+    torch.testing.assert_close(col("actions"), flat["actions"], rtol=0, atol=0)
 
 
 def test_truncation_bootstraps_unless_timeout_as_terminal(tiny) -> None:
