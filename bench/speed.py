@@ -496,8 +496,8 @@ def trainer_iteration(env_id: str, batches: int, update_repeats: int) -> dict[st
         batch = model._collect()[0]
         for _ in range(batches):
             model.store.append(batch)
-        prepare = time_calls(model._prepare, 2 if batches > 8 else 5)
-        prepared = model._prepare()
+        prepared = model._prepare()  # the untimed warm-up; its result feeds the update
+        prepare = time_calls(model._prepare, 2 if batches > 8 else 5, warmup=0)
         update = time_calls(lambda: model._update(prepared), update_repeats, warmup=0)
     finally:
         model.close()
@@ -567,10 +567,11 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
     # the trainer's own recomputation and update with L stored batches, all included (n = L)
     results["trainer"] = {}
     trainer_rows = []
+    update_repeats = 1 if quick else 3
     for task, (obs_dim, act_dim) in TASK_DIMS.items():
         fps = flops_per_sample(obs_dim, act_dim)
         for n in BATCHES:
-            res = trainer_iteration(f"{task}-v5", n, 1 if quick else 3)
+            res = trainer_iteration(f"{task}-v5", n, update_repeats)
             m = res["samples_per_step"]
             floor = m * fps / (rate1 * 1e9)
             res.update(floor_s=floor, ratio_to_floor=res["step_s"] / floor)
@@ -733,7 +734,7 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
         "on one thread, with the store holding L copies of one sampled batch, so that all L pass the inclusion "
         "rule and every step draws M = 64 L samples: the per-iteration cost as training meets it, index "
         "gathering, advantage normalisation and the last epoch's diagnostics included. Medians of "
-        f"{1 if quick else 3} update(s). \"Isolated step\" is the table above. The target applies here, to the "
+        f"{update_repeats} update(s). \"Isolated step\" is the table above. The target applies here, to the "
         "trainer's update per gradient step against the floor.",
         "",
         *table(
@@ -744,7 +745,7 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
         "Per-iteration cost against the action dimension D at Humanoid's observation size "
         f"({TASK_DIMS['Humanoid'][0]}): 320 x the isolated step above on M = 64 n samples, plus the recomputation "
         "over n x 2,048 stored steps (section 4's functions, one thread), with n batches stored and included; "
-        f"{1 if quick else 3} round(s) over all D in turn, medians over the rounds' repeats. "
+        f"{rounds} round(s) over all D in turn, medians over the rounds' repeats. "
         "D enters the FLOPs only through the mean head; it enters DISC's dimension-wise ratios, clipping and "
         "product as M x D elementwise work.",
         "",

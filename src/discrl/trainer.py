@@ -396,7 +396,8 @@ class Trainer:
         """Values, IS weights, advantages and batch inclusion over the whole store, once."""
         s, store, pol = self.settings, self.store, self.policy
         e, d = s.num_envs, self.act_dim
-        rows = sum(b.n_steps * b.num_envs for b in store)
+        offsets = np.cumsum([0] + [b.n_steps * b.num_envs for b in store])  # each stored batch's flat rows
+        rows = int(offsets[-1])
         samples = PackedColumns(
             rows,
             {"obs": self.obs_dim, "actions": d, "behaviour_logp": d, "mu_mean": d, "mu_log_std": d,
@@ -407,10 +408,8 @@ class Trainer:
         mu_mean, mu_log_std = samples.column("mu_mean"), samples.column("mu_log_std")
         behaviour_logp = samples.column("behaviour_logp")
         log_rho_dim = torch.empty(rows, d, device=self.device)
-        start = 0
-        for b in store:  # one stored batch at a time: its rows stay in cache from the copy to the forward passes
-            r = slice(start, start + b.n_steps * b.num_envs)
-            start = r.stop
+        for i, b in enumerate(store):  # one batch at a time: its rows stay in cache from the copy to the forward passes
+            r = slice(int(offsets[i]), int(offsets[i + 1]))
             self.obs_norm.normalize_into(b.obs.flatten(0, 1), obs[r])  # today's statistics
             for name, column in (("actions", actions), ("mu_mean", mu_mean), ("mu_log_std", mu_log_std)):
                 column[r] = getattr(b, name).flatten(0, 1)
@@ -443,8 +442,6 @@ class Trainer:
 
         # inclusion of old batches: eq. (5) on rho_{t,d} for DISC, eq. (4) on rho_t for PPO-AMBER
         stat_fn = dim_inclusion_stat if s.inclusion == "dim" else joint_inclusion_stat
-        sizes = [b.n_steps * b.num_envs for b in store]
-        offsets = np.concatenate([[0], np.cumsum(sizes)])
         included, dev_by_age = [], []
         for i in range(len(store)):
             chunk = log_rho_dim[offsets[i] : offsets[i + 1]]
