@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import sys
+import time
+
 import numpy as np
 import pytest
 
@@ -30,6 +34,44 @@ def test_background_matches_foreground_and_survives_a_dead_child(tiny) -> None:
         rest = bg.collect(block=True)
     assert rest == [(2, expected[1]), (3, expected[2])] and bg.in_flight == 0
     bg.close()
+
+
+def test_busy_while_the_child_works_and_results_wait_for_collect(tiny) -> None:
+    policy = _snapshot(tiny)
+    expected = Evaluator("Pendulum-v1", 2, 1000).run(policy, 21)
+    bg = BackgroundEvaluator("Pendulum-v1", 2, 1000)
+    try:
+        assert not bg.busy()  # nothing submitted
+        bg.submit(1, policy, 21)
+        assert bg.busy()  # 400 Pendulum steps take longer than this line
+        deadline = time.monotonic() + 60
+        while bg.busy():
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        assert bg.in_flight == 1  # finished, kept for collect
+        assert bg.collect(block=False) == [(1, expected)] and bg.in_flight == 0
+    finally:
+        bg.close()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="process priorities checked on Linux")
+def test_the_child_runs_at_the_lowest_priority(tiny) -> None:
+    policy = _snapshot(tiny)
+    bg = BackgroundEvaluator("Pendulum-v1", 1, 10)
+    try:
+        bg.submit(1, policy, 0)
+        bg.collect(block=True)  # the child has started and served a job
+        child = os.getpriority(os.PRIO_PROCESS, bg._process.pid)
+        assert child >= min(os.getpriority(os.PRIO_PROCESS, 0) + 19, 19)
+    finally:
+        bg.close()
+    plain = BackgroundEvaluator("Pendulum-v1", 1, 10, niceness=0)
+    try:
+        plain.submit(1, policy, 0)
+        plain.collect(block=True)
+        assert os.getpriority(os.PRIO_PROCESS, plain._process.pid) == os.getpriority(os.PRIO_PROCESS, 0)
+    finally:
+        plain.close()
 
 
 def test_moving_average_is_trailing() -> None:

@@ -253,6 +253,33 @@ def test_automatic_threads_only_for_large_minibatches(tiny, monkeypatch) -> None
         torch.set_num_threads(before)
 
 
+@pytest.mark.parametrize("yield_threads", [False, True])
+def test_eval_yield_threads_drops_to_one_thread_while_the_evaluator_works(tiny, yield_threads) -> None:
+    from types import SimpleNamespace
+
+    before = torch.get_num_threads()
+    model = DISC("Pendulum-v1", seed=0, **{**tiny, "torch_threads": 2, "eval_yield_threads": yield_threads})
+    try:
+        model._start_envs()
+        model.store.append(model._collect()[0])
+        prepared = model._prepare()
+        busy = iter([True] * 3 + [False] * 1000)  # the evaluator finishes after three checks
+        model._background = SimpleNamespace(busy=lambda: next(busy), close=lambda: None)
+        seen: list[int] = []
+        step = model.optimizer.step
+        model.optimizer.step = lambda: (seen.append(torch.get_num_threads()), step())
+        model._set_update_threads(prepared)
+        model._update(prepared)
+        steps = model.settings.epochs * model.settings.grad_steps
+        if yield_threads:  # busy at _set_update_threads and the first two steps, then both threads
+            assert seen == [1, 1] + [2] * (steps - 2)
+        else:
+            assert seen == [2] * steps
+    finally:
+        model.close()
+        torch.set_num_threads(before)
+
+
 def test_matmul_precision_applies_to_the_update_only(tiny, monkeypatch) -> None:
     from discrl import trainer as trainer_module
 

@@ -129,6 +129,10 @@ class Settings:
     eval_episodes: int = 10
     eval_max_steps: int = 20480
     eval_async: bool = True  # evaluate in a child process while training goes on (same results)
+    # True: while a background evaluation runs, a multi-threaded update drops to one thread so the
+    # evaluator keeps its core; faster when evaluations outlast sampling, but the thread count (and
+    # so the floating-point trajectory) then depends on timing: runs are not bit-reproducible
+    eval_yield_threads: bool = False
     checkpoint_interval: int = 50  # iterations between checkpoints in a run folder; 0: final only
     device: str = "cpu"
     torch_threads: int = 0  # 0: automatic, one thread for minibatches under 1,024 samples, all cores above

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import os
 import traceback
 import warnings
 from collections.abc import Callable, Sequence
@@ -83,8 +84,19 @@ class Evaluator:
             env.close()
 
 
-def _worker(env_id: str, episodes: int, max_steps: int, conn: Any) -> None:
-    """Child process: evaluate each ``(ticket, policy, seed)`` received, send ``(ticket, result)`` back."""
+EVAL_NICENESS = 19  # the evaluator yields its core to the trainer's threads (docs/performance.md)
+
+
+def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int = EVAL_NICENESS) -> None:
+    """Child process: evaluate each ``(ticket, policy, seed)`` received, send ``(ticket, result)`` back.
+
+    It runs at the lowest scheduling priority: a multi-threaded update needs both cores, and a
+    busy evaluator beside it stalls every one of the update's parallel regions (6.6x the time
+    measured here); at low priority it takes only the cycles the trainer leaves free.
+    """
+    if niceness and hasattr(os, "nice"):
+        with contextlib.suppress(OSError):
+            os.nice(niceness)
     evaluator = Evaluator(env_id, episodes, max_steps)
     while True:
         try:
@@ -109,14 +121,14 @@ class BackgroundEvaluator:
     cannot re-import), the jobs run in the foreground instead, with one warning.
     """
 
-    def __init__(self, env_id: str, episodes: int, max_steps: int) -> None:
+    def __init__(self, env_id: str, episodes: int, max_steps: int, niceness: int = EVAL_NICENESS) -> None:
         self._args = (env_id, episodes, max_steps)
         self._jobs: dict[int, tuple[FrozenPolicy, int]] = {}  # in flight, kept for the fallback
         self._done: list[tuple[int, EvalResult]] = []  # finished in the foreground
         self._local: Evaluator | None = None
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_worker, args=(*self._args, child), daemon=True)
+        self._process = ctx.Process(target=_worker, args=(*self._args, child, niceness), daemon=True)
         self._process.start()
         child.close()
 
@@ -133,6 +145,21 @@ class BackgroundEvaluator:
             except OSError:
                 self._fall_back()
         self._run_locally()
+
+    def busy(self) -> bool:
+        """Whether the child is still working on a job (finished results are kept for ``collect``)."""
+        if self._local is not None:
+            return False
+        try:
+            while self._jobs and self._conn.poll():
+                ticket, result, error = self._conn.recv()
+                if error is not None:
+                    raise RuntimeError(f"background evaluation failed:\n{error}")
+                del self._jobs[ticket]
+                self._done.append((ticket, result))
+        except (EOFError, OSError):
+            return False  # collect() falls back to the foreground
+        return bool(self._jobs)
 
     def collect(self, block: bool) -> list[tuple[int, EvalResult]]:
         """Finished results, oldest first; with ``block``, wait for at least one."""
