@@ -11,7 +11,7 @@ writes ``OUT/benchmarks.md`` (tables, each row with its target and whether it is
 4. the update's arithmetic rate against the machine's sgemm rate, and the per-iteration
    recomputation over L stored batches;
 5. GAE-V alone over 64 x 2048 steps;
-6. evaluation's share of the wall time under the paper's protocol;
+6. evaluation's share of the wall time under the paper's protocol, also beside a two-thread update;
 7. sampling with the optional EnvPool sampler against Gymnasium.
 
 Everything runs on one torch thread unless a section says otherwise. Timings use
@@ -30,6 +30,7 @@ import shlex
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -805,7 +806,7 @@ def section_gae_v(calls: int = 20) -> tuple[dict[str, Any], list[str]]:
 EVAL_CHECKPOINTS = ("docs/results/checkpoints/ppo_Hopper-v5_s0.pt", "docs/results/checkpoints/disc_Hopper-v5_s0.pt")
 
 
-def section_eval(iterations: int) -> tuple[dict[str, Any], list[str]]:
+def section_eval(iterations: int, threaded_rounds: int = 2) -> tuple[dict[str, Any], list[str]]:
     """The paper's protocol (10 episodes after every iteration) from a trained Hopper policy, three ways."""
     from discrl import Trainer
 
@@ -840,6 +841,88 @@ def section_eval(iterations: int) -> tuple[dict[str, Any], list[str]]:
         "",
         *(table(["checkpoint", "evaluation", "s/iteration, eval off", "s/iteration", "eval share", "target",
                  "status"], rows) if rows else ["(no checkpoints found: run experiments/paper_runs.sh first)", ""]),
+    ]
+    threaded, threaded_md = eval_beside_threaded_update(iterations, rounds=threaded_rounds)
+    results["threaded_update"] = threaded
+    return results, md + threaded_md
+
+
+THREADED_BATCHES = 48  # stored batches, all included: 3,136 samples a step, two threads
+THREADED_MODES = {  # evaluation -> (eval_interval, evaluator niceness, eval_yield_threads)
+    "off": (0, 19, False),
+    "background, evaluator at niceness 0 (before session 5)": (1, 0, False),
+    "background (default: evaluator at niceness 19)": (1, 19, False),
+    "background, eval_yield_threads": (1, 19, True),
+}
+
+
+def eval_beside_threaded_update(iterations: int, episodes: tuple[int, ...] = (10, 30),
+                                rounds: int = 2) -> tuple[dict[str, Any], list[str]]:
+    """The background evaluator beside a two-thread update (the regime of Humanoid's 16+ batches).
+
+    The trained DISC Hopper policy with its store filled by copies of one batch and every batch
+    included (``batch_eps=10``), so each gradient step has 64 x 49 samples and the update runs
+    on two threads; 10 evaluation episodes (1,000 steps each, shorter than the iteration's work)
+    and 30 (longer: Humanoid's late evaluations outlast sampling the same way).
+    """
+    from discrl import Trainer
+    from discrl.evaluation import BackgroundEvaluator
+
+    path = EVAL_CHECKPOINTS[-1]
+    threads = min(2, os.cpu_count() or 1)
+    if not Path(path).is_file() or threads < 2:
+        return {}, ["(skipped: needs the DISC Hopper checkpoint and two cores)", ""]
+    tmp = tempfile.TemporaryDirectory()
+    filled = Path(tmp.name) / "filled.pt"
+    model = Trainer.load(path)
+    model.settings = model.settings.replace(batch_eps=10.0, torch_threads=threads, eval_interval=0)
+    model._start_envs()
+    batch = model._collect()[0]
+    for _ in range(THREADED_BATCHES):
+        model.store.append(batch)
+    model.save(filled, include_replay=True)
+    model.close()
+    defaults = BackgroundEvaluator.__init__.__defaults__
+    walls: dict[int, dict[str, list[float]]] = {n: {m: [] for m in THREADED_MODES} for n in episodes}
+    try:
+        for _ in range(rounds):
+            for n in episodes:
+                for mode, (interval, niceness, yield_threads) in THREADED_MODES.items():
+                    BackgroundEvaluator.__init__.__defaults__ = (niceness,)
+                    model = Trainer.load(filled)
+                    model.settings = model.settings.replace(
+                        eval_interval=interval, eval_episodes=n, eval_max_steps=1000 * n,
+                        eval_async=True, eval_yield_threads=yield_threads)
+                    model.learn(N_STEPS, reset_num_timesteps=False)  # warm-up: the child process
+                    t0 = time.perf_counter()
+                    model.learn(N_STEPS * iterations, reset_num_timesteps=False)
+                    walls[n][mode].append((time.perf_counter() - t0) / iterations)
+                    model.close()
+    finally:
+        BackgroundEvaluator.__init__.__defaults__ = defaults
+        tmp.cleanup()
+    results: dict[str, Any] = {"batches": THREADED_BATCHES + 1, "threads": threads, "rounds": rounds}
+    rows = []
+    for n in episodes:
+        med = {m: statistics.median(v) for m, v in walls[n].items()}
+        off = med["off"]
+        results[f"episodes_{n}"] = {"s_per_iteration": walls[n], "median": med,
+                                    "eval_share": {m: (t - off) / t for m, t in med.items()}}
+        for mode, t in med.items():
+            share = (t - off) / t
+            rows.append([n, mode, fmt(off, 2), fmt(t, 2), "—" if mode == "off" else f"{100 * share:.0f}%"])
+    md = [
+        "### 6b. The evaluator beside a two-thread update",
+        "",
+        f"The trained DISC Hopper policy with {THREADED_BATCHES} copies of one batch in its store and every batch "
+        f"included (`batch_eps=10`): {64 * (THREADED_BATCHES + 1):,} samples a gradient step on {threads} threads, "
+        "the regime of Humanoid runs (16 or more batches). Evaluation of 10 episodes (10,000 steps) and of 30 "
+        f"(longer than the iteration's own work, as Humanoid's late evaluations are); {iterations} iterations after "
+        f"one warm-up, median of {rounds} round(s). A busy evaluator at normal priority stalls the update's "
+        "parallel regions; at niceness 19 it takes only the cycles the trainer leaves; `eval_yield_threads` "
+        "drops the update to one thread while an evaluation runs (not bit-reproducible).",
+        "",
+        *table(["episodes", "evaluation", "s/iteration, eval off", "s/iteration", "eval share"], rows),
     ]
     return results, md
 
@@ -929,7 +1012,7 @@ def main(argv: list[str] | None = None) -> int:
     run("discrl", lambda: section_discrl(training, timesteps, raw, sb3))
     run("update", lambda: section_update(args.quick))
     run("gae_v", section_gae_v)
-    run("evaluation", lambda: section_eval(2 if args.quick else 5))
+    run("evaluation", lambda: section_eval(2 if args.quick else 5, 1 if args.quick else 2))
     run("envpool", lambda: section_envpool(raw, 3 if args.quick else 7))
 
     info["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
