@@ -10,7 +10,15 @@ import numpy as np
 import pytest
 
 from discrl import PPO
-from discrl.evaluation import BackgroundEvaluator, Evaluator, align_on_grid, max_average_return, moving_average
+from discrl.evaluation import (
+    BackgroundEvaluator,
+    Evaluator,
+    _Claims,
+    align_on_grid,
+    max_average_return,
+    moving_average,
+    summarize,
+)
 
 
 def _snapshot(tiny):
@@ -34,6 +42,55 @@ def test_background_matches_foreground_and_survives_a_dead_child(tiny) -> None:
         rest = bg.collect(block=True)
     assert rest == [(2, expected[1]), (3, expected[2])] and bg.in_flight == 0
     bg.close()
+
+
+@pytest.mark.parametrize("taken_from_top", [0, 1, 3, 5])
+def test_an_evaluation_split_between_two_runners_gives_the_same_returns(tiny, taken_from_top) -> None:
+    import multiprocessing as mp
+
+    policy = _snapshot(tiny)
+    expected = Evaluator("Pendulum-v1", 5, 5000).run(policy, 7)
+    claims = _Claims(mp.get_context("spawn"), 1)
+    claims.open(0, 5)
+    helper = Evaluator("Pendulum-v1", 5, 5000, slots=1)  # the waiting trainer: one at a time, from the top
+    outcomes = {}
+    for _ in range(taken_from_top):
+        outcomes.update(helper.run_episodes(policy, 7, lambda: claims.take(0, from_top=True)))
+    child = Evaluator("Pendulum-v1", 5, 5000, slots=2)  # the child: two side by side, from the bottom
+    outcomes.update(child.run_episodes(policy, 7, lambda: claims.take(0, from_top=False)))
+    assert sorted(outcomes) == list(range(5))
+    assert summarize(outcomes) == expected
+    assert len(set(expected[1])) == 5  # the episodes differ, so a mixed-up row or seed would show
+
+
+def test_the_step_cap_is_per_episode(tiny) -> None:
+    policy = _snapshot(tiny)
+    mean, returns, steps = Evaluator("Pendulum-v1", 2, 100).run(policy, 3)  # Pendulum episodes: 200 steps
+    assert steps == 100 and len(returns) == 2 and mean == pytest.approx(np.mean(returns))
+    full = Evaluator("Pendulum-v1", 2, 400).run(policy, 3)
+    assert full[2] == 400 and full[1] != returns
+
+
+def test_a_waiting_trainer_runs_queued_episodes_itself(tiny) -> None:
+    policy = _snapshot(tiny)
+    expected = [Evaluator("Pendulum-v1", 4, 4000).run(policy, seed) for seed in (31, 32, 33)]
+    bg = BackgroundEvaluator("Pendulum-v1", 4, 4000)
+    try:
+        bg.submit(0, policy, 30)  # warm-up: wait (without helping) until the child has started
+        deadline = time.monotonic() + 60
+        while bg.busy():
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        bg.collect(block=False)
+        for ticket, seed in enumerate((31, 32, 33), start=1):
+            bg.submit(ticket, policy, seed)
+        got = []
+        while bg.in_flight:
+            got += bg.collect(block=True)
+        assert got == [(1, expected[0]), (2, expected[1]), (3, expected[2])]
+        assert bg.episodes_here > 0  # the child works on the first job; the others wait for it
+    finally:
+        bg.close()
 
 
 def test_busy_while_the_child_works_and_results_wait_for_collect(tiny) -> None:

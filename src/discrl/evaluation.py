@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import multiprocessing as mp
 import os
 import traceback
@@ -20,6 +21,7 @@ from discrl.policy import NumpyActor
 
 __all__ = [
     "Evaluator",
+    "summarize",
     "BackgroundEvaluator",
     "FrozenPolicy",
     "EvalResult",
@@ -45,39 +47,73 @@ class FrozenPolicy:
         return self.actor.mean(normalize_array(obs, self.obs_mean, self.obs_inv_std, self.obs_clip))
 
 
-class Evaluator:
-    """Runs ``episodes`` episodes side by side, one batched forward per step for the live ones.
+EpisodeOutcome = tuple[float, int, bool]  # (return, steps, whether it terminated or was truncated)
+Claim = Callable[[], "int | None"]  # the next episode index to run, or None when none is left
 
-    ``policy`` maps a batch of *raw* observations to actions; the caller freezes the
-    normalisation statistics inside it. At most ``max_steps`` environment steps in all.
+
+def summarize(outcomes: dict[int, EpisodeOutcome]) -> EvalResult:
+    """Mean over the finished episodes (all of them when none finished), returns in episode order."""
+    ordered = [outcomes[i] for i in sorted(outcomes)]
+    finished = [r for r, _, done in ordered if done]
+    returns = finished if finished else [r for r, _, _ in ordered]
+    return float(np.mean(returns)), returns, sum(steps for _, steps, _ in ordered)
+
+
+class Evaluator:
+    """Runs ``episodes`` deterministic episodes, up to ``slots`` side by side, one batched forward per step.
+
+    Episode ``i`` starts from ``reset(seed=seed + i)`` and its observation always sits in row ``i``
+    of one ``[episodes, obs_dim]`` array that the policy sees whole, so its trajectory does not
+    depend on which episodes run beside it, or in which process: an evaluation split between
+    processes (``run_episodes`` with a shared ``claim``) gives the same returns as ``run``.
+    ``policy`` maps a batch of *raw* observations to actions; the caller freezes the normalisation
+    statistics inside it. At most ``max_steps // episodes`` environment steps per episode.
     """
 
-    def __init__(self, env_id: str, episodes: int, max_steps: int = 20480) -> None:
-        self.envs: list[gym.Env] = [_make(env_id) for _ in range(episodes)]
-        self.max_steps = max_steps
+    def __init__(self, env_id: str, episodes: int, max_steps: int = 20480, slots: int | None = None) -> None:
+        self.episodes = episodes
+        self.envs: list[gym.Env] = [_make(env_id) for _ in range(slots or episodes)]
+        self.max_episode_steps = max(1, max_steps // episodes)
         space = self.envs[0].action_space
         self.low, self.high = space.low, space.high  # type: ignore[attr-defined]
 
     def run(self, policy: Policy, seed: int) -> EvalResult:
         """Return ``(mean return, per-episode returns, environment steps used)``."""
-        obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(self.envs)])
-        returns = np.zeros(len(self.envs))
-        live = np.ones(len(self.envs), dtype=bool)
-        finished: list[float] = []
-        steps = 0
-        while live.any() and steps < self.max_steps:
-            idx = np.flatnonzero(live)
-            actions = np.clip(policy(obs[idx]), self.low, self.high)
-            for j, i in enumerate(idx):
-                o, r, terminated, truncated, _ = self.envs[i].step(actions[j])
-                obs[i] = o
-                returns[i] += float(r)
-                steps += 1
-                if terminated or truncated:
-                    live[i] = False
-                    finished.append(float(returns[i]))
-        episode_returns = finished if finished else [float(r) for r in returns]
-        return float(np.mean(episode_returns)), episode_returns, steps
+        episodes = iter(range(self.episodes))
+        return summarize(self.run_episodes(policy, seed, lambda: next(episodes, None)))
+
+    def run_episodes(self, policy: Policy, seed: int, claim: Claim) -> dict[int, EpisodeOutcome]:
+        """Run the episodes that ``claim`` hands out, a new one whenever a slot frees up."""
+        obs: np.ndarray | None = None
+        free, live = list(range(len(self.envs))), {}  # env index -> episode index
+        returns, steps = np.zeros(self.episodes), np.zeros(self.episodes, dtype=np.int64)
+        out: dict[int, EpisodeOutcome] = {}
+        claiming = True
+        while True:
+            while claiming and free:
+                episode = claim()
+                if episode is None:
+                    claiming = False
+                    break
+                k = free.pop()
+                first = np.asarray(self.envs[k].reset(seed=seed + episode)[0])
+                if obs is None:
+                    obs = np.zeros((self.episodes, *first.shape), dtype=first.dtype)
+                obs[episode] = first
+                live[k] = episode
+            if not live:
+                return out
+            assert obs is not None
+            actions = np.clip(policy(obs), self.low, self.high)  # all rows: each episode's row alone decides
+            for k, episode in list(live.items()):
+                o, r, terminated, truncated, _ = self.envs[k].step(actions[episode])
+                obs[episode] = o
+                returns[episode] += float(r)
+                steps[episode] += 1
+                if terminated or truncated or steps[episode] >= self.max_episode_steps:
+                    out[episode] = (float(returns[episode]), int(steps[episode]), bool(terminated or truncated))
+                    del live[k]
+                    free.append(k)
 
     def close(self) -> None:
         for env in self.envs:
@@ -85,10 +121,39 @@ class Evaluator:
 
 
 EVAL_NICENESS = 19  # the evaluator yields its core to the trainer's threads (docs/performance.md)
+MAX_IN_FLIGHT = 64  # evaluations queued at once (the trainer lets them lag by two iterations)
 
 
-def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int = EVAL_NICENESS) -> None:
-    """Child process: evaluate each ``(ticket, policy, seed)`` received, send ``(ticket, result)`` back.
+class _Claims:
+    """Which episodes of each queued evaluation are taken: the child counts up, the trainer down."""
+
+    def __init__(self, ctx: Any, slots: int) -> None:
+        self.array = ctx.Array("i", 2 * slots)  # per slot: next episode from the bottom, from the top
+
+    def open(self, slot: int, episodes: int) -> None:
+        with self.array.get_lock():
+            self.array[2 * slot], self.array[2 * slot + 1] = 0, episodes - 1
+
+    def take(self, slot: int, from_top: bool) -> int | None:
+        with self.array.get_lock():
+            low, high = self.array[2 * slot], self.array[2 * slot + 1]
+            if low > high:
+                return None
+            if from_top:
+                self.array[2 * slot + 1] = high - 1
+                return high
+            self.array[2 * slot] = low + 1
+            return low
+
+
+def child_slots(episodes: int) -> int:
+    """Episodes the child runs side by side: half, so that a waiting trainer finds some left to take."""
+    return max(1, (episodes + 1) // 2)
+
+
+def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int, claims: _Claims) -> None:
+    """Child process: for each ``(ticket, slot, policy, seed)`` received, run the episodes it can claim
+    and send ``(ticket, {episode: outcome}, error)`` back.
 
     It runs at the lowest scheduling priority: a multi-threaded update needs both cores, and a
     busy evaluator beside it stalls every one of the update's parallel regions (6.6x the time
@@ -97,7 +162,7 @@ def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int
     if niceness and hasattr(os, "nice"):
         with contextlib.suppress(OSError):
             os.nice(niceness)
-    evaluator = Evaluator(env_id, episodes, max_steps)
+    evaluator = Evaluator(env_id, episodes, max_steps, slots=child_slots(episodes))
     while True:
         try:
             message = conn.recv()
@@ -105,9 +170,10 @@ def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int
             break
         if message is None:
             break
-        ticket, policy, seed = message
+        ticket, slot, policy, seed = message
         try:
-            conn.send((ticket, evaluator.run(policy, seed), None))
+            claim = functools.partial(claims.take, slot, False)  # from the bottom
+            conn.send((ticket, evaluator.run_episodes(policy, seed, claim), None))
         except Exception:  # report, keep serving
             conn.send((ticket, None, traceback.format_exc()))
     evaluator.close()
@@ -116,19 +182,27 @@ def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int
 class BackgroundEvaluator:
     """Runs evaluations in a child process, so training continues on the other core.
 
-    Results are the same as ``Evaluator.run`` with the same policy snapshot and seed. If the
-    child cannot start or dies (for example a script fed through stdin, which ``spawn``
-    cannot re-import), the jobs run in the foreground instead, with one warning.
+    A trainer that has to wait for a result (``collect(block=True)``) does not idle: it takes
+    the queued evaluations' episodes that the child has not started, from the top, one at a
+    time. Results are the same as ``Evaluator.run`` with the same policy snapshot and seed,
+    whoever ran which episode. If the child cannot start or dies (for example a script fed
+    through stdin, which ``spawn`` cannot re-import), the jobs run in the foreground instead,
+    with one warning.
     """
 
     def __init__(self, env_id: str, episodes: int, max_steps: int, niceness: int = EVAL_NICENESS) -> None:
         self._args = (env_id, episodes, max_steps)
         self._jobs: dict[int, tuple[FrozenPolicy, int]] = {}  # in flight, kept for the fallback
-        self._done: list[tuple[int, EvalResult]] = []  # finished in the foreground
-        self._local: Evaluator | None = None
+        self._done: list[tuple[int, EvalResult]] = []  # finished, not yet collected
+        self._slot: dict[int, int] = {}  # ticket -> its row in the shared claims
+        self._taken: dict[int, dict[int, EpisodeOutcome]] = {}  # ticket -> episodes run here
+        self._local: Evaluator | None = None  # the fallback: everything in the foreground
+        self._helper: Evaluator | None = None  # one environment, for the episodes taken here
+        self.episodes_here = 0  # episodes the waiting trainer ran itself
         ctx = mp.get_context("spawn")
+        self._claims = _Claims(ctx, MAX_IN_FLIGHT)
         self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_worker, args=(*self._args, child, niceness), daemon=True)
+        self._process = ctx.Process(target=_worker, args=(*self._args, child, niceness, self._claims), daemon=True)
         self._process.start()
         child.close()
 
@@ -139,8 +213,14 @@ class BackgroundEvaluator:
     def submit(self, ticket: int, policy: FrozenPolicy, seed: int) -> None:
         self._jobs[ticket] = (policy, seed)
         if self._local is None:
+            used = set(self._slot.values())
+            slot = next((i for i in range(MAX_IN_FLIGHT) if i not in used), None)
+            if slot is None:
+                raise RuntimeError(f"more than {MAX_IN_FLIGHT} evaluations in flight")
+            self._slot[ticket] = slot
+            self._claims.open(slot, self._args[1])
             try:
-                self._conn.send((ticket, policy, seed))
+                self._conn.send((ticket, slot, policy, seed))
                 return
             except OSError:
                 self._fall_back()
@@ -152,30 +232,50 @@ class BackgroundEvaluator:
             return False
         try:
             while self._jobs and self._conn.poll():
-                ticket, result, error = self._conn.recv()
-                if error is not None:
-                    raise RuntimeError(f"background evaluation failed:\n{error}")
-                del self._jobs[ticket]
-                self._done.append((ticket, result))
+                self._done.append(self._receive())
         except (EOFError, OSError):
             return False  # collect() falls back to the foreground
         return bool(self._jobs)
 
     def collect(self, block: bool) -> list[tuple[int, EvalResult]]:
-        """Finished results, oldest first; with ``block``, wait for at least one."""
+        """Finished results, oldest first; with ``block``, wait for at least one, helping meanwhile."""
         out, self._done = self._done, []
         try:
-            while self._local is None and self._jobs and (self._conn.poll() or (block and not out)):
-                ticket, result, error = self._conn.recv()
-                if error is not None:
-                    raise RuntimeError(f"background evaluation failed:\n{error}")
-                del self._jobs[ticket]
-                out.append((ticket, result))
+            while self._local is None and self._jobs:
+                if self._conn.poll():
+                    out.append(self._receive())
+                elif not block or out:
+                    break
+                elif not self._take_one():  # nothing left to take: wait for the child
+                    out.append(self._receive())
         except (EOFError, OSError):
             self._fall_back()
             self._run_locally()
             out, self._done = out + self._done, []
-        return out
+        return sorted(out)
+
+    def _receive(self) -> tuple[int, EvalResult]:
+        ticket, outcomes, error = self._conn.recv()
+        if error is not None:
+            raise RuntimeError(f"background evaluation failed:\n{error}")
+        del self._jobs[ticket]
+        del self._slot[ticket]
+        return ticket, summarize({**outcomes, **self._taken.pop(ticket, {})})
+
+    def _take_one(self) -> bool:
+        """Run one episode that the child has not claimed, of the oldest queued evaluation with one left."""
+        for ticket in sorted(self._jobs):
+            episode = self._claims.take(self._slot[ticket], from_top=True)
+            if episode is None:
+                continue
+            if self._helper is None:
+                self._helper = Evaluator(*self._args, slots=1)
+            policy, seed = self._jobs[ticket]
+            outcome = self._helper.run_episodes(policy, seed, functools.partial(next, iter([episode]), None))
+            self._taken.setdefault(ticket, {}).update(outcome)
+            self.episodes_here += 1
+            return True
+        return False
 
     def _fall_back(self) -> None:
         warnings.warn("background evaluation unavailable; evaluating in the foreground", RuntimeWarning,
@@ -184,6 +284,8 @@ class BackgroundEvaluator:
 
     def _run_locally(self) -> None:
         assert self._local is not None
+        self._slot.clear()
+        self._taken.clear()
         for ticket in sorted(self._jobs):
             policy, seed = self._jobs.pop(ticket)
             self._done.append((ticket, self._local.run(policy, seed)))
@@ -196,8 +298,9 @@ class BackgroundEvaluator:
             if self._process.is_alive():
                 self._process.terminate()
         self._conn.close()
-        if self._local is not None:
-            self._local.close()
+        for evaluator in (self._local, self._helper):
+            if evaluator is not None:
+                evaluator.close()
 
 
 def moving_average(values: np.ndarray, window: int = 10) -> np.ndarray:
