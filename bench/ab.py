@@ -1,12 +1,14 @@
 """A/B timing of two revisions of discrl in alternating subprocesses (noise-robust ratios).
 
-Usage: python bench/ab.py REV_A REV_B [--env Hopper-v5] [--algo ppo] [--rounds 5] [--what collect|prepare|update]
-       [--batches L]
+Usage: python bench/ab.py REV_A REV_B [--env Hopper-v5] [--algo ppo] [--rounds 5]
+       [--what collect|prepare|update|eval] [--batches L] [--episodes N]
 
 Each revision is checked out into a temporary git worktree; each round runs one subprocess
 per revision (A, B, A, B, ...) that times ``_collect`` (sampling 2,048 steps), the
-recomputation ``_prepare`` or one iteration's ``_update`` and prints seconds. The median of
-each side and their ratio are reported.
+recomputation ``_prepare``, one iteration's ``_update``, or (``eval``) the wall time per
+iteration of training on from the trained checkpoint in docs/results/checkpoints with N
+evaluation episodes after every iteration in the background, and prints seconds. The median
+of each side and their ratio are reported.
 """
 
 from __future__ import annotations
@@ -22,8 +24,19 @@ from pathlib import Path
 CHILD = r"""
 import sys, time, torch
 torch.set_num_threads(1)
-from discrl.trainer import ALGORITHMS
+from discrl.trainer import ALGORITHMS, Trainer
 algo, env_id, what, batches = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+if what == "eval":  # seconds per iteration from a trained checkpoint, evaluating in the background
+    episodes, repo = int(sys.argv[5]), sys.argv[6]
+    model = Trainer.load(f"{repo}/docs/results/checkpoints/{algo}_{env_id}_s0.pt")
+    model.settings = model.settings.replace(eval_interval=1, eval_async=True, eval_episodes=episodes,
+                                            eval_max_steps=2048 * episodes)
+    model.learn(2048, reset_num_timesteps=False)  # warm-up: the child process
+    t = time.perf_counter()
+    model.learn(5 * 2048, reset_num_timesteps=False)
+    print((time.perf_counter() - t) / 5)
+    model.close()
+    sys.exit(0)
 model = ALGORITHMS[algo](env_id, seed=0, eval_interval=0)
 model._start_envs()
 first = model._collect()[0]
@@ -49,9 +62,10 @@ def main() -> int:
     parser.add_argument("rev_b")
     parser.add_argument("--env", default="Hopper-v5")
     parser.add_argument("--algo", default="ppo", choices=("ppo", "disc", "ppo-amber"))
-    parser.add_argument("--what", default="collect", choices=("collect", "prepare", "update"))
+    parser.add_argument("--what", default="collect", choices=("collect", "prepare", "update", "eval"))
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--batches", type=int, default=1, help="stored batches for --what prepare/update (DISC: 64)")
+    parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes for --what eval")
     args = parser.parse_args()
     repo = Path(__file__).resolve().parents[1]
     results: dict[str, list[float]] = {args.rev_a: [], args.rev_b: []}
@@ -65,7 +79,8 @@ def main() -> int:
             for _ in range(args.rounds):
                 for rev, tree in trees.items():
                     env = {**os.environ, "PYTHONPATH": str(tree / "src"), "OMP_NUM_THREADS": "1"}
-                    command = [sys.executable, "-c", CHILD, args.algo, args.env, args.what, str(args.batches)]
+                    command = [sys.executable, "-c", CHILD, args.algo, args.env, args.what, str(args.batches),
+                               str(args.episodes), str(repo)]
                     out = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
                     results[rev].append(float(out.stdout.strip().splitlines()[-1]))
         finally:

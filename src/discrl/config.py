@@ -127,7 +127,7 @@ class Settings:
     # evaluation and bookkeeping
     eval_interval: int = 1  # iterations between evaluations; 0 turns evaluation off
     eval_episodes: int = 10
-    eval_max_steps: int = 20480
+    eval_max_steps: int = 20480  # eval_max_steps // eval_episodes steps at most per episode
     eval_async: bool = True  # evaluate in a child process while training goes on (same results)
     # True: while a background evaluation runs, a multi-threaded update drops to one thread so the
     # evaluator keeps its core; faster when evaluations outlast sampling, but the thread count (and
