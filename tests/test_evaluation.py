@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 import time
@@ -55,9 +56,13 @@ def test_an_evaluation_split_between_two_runners_gives_the_same_returns(tiny, ta
     helper = Evaluator("Pendulum-v1", 5, 5000, slots=1)  # the waiting trainer: one at a time, from the top
     outcomes = {}
     for _ in range(taken_from_top):
-        outcomes.update(helper.run_episodes(policy, 7, lambda: claims.take(0, from_top=True)))
+        episode = claims.take(0, from_top=True)
+        outcomes.update(helper.run_episodes(policy, 7, functools.partial(next, iter([episode]), None)))
+    assert sorted(outcomes) == list(range(5 - taken_from_top, 5))
     child = Evaluator("Pendulum-v1", 5, 5000, slots=2)  # the child: two side by side, from the bottom
-    outcomes.update(child.run_episodes(policy, 7, lambda: claims.take(0, from_top=False)))
+    by_child = child.run_episodes(policy, 7, lambda: claims.take(0, from_top=False))
+    assert sorted(by_child) == list(range(5 - taken_from_top))
+    outcomes.update(by_child)
     assert sorted(outcomes) == list(range(5))
     assert summarize(outcomes) == expected
     assert len(set(expected[1])) == 5  # the episodes differ, so a mixed-up row or seed would show
@@ -89,6 +94,34 @@ def test_a_waiting_trainer_runs_queued_episodes_itself(tiny) -> None:
             got += bg.collect(block=True)
         assert got == [(1, expected[0]), (2, expected[1]), (3, expected[2])]
         assert bg.episodes_here > 0  # the child works on the first job; the others wait for it
+    finally:
+        bg.close()
+
+
+def test_an_interrupted_episode_here_is_run_again_and_tickets_are_unique(tiny, monkeypatch) -> None:
+    policy = _snapshot(tiny)
+    expected = Evaluator("Pendulum-v1", 4, 4000).run(policy, 41)
+    bg = BackgroundEvaluator("Pendulum-v1", 4, 4000)
+    try:
+        bg.submit(1, policy, 41)
+        with pytest.raises(ValueError, match="already in flight"):
+            bg.submit(1, policy, 41)
+        run_here = bg._run_here
+
+        class Interrupted(Exception):
+            pass
+
+        def interrupted(*args):  # the first episode taken here is interrupted (say, Ctrl-C), after its claim
+            monkeypatch.setattr(bg, "_run_here", run_here)
+            raise Interrupted
+
+        monkeypatch.setattr(bg, "_run_here", interrupted)
+        with pytest.raises(Interrupted):
+            bg.collect(block=True)
+        got = []
+        while bg.in_flight:
+            got += bg.collect(block=True)
+        assert got == [(1, expected)]
     finally:
         bg.close()
 

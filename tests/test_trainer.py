@@ -280,6 +280,19 @@ def test_eval_yield_threads_drops_to_one_thread_while_the_evaluator_works(tiny, 
         torch.set_num_threads(before)
 
 
+def test_learn_with_eval_yield_threads_leaves_the_thread_count_as_it_found_it(tiny) -> None:
+    before = torch.get_num_threads()
+    try:
+        model = DISC("Pendulum-v1", seed=0, **{**tiny, "torch_threads": 2, "eval_yield_threads": True,
+                                               "eval_interval": 1, "eval_async": True})
+        model.learn(3 * tiny["n_steps"])
+        assert torch.get_num_threads() == 2 and model.iteration == 3
+        assert model.last_metrics["eval_return"] is not None
+        model.close()
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_matmul_precision_applies_to_the_update_only(tiny, monkeypatch) -> None:
     from discrl import trainer as trainer_module
 

@@ -125,25 +125,28 @@ MAX_IN_FLIGHT = 64  # evaluations queued at once (the trainer lets them lag by t
 
 
 class _Claims:
-    """Which episodes of each queued evaluation are taken: the child counts up, the trainer down."""
+    """Which episodes of each queued evaluation are taken: the child counts up, the trainer down.
+
+    No lock (a child killed while holding one would hang the trainer): each counter has one
+    writer, and the only race, both sides taking the last episode, runs it twice with the same
+    result.
+    """
 
     def __init__(self, ctx: Any, slots: int) -> None:
-        self.array = ctx.Array("i", 2 * slots)  # per slot: next episode from the bottom, from the top
+        self.array = ctx.RawArray("i", 2 * slots)  # per slot: next episode from the bottom, from the top
 
     def open(self, slot: int, episodes: int) -> None:
-        with self.array.get_lock():
-            self.array[2 * slot], self.array[2 * slot + 1] = 0, episodes - 1
+        self.array[2 * slot], self.array[2 * slot + 1] = 0, episodes - 1
 
     def take(self, slot: int, from_top: bool) -> int | None:
-        with self.array.get_lock():
-            low, high = self.array[2 * slot], self.array[2 * slot + 1]
-            if low > high:
-                return None
-            if from_top:
-                self.array[2 * slot + 1] = high - 1
-                return high
-            self.array[2 * slot] = low + 1
-            return low
+        low, high = self.array[2 * slot], self.array[2 * slot + 1]
+        if low > high:
+            return None
+        if from_top:
+            self.array[2 * slot + 1] = high - 1
+            return high
+        self.array[2 * slot] = low + 1
+        return low
 
 
 def child_slots(episodes: int) -> int:
@@ -198,6 +201,7 @@ class BackgroundEvaluator:
         self._taken: dict[int, dict[int, EpisodeOutcome]] = {}  # ticket -> episodes run here
         self._local: Evaluator | None = None  # the fallback: everything in the foreground
         self._helper: Evaluator | None = None  # one environment, for the episodes taken here
+        self._errors: list[str] = []  # tracebacks from the child, raised by collect
         self.episodes_here = 0  # episodes the waiting trainer ran itself
         ctx = mp.get_context("spawn")
         self._claims = _Claims(ctx, MAX_IN_FLIGHT)
@@ -211,12 +215,14 @@ class BackgroundEvaluator:
         return len(self._jobs) + len(self._done)
 
     def submit(self, ticket: int, policy: FrozenPolicy, seed: int) -> None:
-        self._jobs[ticket] = (policy, seed)
+        if ticket in self._jobs or any(t == ticket for t, _ in self._done):
+            raise ValueError(f"evaluation {ticket} is already in flight")
         if self._local is None:
             used = set(self._slot.values())
             slot = next((i for i in range(MAX_IN_FLIGHT) if i not in used), None)
             if slot is None:
                 raise RuntimeError(f"more than {MAX_IN_FLIGHT} evaluations in flight")
+            self._jobs[ticket] = (policy, seed)
             self._slot[ticket] = slot
             self._claims.open(slot, self._args[1])
             try:
@@ -224,6 +230,7 @@ class BackgroundEvaluator:
                 return
             except OSError:
                 self._fall_back()
+        self._jobs[ticket] = (policy, seed)
         self._run_locally()
 
     def busy(self) -> bool:
@@ -232,35 +239,58 @@ class BackgroundEvaluator:
             return False
         try:
             while self._jobs and self._conn.poll():
-                self._done.append(self._receive())
+                self._receive()
         except (EOFError, OSError):
             return False  # collect() falls back to the foreground
         return bool(self._jobs)
 
     def collect(self, block: bool) -> list[tuple[int, EvalResult]]:
         """Finished results, oldest first; with ``block``, wait for at least one, helping meanwhile."""
-        out, self._done = self._done, []
-        try:
-            while self._local is None and self._jobs:
+        while self._local is None and self._jobs:
+            try:
                 if self._conn.poll():
-                    out.append(self._receive())
-                elif not block or out:
+                    self._receive()
+                    continue
+                if not block or self._done or self._errors:
                     break
-                elif not self._take_one():  # nothing left to take: wait for the child
-                    out.append(self._receive())
-        except (EOFError, OSError):
-            self._fall_back()
+            except (EOFError, OSError):
+                self._fall_back()
+                break
+            if self._take_one():  # an episode the child has not started, run here
+                continue
+            try:  # nothing left to take: wait for the child
+                self._receive()
+            except (EOFError, OSError):
+                self._fall_back()
+                break
+        if self._local is not None:
             self._run_locally()
-            out, self._done = out + self._done, []
+        if self._errors:
+            errors, self._errors = self._errors, []
+            raise RuntimeError("background evaluation failed:\n" + "\n".join(errors))
+        out, self._done = self._done, []
         return sorted(out)
 
-    def _receive(self) -> tuple[int, EvalResult]:
+    def _receive(self) -> None:
+        """One reply from the child: its episodes, merged with those run here, into ``_done``."""
         ticket, outcomes, error = self._conn.recv()
-        if error is not None:
-            raise RuntimeError(f"background evaluation failed:\n{error}")
-        del self._jobs[ticket]
+        policy, seed = self._jobs.pop(ticket)
         del self._slot[ticket]
-        return ticket, summarize({**outcomes, **self._taken.pop(ticket, {})})
+        taken = self._taken.pop(ticket, {})
+        if error is not None:
+            self._errors.append(error)
+            return
+        outcomes = {**outcomes, **taken}
+        missing = [e for e in range(self._args[1]) if e not in outcomes]  # a run here was interrupted
+        for episode in missing:
+            outcomes.update(self._run_here(policy, seed, episode))
+        self._done.append((ticket, summarize(outcomes)))
+
+    def _run_here(self, policy: FrozenPolicy, seed: int, episode: int) -> dict[int, EpisodeOutcome]:
+        if self._helper is None:
+            self._helper = Evaluator(*self._args, slots=1)
+        self.episodes_here += 1
+        return self._helper.run_episodes(policy, seed, functools.partial(next, iter([episode]), None))
 
     def _take_one(self) -> bool:
         """Run one episode that the child has not claimed, of the oldest queued evaluation with one left."""
@@ -268,12 +298,8 @@ class BackgroundEvaluator:
             episode = self._claims.take(self._slot[ticket], from_top=True)
             if episode is None:
                 continue
-            if self._helper is None:
-                self._helper = Evaluator(*self._args, slots=1)
             policy, seed = self._jobs[ticket]
-            outcome = self._helper.run_episodes(policy, seed, functools.partial(next, iter([episode]), None))
-            self._taken.setdefault(ticket, {}).update(outcome)
-            self.episodes_here += 1
+            self._taken.setdefault(ticket, {}).update(self._run_here(policy, seed, episode))
             return True
         return False
 

@@ -216,12 +216,14 @@ class Trainer:
                 self.store.append(batch)  # 2. keep the newest L batches
                 clock.append(time.perf_counter())
                 with matmul_precision(s.matmul_precision):
-                    self._set_threads(self._max_threads)
-                    prepared = self._prepare()  # 3. V, rho, advantages, inclusion, once
-                    clock.append(time.perf_counter())
-                    self._set_update_threads(prepared)
-                    stats = self._update(prepared)  # 4-6. epochs of minibatch gradient steps
-                torch.set_num_threads(self._max_threads)
+                    try:
+                        self._set_threads(self._max_threads)
+                        prepared = self._prepare()  # 3. V, rho, advantages, inclusion, once
+                        clock.append(time.perf_counter())
+                        self._set_update_threads(prepared)
+                        stats = self._update(prepared)  # 4-6. epochs of minibatch gradient steps
+                    finally:
+                        torch.set_num_threads(self._max_threads)
                 j_penalty = stats.pop("j_penalty")
                 if s.penalty != "none":  # 7. adapt alpha_IS, eq. (3)
                     self.alpha_is = adapt_alpha(self.alpha_is, j_penalty, s.j_targ, s.alpha_is_min, s.alpha_is_max)
