@@ -806,41 +806,49 @@ def section_gae_v(calls: int = 20) -> tuple[dict[str, Any], list[str]]:
 EVAL_CHECKPOINTS = ("docs/results/checkpoints/ppo_Hopper-v5_s0.pt", "docs/results/checkpoints/disc_Hopper-v5_s0.pt")
 
 
-def section_eval(iterations: int, threaded_rounds: int = 2) -> tuple[dict[str, Any], list[str]]:
-    """The paper's protocol (10 episodes after every iteration) from a trained Hopper policy, three ways."""
+def section_eval(iterations: int, rounds: int = 3, threaded_rounds: int = 2) -> tuple[dict[str, Any], list[str]]:
+    """The paper's protocol (10 episodes after every iteration) from a trained Hopper policy, three ways.
+
+    The three ways alternate within each of ``rounds`` rounds; the share comes from the medians.
+    """
     from discrl import Trainer
 
     results: dict[str, Any] = {}
     rows = []
+    modes = (("off", {"eval_interval": 0}), ("foreground", {"eval_async": False}), ("background", {"eval_async": True}))
     for path in EVAL_CHECKPOINTS:
         if not Path(path).is_file():
             continue
-        walls = {}
-        for mode, overrides in (("off", {"eval_interval": 0}), ("foreground", {"eval_async": False}),
-                                ("background", {"eval_async": True})):
-            model = Trainer.load(path)
-            model.settings = model.settings.replace(**overrides)
-            model.learn(N_STEPS * 1, reset_num_timesteps=False)  # warm-up: envs, child process, store
-            t0 = time.perf_counter()
-            model.learn(N_STEPS * iterations, reset_num_timesteps=False)
-            walls[mode] = (time.perf_counter() - t0) / iterations
-            model.close()
+        walls: dict[str, list[float]] = {mode: [] for mode, _ in modes}
+        for _ in range(rounds):
+            for mode, overrides in modes:
+                model = Trainer.load(path)
+                model.settings = model.settings.replace(**overrides)
+                model.learn(N_STEPS * 1, reset_num_timesteps=False)  # warm-up: envs, child process, store
+                t0 = time.perf_counter()
+                model.learn(N_STEPS * iterations, reset_num_timesteps=False)
+                walls[mode].append((time.perf_counter() - t0) / iterations)
+                model.close()
         name = f"{Path(path).stem}"
-        share = {m: (walls[m] - walls["off"]) / walls[m] for m in ("foreground", "background")}
-        results[name] = {"s_per_iteration": walls, "eval_share": share}
+        med = {m: statistics.median(v) for m, v in walls.items()}
+        share = {m: (med[m] - med["off"]) / med[m] for m in ("foreground", "background")}
+        per_round = {m: [(w - off) / w for w, off in zip(walls[m], walls["off"])] for m in share}
+        results[name] = {"s_per_iteration": walls, "median": med, "eval_share": share, "share_per_round": per_round}
         for mode in ("foreground", "background"):
-            rows.append([name, mode, fmt(walls["off"], 2), fmt(walls[mode], 2), f"{100 * share[mode]:.0f}%",
-                         "< 25%", verdict(share[mode] < 0.25)])
+            rows.append([name, mode, fmt(med["off"], 2), fmt(med[mode], 2), f"{100 * share[mode]:.0f}%",
+                         ", ".join(f"{100 * x:.0f}" for x in per_round[mode]), "< 25%", verdict(share[mode] < 0.25)])
     md = [
         "## 6. Evaluation under the paper's protocol",
         "",
         f"A trained Hopper-v5 policy (checkpoints from docs/results), {iterations} iterations of 2,048 steps after "
         "one warm-up iteration, evaluating 10 episodes after every iteration in the foreground "
-        "(`eval_async=false`) or in a background process (`eval_async=true`, the default). Share = the wall time "
-        "evaluation adds, over the wall time per iteration.",
+        "(`eval_async=false`) or in a background process (`eval_async=true`, the default; a trainer that has to "
+        "wait for it runs queued episodes itself). Share = the wall time evaluation adds, over the wall time per "
+        f"iteration, from the medians of {rounds} alternating rounds (each round's share in its own column).",
         "",
-        *(table(["checkpoint", "evaluation", "s/iteration, eval off", "s/iteration", "eval share", "target",
-                 "status"], rows) if rows else ["(no checkpoints found: run experiments/paper_runs.sh first)", ""]),
+        *(table(["checkpoint", "evaluation", "s/iteration, eval off", "s/iteration", "eval share", "per round (%)",
+                 "target", "status"], rows)
+          if rows else ["(no checkpoints found: run experiments/paper_runs.sh first)", ""]),
     ]
     threaded, threaded_md = eval_beside_threaded_update(iterations, rounds=threaded_rounds)
     results["threaded_update"] = threaded
@@ -1012,7 +1020,7 @@ def main(argv: list[str] | None = None) -> int:
     run("discrl", lambda: section_discrl(training, timesteps, raw, sb3))
     run("update", lambda: section_update(args.quick))
     run("gae_v", section_gae_v)
-    run("evaluation", lambda: section_eval(2 if args.quick else 5, 1 if args.quick else 2))
+    run("evaluation", lambda: section_eval(2 if args.quick else 5, 1 if args.quick else 3, 1 if args.quick else 2))
     run("envpool", lambda: section_envpool(raw, 3 if args.quick else 7))
 
     info["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
