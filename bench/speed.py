@@ -858,7 +858,7 @@ def section_eval(iterations: int, rounds: int = 3, threaded_rounds: int = 2) -> 
 THREADED_BATCHES = 48  # stored batches, all included: 3,136 samples a step, two threads
 THREADED_MODES = {  # evaluation -> (eval_interval, evaluator niceness, eval_yield_threads)
     "off": (0, 19, False),
-    "background, evaluator at niceness 0 (before session 5)": (1, 0, False),
+    "background, evaluator at niceness 0": (1, 0, False),
     "background (default: evaluator at niceness 19)": (1, 19, False),
     "background, eval_yield_threads": (1, 19, True),
 }
