@@ -806,13 +806,34 @@ def section_gae_v(calls: int = 20) -> tuple[dict[str, Any], list[str]]:
 EVAL_CHECKPOINTS = ("docs/results/checkpoints/ppo_Hopper-v5_s0.pt", "docs/results/checkpoints/disc_Hopper-v5_s0.pt")
 
 
+def seconds_per_iteration(path: str | Path, iterations: int, overrides: dict[str, Any],
+                          evaluator_niceness: int | None = None) -> float:
+    """Wall time per iteration of training on from checkpoint ``path`` with ``overrides``, after one warm-up.
+
+    ``evaluator_niceness``: start the background evaluator at this priority instead of the default.
+    """
+    from discrl import Trainer
+    from discrl.evaluation import BackgroundEvaluator
+
+    model = Trainer.load(path)
+    try:
+        model.settings = s = model.settings.replace(**overrides)
+        if evaluator_niceness is not None:
+            model._background = BackgroundEvaluator(model.env_id, s.eval_episodes, s.eval_max_steps,
+                                                    niceness=evaluator_niceness)
+        model.learn(N_STEPS, reset_num_timesteps=False)  # warm-up: envs, child process, store
+        t0 = time.perf_counter()
+        model.learn(N_STEPS * iterations, reset_num_timesteps=False)
+        return (time.perf_counter() - t0) / iterations
+    finally:
+        model.close()
+
+
 def section_eval(iterations: int, rounds: int = 3, threaded_rounds: int = 2) -> tuple[dict[str, Any], list[str]]:
     """The paper's protocol (10 episodes after every iteration) from a trained Hopper policy, three ways.
 
     The three ways alternate within each of ``rounds`` rounds; the share comes from the medians.
     """
-    from discrl import Trainer
-
     results: dict[str, Any] = {}
     rows = []
     modes = (("off", {"eval_interval": 0}), ("foreground", {"eval_async": False}), ("background", {"eval_async": True}))
@@ -822,13 +843,7 @@ def section_eval(iterations: int, rounds: int = 3, threaded_rounds: int = 2) -> 
         walls: dict[str, list[float]] = {mode: [] for mode, _ in modes}
         for _ in range(rounds):
             for mode, overrides in modes:
-                model = Trainer.load(path)
-                model.settings = model.settings.replace(**overrides)
-                model.learn(N_STEPS * 1, reset_num_timesteps=False)  # warm-up: envs, child process, store
-                t0 = time.perf_counter()
-                model.learn(N_STEPS * iterations, reset_num_timesteps=False)
-                walls[mode].append((time.perf_counter() - t0) / iterations)
-                model.close()
+                walls[mode].append(seconds_per_iteration(path, iterations, overrides))
         name = f"{Path(path).stem}"
         med = {m: statistics.median(v) for m, v in walls.items()}
         share = {m: (med[m] - med["off"]) / med[m] for m in ("foreground", "background")}
@@ -874,7 +889,6 @@ def eval_beside_threaded_update(iterations: int, episodes: tuple[int, ...] = (10
     and 30 (longer: Humanoid's late evaluations outlast sampling the same way).
     """
     from discrl import Trainer
-    from discrl.evaluation import BackgroundEvaluator
 
     path = EVAL_CHECKPOINTS[-1]
     threads = min(2, os.cpu_count() or 1)
@@ -890,24 +904,16 @@ def eval_beside_threaded_update(iterations: int, episodes: tuple[int, ...] = (10
         model.store.append(batch)
     model.save(filled, include_replay=True)
     model.close()
-    defaults = BackgroundEvaluator.__init__.__defaults__
     walls: dict[int, dict[str, list[float]]] = {n: {m: [] for m in THREADED_MODES} for n in episodes}
     try:
         for _ in range(rounds):
             for n in episodes:
                 for mode, (interval, niceness, yield_threads) in THREADED_MODES.items():
-                    BackgroundEvaluator.__init__.__defaults__ = (niceness,)
-                    model = Trainer.load(filled)
-                    model.settings = model.settings.replace(
-                        eval_interval=interval, eval_episodes=n, eval_max_steps=1000 * n,
-                        eval_async=True, eval_yield_threads=yield_threads)
-                    model.learn(N_STEPS, reset_num_timesteps=False)  # warm-up: the child process
-                    t0 = time.perf_counter()
-                    model.learn(N_STEPS * iterations, reset_num_timesteps=False)
-                    walls[n][mode].append((time.perf_counter() - t0) / iterations)
-                    model.close()
+                    overrides = {"eval_interval": interval, "eval_episodes": n, "eval_max_steps": 1000 * n,
+                                 "eval_async": True, "eval_yield_threads": yield_threads}
+                    walls[n][mode].append(seconds_per_iteration(filled, iterations, overrides,
+                                                                niceness if interval else None))
     finally:
-        BackgroundEvaluator.__init__.__defaults__ = defaults
         tmp.cleanup()
     results: dict[str, Any] = {"batches": THREADED_BATCHES + 1, "threads": threads, "rounds": rounds}
     rows = []

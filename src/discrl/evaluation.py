@@ -217,12 +217,9 @@ class BackgroundEvaluator:
     def submit(self, ticket: int, policy: FrozenPolicy, seed: int) -> None:
         if ticket in self._jobs or any(t == ticket for t, _ in self._done):
             raise ValueError(f"evaluation {ticket} is already in flight")
-        if self._local is None:
-            used = set(self._slot.values())
-            slot = next((i for i in range(MAX_IN_FLIGHT) if i not in used), None)
-            if slot is None:
-                raise RuntimeError(f"more than {MAX_IN_FLIGHT} evaluations in flight")
-            self._jobs[ticket] = (policy, seed)
+        slot = self._free_slot() if self._local is None else None
+        self._jobs[ticket] = (policy, seed)
+        if slot is not None:
             self._slot[ticket] = slot
             self._claims.open(slot, self._args[1])
             try:
@@ -230,8 +227,14 @@ class BackgroundEvaluator:
                 return
             except OSError:
                 self._fall_back()
-        self._jobs[ticket] = (policy, seed)
         self._run_locally()
+
+    def _free_slot(self) -> int:
+        used = set(self._slot.values())
+        slot = next((i for i in range(MAX_IN_FLIGHT) if i not in used), None)
+        if slot is None:
+            raise RuntimeError(f"more than {MAX_IN_FLIGHT} evaluations in flight")
+        return slot
 
     def busy(self) -> bool:
         """Whether the child is still working on a job (finished results are kept for ``collect``)."""

@@ -144,7 +144,6 @@ class Trainer:
             check_envpool(env)
         self.device = torch.device(settings.device)
         self._max_threads = settings.torch_threads or _available_threads()
-        self._update_threads = self._max_threads
         torch.set_num_threads(self._max_threads)
         torch.manual_seed(settings.seed)
         self.np_rng = np.random.default_rng(settings.seed)
@@ -505,10 +504,12 @@ class Trainer:
         Measured here on Humanoid, two threads against one: 0.76x the time at 2,048 samples, 0.82x at
         1,024, 0.94x at 512, no gain at 256 and below (docs/performance.md).
         """
+        self._set_threads(self._update_thread_count(p))
+
+    def _update_thread_count(self, p: Prepared) -> int:
         per_step = self.settings.minibatch_size * p.batches_used
         auto = self.settings.torch_threads == 0 and per_step < AUTO_THREADS_MIN_SAMPLES
-        self._update_threads = 1 if auto else self._max_threads
-        self._set_threads(self._update_threads)
+        return 1 if auto else self._max_threads
 
     def _set_threads(self, wanted: int) -> None:
         """``wanted`` torch threads; with ``eval_yield_threads``, one while the background evaluator works."""
@@ -531,11 +532,12 @@ class Trainer:
         last = {k: zero.clone() for k in ("rho_dev", "rho_dev_dim", "vanish_frac", "clip_dim_frac", "kl")}
         steps = 0
         last_steps = 0
-        yielding = s.eval_yield_threads and self._update_threads > 1
+        threads = self._update_thread_count(p)
+        yielding = s.eval_yield_threads and threads > 1
         for epoch in range(s.epochs):
             for idx in self._minibatches(p):
                 if yielding:  # the evaluator may have finished (or started) since the last step
-                    self._set_threads(self._update_threads)
+                    self._set_threads(threads)
                 # the first n_on samples are on-policy; they feed the penalty, and the
                 # losses unless the current batch failed the inclusion rule (reference switch)
                 n_on = min(s.minibatch_size, len(idx))
