@@ -28,3 +28,23 @@ def test_trainer_iteration_draws_64_samples_per_stored_copy() -> None:
     assert res["batches_used"] == 2  # copies of one batch all pass the inclusion rule
     assert res["samples_per_step"] == 128
     assert res["update_s"] > 0 and res["step_s"] == res["update_s"] / speed.GRAD_STEPS_PER_ITERATION
+
+
+def test_gpu_bench_runs_its_comparison_on_two_cpu_trainers(tmp_path: Path) -> None:
+    """bench/gpu.py with ``--device cpu``: the code path a GPU run takes, with two CPU trainers that must agree."""
+    import json
+
+    gpu_spec = importlib.util.spec_from_file_location("gpu", Path(__file__).parents[1] / "bench" / "gpu.py")
+    gpu = importlib.util.module_from_spec(gpu_spec)
+    gpu_spec.loader.exec_module(gpu)
+    argv = ["--device", "cpu", "--env", "Hopper-v5", "--batches", "2", "--repeats", "1", "--iterations", "1",
+            "--threads", "1", "--out", str(tmp_path)]
+    assert gpu.main(argv) == 0
+    results = json.loads((tmp_path / "gpu.json").read_text())
+    (row,) = results["iterations"]
+    assert row["cpu"]["samples_per_step"] == row["device"]["samples_per_step"] == 128
+    assert row["parity"]["weights_after_epoch"] == 0.0  # the same arithmetic on the same device: bit for bit
+    assert row["parity"]["weights_moved"] > 1e-6  # and the epoch did train
+    assert row["parity"]["advantages"] == row["parity"]["targets"] == 0.0
+    assert row["cpu"]["update_s"] > 0 and results["end_to_end"]["device"]["steps_per_s"] > 0
+    assert "| 2 | 128 |" in (tmp_path / "gpu.md").read_text()
