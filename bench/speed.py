@@ -401,8 +401,12 @@ def flops_per_sample(obs_dim: int, act_dim: int) -> int:
     return 3 * 2 * (mlp_macs(obs_dim, act_dim) + mlp_macs(obs_dim, 1))
 
 
-def disc_grad_step(obs_dim: int, act_dim: int, m: int) -> Callable[[], None]:
-    """One DISC gradient step on ``m`` samples, as in the trainer's update (index gathering excluded)."""
+def disc_grad_step(obs_dim: int, act_dim: int, m: int, fresh_bytes: int = 0) -> Callable[[], None]:
+    """One DISC gradient step on ``m`` samples, as in the trainer's update (index gathering excluded).
+
+    With ``fresh_bytes`` the steps cycle through that many bytes of observations, a new minibatch
+    each step as in training, instead of one minibatch that stays in the caches.
+    """
     from discrl.objectives import clipped_value_loss, disc_policy_loss_from_log, gaussian_log_prob_per_dim, is_loss
     from discrl.policy import ActorCritic
     from discrl.trainer import _adam
@@ -410,21 +414,26 @@ def disc_grad_step(obs_dim: int, act_dim: int, m: int) -> Callable[[], None]:
     torch.manual_seed(0)
     pol = ActorCritic(obs_dim, act_dim)
     opt = _adam(pol.parameters(), lr=3e-4, eps=1e-5)  # the trainer's optimiser (fused Adam)
-    obs = torch.randn(m, obs_dim)
+    sets = max(1, fresh_bytes // (4 * m * obs_dim))
+    n = sets * m
+    all_obs = torch.randn(n, obs_dim)
     with torch.no_grad():
-        mu_mean = pol.mean(obs) + 0.05 * torch.randn(m, act_dim)
-        mu_log_std = torch.zeros(m, act_dim)
-        actions = mu_mean + torch.randn(m, act_dim)
-        behaviour_logp = gaussian_log_prob_per_dim(actions, mu_mean, mu_log_std)
-        old_values = pol.value(obs)
-    adv = torch.randn(m)
-    targets = old_values + torch.randn(m)
+        all_mu_mean = pol.mean(all_obs) + 0.05 * torch.randn(n, act_dim)
+        all_actions = all_mu_mean + torch.randn(n, act_dim)
+        all_behaviour_logp = gaussian_log_prob_per_dim(all_actions, all_mu_mean, torch.zeros(n, act_dim))
+        all_old_values = pol.value(all_obs)
+    all_adv = torch.randn(n)
+    all_targets = all_old_values + torch.randn(n)
+    turn = [0]
 
     def step() -> None:
+        r = slice(turn[0] * m, (turn[0] + 1) * m)
+        turn[0] = (turn[0] + 1) % sets
+        obs, actions, behaviour_logp = all_obs[r], all_actions[r], all_behaviour_logp[r]
         log_ratio_dim = gaussian_log_prob_per_dim(actions, pol.mean(obs), pol.log_std) - behaviour_logp
-        policy_loss = disc_policy_loss_from_log(log_ratio_dim, adv, 0.4, True)  # as the trainer does
+        policy_loss = disc_policy_loss_from_log(log_ratio_dim, all_adv[r], 0.4, True)  # as the trainer does
         j_is = is_loss(log_ratio_dim[:64].sum(-1))
-        value_loss = clipped_value_loss(pol.value(obs), old_values, targets, 0.4)
+        value_loss = clipped_value_loss(pol.value(obs), all_old_values[r], all_targets[r], 0.4)
         loss = policy_loss + 1.0 * j_is + 0.5 * value_loss
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -536,6 +545,8 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
             floor = m * fps / (rate1 * 1e9)
             ratio = med / floor
             nets = statistics.median(time_calls(networks_only(obs_dim, act_dim, m), grad_reps[n], warmup=3))
+            stored = n * N_STEPS * obs_dim * 4  # the observations of n stored batches, as the trainer cycles them
+            fresh = statistics.median(time_calls(disc_grad_step(obs_dim, act_dim, m, stored), grad_reps[n], warmup=3))
             results["grad_step"][f"{task}/{n}"] = {
                 "obs_dim": obs_dim,
                 "act_dim": act_dim,
@@ -548,6 +559,7 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
                 "ratio_to_floor": ratio,
                 "iteration_update_s": GRAD_STEPS_PER_ITERATION * med,
                 "networks_only_s": nets,
+                "fresh_data_s": fresh,
             }
             grad_rows.append(
                 [
@@ -560,6 +572,7 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
                     f"{floor * 1e3:.2f}",
                     f"{ratio:.2f}x",
                     f"{nets * 1e3:.2f} ({m * fps / nets / 1e9:.0f} GFLOP/s)",
+                    f"{fresh * 1e3:.2f} ({fresh / floor:.2f}x)",
                     f"{GRAD_STEPS_PER_ITERATION * med:.2f}",
                     *NO_TARGET,
                 ]
@@ -712,7 +725,9 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
         'Floor = FLOPs / 1-thread sgemm rate. "Iteration update" = 10 epochs x 32 steps of that size, '
         "i.e. DISC's update with n batches included. \"Networks alone\" = forward and backward of the two MLPs "
         "with a plain sum as the loss and no optimiser: the GEMM-shaped part of the step, at the rate these "
-        "skinny shapes reach (well below the square 1024 x 1024 sgemm rate).",
+        "skinny shapes reach (well below the square 1024 x 1024 sgemm rate). \"Fresh data\" = the same step, but "
+        "each step on the next minibatch of the observations of n stored batches (n x 2,048 x obs_dim floats), "
+        "as training meets them, instead of one minibatch that stays in the caches.",
         "",
         *table(
             [
@@ -725,6 +740,7 @@ def section_update(quick: bool) -> tuple[dict[str, Any], list[str]]:
                 "floor ms",
                 "time/floor",
                 "networks alone ms",
+                "fresh data ms (time/floor)",
                 "iteration update s",
                 "target",
                 "status",
