@@ -384,3 +384,24 @@ def test_evaluation_is_deterministic_mean_policy(tiny) -> None:
         done = term or trunc
     assert total == pytest.approx(returns[0], rel=1e-4)
     assert model.obs_norm.rms.count == pytest.approx(128 + 1e-4)  # evaluation did not update the statistics
+
+
+def test_packed_columns_gather_reuses_one_buffer_per_size_and_autograd_guards_it() -> None:
+    from discrl.replay import PackedColumns
+
+    cols = PackedColumns(10, {"obs": 3, "values": 0}, "cpu")
+    cols.table.copy_(torch.arange(40.0).reshape(10, 4))
+    rows = torch.tensor([7, 2, 2])
+    first = cols.gather(rows)
+    torch.testing.assert_close(first["obs"], cols.table[rows, :3])
+    torch.testing.assert_close(first["values"], cols.table[rows, 3])
+    second = cols.gather(torch.tensor([0, 1, 9]))  # same size: the same memory, the first views now show these rows
+    assert second["obs"].data_ptr() == first["obs"].data_ptr()
+    torch.testing.assert_close(first["obs"], cols.table[[0, 1, 9], :3])
+    assert cols.gather(torch.tensor([4]))["obs"].data_ptr() != first["obs"].data_ptr()  # another size, another buffer
+
+    weight = torch.ones(3, requires_grad=True)
+    loss = (cols.gather(rows)["obs"] * weight).sum()  # the graph saves the minibatch
+    cols.gather(rows)  # overwritten before the backward: autograd refuses instead of using wrong values
+    with pytest.raises(RuntimeError, match="modified by an inplace operation"):
+        loss.backward()

@@ -113,6 +113,7 @@ class PackedColumns:
             self.slices[name] = (start, start + max(width, 1), width == 0)
             start += max(width, 1)
         self.table = torch.empty(rows, start, device=device)
+        self._blocks: dict[int, Tensor] = {}  # one reused gather buffer per minibatch size
 
     def column(self, name: str) -> Tensor:
         """A writable view of one column: ``[rows]`` or ``[rows, width]``."""
@@ -120,5 +121,14 @@ class PackedColumns:
         return self.table[:, start] if scalar else self.table[:, start:stop]
 
     def gather(self, rows: Tensor) -> dict[str, Tensor]:
-        block = self.table.index_select(0, rows)
+        """Views of ``rows`` of every column, valid until the next gather of as many rows.
+
+        The rows land in a buffer kept per row count: at 4,096 Humanoid samples a step, writing into
+        the same memory each step instead of a fresh allocation takes 0.89-0.92x the update's time
+        (docs/performance.md). Autograd notices if a graph still holds the previous minibatch.
+        """
+        block = self._blocks.get(len(rows))
+        if block is None:
+            block = self._blocks[len(rows)] = torch.empty(len(rows), self.table.shape[1], device=self.table.device)
+        torch.index_select(self.table, 0, rows, out=block)
         return {n: block[:, a] if scalar else block[:, a:b] for n, (a, b, scalar) in self.slices.items()}
