@@ -38,8 +38,6 @@ import torch
 from discrl import DISC
 from discrl.trainer import PHASES, Trainer
 
-GRAD_STEPS_PER_ITERATION = 10 * 32
-
 
 def synchronize(device: torch.device) -> None:
     if device.type == "cuda":
@@ -118,7 +116,8 @@ def iteration_times(env_id: str, device: str, batches: int, threads: int, repeat
                 "prepare_s": statistics.median(timed(model._prepare, model.device, repeats)),
                 "update_s": statistics.median(timed(lambda m=model, p=prepared: m._update(p), model.device, repeats)),
             }
-            result[name]["step_ms"] = result[name]["update_s"] / GRAD_STEPS_PER_ITERATION * 1e3
+            steps = model.settings.epochs * model.settings.grad_steps
+            result[name]["step_ms"] = result[name]["update_s"] / steps * 1e3
     finally:
         cpu.close()
         other.close()
