@@ -405,3 +405,28 @@ def test_packed_columns_gather_reuses_one_buffer_per_size_and_autograd_guards_it
     cols.gather(rows)  # overwritten before the backward: autograd refuses instead of using wrong values
     with pytest.raises(RuntimeError, match="modified by an inplace operation"):
         loss.backward()
+
+
+def test_packed_columns_reuse_memory_when_it_fits() -> None:
+    from discrl.replay import PackedColumns
+
+    widths = {"obs": 3, "values": 0}
+    big = PackedColumns(10, widths, "cpu")
+    small = PackedColumns(6, widths, "cpu", memory=big.memory)  # fewer rows: the same memory
+    assert small.table.shape == (6, 4) and small.table.data_ptr() == big.table.data_ptr()
+    assert small.memory is big.memory
+    larger = PackedColumns(12, widths, "cpu", memory=big.memory)  # more rows than it has: a new table
+    assert larger.table.shape == (12, 4) and larger.memory is not big.memory
+    wider = PackedColumns(6, {"obs": 4, "values": 0}, "cpu", memory=big.memory)
+    assert wider.table.shape == (6, 5) and wider.memory is not big.memory
+
+
+def test_recomputation_reuses_its_table_and_gives_the_same_result(tiny) -> None:
+    model = DISC("Pendulum-v1", seed=0, **tiny)
+    model.learn(3 * tiny["n_steps"])
+    first = model._prepare()
+    table = first.samples.table.clone()
+    second = model._prepare()
+    assert second.samples.table.data_ptr() == first.samples.table.data_ptr()
+    torch.testing.assert_close(second.samples.table, table, rtol=0, atol=0)
+    model.close()

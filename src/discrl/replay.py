@@ -105,14 +105,24 @@ class PackedColumns:
     """Per-sample columns side by side in one ``[rows, width]`` table, filled in place, so that
     one ``index_select`` gathers a minibatch of all of them (instead of one gather per tensor)."""
 
-    def __init__(self, rows: int, widths: dict[str, int], device: torch.device | str) -> None:
-        """``widths[name]`` is a column's width; 0 makes a scalar column (one value per row)."""
+    def __init__(
+        self, rows: int, widths: dict[str, int], device: torch.device | str, memory: Tensor | None = None
+    ) -> None:
+        """``widths[name]`` is a column's width; 0 makes a scalar column (one value per row).
+
+        The table lives in ``memory`` (a previous table's ``memory``) when that has the width and
+        enough rows, so that a new iteration's table does not map its pages afresh: 23,500 page
+        faults and 0.75x the recomputation's time at 28 Humanoid batches (docs/performance.md).
+        """
         self.slices: dict[str, tuple[int, int, bool]] = {}
         start = 0
         for name, width in widths.items():
             self.slices[name] = (start, start + max(width, 1), width == 0)
             start += max(width, 1)
-        self.table = torch.empty(rows, start, device=device)
+        if memory is None or memory.shape[1] != start or memory.shape[0] < rows:
+            memory = torch.empty(rows, start, device=device)
+        self.memory = memory
+        self.table = memory[:rows]
         self._blocks: dict[int, Tensor] = {}  # one reused gather buffer per minibatch size
 
     def column(self, name: str) -> Tensor:

@@ -170,6 +170,7 @@ class Trainer:
         self._logger: RunLogger | None = None
         self._eval_count = 0
         self._wall_offset = 0.0
+        self._table_memory: Tensor | None = None  # the recomputation's table, reused every iteration
         self.last_metrics: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ the training loop
@@ -396,7 +397,10 @@ class Trainer:
     # ------------------------------------------------------------------ 3. recomputation
     @torch.no_grad()
     def _prepare(self) -> Prepared:
-        """Values, IS weights, advantages and batch inclusion over the whole store, once."""
+        """Values, IS weights, advantages and batch inclusion over the whole store, once.
+
+        The samples table reuses the previous call's memory, so a result is valid until the next call.
+        """
         s, store, pol = self.settings, self.store, self.policy
         e, d = s.num_envs, self.act_dim
         offsets = np.cumsum([0] + [b.n_steps * b.num_envs for b in store])  # each stored batch's flat rows
@@ -406,7 +410,9 @@ class Trainer:
             {"obs": self.obs_dim, "actions": d, "behaviour_logp": d, "mu_mean": d, "mu_log_std": d,
              "values": 0, "advantages": 0, "targets": 0, "trace_c": 0},
             self.device,
+            memory=self._table_memory,
         )
+        self._table_memory = samples.memory
         obs, actions, values = samples.column("obs"), samples.column("actions"), samples.column("values")
         mu_mean, mu_log_std = samples.column("mu_mean"), samples.column("mu_log_std")
         behaviour_logp = samples.column("behaviour_logp")
