@@ -38,6 +38,9 @@ import torch
 from discrl import DISC
 from discrl.trainer import PHASES, Trainer
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from speed import time_calls  # noqa: E402 - the benchmark suite's timer, beside this file
+
 
 def synchronize(device: torch.device) -> None:
     if device.type == "cuda":
@@ -45,16 +48,8 @@ def synchronize(device: torch.device) -> None:
 
 
 def timed(fn: Callable[[], Any], device: torch.device, repeats: int) -> list[float]:
-    """Wall seconds of ``repeats`` calls after one untimed warm-up, the device drained around each."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        synchronize(device)
-        t0 = time.perf_counter()
-        fn()
-        synchronize(device)
-        times.append(time.perf_counter() - t0)
-    return times
+    """``speed.time_calls`` with the device drained after each call (so also before the next)."""
+    return time_calls(lambda: (fn(), synchronize(device)), repeats, warmup=1)
 
 
 def twin_trainers(env_id: str, device: str, batches: int, threads: int) -> tuple[Trainer, Trainer]:
