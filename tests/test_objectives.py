@@ -536,3 +536,141 @@ def test_disc_loss_from_log_ratios_equals_the_linear_product(m, d, seed, eps, se
     if bool((adv != 0).any()) or not self_norm:
         torch.testing.assert_close(logged, linear, rtol=1e-9, atol=1e-12)
         torch.testing.assert_close(g_logged, g_linear, rtol=1e-9, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# closed-form backward passes against autograd through the plain formulas
+# ---------------------------------------------------------------------------------------------
+
+
+def _autograd_log_prob(actions, mean, log_std):
+    return -0.5 * ((actions - mean) * torch.exp(-log_std)) ** 2 - log_std
+
+
+def _autograd_ppo(ratio, adv, eps):
+    clipped = torch.clamp(ratio, 1.0 - eps, 1.0 + eps)
+    return -torch.min(ratio * adv, clipped * adv).mean()
+
+
+def _autograd_disc_from_log(log_ratio, adv, eps, self_norm):
+    positive = adv > 0
+    low, high = math.log1p(-eps), math.log1p(eps)
+    bound = (low + (high - low) * positive.to(log_ratio.dtype)).unsqueeze(-1)
+    clipped = torch.where(positive.unsqueeze(-1), log_ratio > bound, log_ratio < bound)
+    weights = torch.exp(torch.where(clipped, bound, log_ratio).sum(dim=-1)) * (adv != 0)
+    objective = weights * adv
+    if self_norm:
+        objective = objective / weights.mean().detach()
+    return -objective.mean()
+
+
+def _autograd_value(values, old_values, targets, eps):
+    clipped = old_values + torch.clamp(values - old_values, -eps, eps)
+    return 0.5 * torch.max((values - targets) ** 2, (clipped - targets) ** 2).mean()
+
+
+def _grad_of(loss, inputs):
+    return torch.autograd.grad(loss, inputs)
+
+
+@FAST
+@given(m=sizes_m, d=sizes_d, seed=seeds, per_sample_std=st.booleans())
+def test_log_prob_gradient_equals_autograd(m, d, seed, per_sample_std):
+    g = torch.Generator().manual_seed(seed)
+    actions = torch.randn(m, d, generator=g, dtype=DTYPE).requires_grad_()
+    mean = torch.randn(m, d, generator=g, dtype=DTYPE).requires_grad_()
+    log_std = (0.5 * torch.randn(m if per_sample_std else 1, d, generator=g, dtype=DTYPE)).squeeze(0)
+    log_std.requires_grad_()
+    out_fast, out_ref = gaussian_log_prob_per_dim(actions, mean, log_std), _autograd_log_prob(actions, mean, log_std)
+    torch.testing.assert_close(out_fast, out_ref, rtol=0, atol=0)  # the forward is the same operations
+    upstream = torch.randn(m, d, generator=g, dtype=DTYPE)
+    for a, b in zip(_grad_of((out_fast * upstream).sum(), (actions, mean, log_std)),
+                    _grad_of((out_ref * upstream).sum(), (actions, mean, log_std)), strict=True):
+        torch.testing.assert_close(a, b, **TOL)
+
+
+@FAST
+@given(m=sizes_m, seed=seeds, eps=clip_eps)
+def test_ppo_gradient_equals_autograd_including_ties(m, seed, eps):
+    g = torch.Generator().manual_seed(seed)
+    ratio = torch.exp(0.5 * torch.randn(m, generator=g, dtype=DTYPE))
+    ratio[torch.rand(m, generator=g) < 0.2] = 1.0 + eps  # on the clip boundary: a tie of min's terms
+    ratio.requires_grad_()
+    adv = torch.randn(m, generator=g, dtype=DTYPE)
+    adv[torch.rand(m, generator=g) < 0.1] = 0.0
+    fast, ref = ppo_policy_loss(ratio, adv, eps), _autograd_ppo(ratio, adv, eps)
+    torch.testing.assert_close(fast, ref, rtol=0, atol=0)
+    torch.testing.assert_close(_grad_of(fast, ratio)[0], _grad_of(ref, ratio)[0], **TOL)
+
+
+@FAST
+@given(m=sizes_m, d=sizes_d, seed=seeds, eps=clip_eps, self_norm=st.booleans())
+def test_disc_from_log_gradient_equals_autograd(m, d, seed, eps, self_norm):
+    g = torch.Generator().manual_seed(seed)
+    log_ratio = (torch.randn(m, d, generator=g, dtype=DTYPE) * 0.4).requires_grad_()
+    adv = torch.randn(m, generator=g, dtype=DTYPE)
+    adv[torch.rand(m, generator=g) < 0.1] = 0.0
+    if self_norm and not bool((adv != 0).any()):
+        adv[0] = 1.0  # mean(w) = 0 makes both 0/0
+    fast = disc_policy_loss_from_log(log_ratio, adv, eps, self_normalize=self_norm)
+    ref = _autograd_disc_from_log(log_ratio, adv, eps, self_norm)
+    torch.testing.assert_close(fast, ref, rtol=0, atol=0)
+    torch.testing.assert_close(_grad_of(fast, log_ratio)[0], _grad_of(ref, log_ratio)[0], **TOL)
+
+
+@FAST
+@given(m=sizes_m, seed=seeds)
+def test_is_loss_gradient_equals_autograd(m, seed):
+    g = torch.Generator().manual_seed(seed)
+    x = (0.3 * torch.randn(m, generator=g, dtype=DTYPE)).requires_grad_()
+    fast, ref = is_loss(x), 0.5 * (x**2).mean()
+    torch.testing.assert_close(fast, ref, rtol=0, atol=0)
+    torch.testing.assert_close(_grad_of(fast, x)[0], _grad_of(ref, x)[0], **TOL)
+
+
+@FAST
+@given(m=sizes_m, seed=seeds, eps=clip_eps)
+def test_value_loss_gradient_equals_autograd_including_ties(m, seed, eps):
+    g = torch.Generator().manual_seed(seed)
+    old = torch.randn(m, generator=g, dtype=DTYPE)
+    values = old + torch.randn(m, generator=g, dtype=DTYPE) * eps * 2  # some inside the clip range (ties)
+    values[torch.rand(m, generator=g) < 0.2] = (old + eps)[0]  # some on its boundary
+    targets = torch.randn(m, generator=g, dtype=DTYPE)
+    values.requires_grad_()
+    fast, ref = clipped_value_loss(values, old, targets, eps), _autograd_value(values, old, targets, eps)
+    torch.testing.assert_close(fast, ref, rtol=0, atol=0)
+    torch.testing.assert_close(_grad_of(fast, values)[0], _grad_of(ref, values)[0], **TOL)
+
+
+def test_closed_form_gradients_pass_gradcheck():
+    g = torch.Generator().manual_seed(3)
+    m, d = 12, 5
+
+    def rand(*shape):
+        return torch.randn(*shape, generator=g, dtype=DTYPE)
+
+    actions, mean, log_std = rand(m, d).requires_grad_(), rand(m, d).requires_grad_(), (0.3 * rand(d)).requires_grad_()
+    assert torch.autograd.gradcheck(gaussian_log_prob_per_dim, (actions, mean, log_std))
+    adv = rand(m)
+    ratio = torch.exp(0.5 * rand(m)).requires_grad_()
+    assert torch.autograd.gradcheck(lambda r: ppo_policy_loss(r, adv, 0.2), (ratio,))
+    log_ratio = (0.4 * rand(m, d)).requires_grad_()
+    assert torch.autograd.gradcheck(lambda r: disc_policy_loss_from_log(r, adv, 0.2, False), (log_ratio,))
+    assert torch.autograd.gradcheck(is_loss, ((0.3 * rand(m)).requires_grad_(),))
+    old, targets = rand(m), rand(m)
+    values = (old + 0.5 * rand(m)).requires_grad_()
+    assert torch.autograd.gradcheck(lambda v: clipped_value_loss(v, old, targets, 0.2), (values,))
+
+
+def test_losses_fall_back_to_autograd_when_advantages_or_targets_need_gradients():
+    g = torch.Generator().manual_seed(0)
+    adv = torch.randn(6, generator=g, dtype=DTYPE).requires_grad_()
+    log_ratio = (0.3 * torch.randn(6, 2, generator=g, dtype=DTYPE)).requires_grad_()
+    (ga,) = torch.autograd.grad(disc_policy_loss_from_log(log_ratio, adv, 0.2, False), adv)
+    (gb,) = torch.autograd.grad(_autograd_disc_from_log(log_ratio, adv, 0.2, False), adv)
+    torch.testing.assert_close(ga, gb, **TOL)
+    targets = torch.randn(6, generator=g, dtype=DTYPE).requires_grad_()
+    values, old = torch.randn(6, generator=g, dtype=DTYPE), torch.randn(6, generator=g, dtype=DTYPE)
+    (gt,) = torch.autograd.grad(clipped_value_loss(values, old, targets, 0.2), targets)
+    (gr,) = torch.autograd.grad(_autograd_value(values, old, targets, 0.2), targets)
+    torch.testing.assert_close(gt, gr, **TOL)
