@@ -534,8 +534,9 @@ class Trainer:
     def _update(self, p: Prepared) -> dict[str, float]:
         s, pol = self.settings, self.policy
         zero = torch.zeros((), device=self.device)
-        sums = {k: zero.clone() for k in ("j_is", "j_kl", "policy_loss", "value_loss", "j_penalty")}
-        last = {k: zero.clone() for k in ("rho_dev", "rho_dev_dim", "vanish_frac", "clip_dim_frac", "kl")}
+        sums = {k: zero.clone() for k in ("policy_loss", "value_loss", "j_penalty")}
+        diagnostics = ("rho_dev", "rho_dev_dim", "vanish_frac", "clip_dim_frac", "kl", "j_is", "j_kl")
+        last = {k: zero.clone() for k in diagnostics}
         steps = 0
         last_steps = 0
         threads = self._update_thread_count(p)
@@ -556,8 +557,12 @@ class Trainer:
                 policy_loss = self._policy_terms(log_ratio_dim[first:], adv[first:])
 
                 on_mean, on_log_ratio = mean[:n_on], log_ratio_dim[:n_on].sum(-1)
-                j_is = is_loss(on_log_ratio)
-                j_kl = kl_loss(on_mean, pol.log_std.expand_as(on_mean), mb["mu_mean"][:n_on], mb["mu_log_std"][:n_on])
+                last_epoch = epoch == s.epochs - 1  # SPEC section 6: diagnostics over the last epoch
+                # J_IS and J_KL: the penalty in every step, the other only as a last-epoch diagnostic
+                # (0.92x the time of PPO's 64-sample step, docs/performance.md)
+                j_is = is_loss(on_log_ratio) if s.penalty == "is" or last_epoch else zero
+                on_kl = on_mean, pol.log_std.expand_as(on_mean), mb["mu_mean"][:n_on], mb["mu_log_std"][:n_on]
+                j_kl = kl_loss(*on_kl) if s.penalty == "kl" or last_epoch else zero
                 penalty = {"is": j_is, "kl": j_kl, "none": zero}[s.penalty]
 
                 values = pol.value(mb["obs"][first:])
@@ -572,13 +577,13 @@ class Trainer:
 
                 with torch.no_grad():
                     steps += 1
-                    sums["j_is"] += j_is.detach()
-                    sums["j_kl"] += j_kl.detach()
-                    sums["j_penalty"] += penalty.detach()
+                    sums["j_penalty"] += penalty.detach()  # J-bar of eq. (3): over all 320 steps
                     sums["policy_loss"] += policy_loss.detach()
                     sums["value_loss"] += value_loss.detach()
-                    if epoch == s.epochs - 1:  # SPEC section 6: diagnostics over the last epoch
+                    if last_epoch:
                         last_steps += 1
+                        last["j_is"] += j_is.detach()
+                        last["j_kl"] += j_kl.detach()
                         ratio_dim = torch.exp(log_ratio_dim)
                         ratio = ratio_dim.prod(dim=-1)
                         last["rho_dev"] += (ratio - 1).abs().mean() + 1
@@ -588,8 +593,10 @@ class Trainer:
                         last["clip_dim_frac"] += clipped_dim_fraction(ratio_dim, adv, s.clip_eps)
                         # estimator of KL(mu || pi) from log-ratios of the on-policy samples
                         last["kl"] += (torch.expm1(on_log_ratio) - on_log_ratio).mean()
-        out = {k: float(v) / steps for k, v in sums.items()}
-        out.update({k: float(v) / max(last_steps, 1) for k, v in last.items()})
+        out = {k: float(v) / max(last_steps, 1) for k, v in last.items()}
+        out.update({k: float(v) / steps for k, v in sums.items()})
+        if s.penalty != "none":  # the penalty's J logged over all 320 steps: the J-bar that eq. (3) adapts to
+            out[f"j_{s.penalty}"] = out["j_penalty"]
         log_std = pol.log_std.detach()
         out["entropy"] = float((log_std + 0.5 * math.log(2 * math.pi * math.e)).sum())
         return out
