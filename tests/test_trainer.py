@@ -129,6 +129,34 @@ def test_disc_reuses_batches_and_adapts_alpha(tiny) -> None:
     assert len({a for _, a in seen}) > 1  # alpha moved
 
 
+@pytest.mark.parametrize("cls,penalty", [(DISC, "is"), (DISC, "kl"), (PPO, "none")])
+def test_only_the_penalty_term_is_computed_in_every_step(cls, penalty, tiny, monkeypatch) -> None:
+    """J_IS and J_KL: the penalty in all steps (its mean is what alpha adapts to), the other only in the last epoch."""
+    import discrl.trainer as trainer
+
+    calls = {"is": 0, "kl": 0}
+
+    def counted(name, fn):
+        def wrapper(*args):
+            calls[name] += 1
+            return fn(*args)
+
+        return wrapper
+
+    monkeypatch.setattr(trainer, "is_loss", counted("is", trainer.is_loss))
+    monkeypatch.setattr(trainer, "kl_loss", counted("kl", trainer.kl_loss))
+    model = cls("Pendulum-v1", seed=0, **{**tiny, "epochs": 3, "grad_steps": 4, "penalty": penalty})
+    model._start_envs()
+    model.store.append(model._collect()[0])
+    stats = model._update(model._prepare())
+    model.close()
+    every, last_epoch = 3 * 4, 4
+    assert calls == {k: every if k == penalty else last_epoch for k in calls}
+    if penalty != "none":
+        assert stats[f"j_{penalty}"] == stats["j_penalty"]  # the logged J is eq. (3)'s J-bar
+    assert stats["j_is"] > 0 and stats["j_kl"] > 0
+
+
 def test_batch_eps_zero_means_current_batch_only(tiny) -> None:
     model = DISC("Pendulum-v1", seed=0, batch_eps=0.0, **tiny)
     seen = []
