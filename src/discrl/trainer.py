@@ -561,8 +561,11 @@ class Trainer:
                 # J_IS and J_KL: the penalty in every step, the other only as a last-epoch diagnostic
                 # (0.92x the time of PPO's 64-sample step, docs/performance.md)
                 j_is = is_loss(on_log_ratio) if s.penalty == "is" or last_epoch else zero
-                on_kl = on_mean, pol.log_std.expand_as(on_mean), mb["mu_mean"][:n_on], mb["mu_log_std"][:n_on]
-                j_kl = kl_loss(*on_kl) if s.penalty == "kl" or last_epoch else zero
+                j_kl = (
+                    kl_loss(on_mean, pol.log_std.expand_as(on_mean), mb["mu_mean"][:n_on], mb["mu_log_std"][:n_on])
+                    if s.penalty == "kl" or last_epoch
+                    else zero
+                )
                 penalty = {"is": j_is, "kl": j_kl, "none": zero}[s.penalty]
 
                 values = pol.value(mb["obs"][first:])
