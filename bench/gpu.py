@@ -28,7 +28,6 @@ import platform
 import shlex
 import statistics
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -36,10 +35,10 @@ from typing import Any
 import torch
 
 from discrl import DISC
-from discrl.trainer import PHASES, Trainer
+from discrl.trainer import Trainer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from speed import time_calls  # noqa: E402 - the benchmark suite's timer, beside this file
+from speed import N_STEPS, discrl_run, time_calls  # noqa: E402 - the benchmark suite, beside this file
 
 
 def synchronize(device: torch.device) -> None:
@@ -121,21 +120,7 @@ def iteration_times(env_id: str, device: str, batches: int, threads: int, repeat
 
 def end_to_end(env_id: str, device: str, iterations: int, threads: int) -> dict[str, Any]:
     """``learn()`` for ``iterations`` after one warm-up iteration: steps/s and seconds per phase."""
-    model = DISC(env_id, seed=0, eval_interval=0, torch_threads=threads, device=device)
-    try:
-        steps = model.settings.n_steps * model.settings.num_envs
-        model.learn(steps)
-        rows: list[dict[str, Any]] = []
-        t0 = time.perf_counter()
-        model.learn(iterations * steps, callback=lambda m, row: rows.append(row), reset_num_timesteps=False)
-        wall = time.perf_counter() - t0
-    finally:
-        model.close()
-    return {
-        "steps_per_s": iterations * steps / wall,
-        "phase_s": {p: sum(r[f"time_{p}"] for r in rows) for p in PHASES},
-        "batches_used": [r["batches_used"] for r in rows],
-    }
+    return discrl_run(DISC, env_id, iterations * N_STEPS, threads=threads, device=device)
 
 
 def report(results: dict[str, Any], device: str) -> list[str]:
@@ -171,8 +156,8 @@ def report(results: dict[str, Any], device: str) -> list[str]:
     for name, r in results["end_to_end"].items():
         ph = r["phase_s"]
         label = "CPU" if name == "cpu" else device
-        md.append(f"| {label} | {r['steps_per_s']:,.0f} | {ph['sample']:.2f} | {ph['prepare']:.2f} | "
-                  f"{ph['update']:.2f} | {', '.join(map(str, r['batches_used']))} |")
+        md.append(f"| {label} | {r['steps_per_s']:,.0f} | {ph['time_sample']:.2f} | {ph['time_prepare']:.2f} | "
+                  f"{ph['time_update']:.2f} | {', '.join(map(str, r['batches_used']))} |")
     return md + [""]
 
 

@@ -227,18 +227,25 @@ def sb3_run(env_id: str, timesteps: int) -> dict[str, Any]:
 PHASES = tuple(f"time_{phase}" for phase in TRAINER_PHASES)  # the metrics rows' timing columns
 
 
-def discrl_run(cls: Any, env_id: str, timesteps: int) -> dict[str, Any]:
-    """Our PPO or DISC, one thread, no evaluation: wall time around ``learn`` and the per-phase split."""
+def discrl_run(cls: Any, env_id: str, timesteps: int, threads: int = 1, device: str = "cpu") -> dict[str, Any]:
+    """Our PPO or DISC, no evaluation: wall time around ``learn`` and the per-phase split.
+
+    One torch thread unless ``threads`` says otherwise (0: automatic); ``device`` holds the store,
+    recomputation and update (bench/gpu.py's end-to-end rows).
+    """
     torch.set_num_threads(1)
     rows: list[dict[str, Any]] = []
-    model = cls(env_id, seed=0, eval_interval=0, torch_threads=1)
-    model.learn(N_STEPS)  # warm-up iteration, not timed (it also builds the environment)
-    t0 = time.perf_counter()
-    model.learn(timesteps, callback=lambda m, row: rows.append(row), reset_num_timesteps=False)
-    wall = time.perf_counter() - t0
-    model.close()
+    model = cls(env_id, seed=0, eval_interval=0, torch_threads=threads, device=device)
+    try:
+        model.learn(N_STEPS)  # warm-up iteration, not timed (it also builds the environment)
+        t0 = time.perf_counter()
+        model.learn(timesteps, callback=lambda m, row: rows.append(row), reset_num_timesteps=False)
+        wall = time.perf_counter() - t0
+    finally:
+        model.close()
     split = {p: sum(r[p] for r in rows) for p in PHASES}
-    return {"wall_s": wall, "steps_per_s": timesteps / wall, "phase_s": split}
+    return {"wall_s": wall, "steps_per_s": timesteps / wall, "phase_s": split,
+            "batches_used": [r["batches_used"] for r in rows]}
 
 
 def measure_training(timesteps: int, rounds: int) -> dict[str, Any]:
