@@ -21,24 +21,16 @@ EPS = 1e-8
 
 def normalize_array(obs: np.ndarray, mean: np.ndarray, inv_std: np.ndarray, clip: float) -> np.ndarray:
     """``clip((obs - mean) / std, -clip, clip)`` in float32, from ``ObservationNormalizer.scale()``."""
-    out = obs.astype(np.float32, copy=False) - mean
-    out *= inv_std
-    np.maximum(out, -clip, out=out)  # np.clip's value, at a third of its call overhead on small arrays
-    return np.minimum(out, clip, out=out)
+    return np.clip((obs.astype(np.float32, copy=False) - mean) * inv_std, -clip, clip)
 
 
 def _update_one(rms: RunningMeanStd, x: np.ndarray) -> None:
     """``rms.update(x[None])`` for a single sample, without the batch moments (same result)."""
-    old = rms.count
-    count = old + 1.0
+    count = rms.count + 1.0
     delta = x - rms.mean
     rms.mean = rms.mean + delta / count
-    spread = delta * delta
-    spread *= old / count
-    var = rms.var * old
-    var += spread
-    var /= count
-    rms.var, rms.count = var, count
+    rms.var = (rms.var * rms.count + delta * delta * (rms.count / count)) / count
+    rms.count = count
 
 
 def _rms_state(rms: RunningMeanStd) -> dict[str, Any]:

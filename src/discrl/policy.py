@@ -59,16 +59,12 @@ class NumpyActor:
         self.biases = biases
         self.log_std = log_std.astype(np.float32)
         self.std = np.exp(self.log_std)
-        self._buffers: dict[int, list[np.ndarray]] = {}  # per row count: each layer's output
 
     def mean(self, obs: np.ndarray) -> np.ndarray:
-        """``[rows, obs_dim] -> [rows, act_dim]``, a fresh array (the hidden layers reuse buffers)."""
-        rows = obs.shape[0]
-        if rows not in self._buffers:
-            self._buffers[rows] = [np.empty((rows, w.shape[1]), np.float32) for w in self.weights[:-1]]
         h = obs
-        for w, b, out in zip(self.weights, self.biases, self._buffers[rows]):
-            np.matmul(h, w, out=out)
-            out += b
-            h = np.tanh(out, out=out)
-        return h @ self.weights[-1] + self.biases[-1]
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = h @ w + b
+            if i < last:
+                h = np.tanh(h)
+        return h

@@ -359,12 +359,11 @@ class Trainer:
         returns: list[float] = []
         obs = self._obs
         assert obs is not None and self._env is not None
-        low, high = self._env.low, self._env.high
         for t in range(n):
             self.obs_norm.update(obs)
             mean = actor.mean(self.obs_norm.normalize_np(obs))
             action = mean + actor.std * noise[t]
-            env_action = np.minimum(np.maximum(action, low), high) if s.clip_actions else action  # np.clip
+            env_action = np.clip(action, self._env.low, self._env.high) if s.clip_actions else action
             next_obs, reward, terminated, truncated, final_obs = self._env.step(env_action)
             ended = terminated | truncated
             self.reward_scaler.update(reward, ended)
