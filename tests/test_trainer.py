@@ -213,35 +213,78 @@ def test_several_envs_per_iteration(tiny) -> None:
     assert model.last_metrics["batches_used"] >= 1
 
 
-def test_prepare_batch_by_batch_equals_the_whole_store_formulas(tiny) -> None:
-    from discrl.estimators import gae_v
+gym.register("HopperShort-v5", entry_point="gymnasium.envs.mujoco.hopper_v5:HopperEnv", max_episode_steps=20)
+
+
+@pytest.mark.parametrize("cls,num_envs", [(DISC, 1), (DISC, 3), (PPOAMBER, 3)])
+def test_prepare_equals_the_spec_formulas_per_environment_column(cls, num_envs, tiny) -> None:
+    """SPEC section 3, step 3, written out per environment: column e of the store is rows e, e + E, ...
+
+    A Hopper with a 20-step limit puts terminations and truncations in every 64-step batch.
+    """
+    from discrl.estimators import gae, gae_v
     from discrl.objectives import gaussian_log_prob_per_dim
 
-    model = DISC("Pendulum-v1", seed=0, **tiny)
-    model.learn(64 * 3)  # three stored batches, each from a different policy
+    model = cls("HopperShort-v5", seed=0, num_envs=num_envs, batch_eps=0.5, **tiny)
+    model.learn(64 * num_envs * 3)  # three stored batches, each from a different policy
     p = model._prepare()
-    store, pol = model.store, model.policy
+    store, pol, e = model.store, model.policy, num_envs
+    assert int(store.cat("terminated").sum()) > 0 and int(store.cat("truncated").sum()) > 0
     flat = {k: store.cat(k).flatten(0, 1) for k in ("obs", "actions", "mu_mean", "mu_log_std", "rewards")}
     with torch.no_grad():
         obs = model.obs_norm.normalize_torch(flat["obs"])
         behaviour = gaussian_log_prob_per_dim(flat["actions"], flat["mu_mean"], flat["mu_log_std"])
-        rho = torch.exp((gaussian_log_prob_per_dim(flat["actions"], pol.mean(obs), pol.log_std) - behaviour).sum(-1))
+        log_rho = gaussian_log_prob_per_dim(flat["actions"], pol.mean(obs), pol.log_std) - behaviour
+        rho = torch.exp(log_rho.sum(-1))
         values = pol.value(obs)
         last = pol.value(model.obs_norm.normalize_torch(store.current.last_next_obs))
-        next_values = torch.cat([values[1:], last])
-    ends = (store.cat("terminated") | store.cat("truncated")).flatten()
+    terminated, truncated = store.cat("terminated").flatten(), store.cat("truncated").flatten()
     index, final_obs = store.truncations()
-    with torch.no_grad():
-        next_values[index] = pol.value(model.obs_norm.normalize_torch(final_obs))  # Pendulum only truncates
-    rewards = model.reward_scaler.scale_torch(flat["rewards"].flatten())
-    args = (rewards, values, next_values, ends, rho)
-    adv, targets = gae_v(*(x[:, None] for x in args), 0.99, 0.95)
+    final = dict(zip(index.tolist(), final_obs))
+    rewards = model.reward_scaler.scale_torch(flat["rewards"])
+    adv, targets = torch.empty_like(values), torch.empty_like(values)
+    for env in range(e):
+        rows = torch.arange(env, len(values), e)  # one environment's steps in time order
+        with torch.no_grad():
+            next_v = torch.cat([values[rows[1:]], last[env : env + 1]])
+            for k, row in enumerate(rows.tolist()):
+                if terminated[row]:
+                    next_v[k] = 0.0
+                elif truncated[row]:
+                    next_v[k] = pol.value(model.obs_norm.normalize_torch(final[row][None]))[0]
+        args = (rewards[rows], values[rows], next_v, terminated[rows] | truncated[rows])
+        if cls is DISC:
+            a, t = gae_v(*args, rho[rows], 0.99, 0.95)
+        else:
+            a, t = gae(*args, 0.99, 0.95)
+        adv[rows], targets[rows] = a, t
     col = p.samples.column
     expected = {"obs": obs, "behaviour_logp": behaviour, "values": values, "trace_c": rho.clamp(max=1.0),
-                "advantages": adv.flatten(), "targets": targets.flatten()}
+                "advantages": adv, "targets": targets}
     for name, value in expected.items():
         torch.testing.assert_close(col(name), value, msg=name)
     torch.testing.assert_close(col("actions"), flat["actions"], rtol=0, atol=0)
+    # inclusion: eq. (5) on rho_{t,d} for DISC, eq. (4) on rho_t for PPO-AMBER, batch by batch
+    n = 64 * e
+    stats = [
+        float((torch.exp(log_rho[i * n : (i + 1) * n]) - 1).abs().mean()) if cls is DISC
+        else float((rho[i * n : (i + 1) * n] - 1).abs().mean())
+        for i in range(3)
+    ]
+    assert p.batches_used == 1 + sum(x <= 0.5 for x in stats[:2])
+
+
+def test_ppo_amber_includes_batches_by_the_joint_ratio_and_disc_by_the_per_dimension_one(tiny) -> None:
+    """With 17 action dimensions, eq. (5)'s mean |rho_d - 1| stays small where eq. (4)'s |rho - 1| does not.
+
+    Here the two old batches have mean |rho_d - 1| of 0.007 and 0.019, mean |rho - 1| of 0.046 and 0.15.
+    """
+    stats = {}
+    for cls in (DISC, PPOAMBER):
+        model = cls("Humanoid-v5", seed=0, batch_eps=0.03, **tiny)
+        model.learn(64 * 3)
+        stats[cls] = model._prepare().batches_used
+    assert stats[DISC] == 3 and stats[PPOAMBER] == 1
 
 
 def test_truncation_bootstraps_unless_timeout_as_terminal(tiny) -> None:
