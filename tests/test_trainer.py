@@ -418,6 +418,36 @@ def test_save_load_round_trip(tiny, tmp_path: Path) -> None:
         PPO.load(path)
 
 
+def test_a_resumed_run_continues_exactly_as_the_run_itself_after_restarting_its_environments(tiny, tmp_path) -> None:
+    """Everything else that shapes training is in latest.pt: weights, Adam, statistics, alpha_IS,
+    counters, the schedule, the evaluation seeds, the RNG states and the store."""
+    model = DISC("Pendulum-v1", seed=0, run_dir=tmp_path / "run", tensorboard=False, **{**tiny, "checkpoint_interval": 1})
+    # an interruption after 2 of 6 iterations of a 10-iteration schedule (as with --stop-after)
+    model.learn(64 * 6, callback=lambda m, row: row["iteration"] < 2, schedule_timesteps=64 * 10)
+    rng = torch.get_rng_state()
+    loaded = DISC.load(tmp_path / "run" / "checkpoints" / "latest.pt")
+    rows_loaded: list[dict] = []
+    loaded.learn(64 * 3, callback=lambda m, row: rows_loaded.append(row), reset_num_timesteps=False)
+
+    model._env.close()  # what a resume does: the environments restart, the stored episode is cut
+    model._env = None
+    model.store.cut_after_current()
+    torch.set_rng_state(rng)
+    rows_model: list[dict] = []
+    model.learn(64 * 3, callback=lambda m, row: rows_model.append(row), reset_num_timesteps=False)
+    model.close()
+
+    def strip(rows: list[dict]) -> list[dict]:
+        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS and k not in ("wall_time", "steps_per_second")}
+                for r in rows]
+
+    assert [r["iteration"] for r in rows_loaded] == [3, 4, 5]
+    assert [r["lr"] for r in rows_loaded] == pytest.approx([3e-4 * (1 - k / 10) for k in (2, 3, 4)])
+    assert strip(rows_loaded) == strip(rows_model)
+    for a, b in zip(model.policy.parameters(), loaded.policy.parameters()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
 def test_predict_shapes_and_bounds(tiny) -> None:
     model = PPO("Pendulum-v1", seed=0, **tiny)
     action, state = model.predict(np.zeros(3, np.float32), deterministic=True)
