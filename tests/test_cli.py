@@ -86,20 +86,31 @@ def test_train_eval_resume_plot_table(tmp_path: Path, capsys) -> None:
     assert "| Pendulum-v1 | DISC | 2 |" in table
 
 
-def test_resume_continues_an_interrupted_run(tmp_path: Path) -> None:
+class Crash(Exception):
+    pass
+
+
+def test_resume_continues_a_crashed_run_without_duplicate_rows(tmp_path: Path) -> None:
     from discrl import DISC, DISCSettings
     from discrl.config import parse_overrides
 
     out = tmp_path / "run"
-    settings = DISCSettings(**parse_overrides(TINY_SET, DISCSettings))
+    settings = DISCSettings(**parse_overrides([*TINY_SET, "checkpoint_interval=2", "eval_async=false"], DISCSettings))
     model = DISC("Pendulum-v1", seed=0, settings=settings, run_dir=out, tensorboard=False)
-    # an interruption after 2 of 5 iterations; latest.pt is written every iteration here
-    model.learn(320, callback=lambda m, row: row["iteration"] < 2)
+
+    def crash(m, row) -> None:
+        if row["iteration"] == 3:  # logged, but after the last checkpoint (iteration 2)
+            raise Crash
+
+    with pytest.raises(Crash):
+        model.learn(320, callback=crash)
     model.close()
+    assert [int(r["iteration"]) for r in csv.DictReader((out / "metrics.csv").open())] == [1, 2, 3]
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
     rows = list(csv.DictReader((out / "metrics.csv").open()))
-    assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4, 5]
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4, 5]  # iteration 3 once: the resumed run's
     assert int(rows[-1]["global_step"]) == 320
+    assert [int(r["iteration"]) for r in csv.DictReader((out / "eval.csv").open())] == [1, 2, 3, 4, 5]
 
 
 def test_stop_after_keeps_the_schedule_of_the_full_budget(tmp_path: Path) -> None:
@@ -108,3 +119,17 @@ def test_stop_after_keeps_the_schedule_of_the_full_budget(tmp_path: Path) -> Non
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert [int(r["global_step"]) for r in rows] == [64, 128]
     assert float(rows[1]["lr"]) == pytest.approx(3e-4 * (1 - 1 / 10))  # K = 640 // 64 = 10 iterations
+
+
+def test_resume_with_stop_after_goes_on_along_the_schedule(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "run"
+    assert main([*_train_args(out, steps=640), "--stop-after", "128"]) == 0
+    capsys.readouterr()
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 2
+    assert "--stop-after up to 640" in capsys.readouterr().err
+    assert main(["train", "--resume", str(out), "--stop-after", "1000", "--no-progress"]) == 2
+    assert "past the run's schedule of 640 steps" in capsys.readouterr().err
+    assert main(["train", "--resume", str(out), "--stop-after", "256", "--no-progress"]) == 0
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [int(r["global_step"]) for r in rows] == [64, 128, 192, 256]
+    assert [float(r["lr"]) for r in rows] == pytest.approx([3e-4 * (1 - k / 10) for k in range(4)])

@@ -421,7 +421,8 @@ def test_save_load_round_trip(tiny, tmp_path: Path) -> None:
 def test_a_resumed_run_continues_exactly_as_the_run_itself_after_restarting_its_environments(tiny, tmp_path) -> None:
     """Everything else that shapes training is in latest.pt: weights, Adam, statistics, alpha_IS,
     counters, the schedule, the evaluation seeds, the RNG states and the store."""
-    model = DISC("Pendulum-v1", seed=0, run_dir=tmp_path / "run", tensorboard=False, **{**tiny, "checkpoint_interval": 1})
+    settings = {**tiny, "checkpoint_interval": 1}
+    model = DISC("Pendulum-v1", seed=0, run_dir=tmp_path / "run", tensorboard=False, **settings)
     # an interruption after 2 of 6 iterations of a 10-iteration schedule (as with --stop-after)
     model.learn(64 * 6, callback=lambda m, row: row["iteration"] < 2, schedule_timesteps=64 * 10)
     rng = torch.get_rng_state()

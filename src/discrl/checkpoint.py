@@ -87,4 +87,6 @@ def load_trainer(cls: type[Trainer], path: Path, device: str | None, run_dir: st
     if state["replay"] is not None:
         model.store.load_state_dict(state["replay"], model.device)
         model.store.cut_after_current()
+    if run_dir is not None:
+        model._resumed_at = (model.iteration, model.num_timesteps)
     return model

@@ -38,10 +38,15 @@ def cmd_train(args: argparse.Namespace) -> int:
         if not ckpt.is_file():
             raise UsageError(f"{run_dir} has no checkpoints/latest.pt to resume from")
         model = Trainer.load(ckpt, run_dir=run_dir)
-        remaining = model.target_timesteps - model.num_timesteps
+        target = args.stop_after or model.target_timesteps  # --stop-after moves the target along the schedule
+        if target > model.schedule_timesteps:
+            raise UsageError(f"--stop-after {target} is past the run's schedule of {model.schedule_timesteps} steps")
+        remaining = target - model.num_timesteps
         if remaining <= 0:
-            raise UsageError(f"{run_dir} already reached its {model.target_timesteps} steps")
-        print(f"resuming {run_dir} at step {model.num_timesteps} of {model.target_timesteps}", file=sys.stderr)
+            more = model.num_timesteps < model.schedule_timesteps
+            hint = f" (--stop-after up to {model.schedule_timesteps} goes on along its schedule)" if more else ""
+            raise UsageError(f"{run_dir} already reached {model.num_timesteps} steps{hint}")
+        print(f"resuming {run_dir} at step {model.num_timesteps} of {target}", file=sys.stderr)
         model.learn(remaining, progress_bar=not args.no_progress, reset_num_timesteps=False)
         model.close()
         return 0
@@ -137,11 +142,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--timesteps", type=int, default=1_000_000)
     train.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting (repeatable)")
     train.add_argument("--out", help="run folder (default runs/ALGO_ENV_sSEED_TIME)")
-    train.add_argument("--resume", metavar="RUN", help="continue a run folder from checkpoints/latest.pt")
+    train.add_argument("--resume", metavar="RUN",
+                       help="continue a run folder from checkpoints/latest.pt, to its target or to --stop-after")
     train.add_argument("--threads", type=int, default=0,
                        help="torch threads, the torch_threads setting (0: automatic; give 1 when runs share cores)")
     train.add_argument("--stop-after", type=int, default=0, metavar="STEPS",
-                       help="stop after STEPS, keeping the learning-rate schedule of --timesteps")
+                       help="stop after STEPS, keeping the learning-rate schedule of --timesteps "
+                            "(with --resume: the new total along the run's schedule)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train)
 

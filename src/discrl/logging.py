@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import platform
 import subprocess
 from pathlib import Path
@@ -94,16 +95,44 @@ def _format(value: Any) -> str:
     return str(value)
 
 
+def _drop_rows_after(path: Path, iteration: int) -> None:
+    """Keep the header and the rows of ``path`` whose ``iteration`` column is at most ``iteration``."""
+    if not path.exists():
+        return
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    col = rows[0].index("iteration")
+    kept = [rows[0]] + [r for r in rows[1:] if r and int(r[col]) <= iteration]
+    if len(kept) < len(rows):
+        tmp = path.with_name(path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            csv.writer(f).writerows(kept)
+        os.replace(tmp, path)
+
+
 class RunLogger:
     """Writes one run folder. Rows go to metrics.csv and TensorBoard as they come."""
 
-    def __init__(self, run_dir: str | Path, config: dict[str, Any], tensorboard: bool = True) -> None:
+    def __init__(
+        self,
+        run_dir: str | Path,
+        config: dict[str, Any],
+        tensorboard: bool = True,
+        resume_at: tuple[int, int] | None = None,
+    ) -> None:
+        """``resume_at=(iteration, global_step)`` of the checkpoint a run resumes from: the rows
+        logged after it (by the part of the run that the checkpoint does not hold) are removed."""
         self.dir = Path(run_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         (self.dir / "checkpoints").mkdir(exist_ok=True)
         (self.dir / "config.json").write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
         self._metrics_path = self.dir / "metrics.csv"
         self._eval_path = self.dir / "eval.csv"
+        if resume_at is not None:
+            for path in (self._metrics_path, self._eval_path):
+                _drop_rows_after(path, resume_at[0])
         new = not self._metrics_path.exists()
         self._metrics = self._metrics_path.open("a", newline="")
         self._writer = csv.writer(self._metrics)
@@ -118,7 +147,9 @@ class RunLogger:
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            self._tb = SummaryWriter(log_dir=str(self.dir / "tb"))
+            # on resume, TensorBoard hides the events past the checkpoint's step
+            purge = resume_at[1] + 1 if resume_at is not None else None
+            self._tb = SummaryWriter(log_dir=str(self.dir / "tb"), purge_step=purge)
 
     def log(self, row: dict[str, Any], episode_returns: list[float] | None = None) -> None:
         self._writer.writerow([_format(row.get(c)) for c in METRIC_COLUMNS])

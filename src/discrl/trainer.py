@@ -168,6 +168,7 @@ class Trainer:
         self._background: BackgroundEvaluator | None = None
         self._waiting: deque[tuple[dict[str, Any], bool]] = deque()  # rows whose evaluation is running
         self._logger: RunLogger | None = None
+        self._resumed_at: tuple[int, int] | None = None  # (iteration, step) of the checkpoint loaded into a run folder
         self._eval_count = 0
         self._wall_offset = 0.0
         self._table_memory: Tensor | None = None  # the recomputation's table, reused every iteration
@@ -249,7 +250,8 @@ class Trainer:
             if bar is not None:
                 bar.close()
         cb.on_training_end(self)
-        if self._logger is not None:
+        if self._logger is not None:  # latest.pt with the store too, so that --resume can go on from here
+            self.save(self._logger.dir / "checkpoints" / "latest.pt", include_replay=True)
             self.save(self._logger.dir / "checkpoints" / "final.pt")
         return self
 
@@ -340,7 +342,7 @@ class Trainer:
                 "settings": self.settings.to_dict(),
                 "versions": environment_versions(),
             }
-            self._logger = RunLogger(self.run_dir, config, self.tensorboard)
+            self._logger = RunLogger(self.run_dir, config, self.tensorboard, resume_at=self._resumed_at)
 
     def _collect(self) -> tuple[Batch, list[float]]:
         """Run the current policy for ``n_steps``; return the raw batch and finished-episode returns."""
