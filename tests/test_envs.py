@@ -72,9 +72,14 @@ def test_unsupported_envs_are_refused() -> None:
         check_env_id("MountainCar-v0")
 
 
-envpool = pytest.importorskip("envpool")  # the optional sampler; installed by the dev extras on Linux
+try:  # the optional sampler, installed by the dev extras on Linux; only its own tests need it
+    import envpool
+except ImportError:
+    envpool = None
+needs_envpool = pytest.mark.skipif(envpool is None, reason="envpool is not installed (Linux dev extra)")
 
 
+@needs_envpool
 def test_envpool_columns_reset_finished_episodes_in_the_same_step() -> None:
     from discrl.envs import EnvPoolColumns
 
@@ -96,6 +101,7 @@ def test_envpool_columns_reset_finished_episodes_in_the_same_step() -> None:
     env.close()
 
 
+@needs_envpool
 def test_envpool_columns_truncate_at_the_gymnasium_time_limit() -> None:
     from discrl.envs import EnvPoolColumns
 
@@ -110,6 +116,7 @@ def test_envpool_columns_truncate_at_the_gymnasium_time_limit() -> None:
     env.close()
 
 
+@needs_envpool
 def test_trainer_with_the_envpool_sampler(tiny) -> None:
     model = DISC("Hopper-v5", seed=0, **{**tiny, "sampler": "envpool", "num_envs": 2, "n_steps": 32})
     model.learn(64 * 4)
@@ -119,6 +126,7 @@ def test_trainer_with_the_envpool_sampler(tiny) -> None:
     model.close()
 
 
+@needs_envpool
 def test_envpool_sampler_refuses_a_task_it_lacks(monkeypatch, tiny) -> None:
     monkeypatch.setattr(envpool, "list_all_envs", lambda: ["Hopper-v5"])
     with pytest.raises(EnvError, match="envpool has no task"):
