@@ -45,6 +45,24 @@ def test_background_matches_foreground_and_survives_a_dead_child(tiny) -> None:
     bg.close()
 
 
+def test_an_error_in_the_child_is_raised_by_collect_and_the_child_keeps_serving(tiny) -> None:
+    import dataclasses
+
+    policy = _snapshot(tiny)
+    broken = dataclasses.replace(policy, obs_mean=np.zeros(5, np.float32))  # Pendulum observes 3 numbers
+    bg = BackgroundEvaluator("Pendulum-v1", 2, 1000)
+    bg.submit(1, broken, 11)
+    deadline = time.monotonic() + 60
+    with pytest.raises(RuntimeError, match="background evaluation failed") as info:
+        while time.monotonic() < deadline:  # without block: the child, not this process, runs the episodes
+            bg.collect(block=False)
+            time.sleep(0.01)
+    assert "broadcast" in str(info.value)  # the child's traceback
+    bg.submit(2, policy, 12)
+    assert bg.collect(block=True) == [(2, Evaluator("Pendulum-v1", 2, 1000).run(policy, 12))]
+    bg.close()
+
+
 @pytest.mark.parametrize("taken_from_top", [0, 1, 3, 5])
 def test_an_evaluation_split_between_two_runners_gives_the_same_returns(tiny, taken_from_top) -> None:
     import multiprocessing as mp
