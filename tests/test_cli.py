@@ -133,3 +133,17 @@ def test_resume_with_stop_after_goes_on_along_the_schedule(tmp_path: Path, capsy
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert [int(r["global_step"]) for r in rows] == [64, 128, 192, 256]
     assert [float(r["lr"]) for r in rows] == pytest.approx([3e-4 * (1 - k / 10) for k in range(4)])
+
+
+def test_a_run_folder_from_an_older_version_gets_today_s_columns(tmp_path: Path) -> None:
+    from discrl.logging import METRIC_COLUMNS, RunLogger
+
+    old = [c for c in METRIC_COLUMNS if not c.endswith("_update")]
+    with (tmp_path / "metrics.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(old)
+        writer.writerow([str(i) if c in ("iteration", "global_step") else "0.5" for i, c in enumerate(old)])
+    RunLogger(tmp_path, {}, tensorboard=False).close()
+    rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
+    assert list(rows[0]) == list(METRIC_COLUMNS) and len(rows) == 1
+    assert rows[0]["rho_dev_dim_age0_update"] == "" and rows[0]["lr"] == "0.5"

@@ -274,6 +274,24 @@ def test_prepare_equals_the_spec_formulas_per_environment_column(cls, num_envs, 
     assert p.batches_used == 1 + sum(x <= 0.5 for x in stats[:2])
 
 
+def test_per_age_deviation_in_the_update_is_over_each_batch_s_samples(tiny, monkeypatch) -> None:
+    """rho_dev_dim_age{k}_update (SPEC section 6, last epoch): with a policy that does not move and
+    minibatches of the whole store, it equals the recomputation's per-age statistic (eq. (5) + 1)."""
+    model = DISC("Pendulum-v1", seed=0, batch_eps=10.0, **tiny)
+    model.learn(64 * 3)
+    for group in model.optimizer.param_groups:
+        group["lr"] = 1e-30  # Adam's steps round to nothing
+    p = model._prepare()
+    rows = len(model.store) * 64
+    monkeypatch.setattr(model, "_minibatches", lambda p: [torch.arange(rows)] * model.settings.grad_steps)
+    before = [x.detach().clone() for x in model.policy.parameters()]
+    out = model._update(p)
+    assert all(torch.equal(a, b) for a, b in zip(before, model.policy.parameters()))
+    assert [out[f"rho_dev_dim_age{k}_update"] for k in range(3)] == pytest.approx(p.rho_dev_dim_by_age[:3], abs=1e-6)
+    assert np.isnan(out["rho_dev_dim_age3_update"]) and np.isnan(p.rho_dev_dim_by_age[3])  # three stored batches
+    assert p.rho_dev_dim_by_age[2] > p.rho_dev_dim_by_age[0] + 1e-4  # the ages differ: the test can tell them apart
+
+
 def test_ppo_amber_includes_batches_by_the_joint_ratio_and_disc_by_the_per_dimension_one(tiny) -> None:
     """With 17 action dimensions, eq. (5)'s mean |rho_d - 1| stays small where eq. (4)'s |rho - 1| does not.
 
@@ -439,8 +457,8 @@ def test_a_resumed_run_continues_exactly_as_the_run_itself_after_restarting_its_
     model.close()
 
     def strip(rows: list[dict]) -> list[dict]:
-        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS and k not in ("wall_time", "steps_per_second")}
-                for r in rows]
+        skip = TIMING_COLUMNS | {"wall_time", "steps_per_second"}
+        return [{k: "nan" if v != v else v for k, v in r.items() if k not in skip} for r in rows]  # NaN == NaN
 
     assert [r["iteration"] for r in rows_loaded] == [3, 4, 5]
     assert [r["lr"] for r in rows_loaded] == pytest.approx([3e-4 * (1 - k / 10) for k in (2, 3, 4)])

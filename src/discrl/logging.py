@@ -37,6 +37,10 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "rho_dev_dim_age1",
     "rho_dev_dim_age2",
     "rho_dev_dim_age3",
+    "rho_dev_dim_age0_update",
+    "rho_dev_dim_age1_update",
+    "rho_dev_dim_age2_update",
+    "rho_dev_dim_age3_update",
     "train_return",
     "train_episodes",
     "eval_return",
@@ -46,6 +50,7 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "time_update",
     "time_eval",
 )
+EVAL_COLUMNS: tuple[str, ...] = ("global_step", "iteration", "eval_return", "episode_returns")
 # Columns that measure the clock; everything else is a function of the seed.
 TIMING_COLUMNS: frozenset[str] = frozenset(
     {"wall_time", "steps_per_second", "time_sample", "time_prepare", "time_update", "time_eval"}
@@ -95,21 +100,23 @@ def _format(value: Any) -> str:
     return str(value)
 
 
-def _drop_rows_after(path: Path, iteration: int) -> None:
-    """Keep the header and the rows of ``path`` whose ``iteration`` column is at most ``iteration``."""
+def _rewrite(path: Path, columns: tuple[str, ...] | list[str], through_iteration: int | None) -> None:
+    """Give an existing CSV today's ``columns`` (new ones empty) and, with ``through_iteration``,
+    only the rows of iterations up to it."""
     if not path.exists():
         return
     with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
+        reader = csv.DictReader(f)
+        header, rows = reader.fieldnames, list(reader)
+    kept = [r for r in rows if through_iteration is None or int(r["iteration"]) <= through_iteration]
+    if header == list(columns) and len(kept) == len(rows):
         return
-    col = rows[0].index("iteration")
-    kept = [rows[0]] + [r for r in rows[1:] if r and int(r[col]) <= iteration]
-    if len(kept) < len(rows):
-        tmp = path.with_name(path.name + ".tmp")
-        with tmp.open("w", newline="") as f:
-            csv.writer(f).writerows(kept)
-        os.replace(tmp, path)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(columns), restval="", extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(kept)
+    os.replace(tmp, path)
 
 
 class RunLogger:
@@ -130,9 +137,9 @@ class RunLogger:
         (self.dir / "config.json").write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
         self._metrics_path = self.dir / "metrics.csv"
         self._eval_path = self.dir / "eval.csv"
-        if resume_at is not None:
-            for path in (self._metrics_path, self._eval_path):
-                _drop_rows_after(path, resume_at[0])
+        through = resume_at[0] if resume_at is not None else None
+        _rewrite(self._metrics_path, METRIC_COLUMNS, through)
+        _rewrite(self._eval_path, EVAL_COLUMNS, through)
         new = not self._metrics_path.exists()
         self._metrics = self._metrics_path.open("a", newline="")
         self._writer = csv.writer(self._metrics)
@@ -142,7 +149,7 @@ class RunLogger:
         self._eval = self._eval_path.open("a", newline="")
         self._eval_writer = csv.writer(self._eval)
         if new_eval:
-            self._eval_writer.writerow(["global_step", "iteration", "eval_return", "episode_returns"])
+            self._eval_writer.writerow(EVAL_COLUMNS)
         self._tb = None
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
