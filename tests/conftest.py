@@ -14,7 +14,7 @@ TINY = dict(
     grad_steps=4,
     minibatch_size=16,
     eval_episodes=2,
-    eval_max_steps=300,
+    eval_max_steps=400,  # Pendulum's 200-step episodes whole
     checkpoint_interval=2,
     eval_async=False,  # test_trainer.py checks the background evaluator against this
 )

@@ -20,6 +20,7 @@ EXPECTED_DIMS = {
 }
 
 
+@pytest.mark.filterwarnings("ignore:evaluation:UserWarning")  # a 100-step evaluation, for speed
 @pytest.mark.parametrize("env_id", sorted(PAPER_TASKS))
 def test_paper_task_trains(env_id: str, tiny) -> None:
     assert check_env_id(env_id) == EXPECTED_DIMS[env_id]
@@ -118,7 +119,8 @@ def test_envpool_columns_truncate_at_the_gymnasium_time_limit() -> None:
 
 @needs_envpool
 def test_trainer_with_the_envpool_sampler(tiny) -> None:
-    model = DISC("Hopper-v5", seed=0, **{**tiny, "sampler": "envpool", "num_envs": 2, "n_steps": 32})
+    settings = {**tiny, "sampler": "envpool", "num_envs": 2, "n_steps": 32, "eval_max_steps": 2000}
+    model = DISC("Hopper-v5", seed=0, **settings)
     model.learn(64 * 4)
     row = model.last_metrics
     assert row["global_step"] == 256 and np.isfinite(row["value_loss"]) and np.isfinite(row["eval_return"])

@@ -94,6 +94,17 @@ def test_the_step_cap_is_per_episode(tiny) -> None:
     assert full[2] == 400 and full[1] != returns
 
 
+def test_an_episode_cap_below_the_time_limit_is_warned_about(tiny) -> None:
+    with pytest.warns(UserWarning, match="150 steps per episode, below Pendulum-v1's time limit of 200"):
+        PPO("Pendulum-v1", seed=0, **{**tiny, "eval_max_steps": 300})
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        PPO("Pendulum-v1", seed=0, **{**tiny, "eval_max_steps": 300, "eval_interval": 0})  # no evaluation
+        PPO("Pendulum-v1", seed=0, **{**tiny, "eval_max_steps": 400})
+
+
 def test_a_waiting_trainer_runs_queued_episodes_itself(tiny) -> None:
     policy = _snapshot(tiny)
     expected = [Evaluator("Pendulum-v1", 4, 4000).run(policy, seed) for seed in (31, 32, 33)]

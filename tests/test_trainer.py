@@ -299,7 +299,7 @@ def test_ppo_amber_includes_batches_by_the_joint_ratio_and_disc_by_the_per_dimen
     """
     stats = {}
     for cls in (DISC, PPOAMBER):
-        model = cls("Humanoid-v5", seed=0, batch_eps=0.03, **tiny)
+        model = cls("Humanoid-v5", seed=0, batch_eps=0.03, **{**tiny, "eval_interval": 0})
         model.learn(64 * 3)
         stats[cls] = model._prepare().batches_used
     assert stats[DISC] == 3 and stats[PPOAMBER] == 1

@@ -54,6 +54,11 @@ def check_env_id(env_id: str) -> tuple[int, int]:
         env.close()
 
 
+def episode_limit(env_id: str) -> int | None:
+    """The time limit that ``gymnasium.make`` gives ``env_id`` (``None``: none)."""
+    return gym.spec("BipedalWalker-v3" if env_id == "BipedalWalkerHardcore-v3" else env_id).max_episode_steps
+
+
 class EnvColumns:
     """``num_envs`` environments stepped in turn, each a column of the time-major store.
 

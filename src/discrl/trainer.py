@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 import time
+import warnings
 from collections import deque
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ from torch import Tensor
 from discrl import checkpoint
 from discrl.callbacks import CallbackLike, as_callback
 from discrl.config import DISCSettings, PPOAMBERSettings, PPOSettings, Settings, SettingsError
-from discrl.envs import check_env_id, check_envpool, make_sampler
+from discrl.envs import check_env_id, check_envpool, episode_limit, make_sampler
 from discrl.estimators import gae, gae_v
 from discrl.evaluation import BackgroundEvaluator, EvalResult, Evaluator, FrozenPolicy
 from discrl.logging import RunLogger, environment_versions
@@ -143,6 +144,13 @@ class Trainer:
         self.obs_dim, self.act_dim = check_env_id(env)
         if settings.sampler == "envpool":
             check_envpool(env)
+        cap, limit = settings.eval_max_steps // settings.eval_episodes, episode_limit(env)
+        if settings.eval_interval and limit is not None and cap < limit:
+            warnings.warn(
+                f"evaluation: eval_max_steps // eval_episodes = {cap} steps per episode, below {env}'s time limit "
+                f"of {limit}; longer episodes are cut there and left out of the mean whenever an episode ends",
+                stacklevel=2,
+            )
         self.device = torch.device(settings.device)
         self._max_threads = settings.torch_threads or _available_threads()
         torch.set_num_threads(self._max_threads)
