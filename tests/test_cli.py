@@ -71,8 +71,14 @@ def test_train_eval_resume_plot_table(tmp_path: Path, capsys) -> None:
     assert "mean return" in capsys.readouterr().out
 
     # a second run into the same folder is refused; --resume continues to the original target
+    capsys.readouterr()
     assert main(_train_args(out)) == 2
+    assert "exists and is not empty (use --resume" in capsys.readouterr().err
     assert main(["train", "--resume", str(out), "--no-progress"]) == 2  # already at its target
+    err = capsys.readouterr().err
+    assert "already reached 192 steps" in err and "--stop-after" not in err  # its schedule is done too
+    assert main(["train", "--resume", str(tmp_path / "nothing")]) == 2
+    assert "has no checkpoints/latest.pt" in capsys.readouterr().err
 
     out2 = tmp_path / "run2"
     assert main(_train_args(out2, steps=320)) == 0
