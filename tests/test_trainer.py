@@ -45,6 +45,20 @@ def test_bad_setting_names_field(field: str, value: object) -> None:
         DISCSettings(**{field: value})
 
 
+@pytest.mark.parametrize(
+    "values,field",
+    [({"lr": 1e-4, "lr_min": 2e-4}, "lr_min"), ({"alpha_is_init": 100.0}, "alpha_is_init"),
+     ({"minibatch_sampling": "shuffle"}, "minibatch_sampling")],  # DISC stores 64 batches
+)
+def test_settings_that_contradict_each_other_are_refused(values: dict, field: str) -> None:
+    with pytest.raises(SettingsError, match=f"^{field}:"):
+        DISCSettings(**values)
+    with pytest.raises(SettingsError, match="^wat: unknown setting for disc"):
+        DISCSettings().replace(wat=1)
+    with pytest.raises(SettingsError, match="^wat: unknown setting for ppo"):
+        PPOSettings.from_dict({**PPOSettings().to_dict(), "wat": 1})
+
+
 def test_parse_overrides_types() -> None:
     got = parse_overrides(["clip_eps=0.3", "n_steps=128", "self_normalize=false", "estimator=gae"], DISCSettings)
     assert got == {"clip_eps": 0.3, "n_steps": 128, "self_normalize": False, "estimator": "gae"}
@@ -290,6 +304,36 @@ def test_per_age_deviation_in_the_update_is_over_each_batch_s_samples(tiny, monk
     assert [out[f"rho_dev_dim_age{k}_update"] for k in range(3)] == pytest.approx(p.rho_dev_dim_by_age[:3], abs=1e-6)
     assert np.isnan(out["rho_dev_dim_age3_update"]) and np.isnan(p.rho_dev_dim_by_age[3])  # three stored batches
     assert p.rho_dev_dim_by_age[2] > p.rho_dev_dim_by_age[0] + 1e-4  # the ages differ: the test can tell them apart
+
+
+def test_shuffled_minibatches_split_each_epoch_into_a_permutation_of_the_batch(tiny) -> None:
+    model = PPO("Pendulum-v1", seed=0, minibatch_sampling="shuffle", **tiny)
+    model.learn(64)
+    p = model._prepare()
+    mbs = model._minibatches(p)
+    assert len(mbs) == 4 and all(len(mb) == 16 for mb in mbs)
+    assert torch.equal(torch.sort(torch.cat(mbs)).values, torch.arange(*p.current))
+
+
+def test_max_grad_norm_clips_every_step_and_zero_means_off(tiny, monkeypatch) -> None:
+    calls: list[float] = []
+    real = torch.nn.utils.clip_grad_norm_
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", lambda params, max_norm: calls.append(max_norm) or
+                        real(params, max_norm))
+    for norm in (0.0, 0.5):
+        model = PPO("Pendulum-v1", seed=0, max_grad_norm=norm, **{**tiny, "eval_interval": 0})
+        model.learn(64)
+    assert calls == [0.5] * (2 * 4)  # epochs x grad_steps, only when on
+
+
+def test_without_normalisation_the_store_is_used_raw(tiny) -> None:
+    model = PPO("Pendulum-v1", seed=0, normalize_obs=False, normalize_reward=False, **{**tiny, "eval_interval": 0})
+    model.learn(64)
+    p = model._prepare()
+    torch.testing.assert_close(p.samples.column("obs"), model.store.current.obs.flatten(0, 1), rtol=0, atol=0)
+    rewards = model.store.current.rewards.flatten()
+    assert torch.equal(model.reward_scaler.scale_torch(rewards), rewards)
+    assert model.obs_norm.rms.count < 1  # statistics never updated (gymnasium's RunningMeanStd starts at 1e-4)
 
 
 def test_ppo_amber_includes_batches_by_the_joint_ratio_and_disc_by_the_per_dimension_one(tiny) -> None:
