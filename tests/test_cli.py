@@ -153,3 +153,35 @@ def test_a_run_folder_from_an_older_version_gets_today_s_columns(tmp_path: Path)
     rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
     assert list(rows[0]) == list(METRIC_COLUMNS) and len(rows) == 1
     assert rows[0]["rho_dev_dim_age0_update"] == "" and rows[0]["lr"] == "0.5"
+
+
+def test_a_diverged_run_stops_with_one_line_and_keeps_its_last_good_checkpoint(tmp_path: Path, capsys) -> None:
+    import torch
+
+    from discrl import DISC, DISCSettings, TrainingDiverged
+    from discrl.config import parse_overrides
+
+    out = tmp_path / "run"
+    settings = DISCSettings(**parse_overrides([*TINY_SET, "eval_async=false"], DISCSettings))
+    model = DISC("Pendulum-v1", seed=0, settings=settings, run_dir=out, tensorboard=False)
+
+    def poison(m, row) -> None:
+        if row["iteration"] == 2:  # after iteration 2's checkpoint
+            with torch.no_grad():
+                m.policy.value_net[0].weight[0, 0] = float("nan")
+
+    with pytest.raises(TrainingDiverged, match="iteration 3: non-finite .*value_loss.*latest.pt is from before"):
+        model.learn(320, callback=poison)
+    model.close()
+    assert [int(r["iteration"]) for r in csv.DictReader((out / "metrics.csv").open())] == [1, 2]
+    good = DISC.load(out / "checkpoints" / "latest.pt")
+    assert good.iteration == 2 and all(bool(torch.isfinite(p).all()) for p in good.policy.parameters())
+
+    capsys.readouterr()  # the command line: exit status 1 and one line
+    bad = DISC.load(out / "checkpoints" / "latest.pt")
+    with torch.no_grad():
+        bad.policy.value_net[0].weight[0, 0] = float("nan")
+    bad.save(out / "checkpoints" / "latest.pt", include_replay=True)
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and err[1].startswith("discrl: training diverged: iteration 3") and "Traceback" not in err[1]

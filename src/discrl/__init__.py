@@ -4,7 +4,7 @@ __version__ = "0.1.0"
 
 from discrl.callbacks import Callback  # noqa: E402
 from discrl.config import DISCSettings, PPOAMBERSettings, PPOSettings, Settings, SettingsError  # noqa: E402
-from discrl.trainer import DISC, PPO, PPOAMBER, Trainer  # noqa: E402
+from discrl.trainer import DISC, PPO, PPOAMBER, Trainer, TrainingDiverged  # noqa: E402
 
 __all__ = [
     "DISC",
@@ -17,5 +17,6 @@ __all__ = [
     "PPOSettings",
     "PPOAMBERSettings",
     "SettingsError",
+    "TrainingDiverged",
     "__version__",
 ]

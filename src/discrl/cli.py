@@ -17,6 +17,21 @@ class UsageError(Exception):
     """A user mistake: printed as one line on stderr, exit status 2."""
 
 
+class RunFailed(Exception):
+    """Training stopped on its own (it diverged): printed as one line on stderr, exit status 1."""
+
+
+def _learn(model, steps: int, **kwargs) -> None:  # noqa: ANN001 - a Trainer, imported lazily
+    from discrl.trainer import TrainingDiverged
+
+    try:
+        model.learn(steps, **kwargs)
+    except TrainingDiverged as exc:
+        raise RunFailed(f"training diverged: {exc}") from None
+    finally:
+        model.close()
+
+
 def _fail(message: str) -> int:
     print(f"discrl: error: {message}", file=sys.stderr)
     return 2
@@ -47,8 +62,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             hint = f" (--stop-after up to {model.schedule_timesteps} goes on along its schedule)" if more else ""
             raise UsageError(f"{run_dir} already reached {model.num_timesteps} steps{hint}")
         print(f"resuming {run_dir} at step {model.num_timesteps} of {target}", file=sys.stderr)
-        model.learn(remaining, progress_bar=not args.no_progress, reset_num_timesteps=False)
-        model.close()
+        _learn(model, remaining, progress_bar=not args.no_progress, reset_num_timesteps=False)
         return 0
 
     if args.algo is None or args.env is None:
@@ -69,13 +83,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     steps = min(args.stop_after, args.timesteps) if args.stop_after else args.timesteps
     try:
-        model.learn(steps, progress_bar=not args.no_progress, schedule_timesteps=args.timesteps)
+        _learn(model, steps, progress_bar=not args.no_progress, schedule_timesteps=args.timesteps)
     except BaseException:
-        model.close()
         if created and not (out / "metrics.csv").exists():
             shutil.rmtree(out, ignore_errors=True)
         raise
-    model.close()
     print(f"run folder: {out}")
     return 0
 
@@ -177,6 +189,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args))
     except UsageError as exc:
         return _fail(str(exc))
+    except RunFailed as exc:  # a run left unattended: one line, not a traceback
+        print(f"discrl: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return 130
 

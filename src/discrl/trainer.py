@@ -45,7 +45,9 @@ from discrl.objectives import (
 from discrl.policy import ActorCritic
 from discrl.replay import Batch, PackedColumns, ReplayStore
 
-__all__ = ["Trainer", "DISC", "PPO", "PPOAMBER", "learning_rate", "adapt_alpha", "normalize_advantages"]
+__all__ = [
+    "Trainer", "DISC", "PPO", "PPOAMBER", "TrainingDiverged", "learning_rate", "adapt_alpha", "normalize_advantages",
+]
 
 
 def _adam(params: Any, lr: float, eps: float) -> torch.optim.Adam:
@@ -99,6 +101,10 @@ def adapt_alpha(alpha: float, j_mean: float, j_targ: float, low: float, high: fl
 PHASES = ("sample", "prepare", "update", "eval")
 AUTO_THREADS_MIN_SAMPLES = 1024  # minibatch size from which the update uses every torch thread
 MAX_WAITING_ROWS = 2  # background evaluations may lag training by this many iterations
+
+
+class TrainingDiverged(RuntimeError):
+    """The update produced a non-finite loss or parameter; nothing of that iteration was saved."""
 
 
 @dataclass
@@ -234,6 +240,7 @@ class Trainer:
                         stats = self._update(prepared)  # 4-6. epochs of minibatch gradient steps
                     finally:
                         torch.set_num_threads(self._max_threads)
+                self._check_finite(stats)  # before anything of this iteration is logged or checkpointed
                 j_penalty = stats.pop("j_penalty")
                 if s.penalty != "none":  # 7. adapt alpha_IS, eq. (3)
                     self.alpha_is = adapt_alpha(self.alpha_is, j_penalty, s.j_targ, s.alpha_is_min, s.alpha_is_max)
@@ -623,6 +630,13 @@ class Trainer:
         log_std = pol.log_std.detach()
         out["entropy"] = float((log_std + 0.5 * math.log(2 * math.pi * math.e)).sum())
         return out
+
+    def _check_finite(self, stats: dict[str, float]) -> None:
+        bad = [k for k in ("policy_loss", "value_loss", "j_penalty") if not math.isfinite(stats[k])]
+        bad += [name for name, x in self.policy.named_parameters() if not bool(torch.isfinite(x).all())]
+        if bad:
+            where = f"; {self.run_dir}/checkpoints/latest.pt is from before it" if self._logger is not None else ""
+            raise TrainingDiverged(f"iteration {self.iteration + 1}: non-finite {', '.join(bad)}{where}")
 
     # ------------------------------------------------------------------ 8. evaluation
     def _maybe_evaluate(self) -> EvalResult | bool | None:
