@@ -556,7 +556,7 @@ class Trainer:
         sums = {k: zero.clone() for k in ("policy_loss", "value_loss", "j_penalty")}
         diagnostics = ("rho_dev", "rho_dev_dim", "vanish_frac", "clip_dim_frac", "kl", "j_is", "j_kl")
         last = {k: zero.clone() for k in diagnostics}
-        age_sum, age_count = torch.zeros(4, device=self.device), torch.zeros(4, device=self.device)
+        age_sum, age_count = torch.zeros(5, device=self.device), torch.zeros(5, device=self.device)
         steps = 0
         last_steps = 0
         threads = self._update_thread_count(p)
@@ -613,16 +613,16 @@ class Trainer:
                         last["rho_dev_dim"] += (ratio_dim - 1).abs().mean() + 1
                         # per stored batch age (Fig. 7b): 0 = current, over the last epoch's samples
                         age = len(p.batch_starts) - torch.searchsorted(p.batch_starts, idx, right=True)
-                        newest = age < 4
-                        age_sum.index_add_(0, age[newest], (ratio_dim[newest] - 1).abs().mean(-1))
-                        age_count += torch.bincount(age[newest], minlength=4)
+                        age = age.clamp(max=4)  # ages 4+ share bin 4, unreported (no mask: no device sync)
+                        age_sum.index_add_(0, age, (ratio_dim - 1).abs().mean(-1))
+                        age_count += torch.bincount(age, minlength=5)
                         dim_wise = s.objective == "dim_clip"
                         last["vanish_frac"] += vanishing_fraction(ratio_dim, adv, s.clip_eps, dim_wise)
                         last["clip_dim_frac"] += clipped_dim_fraction(ratio_dim, adv, s.clip_eps)
                         # estimator of KL(mu || pi) from log-ratios of the on-policy samples
                         last["kl"] += (torch.expm1(on_log_ratio) - on_log_ratio).mean()
         out = {k: float(v) / max(last_steps, 1) for k, v in last.items()}
-        for k, (total, count) in enumerate(zip(age_sum.tolist(), age_count.tolist())):
+        for k, (total, count) in enumerate(zip(age_sum.tolist()[:4], age_count.tolist()[:4])):
             out[f"rho_dev_dim_age{k}_update"] = total / count + 1 if count else math.nan  # NaN: no such batch used
         out.update({k: float(v) / steps for k, v in sums.items()})
         if s.penalty != "none":  # the penalty's J logged over all 320 steps: the J-bar that eq. (3) adapts to
