@@ -105,6 +105,12 @@ def test_an_episode_cap_below_the_time_limit_is_warned_about(tiny) -> None:
         PPO("Pendulum-v1", seed=0, **{**tiny, "eval_max_steps": 400})
 
 
+def test_evaluate_with_more_episodes_keeps_the_per_episode_cap(tiny) -> None:
+    model = PPO("Pendulum-v1", seed=0, **tiny)  # 2 episodes in 400 steps: 200 each, Pendulum's whole episode
+    mean, returns, steps = model.evaluate(5)
+    assert len(returns) == 5 and steps == 5 * 200  # not 400 // 5 = 80 steps each, cut and left out
+
+
 def test_a_waiting_trainer_runs_queued_episodes_itself(tiny) -> None:
     policy = _snapshot(tiny)
     expected = [Evaluator("Pendulum-v1", 4, 4000).run(policy, seed) for seed in (31, 32, 33)]

@@ -661,11 +661,15 @@ class Trainer:
         return seed
 
     def evaluate(self, episodes: int | None = None) -> EvalResult:
-        """Deterministic policy, frozen observation statistics: ``(mean, returns, env steps)``."""
+        """Deterministic policy, frozen observation statistics: ``(mean, returns, env steps)``.
+
+        Any number of episodes gets the protocol's per-episode cap, ``eval_max_steps // eval_episodes``.
+        """
         s = self.settings
         episodes = episodes or s.eval_episodes
         if self._evaluator is None or len(self._evaluator.envs) != episodes:
-            self._evaluator = Evaluator(self.env_id, episodes, s.eval_max_steps)
+            per_episode = s.eval_max_steps // s.eval_episodes
+            self._evaluator = Evaluator(self.env_id, episodes, per_episode * episodes)
         return self._evaluator.run(self._frozen_policy(), self._next_eval_seed(episodes))
 
     # ------------------------------------------------------------------ acting
