@@ -177,6 +177,26 @@ def test_a_diverged_run_stops_with_one_line_and_keeps_its_last_good_checkpoint(t
     good = DISC.load(out / "checkpoints" / "latest.pt")
     assert good.iteration == 2 and all(bool(torch.isfinite(p).all()) for p in good.policy.parameters())
 
+    # with background evaluation the good rows before it still reach the CSV; no checkpoint yet is said so
+    run2 = tmp_path / "run2"
+    background = DISCSettings(**parse_overrides([*TINY_SET, "checkpoint_interval=0"], DISCSettings))
+    model = DISC("Pendulum-v1", seed=0, settings=background, run_dir=run2, tensorboard=False)
+    update = model._update
+
+    def update_then_poison(p):  # iteration 5, when rows 4 and 5 wait for their evaluations
+        out = update(p)
+        if model.iteration == 4:
+            poison(model, {"iteration": 2})
+            out["value_loss"] = float("nan")
+        return out
+
+    model._update = update_then_poison
+    with pytest.raises(TrainingDiverged, match="iteration 5: .*the run has no checkpoint yet"):
+        model.learn(640)
+    model.close()
+    rows = [int(r["iteration"]) for r in csv.DictReader((run2 / "metrics.csv").open())]
+    assert rows == [1, 2, 3, 4]  # every good iteration, also those still waiting for their evaluations
+
     capsys.readouterr()  # the command line: exit status 1 and one line
     bad = DISC.load(out / "checkpoints" / "latest.pt")
     with torch.no_grad():
@@ -185,3 +205,29 @@ def test_a_diverged_run_stops_with_one_line_and_keeps_its_last_good_checkpoint(t
     assert main(["train", "--resume", str(out), "--no-progress"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and err[1].startswith("discrl: training diverged: iteration 3") and "Traceback" not in err[1]
+
+
+def test_a_resumed_model_that_is_closed_and_trained_again_keeps_its_rows(tmp_path: Path) -> None:
+    from discrl import DISC, DISCSettings
+    from discrl.config import parse_overrides
+
+    out = tmp_path / "run"
+    settings = DISCSettings(**parse_overrides(TINY_SET, DISCSettings))
+    DISC("Pendulum-v1", seed=0, settings=settings, run_dir=out, tensorboard=False).learn(128).close()
+    model = DISC.load(out / "checkpoints" / "latest.pt", run_dir=out)
+    model.learn(128, reset_num_timesteps=False)
+    model.close()
+    model.learn(128, reset_num_timesteps=False)  # a new logger after close: it appends, it does not cut
+    model.close()
+    assert [int(r["iteration"]) for r in csv.DictReader((out / "metrics.csv").open())] == [1, 2, 3, 4, 5, 6]
+
+
+def test_a_row_cut_short_by_a_crash_is_dropped_on_resume(tmp_path: Path) -> None:
+    from discrl.logging import METRIC_COLUMNS, RunLogger
+
+    cells = ["1" if c in ("iteration", "global_step") else "0.5" for c in METRIC_COLUMNS]
+    whole = ",".join(cells) + "\n"
+    cut = ",".join(["105" if c == "iteration" else "0.5" for c in METRIC_COLUMNS])[:25]  # reads as iteration 10
+    (tmp_path / "metrics.csv").write_text(",".join(METRIC_COLUMNS) + "\n" + whole + cut)
+    RunLogger(tmp_path, {}, tensorboard=False, resume_at=(100, 204_800)).close()
+    assert (tmp_path / "metrics.csv").read_text() == ",".join(METRIC_COLUMNS) + "\n" + whole

@@ -133,7 +133,7 @@ class Settings:
     # evaluator keeps its core; faster when evaluations outlast sampling, but the thread count (and
     # so the floating-point trajectory) then depends on timing: runs are not bit-reproducible
     eval_yield_threads: bool = False
-    checkpoint_interval: int = 50  # iterations between checkpoints in a run folder; 0: final only
+    checkpoint_interval: int = 50  # iterations between checkpoints in a run folder; 0: only at the end
     device: str = "cpu"
     torch_threads: int = 0  # 0: automatic, one thread for minibatches under 1,024 samples, all cores above
     # torch.set_float32_matmul_precision during recomputation and update; "medium" lets CPUs with AMX

@@ -102,14 +102,27 @@ def _format(value: Any) -> str:
 
 def _rewrite(path: Path, columns: tuple[str, ...] | list[str], through_iteration: int | None) -> None:
     """Give an existing CSV today's ``columns`` (new ones empty) and, with ``through_iteration``,
-    only the rows of iterations up to it."""
+    only the rows of iterations up to it. A row cut short by a crash (no final newline, missing
+    fields, no iteration number) is dropped."""
     if not path.exists():
         return
-    with path.open(newline="") as f:
-        reader = csv.DictReader(f)
-        header, rows = reader.fieldnames, list(reader)
-    kept = [r for r in rows if through_iteration is None or int(r["iteration"]) <= through_iteration]
-    if header == list(columns) and len(kept) == len(rows):
+    text = path.read_text()
+    lines = text.splitlines()
+    if not lines:
+        return
+    if not text.endswith("\n"):
+        lines = lines[:-1]  # written in part
+    reader = csv.DictReader(lines)
+    header, rows = reader.fieldnames, list(reader)
+
+    def whole(row: dict[str, str | None]) -> bool:
+        if None in row or any(v is None for v in row.values()):  # too many or too few fields
+            return False
+        number = row.get("iteration") or ""
+        return number.isdigit() and (through_iteration is None or int(number) <= through_iteration)
+
+    kept = [r for r in rows if whole(r)]
+    if header == list(columns) and len(kept) == len(rows) and text.endswith("\n"):
         return
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("w", newline="") as f:

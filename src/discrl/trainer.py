@@ -120,7 +120,8 @@ class Prepared:
     batches_used: int
     rho_dev_dim_by_age: list[float]  # eq. (5)'s statistic of the newest 4 batches (0 = current), before the update
     explained_variance: float
-    batch_starts: Tensor  # the flat row where each stored batch starts, oldest first
+    stored_batches: int
+    batch_rows: int  # rows per stored batch (all equal): batch i holds rows [i * batch_rows, (i + 1) * batch_rows)
 
 
 class Trainer:
@@ -183,6 +184,7 @@ class Trainer:
         self._background: BackgroundEvaluator | None = None
         self._waiting: deque[tuple[dict[str, Any], bool]] = deque()  # rows whose evaluation is running
         self._logger: RunLogger | None = None
+        self._latest_saved_at = -1  # the iteration of the last latest.pt written
         self._resumed_at: tuple[int, int] | None = None  # (iteration, step) of the checkpoint loaded into a run folder
         self._eval_count = 0
         self._wall_offset = 0.0
@@ -267,7 +269,8 @@ class Trainer:
                 bar.close()
         cb.on_training_end(self)
         if self._logger is not None:  # latest.pt with the store too, so that --resume can go on from here
-            self.save(self._logger.dir / "checkpoints" / "latest.pt", include_replay=True)
+            if self._latest_saved_at != self.iteration:
+                self.save(self._logger.dir / "checkpoints" / "latest.pt", include_replay=True)
             self.save(self._logger.dir / "checkpoints" / "final.pt")
         return self
 
@@ -314,6 +317,7 @@ class Trainer:
             assert self._logger is not None
             self._wall_offset = wall
             self.save(self._logger.dir / "checkpoints" / "latest.pt", include_replay=True)
+            self._latest_saved_at = self.iteration
         return finished
 
     def _finish_rows(self, block: bool) -> list[dict[str, Any]]:
@@ -359,6 +363,7 @@ class Trainer:
                 "versions": environment_versions(),
             }
             self._logger = RunLogger(self.run_dir, config, self.tensorboard, resume_at=self._resumed_at)
+            self._resumed_at = None  # the folder is cut once; a later logger (after close) only appends
 
     def _collect(self) -> tuple[Batch, list[float]]:
         """Run the current policy for ``n_steps``; return the raw batch and finished-episode returns."""
@@ -487,6 +492,7 @@ class Trainer:
         ]
         old_pool = torch.cat(old) if old else torch.empty(0, dtype=torch.long, device=self.device)
 
+        assert rows == len(store) * int(offsets[1]), "stored batches differ in size"
         cur = slice(*current)
         v_cur, t_cur = values[cur], targets.reshape(-1)[cur]
         var_t = torch.var(t_cur)
@@ -502,7 +508,8 @@ class Trainer:
             batches_used=len(old) + int(use_current),
             rho_dev_dim_by_age=dev_by_age,
             explained_variance=explained,
-            batch_starts=torch.as_tensor(offsets[:-1], device=self.device),
+            stored_batches=len(store),
+            batch_rows=int(offsets[1]),
         )
 
     # ------------------------------------------------------------------ 4-6. the update
@@ -610,12 +617,13 @@ class Trainer:
                         ratio_dim = torch.exp(log_ratio_dim)
                         ratio = ratio_dim.prod(dim=-1)
                         last["rho_dev"] += (ratio - 1).abs().mean() + 1
-                        last["rho_dev_dim"] += (ratio_dim - 1).abs().mean() + 1
-                        # per stored batch age (Fig. 7b): 0 = current, over the last epoch's samples
-                        age = len(p.batch_starts) - torch.searchsorted(p.batch_starts, idx, right=True)
-                        age = age.clamp(max=4)  # ages 4+ share bin 4, unreported (no mask: no device sync)
-                        age_sum.index_add_(0, age, (ratio_dim - 1).abs().mean(-1))
-                        age_count += torch.bincount(age, minlength=5)
+                        dev_dim = (ratio_dim - 1).abs()
+                        last["rho_dev_dim"] += dev_dim.mean() + 1
+                        # per stored batch age (Fig. 7b): 0 = current, over the last epoch's samples;
+                        # ages 4+ share bin 4, unreported (no mask, no bincount: no device sync)
+                        age = (p.stored_batches - 1 - idx // p.batch_rows).clamp(max=4)
+                        age_sum.index_add_(0, age, dev_dim.mean(-1))
+                        age_count.index_add_(0, age, torch.ones_like(idx, dtype=age_count.dtype))
                         dim_wise = s.objective == "dim_clip"
                         last["vanish_frac"] += vanishing_fraction(ratio_dim, adv, s.clip_eps, dim_wise)
                         last["clip_dim_frac"] += clipped_dim_fraction(ratio_dim, adv, s.clip_eps)
@@ -634,9 +642,14 @@ class Trainer:
     def _check_finite(self, stats: dict[str, float]) -> None:
         bad = [k for k in ("policy_loss", "value_loss", "j_penalty") if not math.isfinite(stats[k])]
         bad += [name for name, x in self.policy.named_parameters() if not bool(torch.isfinite(x).all())]
-        if bad:
-            where = f"; {self.run_dir}/checkpoints/latest.pt is from before it" if self._logger is not None else ""
-            raise TrainingDiverged(f"iteration {self.iteration + 1}: non-finite {', '.join(bad)}{where}")
+        if not bad:
+            return
+        self._finish_rows(block=True)  # the good iterations before it, still waiting for their evaluations
+        where = ""
+        if self._logger is not None:
+            latest = self._logger.dir / "checkpoints" / "latest.pt"
+            where = f"; {latest} is from before it" if latest.exists() else "; the run has no checkpoint yet"
+        raise TrainingDiverged(f"iteration {self.iteration + 1}: non-finite {', '.join(bad)}{where}")
 
     # ------------------------------------------------------------------ 8. evaluation
     def _maybe_evaluate(self) -> EvalResult | bool | None:
