@@ -231,3 +231,22 @@ def test_a_row_cut_short_by_a_crash_is_dropped_on_resume(tmp_path: Path) -> None
     (tmp_path / "metrics.csv").write_text(",".join(METRIC_COLUMNS) + "\n" + whole + cut)
     RunLogger(tmp_path, {}, tensorboard=False, resume_at=(100, 204_800)).close()
     assert (tmp_path / "metrics.csv").read_text() == ",".join(METRIC_COLUMNS) + "\n" + whole
+
+
+def test_the_diagnostics_figure_has_fig_7b_for_disc_runs_only(tmp_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from discrl.plotting import _plot_batch_ages, plot_diagnostics
+
+    disc, ppo = tmp_path / "disc", tmp_path / "ppo"
+    assert main(_train_args(disc, steps=256)) == 0 and main(_train_args(ppo, algo="ppo", steps=256)) == 0
+    _, ax = plt.subplots()
+    _plot_batch_ages(ax, [disc, ppo], window=2)
+    assert [line.get_label() for line in ax.lines] == ["B_i", "B_i-1", "B_i-2", "B_i-3"]  # DISC's four ages
+    assert [len(line.get_xdata()) for line in ax.lines] == [4, 3, 2, 1]  # an age exists from iteration age + 1
+    plt.close("all")
+    out = plot_diagnostics([disc, ppo], tmp_path / "diag.png")
+    assert out.stat().st_size > 10_000

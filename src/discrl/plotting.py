@@ -20,7 +20,9 @@ DIAGNOSTICS = (
     ("rho_dev_dim", "mean |rho_t,d - 1| + 1 (Fig. 2 right)"),
     ("alpha_is", "alpha_IS"),
     ("explained_variance", "explained variance of V"),
+    ("clip_dim_frac", "fraction of clipped (sample, dimension) pairs"),
 )
+AGE_TITLE = "DISC: mean |rho_t,d - 1| + 1 of B_i..B_i-3 (Fig. 7b)"
 
 LABELS = {"disc": "DISC", "ppo": "PPO", "ppo-amber": "PPO-AMBER"}
 
@@ -96,7 +98,8 @@ def plot_diagnostics(runs: list[Path], output: Path, window: int = 10) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, 3, figsize=(16, 8))
+    fig, axes = plt.subplots(2, 4, figsize=(20, 8))
+    _plot_batch_ages(axes.flat[len(DIAGNOSTICS)], runs, window)
     for ax, (column, title) in zip(axes.flat, DIAGNOSTICS):
         for run in runs:
             env, label = _label(run)
@@ -114,6 +117,22 @@ def plot_diagnostics(runs: list[Path], output: Path, window: int = 10) -> Path:
     fig.savefig(output, dpi=100)
     plt.close(fig)
     return output
+
+
+def _plot_batch_ages(ax, runs: list[Path], window: int) -> None:  # noqa: ANN001 - a matplotlib Axes
+    """Eq. (5)'s statistic of the current and the three previous batches, at each iteration's start."""
+    disc = [r for r in runs if _label(r)[1] == "DISC"]
+    for n, run in enumerate(disc):
+        for age, color in enumerate(("C0", "C1", "C2", "C3")):
+            steps, values = read_metrics(run, f"rho_dev_dim_age{age}")
+            keep = np.isfinite(values)
+            label = ("B_i" if age == 0 else f"B_i-{age}") if n == 0 else None
+            ax.plot(steps[keep], moving_average(values[keep], window), color=color, label=label, alpha=0.8)
+    ax.set_title(AGE_TITLE, fontsize=10)
+    ax.set_xlabel("training steps")
+    ax.grid(alpha=0.3)
+    if disc:
+        ax.legend(fontsize=8)
 
 
 def _wall_time(run: Path) -> float:
