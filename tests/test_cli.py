@@ -250,3 +250,18 @@ def test_the_diagnostics_figure_has_fig_7b_for_disc_runs_only(tmp_path: Path) ->
     plt.close("all")
     out = plot_diagnostics([disc, ppo], tmp_path / "diag.png")
     assert out.stat().st_size > 10_000
+
+
+def test_ctrl_c_exits_130_and_removes_a_folder_with_no_rows_yet(tmp_path: Path, monkeypatch) -> None:
+    from discrl.trainer import Trainer
+
+    def interrupted(self, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Trainer, "learn", interrupted)
+    out = tmp_path / "run"
+    assert main(_train_args(out)) == 130
+    assert not out.exists()  # nothing was logged: no half-made run folder is left behind
+    out.mkdir()
+    (out / ".keep").write_text("")  # a folder the user made is refused before training, and kept
+    assert main(_train_args(out)) == 2 and (out / ".keep").exists()
