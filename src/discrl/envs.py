@@ -23,19 +23,27 @@ PAPER_TASKS: dict[str, int] = {
 }
 
 
+# Ids that Gymnasium no longer registers, built from a registered id with keyword arguments.
+_ALIASES: dict[str, tuple[str, dict[str, Any]]] = {"BipedalWalkerHardcore-v3": ("BipedalWalker-v3", {"hardcore": True})}
+
+
 class EnvError(ValueError):
     """The environment id is unknown or its spaces are not supported."""
 
 
+def _registered(env_id: str) -> tuple[str, dict[str, Any]]:
+    """The registered id that builds ``env_id``, and the keyword arguments it needs."""
+    return _ALIASES.get(env_id, (env_id, {}))
+
+
 def _make(env_id: str) -> gym.Env:
-    if env_id == "BipedalWalkerHardcore-v3":
-        return gym.make("BipedalWalker-v3", hardcore=True)
-    return gym.make(env_id)
+    base, kwargs = _registered(env_id)
+    return gym.make(base, **kwargs)
 
 
 def check_env_id(env_id: str) -> tuple[int, int]:
     """Build one instance and check it; return ``(obs_dim, act_dim)`` or raise ``EnvError``."""
-    if env_id != "BipedalWalkerHardcore-v3" and env_id not in gym.registry:
+    if _registered(env_id)[0] not in gym.registry:
         raise EnvError(f"unknown environment id {env_id!r} (not registered with Gymnasium)")
     try:
         env = _make(env_id)
@@ -56,7 +64,7 @@ def check_env_id(env_id: str) -> tuple[int, int]:
 
 def episode_limit(env_id: str) -> int | None:
     """The time limit that ``gymnasium.make`` gives ``env_id`` (``None``: none)."""
-    return gym.spec("BipedalWalker-v3" if env_id == "BipedalWalkerHardcore-v3" else env_id).max_episode_steps
+    return gym.spec(_registered(env_id)[0]).max_episode_steps
 
 
 class EnvColumns:
