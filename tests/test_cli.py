@@ -24,6 +24,14 @@ def _train_args(out: Path, algo: str = "disc", steps: int = 192) -> list[str]:
     return args
 
 
+def _tiny_disc_settings(*extra: str):  # noqa: ANN202 - DISCSettings, imported lazily like the CLI does
+    """TINY_SET (and ``extra`` key=value items) as DISCSettings, for runs made through the API."""
+    from discrl import DISCSettings
+    from discrl.config import parse_overrides
+
+    return DISCSettings(**parse_overrides([*TINY_SET, *extra], DISCSettings))
+
+
 @pytest.mark.parametrize(
     "extra,message",
     [
@@ -97,11 +105,10 @@ class Crash(Exception):
 
 
 def test_resume_continues_a_crashed_run_without_duplicate_rows(tmp_path: Path) -> None:
-    from discrl import DISC, DISCSettings
-    from discrl.config import parse_overrides
+    from discrl import DISC
 
     out = tmp_path / "run"
-    settings = DISCSettings(**parse_overrides([*TINY_SET, "checkpoint_interval=2", "eval_async=false"], DISCSettings))
+    settings = _tiny_disc_settings("checkpoint_interval=2", "eval_async=false")
     model = DISC("Pendulum-v1", seed=0, settings=settings, run_dir=out, tensorboard=False)
 
     def crash(m, row) -> None:
@@ -158,11 +165,10 @@ def test_a_run_folder_from_an_older_version_gets_today_s_columns(tmp_path: Path)
 def test_a_diverged_run_stops_with_one_line_and_keeps_its_last_good_checkpoint(tmp_path: Path, capsys) -> None:
     import torch
 
-    from discrl import DISC, DISCSettings, TrainingDiverged
-    from discrl.config import parse_overrides
+    from discrl import DISC, TrainingDiverged
 
     out = tmp_path / "run"
-    settings = DISCSettings(**parse_overrides([*TINY_SET, "eval_async=false"], DISCSettings))
+    settings = _tiny_disc_settings("eval_async=false")
     model = DISC("Pendulum-v1", seed=0, settings=settings, run_dir=out, tensorboard=False)
 
     def poison(m, row) -> None:
@@ -179,7 +185,7 @@ def test_a_diverged_run_stops_with_one_line_and_keeps_its_last_good_checkpoint(t
 
     # with background evaluation the good rows before it still reach the CSV; no checkpoint yet is said so
     run2 = tmp_path / "run2"
-    background = DISCSettings(**parse_overrides([*TINY_SET, "checkpoint_interval=0"], DISCSettings))
+    background = _tiny_disc_settings("checkpoint_interval=0")
     model = DISC("Pendulum-v1", seed=0, settings=background, run_dir=run2, tensorboard=False)
     update = model._update
 
@@ -208,11 +214,10 @@ def test_a_diverged_run_stops_with_one_line_and_keeps_its_last_good_checkpoint(t
 
 
 def test_a_resumed_model_that_is_closed_and_trained_again_keeps_its_rows(tmp_path: Path) -> None:
-    from discrl import DISC, DISCSettings
-    from discrl.config import parse_overrides
+    from discrl import DISC
 
     out = tmp_path / "run"
-    settings = DISCSettings(**parse_overrides(TINY_SET, DISCSettings))
+    settings = _tiny_disc_settings()
     DISC("Pendulum-v1", seed=0, settings=settings, run_dir=out, tensorboard=False).learn(128).close()
     model = DISC.load(out / "checkpoints" / "latest.pt", run_dir=out)
     model.learn(128, reset_num_timesteps=False)
