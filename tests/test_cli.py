@@ -40,6 +40,8 @@ def _tiny_disc_settings(*extra: str):  # noqa: ANN202 - DISCSettings, imported l
         (["--env", "Pendulum-v1", "--set", "clip_eps=2"], "clip_eps: must be in"),
         (["--env", "Pendulum-v1", "--set", "wat=1"], "wat: unknown setting"),
         (["--env", "Pendulum-v1", "--set", "noequals"], "expected key=value"),
+        (["--env", "Pendulum-v1", "--set", "env_kwargs=max_episode_steps=50"], "env_kwargs: expected a JSON object"),
+        (["--env", "Pendulum-v1", "--set", 'env_kwargs={"nope": 1}'], "cannot build 'Pendulum-v1' with env_kwargs"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_and_no_folder(extra, message, tmp_path: Path) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from discrl import DISC, PPOAMBER
+from discrl import DISC, PPO, PPOAMBER
 from discrl.envs import PAPER_TASKS, EnvError, check_env_id
 
 EXPECTED_DIMS = {
@@ -133,3 +133,81 @@ def test_envpool_sampler_refuses_a_task_it_lacks(monkeypatch, tiny) -> None:
     monkeypatch.setattr(envpool, "list_all_envs", lambda: ["Hopper-v5"])
     with pytest.raises(EnvError, match="envpool has no task"):
         DISC("Walker2d-v5", seed=0, **{**tiny, "sampler": "envpool"})
+
+
+# -- env_kwargs: keyword arguments for gymnasium.make, everywhere an environment is built --------
+
+
+def test_env_kwargs_reach_the_training_environments_and_the_observation_size(tiny) -> None:
+    plain = DISC("Hopper-v5", seed=0, **{**tiny, "eval_interval": 0})
+    model = DISC("Hopper-v5", seed=0, env_kwargs={"exclude_current_positions_from_observation": False},
+                 **{**tiny, "eval_interval": 0})
+    assert plain.obs_dim == 11 and model.obs_dim == 12  # x position observed too
+    model.learn(64)
+    assert model.store.current.obs.shape == (64, 1, 12)
+    action, _ = model.predict(np.zeros(12), deterministic=True)
+    assert action.shape == (3,)
+    limited = PPO("Pendulum-v1", seed=0, env_kwargs={"max_episode_steps": 20}, **{**tiny, "eval_interval": 0})
+    limited.learn(64)
+    truncated = limited.store.current.truncated[:, 0].numpy()
+    assert np.flatnonzero(truncated).tolist() == [19, 39, 59]  # Pendulum's own limit is 200
+
+
+@pytest.mark.parametrize("eval_async", [False, True])
+def test_env_kwargs_reach_evaluation_in_both_processes_and_survive_save_and_load(eval_async, tiny, tmp_path) -> None:
+    settings = {**tiny, "eval_async": eval_async, "eval_max_steps": 300}  # 150 steps per episode
+    model = PPO("Pendulum-v1", seed=0, env_kwargs={"max_episode_steps": 50}, **settings)
+    model.learn(128)
+    assert model.last_metrics["eval_steps"] == 2 * 50  # not 2 * 150: the episodes end at 50
+    model.save(tmp_path / "m.pt")
+    model.close()
+    loaded = PPO.load(tmp_path / "m.pt")
+    assert loaded.settings.env_kwargs == {"max_episode_steps": 50}
+    assert loaded.evaluate(4)[2] == 4 * 50
+    loaded.close()
+
+
+def test_the_time_limit_warning_reads_env_kwargs(tiny) -> None:
+    import warnings
+
+    settings = {**tiny, "eval_max_steps": 300}  # 150 steps per episode
+    with pytest.warns(UserWarning, match="time limit of 200"):
+        PPO("Pendulum-v1", seed=0, **settings)
+    with pytest.warns(UserWarning, match="time limit of 400"):
+        PPO("Pendulum-v1", seed=0, env_kwargs={"max_episode_steps": 400}, **settings)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        PPO("Pendulum-v1", seed=0, env_kwargs={"max_episode_steps": 150}, **settings)
+
+
+def test_bad_env_kwargs_are_refused() -> None:
+    from discrl import DISCSettings, SettingsError
+
+    with pytest.raises(EnvError, match="cannot build 'Pendulum-v1' with env_kwargs"):
+        check_env_id("Pendulum-v1", {"no_such_option": 1})
+    with pytest.raises(SettingsError, match="env_kwargs: values must be JSON"):
+        DISCSettings(env_kwargs={"g": object()})
+    with pytest.raises(SettingsError, match="env_kwargs: sampler 'envpool' takes none"):
+        DISCSettings(env_kwargs={"max_episode_steps": 50}, sampler="envpool")
+
+
+def test_runs_that_differ_in_env_kwargs_are_grouped_apart(tmp_path) -> None:
+    import json
+
+    from discrl.plotting import group_runs
+
+    runs = []
+    for name, kwargs in (("a", {}), ("b", {}), ("c", {"max_episode_steps": 50})):
+        run = tmp_path / name
+        run.mkdir()
+        config = {"algo": "disc", "env_id": "Pendulum-v1", "settings": {"env_kwargs": kwargs}}
+        (run / "config.json").write_text(json.dumps(config))
+        runs.append(run)
+    old = tmp_path / "old"  # a run folder from before the setting
+    old.mkdir()
+    (old / "config.json").write_text(json.dumps({"algo": "disc", "env_id": "Pendulum-v1", "settings": {}}))
+    groups = group_runs([*runs, old])
+    assert groups == {
+        ("Pendulum-v1", "DISC"): [runs[0], runs[1], old],
+        ('Pendulum-v1 {"max_episode_steps": 50}', "DISC"): [runs[2]],
+    }

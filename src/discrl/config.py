@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
 __all__ = [
@@ -70,7 +70,7 @@ _RANGES: dict[str, tuple[float | None, float | None, bool, bool]] = {
 }
 
 
-_TYPES: dict[str, type] = {"int": int, "float": float, "bool": bool, "str": str}
+_TYPES: dict[str, type] = {"int": int, "float": float, "bool": bool, "str": str, "dict[str, Any]": dict}
 
 
 def _describe_range(name: str) -> str:
@@ -88,6 +88,7 @@ class Settings:
     n_steps: int = 2048  # steps per environment per iteration (N when num_envs = 1)
     num_envs: int = 1
     sampler: str = "gymnasium"  # "envpool": EnvPool's C++ thread pool steps the num_envs environments
+    env_kwargs: dict[str, Any] = field(default_factory=dict)  # gymnasium.make(env_id, **env_kwargs), JSON values
     # update
     epochs: int = 10
     grad_steps: int = 32  # gradient steps per epoch
@@ -173,6 +174,15 @@ class Settings:
             raise SettingsError(f"device: must be 'cpu' or 'cuda[:N]'; got {self.device!r}")
         if self.minibatch_sampling == "shuffle" and self.replay_batches != 1:
             raise SettingsError("minibatch_sampling: 'shuffle' needs replay_batches = 1")
+        if any(not isinstance(key, str) for key in self.env_kwargs):
+            raise SettingsError(f"env_kwargs: keys must be strings; got {self.env_kwargs!r}")
+        try:  # they are written to config.json and the checkpoint
+            json.dumps(self.env_kwargs)
+        except (TypeError, ValueError):
+            message = f"env_kwargs: values must be JSON (numbers, strings, lists); got {self.env_kwargs!r}"
+            raise SettingsError(message) from None
+        if self.env_kwargs and self.sampler == "envpool":
+            raise SettingsError("env_kwargs: sampler 'envpool' takes none (EnvPool's options differ from Gymnasium's)")
 
     # -- conversions ---------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -257,5 +267,7 @@ def parse_overrides(items: list[str], settings_cls: type[Settings]) -> dict[str,
         value = _parse_value(raw)
         if types[key] in ("str", str):
             value = raw.strip()
+        if types[key] in ("dict[str, Any]", dict) and not isinstance(value, dict):
+            raise SettingsError(f"{key}: expected a JSON object such as '{{\"max_episode_steps\": 500}}'; got {raw!r}")
         out[key] = value
     return out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -36,19 +37,21 @@ def _registered(env_id: str) -> tuple[str, dict[str, Any]]:
     return _ALIASES.get(env_id, (env_id, {}))
 
 
-def _make(env_id: str) -> gym.Env:
+def _make(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> gym.Env:
+    """``gymnasium.make(env_id, **env_kwargs)``, aliases resolved."""
     base, kwargs = _registered(env_id)
-    return gym.make(base, **kwargs)
+    return gym.make(base, **{**kwargs, **(env_kwargs or {})})
 
 
-def check_env_id(env_id: str) -> tuple[int, int]:
+def check_env_id(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tuple[int, int]:
     """Build one instance and check it; return ``(obs_dim, act_dim)`` or raise ``EnvError``."""
     if _registered(env_id)[0] not in gym.registry:
         raise EnvError(f"unknown environment id {env_id!r} (not registered with Gymnasium)")
     try:
-        env = _make(env_id)
-    except Exception as exc:  # a registered id whose dependencies are missing
-        raise EnvError(f"cannot build {env_id!r}: {type(exc).__name__}: {exc}") from None
+        env = _make(env_id, env_kwargs)
+    except Exception as exc:  # a registered id whose dependencies are missing, or a bad keyword
+        with_kwargs = f" with env_kwargs {dict(env_kwargs)}" if env_kwargs else ""
+        raise EnvError(f"cannot build {env_id!r}{with_kwargs}: {type(exc).__name__}: {exc}") from None
     try:
         act, obs = env.action_space, env.observation_space
         if not isinstance(act, spaces.Box):
@@ -62,8 +65,10 @@ def check_env_id(env_id: str) -> tuple[int, int]:
         env.close()
 
 
-def episode_limit(env_id: str) -> int | None:
-    """The time limit that ``gymnasium.make`` gives ``env_id`` (``None``: none)."""
+def episode_limit(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> int | None:
+    """The time limit that ``gymnasium.make(env_id, **env_kwargs)`` gives (``None``: none)."""
+    if env_kwargs and "max_episode_steps" in env_kwargs:
+        return env_kwargs["max_episode_steps"]
     return gym.spec(_registered(env_id)[0]).max_episode_steps
 
 
@@ -76,8 +81,8 @@ class EnvColumns:
     observation in ``final_obs[i]``.
     """
 
-    def __init__(self, env_id: str, num_envs: int) -> None:
-        self.envs = [_make(env_id) for _ in range(num_envs)]
+    def __init__(self, env_id: str, num_envs: int, env_kwargs: Mapping[str, Any] | None = None) -> None:
+        self.envs = [_make(env_id, env_kwargs) for _ in range(num_envs)]
         space = self.envs[0].action_space
         assert isinstance(space, spaces.Box)
         self.low, self.high = space.low.astype(np.float32), space.high.astype(np.float32)
@@ -174,6 +179,8 @@ class EnvPoolColumns:
             self.pool = None
 
 
-def make_sampler(sampler: str, env_id: str, num_envs: int) -> EnvColumns | EnvPoolColumns:
-    """The training environments: ``"gymnasium"`` (``EnvColumns``) or ``"envpool"``."""
-    return EnvPoolColumns(env_id, num_envs) if sampler == "envpool" else EnvColumns(env_id, num_envs)
+def make_sampler(
+    sampler: str, env_id: str, num_envs: int, env_kwargs: Mapping[str, Any] | None = None
+) -> EnvColumns | EnvPoolColumns:
+    """The training environments: ``"gymnasium"`` (``EnvColumns``) or ``"envpool"`` (no ``env_kwargs``)."""
+    return EnvPoolColumns(env_id, num_envs) if sampler == "envpool" else EnvColumns(env_id, num_envs, env_kwargs)

@@ -8,7 +8,7 @@ import multiprocessing as mp
 import os
 import traceback
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -68,11 +68,19 @@ class Evaluator:
     processes (``run_episodes`` with a shared ``claim``) gives the same returns as ``run``.
     ``policy`` maps a batch of *raw* observations to actions; the caller freezes the normalisation
     statistics inside it. At most ``max_steps // episodes`` environment steps per episode.
+    ``env_kwargs`` go to ``gymnasium.make``.
     """
 
-    def __init__(self, env_id: str, episodes: int, max_steps: int = 20480, slots: int | None = None) -> None:
+    def __init__(
+        self,
+        env_id: str,
+        episodes: int,
+        max_steps: int = 20480,
+        slots: int | None = None,
+        env_kwargs: Mapping[str, Any] | None = None,
+    ) -> None:
         self.episodes = episodes
-        self.envs: list[gym.Env] = [_make(env_id) for _ in range(slots or episodes)]
+        self.envs: list[gym.Env] = [_make(env_id, env_kwargs) for _ in range(slots or episodes)]
         self.max_episode_steps = max(1, max_steps // episodes)
         space = self.envs[0].action_space
         self.low, self.high = space.low, space.high  # type: ignore[attr-defined]
@@ -154,7 +162,9 @@ def child_slots(episodes: int) -> int:
     return max(1, (episodes + 1) // 2)
 
 
-def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int, claims: _Claims) -> None:
+def _worker(
+    env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int, claims: _Claims, env_kwargs: dict[str, Any]
+) -> None:
     """Child process: for each ``(ticket, slot, policy, seed)`` received, run the episodes it can claim
     and send ``(ticket, {episode: outcome}, error)`` back.
 
@@ -165,7 +175,7 @@ def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int
     if niceness and hasattr(os, "nice"):
         with contextlib.suppress(OSError):
             os.nice(niceness)
-    evaluator = Evaluator(env_id, episodes, max_steps, slots=child_slots(episodes))
+    evaluator = Evaluator(env_id, episodes, max_steps, slots=child_slots(episodes), env_kwargs=env_kwargs)
     while True:
         try:
             message = conn.recv()
@@ -193,8 +203,16 @@ class BackgroundEvaluator:
     with one warning.
     """
 
-    def __init__(self, env_id: str, episodes: int, max_steps: int, niceness: int = EVAL_NICENESS) -> None:
+    def __init__(
+        self,
+        env_id: str,
+        episodes: int,
+        max_steps: int,
+        niceness: int = EVAL_NICENESS,
+        env_kwargs: Mapping[str, Any] | None = None,
+    ) -> None:
         self._args = (env_id, episodes, max_steps)
+        self._env_kwargs = dict(env_kwargs or {})
         self._jobs: dict[int, tuple[FrozenPolicy, int]] = {}  # in flight, kept for the fallback
         self._done: list[tuple[int, EvalResult]] = []  # finished, not yet collected
         self._slot: dict[int, int] = {}  # ticket -> its row in the shared claims
@@ -206,7 +224,9 @@ class BackgroundEvaluator:
         ctx = mp.get_context("spawn")
         self._claims = _Claims(ctx, MAX_IN_FLIGHT)
         self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_worker, args=(*self._args, child, niceness, self._claims), daemon=True)
+        self._process = ctx.Process(
+            target=_worker, args=(*self._args, child, niceness, self._claims, self._env_kwargs), daemon=True
+        )
         self._process.start()
         child.close()
 
@@ -291,7 +311,7 @@ class BackgroundEvaluator:
 
     def _run_here(self, policy: FrozenPolicy, seed: int, episode: int) -> dict[int, EpisodeOutcome]:
         if self._helper is None:
-            self._helper = Evaluator(*self._args, slots=1)
+            self._helper = Evaluator(*self._args, slots=1, env_kwargs=self._env_kwargs)
         self.episodes_here += 1
         return self._helper.run_episodes(policy, seed, functools.partial(next, iter([episode]), None))
 
@@ -309,7 +329,7 @@ class BackgroundEvaluator:
     def _fall_back(self) -> None:
         warnings.warn("background evaluation unavailable; evaluating in the foreground", RuntimeWarning,
                       stacklevel=3)
-        self._local = Evaluator(*self._args)
+        self._local = Evaluator(*self._args, env_kwargs=self._env_kwargs)
 
     def _run_locally(self) -> None:
         assert self._local is not None

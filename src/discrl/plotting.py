@@ -42,7 +42,9 @@ def _label(run: Path) -> tuple[str, str]:
     label = LABELS.get(algo, algo)
     if algo == "ppo-amber":
         label += f" (eps_b={config['settings']['batch_eps']})"
-    return config["env_id"], label
+    env_kwargs = config["settings"].get("env_kwargs")
+    env = f"{config['env_id']} {json.dumps(env_kwargs, sort_keys=True)}" if env_kwargs else config["env_id"]
+    return env, label
 
 
 def group_runs(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:

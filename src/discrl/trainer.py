@@ -25,7 +25,7 @@ from torch import Tensor
 from discrl import checkpoint
 from discrl.callbacks import CallbackLike, as_callback
 from discrl.config import DISCSettings, PPOAMBERSettings, PPOSettings, Settings, SettingsError
-from discrl.envs import check_env_id, check_envpool, episode_limit, make_sampler
+from discrl.envs import _make, check_env_id, check_envpool, episode_limit, make_sampler
 from discrl.estimators import gae, gae_v
 from discrl.evaluation import BackgroundEvaluator, EvalResult, Evaluator, FrozenPolicy
 from discrl.logging import RunLogger, environment_versions
@@ -148,10 +148,10 @@ class Trainer:
             raise SettingsError(f"device: {settings.device!r} requested but CUDA is not available")
         self.settings = settings
         self.env_id = env
-        self.obs_dim, self.act_dim = check_env_id(env)
+        self.obs_dim, self.act_dim = check_env_id(env, settings.env_kwargs)
         if settings.sampler == "envpool":
             check_envpool(env)
-        cap, limit = settings.eval_max_steps // settings.eval_episodes, episode_limit(env)
+        cap, limit = settings.eval_max_steps // settings.eval_episodes, episode_limit(env, settings.env_kwargs)
         if settings.eval_interval and limit is not None and cap < limit:
             warnings.warn(
                 f"evaluation: eval_max_steps // eval_episodes = {cap} steps per episode, below {env}'s time limit "
@@ -189,6 +189,7 @@ class Trainer:
         self._eval_count = 0
         self._wall_offset = 0.0
         self._table_memory: Tensor | None = None  # the recomputation's table, reused every iteration
+        self._action_bounds: tuple[np.ndarray, np.ndarray] | None = None  # for predict, read on first use
         self.last_metrics: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ the training loop
@@ -352,7 +353,7 @@ class Trainer:
         if self._env is not None:
             return
         s = self.settings
-        self._env = make_sampler(s.sampler, self.env_id, s.num_envs)
+        self._env = make_sampler(s.sampler, self.env_id, s.num_envs, s.env_kwargs)
         self._obs = self._env.reset(seed=s.seed + 104_729 * self.iteration)  # a fresh episode on resume
         self._ep_return[:] = 0.0
         if self.run_dir is not None and self._logger is None:
@@ -660,7 +661,9 @@ class Trainer:
         if not s.eval_async:
             return self.evaluate(s.eval_episodes)
         if self._background is None:
-            self._background = BackgroundEvaluator(self.env_id, s.eval_episodes, s.eval_max_steps)
+            self._background = BackgroundEvaluator(
+                self.env_id, s.eval_episodes, s.eval_max_steps, env_kwargs=s.env_kwargs
+            )
         self._background.submit(self.iteration + 1, self._frozen_policy(), self._next_eval_seed(s.eval_episodes))
         return True
 
@@ -682,7 +685,7 @@ class Trainer:
         episodes = episodes or s.eval_episodes
         if self._evaluator is None or len(self._evaluator.envs) != episodes:
             per_episode = s.eval_max_steps // s.eval_episodes
-            self._evaluator = Evaluator(self.env_id, episodes, per_episode * episodes)
+            self._evaluator = Evaluator(self.env_id, episodes, per_episode * episodes, env_kwargs=s.env_kwargs)
         return self._evaluator.run(self._frozen_policy(), self._next_eval_seed(episodes))
 
     # ------------------------------------------------------------------ acting
@@ -700,7 +703,11 @@ class Trainer:
         x = torch.as_tensor(self.obs_norm.normalize_np(obs.reshape(-1, self.obs_dim)), device=self.device)
         mean = self.policy.mean(x)
         action = mean if deterministic else mean + torch.exp(self.policy.log_std) * torch.randn_like(mean)
-        low, high = _bounds(self.env_id)
+        if self._action_bounds is None:
+            env = _make(self.env_id, self.settings.env_kwargs)
+            self._action_bounds = (env.action_space.low, env.action_space.high)  # type: ignore[attr-defined]
+            env.close()
+        low, high = self._action_bounds
         out = np.clip(action.cpu().numpy(), low, high)
         return (out[0] if single else out), state
 
@@ -740,19 +747,6 @@ class Trainer:
             dynamic_ncols=True,
             desc=f"{self.settings.algo} {self.env_id}",
         )
-
-
-_BOUNDS: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _bounds(env_id: str) -> tuple[np.ndarray, np.ndarray]:
-    if env_id not in _BOUNDS:
-        from discrl.envs import _make
-
-        env = _make(env_id)
-        _BOUNDS[env_id] = (env.action_space.low, env.action_space.high)  # type: ignore[attr-defined]
-        env.close()
-    return _BOUNDS[env_id]
 
 
 class DISC(Trainer):
