@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -22,6 +23,11 @@ def _train_args(out: Path, algo: str = "disc", steps: int = 192) -> list[str]:
     for item in TINY_SET:
         args += ["--set", item]
     return args
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
 
 
 def _tiny_disc_settings(*extra: str):  # noqa: ANN202 - DISCSettings, imported lazily like the CLI does
@@ -272,3 +278,32 @@ def test_ctrl_c_exits_130_and_removes_a_folder_with_no_rows_yet(tmp_path: Path, 
     out.mkdir()
     (out / ".keep").write_text("")  # a folder the user made is refused before training, and kept
     assert main(_train_args(out)) == 2 and (out / ".keep").exists()
+
+
+@pytest.mark.parametrize("signum,to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)])
+def test_a_signal_stops_after_the_iteration_with_a_checkpoint_to_resume_from(signum, to_group, tmp_path: Path) -> None:
+    """SIGTERM (a cluster's warning before SIGKILL) or a terminal's Ctrl-C, which reaches the evaluator child too."""
+    import os
+    import time
+
+    import torch
+
+    out = tmp_path / "run"
+    args = [*_train_args(out, steps=64 * 100_000), "--set", "checkpoint_interval=100000"]  # none on the way
+    proc = subprocess.Popen([sys.executable, "-m", "discrl.cli", *args], stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.monotonic() + 120
+    while len(_rows(out / "metrics.csv") if (out / "metrics.csv").exists() else []) < 3:
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
+    os.killpg(proc.pid, signum) if to_group else proc.send_signal(signum)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signum
+    assert "stopping after this iteration" in stderr and f"--resume {out}" in stderr
+    assert "Traceback" not in stderr and "foreground" not in stderr  # the evaluator child kept serving
+    rows = _rows(out / "metrics.csv")
+    saved = torch.load(out / "checkpoints" / "latest.pt", weights_only=False)
+    assert saved["iteration"] == int(rows[-1]["iteration"]) == len(rows) and saved["replay"] is not None
+    assert len(_rows(out / "eval.csv")) == len(rows)  # every row's evaluation was collected first
+    assert main(["train", "--resume", str(out), "--stop-after", str(64 * (len(rows) + 2)), "--no-progress"]) == 0
+    assert [int(r["iteration"]) for r in _rows(out / "metrics.csv")] == list(range(1, len(rows) + 3))

@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
+from types import FrameType
+from typing import Any
 
 __all__ = ["main"]
 
@@ -21,15 +25,58 @@ class RunFailed(Exception):
     """Training stopped on its own (it diverged): printed as one line on stderr, exit status 1."""
 
 
-def _learn(model, steps: int, **kwargs) -> None:  # noqa: ANN001 - a Trainer, imported lazily
+class GracefulStop:
+    """The first SIGINT or SIGTERM stops training after the current iteration, a second one at once.
+
+    As a callback it returns ``False`` once a signal came, so ``learn`` ends the usual way: the
+    iteration is logged, its background evaluations collected and ``latest.pt`` written, and
+    ``--resume`` loses nothing. A cluster's SIGTERM before its SIGKILL is the case it is made for.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> GracefulStop:
+        if threading.current_thread() is threading.main_thread():  # signal handlers live in the main thread
+            self._previous = {sig: signal.signal(sig, self._handle) for sig in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt  # the second signal: stop now
+        self.signum = signum
+        print(f"discrl: {signal.Signals(signum).name}: stopping after this iteration (again: at once)",
+              file=sys.stderr, flush=True)
+
+    def __call__(self, model: Any, metrics: dict[str, Any]) -> bool:
+        return self.signum is None
+
+
+def _learn(model, steps: int, **kwargs) -> int | None:  # noqa: ANN001 - a Trainer, imported lazily
+    """Train, closing the model in any case; the signal number if a signal stopped it early."""
     from discrl.trainer import TrainingDiverged
 
     try:
-        model.learn(steps, **kwargs)
+        with GracefulStop() as stop:
+            model.learn(steps, callback=stop, **kwargs)
     except TrainingDiverged as exc:
         raise RunFailed(f"training diverged: {exc}") from None
     finally:
         model.close()
+    return stop.signum
+
+
+def _stopped(model, run_dir: Path, signum: int) -> int:  # noqa: ANN001 - a Trainer
+    print(f"discrl: stopped at step {model.num_timesteps} of {model.target_timesteps}; "
+          f"continue with: discrl train --resume {run_dir}", file=sys.stderr)
+    return 128 + signum  # the shell's convention for a process ended by a signal
 
 
 def _fail(message: str) -> int:
@@ -62,8 +109,8 @@ def cmd_train(args: argparse.Namespace) -> int:
             hint = f" (--stop-after up to {model.schedule_timesteps} goes on along its schedule)" if more else ""
             raise UsageError(f"{run_dir} already reached {model.num_timesteps} steps{hint}")
         print(f"resuming {run_dir} at step {model.num_timesteps} of {target}", file=sys.stderr)
-        _learn(model, remaining, progress_bar=not args.no_progress, reset_num_timesteps=False)
-        return 0
+        signum = _learn(model, remaining, progress_bar=not args.no_progress, reset_num_timesteps=False)
+        return _stopped(model, run_dir, signum) if signum else 0
 
     if args.algo is None or args.env is None:
         raise UsageError("train needs --algo and --env (or --resume RUN)")
@@ -83,11 +130,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     steps = min(args.stop_after, args.timesteps) if args.stop_after else args.timesteps
     try:
-        _learn(model, steps, progress_bar=not args.no_progress, schedule_timesteps=args.timesteps)
+        signum = _learn(model, steps, progress_bar=not args.no_progress, schedule_timesteps=args.timesteps)
     except BaseException:
         if created and not (out / "metrics.csv").exists():
             shutil.rmtree(out, ignore_errors=True)
         raise
+    if signum:
+        return _stopped(model, out, signum)
     print(f"run folder: {out}")
     return 0
 

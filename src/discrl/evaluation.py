@@ -6,6 +6,7 @@ import contextlib
 import functools
 import multiprocessing as mp
 import os
+import signal
 import traceback
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -175,6 +176,7 @@ def _worker(
     if niceness and hasattr(os, "nice"):
         with contextlib.suppress(OSError):
             os.nice(niceness)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C is the trainer's to handle; EOF ends us
     evaluator = Evaluator(env_id, episodes, max_steps, slots=child_slots(episodes), env_kwargs=env_kwargs)
     while True:
         try:
