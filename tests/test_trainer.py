@@ -452,6 +452,27 @@ def test_cuda_request_without_gpu_is_a_settings_error() -> None:
 
 
 # ---------------------------------------------------------------- persistence and acting
+def test_a_failed_save_keeps_the_old_checkpoint_and_leaves_no_partial_file(tiny, tmp_path: Path, monkeypatch) -> None:
+    model = DISC("Pendulum-v1", seed=0, **tiny)
+    model.learn(64)
+    path = tmp_path / "latest.pt"
+    model.save(path)
+    before = path.read_bytes()
+    real_save = torch.save
+
+    def disk_full(obj, f, *args, **kwargs):
+        real_save({"half": "written"}, f)
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(torch, "save", disk_full)
+    model.learn(64, reset_num_timesteps=False)
+    with pytest.raises(OSError, match="No space"):
+        model.save(path, include_replay=True)
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["latest.pt"]
+    monkeypatch.undo()
+    assert DISC.load(path).iteration == 1
+
+
 def test_save_load_round_trip(tiny, tmp_path: Path) -> None:
     model = DISC("Pendulum-v1", seed=0, **tiny)
     model.learn(64 * 3)
