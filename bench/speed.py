@@ -843,7 +843,7 @@ def seconds_per_iteration(path: str | Path, iterations: int, overrides: dict[str
         model.settings = s = model.settings.replace(**overrides)
         if evaluator_niceness is not None:
             model._background = BackgroundEvaluator(model.env_id, s.eval_episodes, s.eval_max_steps,
-                                                    niceness=evaluator_niceness)
+                                                    niceness=evaluator_niceness, env_kwargs=s.env_kwargs)
         model.learn(N_STEPS, reset_num_timesteps=False)  # warm-up: envs, child process, store
         t0 = time.perf_counter()
         model.learn(N_STEPS * iterations, reset_num_timesteps=False)

@@ -8,6 +8,7 @@ Runs of one environment and algorithm across the folders are seeds of one curve.
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 from pathlib import Path
 
@@ -25,8 +26,9 @@ def main() -> None:
     envs = sorted({env for env, _ in group_runs(runs)})
     for env in envs:
         members = [r for r in runs if group_runs([r]).popitem()[0][0] == env]
-        plot_runs(members, out / f"{env}.png")
-        plot_diagnostics(members, out / f"{env}_diagnostics.png")
+        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", env).strip("_")  # an env label may carry its env_kwargs as JSON
+        plot_runs(members, out / f"{name}.png")
+        plot_diagnostics(members, out / f"{name}_diagnostics.png")
     for run in runs:  # the small files of each run, for re-plotting without re-training
         dest = out / "runs" / run.name
         dest.mkdir(parents=True, exist_ok=True)

@@ -33,7 +33,7 @@ def analyse(run: Path, threshold: float, bench: dict) -> dict:
     hit = next((e for e in evals if float(e["eval_return"]) >= threshold), None)
     last_step = int(hit["global_step"]) if hit else int(rows[-1]["global_step"])
     upto = [r for r in rows if int(r["global_step"]) <= last_step]
-    obs_dim, act_dim = check_env_id(env_id)
+    obs_dim, act_dim = check_env_id(env_id, settings.get("env_kwargs"))
     per_step = settings["epochs"] * settings["grad_steps"]
     flops = sum(
         settings["minibatch_size"] * float(r["batches_used"]) * flops_per_sample(obs_dim, act_dim) * per_step

@@ -280,6 +280,7 @@ def test_ctrl_c_exits_130_and_removes_a_folder_with_no_rows_yet(tmp_path: Path, 
     assert main(_train_args(out)) == 2 and (out / ".keep").exists()
 
 
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals and process groups")
 @pytest.mark.parametrize("signum,to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)])
 def test_a_signal_stops_after_the_iteration_with_a_checkpoint_to_resume_from(signum, to_group, tmp_path: Path) -> None:
     """SIGTERM (a cluster's warning before SIGKILL) or a terminal's Ctrl-C, which reaches the evaluator child too."""
@@ -307,3 +308,35 @@ def test_a_signal_stops_after_the_iteration_with_a_checkpoint_to_resume_from(sig
     assert len(_rows(out / "eval.csv")) == len(rows)  # every row's evaluation was collected first
     assert main(["train", "--resume", str(out), "--stop-after", str(64 * (len(rows) + 2)), "--no-progress"]) == 0
     assert [int(r["iteration"]) for r in _rows(out / "metrics.csv")] == list(range(1, len(rows) + 3))
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def test_a_signal_after_the_last_iteration_changes_nothing(tmp_path: Path, monkeypatch) -> None:
+    import os
+
+    from discrl.trainer import Trainer
+
+    learn = Trainer.learn
+
+    def learn_then_signal(self, *args, **kwargs):
+        learn(self, *args, **kwargs)
+        os.kill(os.getpid(), signal.SIGTERM)  # the target is reached: a finished run, not a stopped one
+        return self
+
+    monkeypatch.setattr(Trainer, "learn", learn_then_signal)
+    out = tmp_path / "run"
+    assert main(_train_args(out, steps=128)) == 0 and len(_rows(out / "metrics.csv")) == 2
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is gone again
+
+
+def test_a_signal_the_shell_ignores_stays_ignored() -> None:
+    from discrl.cli import GracefulStop
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # bash starts `cmd &` in a script like this
+    try:
+        with GracefulStop(model=None):
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            assert signal.getsignal(signal.SIGTERM) not in (signal.SIG_DFL, signal.SIG_IGN)
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGINT, previous)

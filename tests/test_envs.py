@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
+import torch
+from gymnasium import spaces
 
 from discrl import DISC, PPO, PPOAMBER
 from discrl.envs import PAPER_TASKS, EnvError, check_env_id
@@ -138,6 +141,33 @@ def test_envpool_sampler_refuses_a_task_it_lacks(monkeypatch, tiny) -> None:
 # -- env_kwargs: keyword arguments for gymnasium.make, everywhere an environment is built --------
 
 
+class _Bounded(gym.Env):
+    """Actions in [-bound, bound]^2: an option that changes the action space."""
+
+    observation_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+
+    def __init__(self, bound: float = 1.0) -> None:
+        self.action_space = spaces.Box(-bound, bound, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):  # noqa: ANN001, ANN201
+        super().reset(seed=seed)
+        return np.zeros(3, np.float32), {}
+
+    def step(self, action):  # noqa: ANN001, ANN201
+        return np.zeros(3, np.float32), 0.0, False, False, {}
+
+
+gym.register("discrl-test/Bounded-v0", entry_point=_Bounded, max_episode_steps=10)
+
+
+def test_predict_clips_to_the_action_space_that_env_kwargs_give(tiny) -> None:
+    model = DISC("discrl-test/Bounded-v0", seed=0, env_kwargs={"bound": 5.0}, **{**tiny, "eval_interval": 0})
+    with torch.no_grad():
+        model.policy.log_std.fill_(3.0)  # samples far outside [-1, 1]
+    actions, _ = model.predict(np.zeros((500, 3), np.float32))
+    assert actions.max() == pytest.approx(5.0) and actions.min() == pytest.approx(-5.0)
+
+
 def test_env_kwargs_reach_the_training_environments_and_the_observation_size(tiny) -> None:
     plain = DISC("Hopper-v5", seed=0, **{**tiny, "eval_interval": 0})
     model = DISC("Hopper-v5", seed=0, env_kwargs={"exclude_current_positions_from_observation": False},
@@ -151,6 +181,22 @@ def test_env_kwargs_reach_the_training_environments_and_the_observation_size(tin
     limited.learn(64)
     truncated = limited.store.current.truncated[:, 0].numpy()
     assert np.flatnonzero(truncated).tolist() == [19, 39, 59]  # Pendulum's own limit is 200
+
+
+def test_env_kwargs_reach_the_background_evaluator_s_child(tiny) -> None:
+    import time
+
+    from discrl.evaluation import BackgroundEvaluator
+
+    model = PPO("Pendulum-v1", seed=0, **{**tiny, "eval_interval": 0})
+    bg = BackgroundEvaluator("Pendulum-v1", 2, 300, env_kwargs={"max_episode_steps": 50})
+    bg.submit(1, model._frozen_policy(), 7)
+    deadline, got = time.monotonic() + 60, []
+    while not got and time.monotonic() < deadline:  # without block: the child, not this process, runs them
+        got = bg.collect(block=False)
+        time.sleep(0.01)
+    assert bg.episodes_here == 0 and got[0][1][2] == 2 * 50  # not 2 * 150
+    bg.close()
 
 
 @pytest.mark.parametrize("eval_async", [False, True])
@@ -175,6 +221,8 @@ def test_the_time_limit_warning_reads_env_kwargs(tiny) -> None:
         PPO("Pendulum-v1", seed=0, **settings)
     with pytest.warns(UserWarning, match="time limit of 400"):
         PPO("Pendulum-v1", seed=0, env_kwargs={"max_episode_steps": 400}, **settings)
+    with pytest.warns(UserWarning, match="time limit of 200"):  # None: gymnasium.make keeps the spec's limit
+        PPO("Pendulum-v1", seed=0, env_kwargs={"max_episode_steps": None}, **settings)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         PPO("Pendulum-v1", seed=0, env_kwargs={"max_episode_steps": 150}, **settings)
@@ -185,8 +233,13 @@ def test_bad_env_kwargs_are_refused() -> None:
 
     with pytest.raises(EnvError, match="cannot build 'Pendulum-v1' with env_kwargs"):
         check_env_id("Pendulum-v1", {"no_such_option": 1})
-    with pytest.raises(SettingsError, match="env_kwargs: values must be JSON"):
-        DISCSettings(env_kwargs={"g": object()})
+    for bad in ({"g": object()}, {"g": (1, 2)}, {"g": {1: 2}}, {"g": float("nan")}):  # JSON would change them
+        with pytest.raises(SettingsError, match="env_kwargs: must read back from JSON unchanged"):
+            DISCSettings(env_kwargs=bad)
+    mine = {"max_episode_steps": 50}
+    settings = DISCSettings(env_kwargs=mine)
+    mine["max_episode_steps"] = 7  # the caller's dict changes later: the settings keep their own copy
+    assert settings.env_kwargs == {"max_episode_steps": 50} == settings.replace(seed=1).env_kwargs
     with pytest.raises(SettingsError, match="env_kwargs: sampler 'envpool' takes none"):
         DISCSettings(env_kwargs={"max_episode_steps": 50}, sampler="envpool")
 

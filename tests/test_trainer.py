@@ -193,6 +193,27 @@ def test_callback_false_stops_training(tiny) -> None:
     assert model.iteration == 3 and model.num_timesteps == 192
 
 
+@pytest.mark.parametrize("eval_async", [False, True])
+def test_request_stop_ends_learn_after_that_iteration_with_its_rows_and_checkpoint(eval_async, tiny, tmp_path) -> None:
+    model = PPO("Pendulum-v1", seed=0, run_dir=tmp_path / "run", tensorboard=False,
+                **{**tiny, "eval_async": eval_async, "checkpoint_interval": 100})
+    collect = model._collect
+
+    def collect_and_ask_to_stop():  # e.g. a signal handler, during iteration 2's sampling
+        if model.iteration == 1:
+            model.request_stop()
+        return collect()
+
+    model._collect = collect_and_ask_to_stop
+    model.learn(64 * 10)  # background rows finish up to two iterations late: the stop must not wait for them
+    assert model.iteration == 2 and [int(row["iteration"]) for row in _metrics(tmp_path / "run")] == [1, 2]
+    assert model.last_metrics["eval_return"] is not None
+    assert torch.load(tmp_path / "run" / "checkpoints" / "latest.pt", weights_only=False)["iteration"] == 2
+    model.learn(64 * 2, reset_num_timesteps=False)  # a later learn is not stopped by the old request
+    assert model.iteration == 4
+    model.close()
+
+
 def test_two_runs_with_one_seed_give_identical_metrics(tiny, tmp_path: Path) -> None:
     for name in ("a", "b"):
         DISC("Pendulum-v1", seed=3, run_dir=tmp_path / name, tensorboard=False, **tiny).learn(64 * 4)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import signal
 import sys
@@ -25,23 +26,35 @@ class RunFailed(Exception):
     """Training stopped on its own (it diverged): printed as one line on stderr, exit status 1."""
 
 
+class Interrupted(KeyboardInterrupt):
+    """A second signal: training stops at once; the exit status is 128 + ``signum``."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
 class GracefulStop:
     """The first SIGINT or SIGTERM stops training after the current iteration, a second one at once.
 
-    As a callback it returns ``False`` once a signal came, so ``learn`` ends the usual way: the
-    iteration is logged, its background evaluations collected and ``latest.pt`` written, and
-    ``--resume`` loses nothing. A cluster's SIGTERM before its SIGKILL is the case it is made for.
+    The first calls ``model.request_stop()``, so ``learn`` ends the usual way: the iteration is
+    logged, the background evaluations are collected and ``latest.pt`` is written, and ``--resume``
+    loses nothing. A cluster's SIGTERM before its SIGKILL is the case it is made for. A signal that
+    the shell ignores for this process (a job started with ``&`` in a script) stays ignored.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self) -> None:
+    def __init__(self, model: Any) -> None:
+        self.model = model
         self.signum: int | None = None
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> GracefulStop:
         if threading.current_thread() is threading.main_thread():  # signal handlers live in the main thread
-            self._previous = {sig: signal.signal(sig, self._handle) for sig in self.SIGNALS}
+            for sig in self.SIGNALS:
+                if signal.getsignal(sig) is not signal.SIG_IGN:
+                    self._previous[sig] = signal.signal(sig, self._handle)
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -50,27 +63,25 @@ class GracefulStop:
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         if self.signum is not None:
-            raise KeyboardInterrupt  # the second signal: stop now
+            raise Interrupted(signum)
         self.signum = signum
-        print(f"discrl: {signal.Signals(signum).name}: stopping after this iteration (again: at once)",
-              file=sys.stderr, flush=True)
-
-    def __call__(self, model: Any, metrics: dict[str, Any]) -> bool:
-        return self.signum is None
+        self.model.request_stop()
+        # os.write, not print: the handler may interrupt a write to stderr (the progress bar's)
+        os.write(2, f"discrl: {signal.Signals(signum).name}: stopping after this iteration (again: at once)\n".encode())
 
 
 def _learn(model, steps: int, **kwargs) -> int | None:  # noqa: ANN001 - a Trainer, imported lazily
-    """Train, closing the model in any case; the signal number if a signal stopped it early."""
+    """Train, closing the model in any case; the signal number if a signal ended it before its target."""
     from discrl.trainer import TrainingDiverged
 
     try:
-        with GracefulStop() as stop:
-            model.learn(steps, callback=stop, **kwargs)
+        with GracefulStop(model) as stop:
+            model.learn(steps, **kwargs)
     except TrainingDiverged as exc:
         raise RunFailed(f"training diverged: {exc}") from None
     finally:
         model.close()
-    return stop.signum
+    return stop.signum if model.num_timesteps < model.target_timesteps else None  # a late signal changes nothing
 
 
 def _stopped(model, run_dir: Path, signum: int) -> int:  # noqa: ANN001 - a Trainer
@@ -241,8 +252,8 @@ def main(argv: list[str] | None = None) -> int:
     except RunFailed as exc:  # a run left unattended: one line, not a traceback
         print(f"discrl: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        return 130
+    except KeyboardInterrupt as exc:  # Ctrl-C before training started, or a second signal during it
+        return 128 + getattr(exc, "signum", signal.SIGINT)
 
 
 if __name__ == "__main__":

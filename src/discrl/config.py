@@ -174,13 +174,15 @@ class Settings:
             raise SettingsError(f"device: must be 'cpu' or 'cuda[:N]'; got {self.device!r}")
         if self.minibatch_sampling == "shuffle" and self.replay_batches != 1:
             raise SettingsError("minibatch_sampling: 'shuffle' needs replay_batches = 1")
-        if any(not isinstance(key, str) for key in self.env_kwargs):
-            raise SettingsError(f"env_kwargs: keys must be strings; got {self.env_kwargs!r}")
-        try:  # they are written to config.json and the checkpoint
-            json.dumps(self.env_kwargs)
+        try:  # written to config.json and the checkpoint: both must give back the same keyword arguments
+            as_json = json.loads(json.dumps(self.env_kwargs, allow_nan=False))
         except (TypeError, ValueError):
-            message = f"env_kwargs: values must be JSON (numbers, strings, lists); got {self.env_kwargs!r}"
-            raise SettingsError(message) from None
+            as_json = None
+        if as_json != self.env_kwargs:
+            message = (f"env_kwargs: must read back from JSON unchanged (string keys; numbers, strings, lists, "
+                       f"objects; no tuples or NaN); got {self.env_kwargs!r}")
+            raise SettingsError(message)
+        self.env_kwargs = as_json  # a copy: changing the caller's dict later does not change the run
         if self.env_kwargs and self.sampler == "envpool":
             raise SettingsError("env_kwargs: sampler 'envpool' takes none (EnvPool's options differ from Gymnasium's)")
 

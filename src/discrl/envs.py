@@ -67,7 +67,7 @@ def check_env_id(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tu
 
 def episode_limit(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> int | None:
     """The time limit that ``gymnasium.make(env_id, **env_kwargs)`` gives (``None``: none)."""
-    if env_kwargs and "max_episode_steps" in env_kwargs:
+    if env_kwargs and env_kwargs.get("max_episode_steps") is not None:  # None: gymnasium.make uses the spec's
         return env_kwargs["max_episode_steps"]
     return gym.spec(_registered(env_id)[0]).max_episode_steps
 

@@ -7,9 +7,10 @@ import functools
 import multiprocessing as mp
 import os
 import signal
+import threading
 import traceback
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -194,6 +195,19 @@ def _worker(
     evaluator.close()
 
 
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored while a child process starts (main thread only; elsewhere nothing changes)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 class BackgroundEvaluator:
     """Runs evaluations in a child process, so training continues on the other core.
 
@@ -229,7 +243,8 @@ class BackgroundEvaluator:
         self._process = ctx.Process(
             target=_worker, args=(*self._args, child, niceness, self._claims, self._env_kwargs), daemon=True
         )
-        self._process.start()
+        with _sigint_ignored():  # inherited through exec, so the child's start-up is covered too
+            self._process.start()
         child.close()
 
     @property

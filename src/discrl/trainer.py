@@ -190,6 +190,7 @@ class Trainer:
         self._wall_offset = 0.0
         self._table_memory: Tensor | None = None  # the recomputation's table, reused every iteration
         self._action_bounds: tuple[np.ndarray, np.ndarray] | None = None  # for predict, read on first use
+        self._stop_requested = False
         self.last_metrics: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ the training loop
@@ -220,6 +221,7 @@ class Trainer:
         else:  # continuing: a resumed run keeps its schedule, a longer one stretches it
             self.schedule_timesteps = max(self.schedule_timesteps, self.target_timesteps)
         total_iterations = self.schedule_timesteps // samples
+        self._stop_requested = False
         self._start_envs()
         cb = as_callback(callback)
         cb.on_training_start(self)
@@ -255,7 +257,7 @@ class Trainer:
                 self.iteration += 1
                 if bar is not None:
                     bar.update(samples)
-                stop = False
+                stop = self._stop_requested  # request_stop(): after this iteration, whatever rows are done
                 for row in self._record(lr, prepared, stats, train_returns, evaluation, clock, start):
                     if bar is not None and row["eval_return"] is not None:
                         bar.set_postfix(eval_return=f"{row['eval_return']:.1f}", refresh=False)
@@ -274,6 +276,13 @@ class Trainer:
                 self.save(self._logger.dir / "checkpoints" / "latest.pt", include_replay=True)
             self.save(self._logger.dir / "checkpoints" / "final.pt")
         return self
+
+    def request_stop(self) -> None:
+        """Make ``learn`` return after the current iteration (safe from a signal handler or another thread).
+
+        The iteration is logged and, in a run folder, ``latest.pt`` is written as at the end of a run.
+        """
+        self._stop_requested = True
 
     def _record(
         self,
