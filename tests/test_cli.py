@@ -340,3 +340,24 @@ def test_a_signal_the_shell_ignores_stays_ignored() -> None:
         assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def test_the_table_quotes_table_1_only_for_runs_with_the_paper_s_settings(tmp_path: Path) -> None:
+    from discrl import DISCSettings, PPOAMBERSettings
+    from discrl.plotting import paper_figure
+
+    def run(name: str, algo: str, env_id: str, settings: dict) -> Path:
+        folder = tmp_path / name
+        folder.mkdir()
+        (folder / "config.json").write_text(json.dumps({"algo": algo, "env_id": env_id, "settings": settings}))
+        return folder
+
+    disc = DISCSettings(seed=3, torch_threads=1).to_dict()
+    assert paper_figure(run("a", "disc", "HalfCheetah-v5", disc)) == "7413.89 ± 635.30 (3M)"
+    assert paper_figure(run("b", "disc", "HalfCheetah-v5", {**disc, "clip_eps": 0.8})) is None  # an ablation
+    assert paper_figure(run("c", "disc", "HalfCheetah-v5", {**disc, "env_kwargs": {"max_episode_steps": 5}})) is None
+    assert paper_figure(run("d", "disc", "Pendulum-v1", disc)) is None  # not a task of the paper
+    old = {k: v for k, v in disc.items() if k != "env_kwargs"}  # a config.json from before the setting
+    assert paper_figure(run("e", "disc", "Humanoid-v5", old)) == "6705.12 ± 313.44 (10M)"
+    amber = PPOAMBERSettings(batch_eps=0.2).to_dict()
+    assert paper_figure(run("f", "ppo-amber", "HalfCheetah-v5", amber)) == "4073.58 (3M)"

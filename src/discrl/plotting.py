@@ -26,6 +26,25 @@ AGE_TITLE = "DISC: mean |rho_t,d - 1| + 1 of B_i..B_i-3 (Fig. 7b)"
 
 LABELS = {"disc": "DISC", "ppo": "PPO", "ppo-amber": "PPO-AMBER"}
 
+# The paper's Table 1 (max average return, v1 tasks, 5 seeds, the budgets of envs.PAPER_TASKS), by today's id.
+_TABLE1_COLUMNS = ("DISC", "PPO", "PPO-AMBER (eps_b=0.1)", "PPO-AMBER (eps_b=0.2)")
+PAPER_TABLE1: dict[str, dict[str, str]] = {
+    env: dict(zip(_TABLE1_COLUMNS, values, strict=True))
+    for env, values in {
+        "Ant-v5": ("5469.04 ± 283.62", "1628.96", "1935.02", "831.09"),
+        "BipedalWalker-v3": ("314.29 ± 5.16", "302.90", "297.24", "294.20"),
+        "BipedalWalkerHardcore-v3": ("8.89 ± 25.81", "-62.11", "-54.67", "-45.90"),
+        "HalfCheetah-v5": ("7413.89 ± 635.30", "2342.75", "1814.84", "4073.58"),
+        "Hopper-v5": ("3570.40 ± 227.53", "3571.22", "3498.32", "2445.57"),
+        "Humanoid-v5": ("6705.12 ± 313.44", "821.30", "917.44", "901.33"),
+        "HumanoidStandup-v5": ("246435.89 ± 40387.30", "154048.51", "153212.20", "154163.24"),
+        "Walker2d-v5": ("4769.96 ± 142.25", "4202.48", "4168.16", "4654.61"),
+    }.items()
+}
+# Settings that do not change what is learned: a run that differs from the defaults only in these is the paper's.
+_NEUTRAL = {"seed", "torch_threads", "device", "eval_async", "eval_yield_threads", "checkpoint_interval",
+            "matmul_precision", "sampler"}
+
 
 def read_eval(run: Path) -> tuple[np.ndarray, np.ndarray]:
     """``(training steps, mean evaluation return)`` of one run folder."""
@@ -143,12 +162,27 @@ def _wall_time(run: Path) -> float:
     return float(rows[-1]["wall_time"]) if rows else float("nan")
 
 
+def paper_figure(run: Path) -> str | None:
+    """The paper's Table 1 entry for this run's task and algorithm, if it ran the paper's settings."""
+    from discrl.config import SETTINGS_BY_ALGO
+    from discrl.envs import PAPER_TASKS
+
+    config = json.loads((run / "config.json").read_text())
+    env_id, algo, settings = config["env_id"], config["algo"], config["settings"]
+    defaults = SETTINGS_BY_ALGO[algo]().to_dict() if algo in SETTINGS_BY_ALGO else None
+    neutral = _NEUTRAL | ({"batch_eps"} if algo == "ppo-amber" else set())  # Table 1 has eps_b = 0.1 and 0.2
+    if defaults is None or any(settings.get(k, v) != v for k, v in defaults.items() if k not in neutral):
+        return None
+    value = PAPER_TABLE1.get(env_id, {}).get(_label(run)[1])
+    return f"{value} ({PAPER_TASKS[env_id] / 1e6:g}M)" if value else None
+
+
 def summarize_runs(runs: list[Path]) -> str:
-    """A Markdown table: max average return +- std across seeds, where it was reached, wall time."""
+    """A Markdown table: max average return +- std across seeds, where it was reached, wall time, the paper's."""
     lines = [
         "| env | algorithm | seeds | steps | max average return | at step | max of 10-point moving average "
-        "| final (mean of last 10) | wall time |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| final (mean of last 10) | wall time | paper (Table 1, v1 task, its budget) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for (env, label), members in sorted(group_runs(runs).items()):
         data = [read_eval(r) for r in members]
@@ -158,8 +192,10 @@ def summarize_runs(runs: list[Path]) -> str:
         wall = np.mean([_wall_time(r) for r in members])
         _, matrix = align_on_grid(data)
         smooth = np.stack([moving_average(row, 10) for row in matrix]).mean(axis=0).max()
+        paper = {paper_figure(r) for r in members}
+        paper_cell = next(iter(paper)) if len(paper) == 1 and None not in paper else "—"
         lines.append(
             f"| {env} | {label} | {len(members)} | {steps:,} | {best:.1f} ± {std:.1f} | {int(at):,} | {smooth:.1f} "
-            f"| {final:.1f} | {wall / 60:.1f} min |"
+            f"| {final:.1f} | {wall / 60:.1f} min | {paper_cell} |"
         )
     return "\n".join(lines)
