@@ -200,6 +200,31 @@ def cmd_table(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from discrl.config import SETTINGS_BY_ALGO, SettingsError, parse_overrides
+    from discrl.envs import EnvError, check_env_id
+    from discrl.plotting import summarize_runs
+    from discrl.sweep import plan, run_sweep
+
+    try:  # refuse bad input once, before any run starts
+        for algo in args.algo:
+            settings = parse_overrides(args.set or [], SETTINGS_BY_ALGO[algo])
+            SETTINGS_BY_ALGO[algo](**settings)
+        for env_id in args.env:
+            check_env_id(env_id, settings.get("env_kwargs"))
+    except (SettingsError, EnvError) as exc:
+        raise UsageError(str(exc)) from None
+    jobs = plan(args.algo, args.env, args.seeds, Path(args.out), args.timesteps, args.stop_after or None)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    parallel = args.jobs or cores
+    print(f"sweep: {len(jobs)} runs, {parallel} at a time, {args.threads} torch thread(s) each, into {args.out}")
+    code = run_sweep(jobs, args.set or [], parallel=parallel, threads=args.threads)
+    finished = [job.run_dir for job in jobs if (job.run_dir / "eval.csv").is_file()]
+    if finished:
+        print(summarize_runs(finished))
+    return code
+
+
 def build_parser() -> argparse.ArgumentParser:
     from discrl import __version__
 
@@ -223,6 +248,19 @@ def build_parser() -> argparse.ArgumentParser:
                             "(with --resume: the new total along the run's schedule)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train)
+
+    sweep = sub.add_parser("sweep", help="train every algorithm x task x seed, a few at a time (again: go on)")
+    sweep.add_argument("--algo", nargs="+", choices=ALGO_NAMES, required=True)
+    sweep.add_argument("--env", nargs="+", required=True, metavar="ENV")
+    sweep.add_argument("--seeds", nargs="+", type=int, default=[0], metavar="SEED")
+    sweep.add_argument("--timesteps", type=int, default=None,
+                       help="the schedule (default: the paper's budget for its tasks, 1M steps otherwise)")
+    sweep.add_argument("--stop-after", type=int, default=0, metavar="STEPS", help="as for train")
+    sweep.add_argument("--set", action="append", metavar="KEY=VALUE", help="a setting for every run (repeatable)")
+    sweep.add_argument("--jobs", type=int, default=0, help="runs at a time (default: one per core)")
+    sweep.add_argument("--threads", type=int, default=1, help="torch threads per run (default 1)")
+    sweep.add_argument("--out", required=True, help="folder of the run folders (OUT/ALGO_ENV_sSEED) and their logs")
+    sweep.set_defaults(func=cmd_sweep)
 
     ev = sub.add_parser("eval", help="evaluate a run folder or checkpoint deterministically")
     ev.add_argument("run", metavar="RUN_OR_CHECKPOINT")

@@ -1,0 +1,101 @@
+"""``discrl sweep``: the plan, what it starts, skips and resumes, and how it stops."""
+
+from __future__ import annotations
+
+import csv
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from discrl.cli import main
+from discrl.sweep import Job, command, plan
+
+TINY = ["n_steps=64", "epochs=1", "grad_steps=2", "minibatch_size=16", "eval_episodes=2", "eval_max_steps=400"]
+
+
+def _sweep_args(out: Path, *extra: str) -> list[str]:
+    args = ["sweep", "--algo", "disc", "--env", "Pendulum-v1", "--seeds", "0", "1", "--jobs", "2", "--out", str(out)]
+    for item in TINY:
+        args += ["--set", item]
+    return [*args, *extra]
+
+
+def _iterations(run: Path) -> list[int]:
+    with (run / "metrics.csv").open() as f:
+        return [int(r["iteration"]) for r in csv.DictReader(f)]
+
+
+def test_the_plan_is_every_algorithm_task_and_seed_at_the_paper_s_budget(tmp_path: Path) -> None:
+    jobs = plan(["disc", "ppo"], ["Hopper-v5", "HalfCheetah-v5", "Pendulum-v1"], [0, 1], tmp_path)
+    assert len(jobs) == 12 and len({j.run_dir for j in jobs}) == 12
+    budgets = {(j.env_id, j.timesteps, j.target) for j in jobs}
+    assert budgets == {("Hopper-v5", 1_000_000, 1_000_000), ("HalfCheetah-v5", 3_000_000, 3_000_000),
+                       ("Pendulum-v1", 1_000_000, 1_000_000)}  # not a paper task: 1M
+    assert jobs[0].run_dir == tmp_path / "disc_Hopper-v5_s0" and jobs[1].run_dir == tmp_path / "disc_Hopper-v5_s1"
+    capped = plan(["disc"], ["HalfCheetah-v5", "Hopper-v5"], [0], tmp_path, timesteps=None, stop_after=2_000_000)
+    assert [(j.timesteps, j.target) for j in capped] == [(3_000_000, 2_000_000), (1_000_000, 1_000_000)]
+
+
+def test_a_job_starts_resumes_or_is_done(tmp_path: Path) -> None:
+    job = Job("ppo", "Hopper-v5", 2, 1_000_000, 500_000, tmp_path / "ppo_Hopper-v5_s2")
+    args = command(job, ["lr=1e-4"], threads=1)
+    assert args is not None and args[args.index("--stop-after") + 1] == "500000"
+    assert args[args.index("--set") + 1] == "lr=1e-4" and args[args.index("--seed") + 1] == "2"
+    (job.run_dir / "checkpoints").mkdir(parents=True)
+    (job.run_dir / "checkpoints" / "latest.pt").write_bytes(b"")
+    (job.run_dir / "metrics.csv").write_text("iteration,global_step\n1,2048\n2,4096\n3,")  # a cut last row
+    args = command(job, ["lr=1e-4"], threads=1)
+    assert args is not None and args[-4:] == ["--resume", str(job.run_dir), "--stop-after", "500000"]
+    assert "--set" not in args  # a resumed run keeps its own settings
+    (job.run_dir / "metrics.csv").write_text("iteration,global_step\n1,499712\n2,501760\n")
+    assert command(job, [], threads=1) is None
+
+
+def test_a_sweep_runs_skips_and_resumes(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "sweep"
+    assert main(_sweep_args(out, "--timesteps", "192", "--stop-after", "64")) == 0
+    text = capsys.readouterr().out
+    assert text.count("start ") == 2 and text.count("finished") == 2 and "| Pendulum-v1 | DISC | 2 | 64 |" in text
+    assert main(_sweep_args(out, "--timesteps", "192", "--stop-after", "64")) == 0
+    assert capsys.readouterr().out.count("done ") == 2  # nothing run twice
+    assert main(_sweep_args(out, "--timesteps", "192")) == 0
+    assert capsys.readouterr().out.count("resume ") == 2
+    for seed in (0, 1):
+        assert _iterations(out / f"disc_Pendulum-v1_s{seed}") == [1, 2, 3]
+    assert (out / "disc_Pendulum-v1_s0.log").read_text().count("resuming") == 1
+
+
+def test_bad_input_stops_a_sweep_before_any_run(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "sweep"
+    assert main(_sweep_args(out, "--set", "clip_eps=2")) == 2
+    assert "clip_eps: must be in" in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals and process groups")
+def test_ctrl_c_stops_every_run_with_a_checkpoint_and_the_same_command_goes_on(tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    args = _sweep_args(out, "--timesteps", str(64 * 100_000), "--set", "checkpoint_interval=100000")
+    proc = subprocess.Popen([sys.executable, "-m", "discrl.cli", *args], stdout=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    runs = [out / f"disc_Pendulum-v1_s{seed}" for seed in (0, 1)]
+    deadline = time.monotonic() + 120
+    while not all((r / "metrics.csv").is_file() and len(_iterations(r)) >= 2 for r in runs):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
+    import os
+
+    os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: the sweep and both runs
+    stdout, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and stdout.count("stopped ") == 2 and "FAILED" not in stdout
+    import torch
+
+    for run in runs:
+        assert torch.load(run / "checkpoints" / "latest.pt", weights_only=False)["iteration"] == len(_iterations(run))
+    done = max(len(_iterations(r)) for r in runs)
+    assert main([*args[:-2], "--stop-after", str(64 * (done + 1))]) == 0  # the same sweep, a nearer stop
+    for run in runs:
+        assert _iterations(run) == list(range(1, done + 2))
