@@ -361,3 +361,10 @@ def test_the_table_quotes_table_1_only_for_runs_with_the_paper_s_settings(tmp_pa
     assert paper_figure(run("e", "disc", "Humanoid-v5", old)) == "6705.12 ± 313.44 (10M)"
     amber = PPOAMBERSettings(batch_eps=0.2).to_dict()
     assert paper_figure(run("f", "ppo-amber", "HalfCheetah-v5", amber)) == "4073.58 (3M)"
+    assert paper_figure(run("g", "disc", "HalfCheetah-v5", {**disc, "matmul_precision": "medium"})) is None
+    budget = tmp_path / "h"
+    budget.mkdir()  # the paper's settings on a 1M-step schedule: the learning rate anneals three times faster
+    for steps, expected in ((1_000_000, None), (3_000_000, "7413.89 ± 635.30 (3M)")):
+        config = {"algo": "disc", "env_id": "HalfCheetah-v5", "settings": disc, "schedule_timesteps": steps}
+        (budget / "config.json").write_text(json.dumps(config))
+        assert paper_figure(budget) == expected

@@ -10,9 +10,10 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from discrl.cli import main
-from discrl.sweep import Job, command, plan
+from discrl.sweep import Job, SweepError, command, plan
 
 TINY = ["n_steps=64", "epochs=1", "grad_steps=2", "minibatch_size=16", "eval_episodes=2", "eval_max_steps=400"]
 
@@ -38,15 +39,25 @@ def test_the_plan_is_every_algorithm_task_and_seed_at_the_paper_s_budget(tmp_pat
     assert jobs[0].run_dir == tmp_path / "disc_Hopper-v5_s0" and jobs[1].run_dir == tmp_path / "disc_Hopper-v5_s1"
     capped = plan(["disc"], ["HalfCheetah-v5", "Hopper-v5"], [0], tmp_path, timesteps=None, stop_after=2_000_000)
     assert [(j.timesteps, j.target) for j in capped] == [(3_000_000, 2_000_000), (1_000_000, 1_000_000)]
+    assert len(plan(["disc", "disc"], ["Hopper-v5"] * 2, [0, 0, 1], tmp_path)) == 2  # one folder, one writer
 
 
 def test_a_job_starts_resumes_or_is_done(tmp_path: Path) -> None:
     job = Job("ppo", "Hopper-v5", 2, 1_000_000, 500_000, tmp_path / "ppo_Hopper-v5_s2")
-    args = command(job, ["lr=1e-4"], threads=1)
+    args = command(job, ["lr=1e-4"], threads=3)
     assert args is not None and args[args.index("--stop-after") + 1] == "500000"
+    assert args[args.index("--threads") + 1] == "3" and args[args.index("--timesteps") + 1] == "1000000"
     assert args[args.index("--set") + 1] == "lr=1e-4" and args[args.index("--seed") + 1] == "2"
-    (job.run_dir / "checkpoints").mkdir(parents=True)
-    (job.run_dir / "checkpoints" / "latest.pt").write_bytes(b"")
+    job.run_dir.mkdir()
+    (job.run_dir / "metrics.csv").write_text("iteration,global_step\n1,2048\n")  # killed before its first checkpoint
+    with pytest.raises(SweepError, match="has rows but no checkpoints/latest.pt"):
+        command(job, [], threads=1)
+    (job.run_dir / "checkpoints").mkdir()
+    latest = job.run_dir / "checkpoints" / "latest.pt"
+    torch.save({"schedule_timesteps": 2_000_000, "target_timesteps": 2_000_000}, latest)
+    with pytest.raises(SweepError, match="schedule of 2,000,000 steps, not 1,000,000"):
+        command(job, [], threads=1)  # resuming would anneal the learning rate on another schedule
+    torch.save({"schedule_timesteps": 1_000_000, "target_timesteps": 500_000}, latest)
     (job.run_dir / "metrics.csv").write_text("iteration,global_step\n1,2048\n2,4096\n3,")  # a cut last row
     args = command(job, ["lr=1e-4"], threads=1)
     assert args is not None and args[-4:] == ["--resume", str(job.run_dir), "--stop-after", "500000"]
@@ -72,11 +83,39 @@ def test_a_sweep_runs_skips_and_resumes(tmp_path: Path, capsys) -> None:
 def test_bad_input_stops_a_sweep_before_any_run(tmp_path: Path, capsys) -> None:
     out = tmp_path / "sweep"
     assert main(_sweep_args(out, "--set", "clip_eps=2")) == 2
-    assert "clip_eps: must be in" in capsys.readouterr().err and not out.exists()
+    assert "disc: clip_eps: must be in" in capsys.readouterr().err and not out.exists()
+    assert main(_sweep_args(out, "--set", "seed=3")) == 2
+    assert "seed: give it as --seeds" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "sweep"
+    # Pendulum builds with a string for gravity and fails at its first step, in the run, not in the sweep's checks
+    assert main(_sweep_args(out, "--timesteps", "64", "--set", 'env_kwargs={"g": "x"}')) == 1
+    text = capsys.readouterr().out
+    assert text.count("FAILED") == 2 and "2 of 2 failed" in text and "| env |" not in text  # no table of nothing
+    assert "TypeError" in (out / "disc_Pendulum-v1_s0.log").read_text()
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX file locks")
+def test_two_sweeps_never_share_a_folder(tmp_path: Path, capsys) -> None:
+    import fcntl
+
+    out = tmp_path / "sweep"
+    out.mkdir()
+    with (out / ".sweep.lock").open("w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)  # a sweep is running there
+        assert main(_sweep_args(out, "--timesteps", "64")) == 2
+    assert f"another sweep is running in {out}" in capsys.readouterr().err
+    assert not (out / "disc_Pendulum-v1_s0").exists()
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals and process groups")
-def test_ctrl_c_stops_every_run_with_a_checkpoint_and_the_same_command_goes_on(tmp_path: Path) -> None:
+@pytest.mark.parametrize("signum,to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)])
+def test_a_signal_to_the_sweep_stops_every_run_with_a_checkpoint_and_the_same_command_goes_on(
+    signum, to_group, tmp_path: Path
+) -> None:
+    """``kill PID`` of the sweep alone, or a terminal's Ctrl-C: the sweep passes it on once to each run."""
     out = tmp_path / "sweep"
     args = _sweep_args(out, "--timesteps", str(64 * 100_000), "--set", "checkpoint_interval=100000")
     proc = subprocess.Popen([sys.executable, "-m", "discrl.cli", *args], stdout=subprocess.PIPE, text=True,
@@ -88,11 +127,9 @@ def test_ctrl_c_stops_every_run_with_a_checkpoint_and_the_same_command_goes_on(t
         time.sleep(0.05)
     import os
 
-    os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: the sweep and both runs
+    os.killpg(proc.pid, signum) if to_group else proc.send_signal(signum)
     stdout, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 130 and stdout.count("stopped ") == 2 and "FAILED" not in stdout
-    import torch
-
+    assert proc.returncode == 128 + signum and stdout.count("stopped ") == 2 and "FAILED" not in stdout
     for run in runs:
         assert torch.load(run / "checkpoints" / "latest.pt", weights_only=False)["iteration"] == len(_iterations(run))
     done = max(len(_iterations(r)) for r in runs)

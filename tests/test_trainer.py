@@ -214,6 +214,17 @@ def test_request_stop_ends_learn_after_that_iteration_with_its_rows_and_checkpoi
     model.close()
 
 
+def test_config_json_records_the_schedule_and_its_stretching(tiny, tmp_path: Path) -> None:
+    import json
+
+    model = PPO("Pendulum-v1", seed=0, run_dir=tmp_path / "run", tensorboard=False, **{**tiny, "eval_interval": 0})
+    model.learn(64, schedule_timesteps=640)  # the first tenth of a schedule
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["schedule_timesteps"] == 640
+    model.learn(640, reset_num_timesteps=False)  # past it: the schedule stretches
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["schedule_timesteps"] == 704
+    model.close()
+
+
 def test_two_runs_with_one_seed_give_identical_metrics(tiny, tmp_path: Path) -> None:
     for name in ("a", "b"):
         DISC("Pendulum-v1", seed=3, run_dir=tmp_path / name, tensorboard=False, **tiny).learn(64 * 4)

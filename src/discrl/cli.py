@@ -1,4 +1,4 @@
-"""The ``discrl`` command: train, resume, evaluate, plot and tabulate runs."""
+"""The ``discrl`` command: train, resume, sweep, evaluate, plot and tabulate runs."""
 
 from __future__ import annotations
 
@@ -202,24 +202,40 @@ def cmd_table(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from discrl.config import SETTINGS_BY_ALGO, SettingsError, parse_overrides
-    from discrl.envs import EnvError, check_env_id
-    from discrl.plotting import summarize_runs
-    from discrl.sweep import plan, run_sweep
+    from discrl.envs import EnvError, check_env_id, check_envpool
+    from discrl.plotting import read_eval, summarize_runs
+    from discrl.sweep import SweepError, plan, run_sweep
 
+    if args.jobs < 0 or args.threads < 0:
+        raise UsageError("--jobs and --threads must be >= 0 (0: one run per core; automatic threads)")
     try:  # refuse bad input once, before any run starts
         for algo in args.algo:
-            settings = parse_overrides(args.set or [], SETTINGS_BY_ALGO[algo])
-            SETTINGS_BY_ALGO[algo](**settings)
-        for env_id in args.env:
-            check_env_id(env_id, settings.get("env_kwargs"))
+            overrides = parse_overrides(args.set or [], SETTINGS_BY_ALGO[algo])
+            for key, flag in (("seed", "--seeds"), ("torch_threads", "--threads")):
+                if key in overrides:
+                    raise SettingsError(f"{key}: give it as {flag}")
+            settings = SETTINGS_BY_ALGO[algo](**overrides)
+            if settings.device.startswith("cuda"):
+                import torch
+
+                if not torch.cuda.is_available():
+                    raise SettingsError(f"device: {settings.device!r} requested but CUDA is not available")
+            for env_id in args.env:
+                check_env_id(env_id, settings.env_kwargs)
+                if settings.sampler == "envpool":
+                    check_envpool(env_id)
     except (SettingsError, EnvError) as exc:
-        raise UsageError(str(exc)) from None
+        raise UsageError(f"{algo}: {exc}") from None
     jobs = plan(args.algo, args.env, args.seeds, Path(args.out), args.timesteps, args.stop_after or None)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     parallel = args.jobs or cores
-    print(f"sweep: {len(jobs)} runs, {parallel} at a time, {args.threads} torch thread(s) each, into {args.out}")
-    code = run_sweep(jobs, args.set or [], parallel=parallel, threads=args.threads)
-    finished = [job.run_dir for job in jobs if (job.run_dir / "eval.csv").is_file()]
+    print(f"sweep: {len(jobs)} runs, {parallel} at a time, {args.threads or 'automatic'} torch thread(s) each, "
+          f"into {args.out}", flush=True)
+    try:
+        code = run_sweep(jobs, args.set or [], parallel=parallel, threads=args.threads, out=Path(args.out))
+    except SweepError as exc:
+        raise UsageError(str(exc)) from None
+    finished = [job.run_dir for job in jobs if (job.run_dir / "eval.csv").is_file() and len(read_eval(job.run_dir)[0])]
     if finished:
         print(summarize_runs(finished))
     return code
@@ -249,7 +265,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train)
 
-    sweep = sub.add_parser("sweep", help="train every algorithm x task x seed, a few at a time (again: go on)")
+    sweep = sub.add_parser(
+        "sweep", help="train every algorithm x task x seed, a few runs at a time; the same command again goes on",
+        description="Every (algorithm, task, seed) as a discrl train into OUT/ALGO_ENV_sSEED, logged to "
+                    "OUT/ALGO_ENV_sSEED.log. Again with the same arguments, runs at their target are skipped and "
+                    "the others resumed from checkpoints/latest.pt. Ctrl-C or SIGTERM is passed on to the runs, "
+                    "which stop after their iteration with a checkpoint (a second one: at once).")
     sweep.add_argument("--algo", nargs="+", choices=ALGO_NAMES, required=True)
     sweep.add_argument("--env", nargs="+", required=True, metavar="ENV")
     sweep.add_argument("--seeds", nargs="+", type=int, default=[0], metavar="SEED")

@@ -147,7 +147,7 @@ class RunLogger:
         self.dir = Path(run_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         (self.dir / "checkpoints").mkdir(exist_ok=True)
-        (self.dir / "config.json").write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+        self.write_config(config)
         self._metrics_path = self.dir / "metrics.csv"
         self._eval_path = self.dir / "eval.csv"
         through = resume_at[0] if resume_at is not None else None
@@ -170,6 +170,9 @@ class RunLogger:
             # on resume, TensorBoard hides the events past the checkpoint's step
             purge = resume_at[1] + 1 if resume_at is not None else None
             self._tb = SummaryWriter(log_dir=str(self.dir / "tb"), purge_step=purge)
+
+    def write_config(self, config: dict[str, Any]) -> None:
+        (self.dir / "config.json").write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
 
     def log(self, row: dict[str, Any], episode_returns: list[float] | None = None) -> None:
         self._writer.writerow([_format(row.get(c)) for c in METRIC_COLUMNS])

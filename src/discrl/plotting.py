@@ -42,8 +42,8 @@ PAPER_TABLE1: dict[str, dict[str, str]] = {
     }.items()
 }
 # Settings that do not change what is learned: a run that differs from the defaults only in these is the paper's.
-_NEUTRAL = {"seed", "torch_threads", "device", "eval_async", "eval_yield_threads", "checkpoint_interval",
-            "matmul_precision", "sampler"}
+# (Not matmul_precision or sampler: bfloat16 products and EnvPool's own MuJoCo change the numbers.)
+_NEUTRAL = {"seed", "torch_threads", "device", "eval_async", "eval_yield_threads", "checkpoint_interval"}
 
 
 def read_eval(run: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -163,7 +163,11 @@ def _wall_time(run: Path) -> float:
 
 
 def paper_figure(run: Path) -> str | None:
-    """The paper's Table 1 entry for this run's task and algorithm, if it ran the paper's settings."""
+    """The paper's Table 1 entry for this run's task and algorithm, if it ran the paper's settings and budget.
+
+    The learning rate anneals over the schedule, so a run on a shorter schedule is not the paper's
+    (a run folder from before ``schedule_timesteps`` was recorded is taken as it comes).
+    """
     from discrl.config import SETTINGS_BY_ALGO
     from discrl.envs import PAPER_TASKS
 
@@ -172,6 +176,8 @@ def paper_figure(run: Path) -> str | None:
     defaults = SETTINGS_BY_ALGO[algo]().to_dict() if algo in SETTINGS_BY_ALGO else None
     neutral = _NEUTRAL | ({"batch_eps"} if algo == "ppo-amber" else set())  # Table 1 has eps_b = 0.1 and 0.2
     if defaults is None or any(settings.get(k, v) != v for k, v in defaults.items() if k not in neutral):
+        return None
+    if env_id in PAPER_TASKS and config.get("schedule_timesteps", PAPER_TASKS[env_id]) != PAPER_TASKS[env_id]:
         return None
     value = PAPER_TABLE1.get(env_id, {}).get(_label(run)[1])
     return f"{value} ({PAPER_TASKS[env_id] / 1e6:g}M)" if value else None

@@ -1,29 +1,35 @@
 """Many runs, a few at a time: every (algorithm, task, seed) as one ``discrl train`` process.
 
 Run again with the same arguments, a sweep goes on where it stopped: a run that reached its
-target is skipped, one with ``checkpoints/latest.pt`` is resumed, the rest start. Ctrl-C (or a
-SIGTERM to the process group) reaches every run, which stops after its current iteration with a
-checkpoint; the sweep starts nothing more, waits for them and exits 130 or 143.
+target is skipped, one with ``checkpoints/latest.pt`` is resumed, the rest start. A SIGINT or
+SIGTERM to the sweep (Ctrl-C, ``kill PID``) is passed on to every run, which stops after its
+current iteration with a checkpoint; the sweep starts nothing more, waits for them and exits 130
+or 143. A second signal is passed on too: the runs stop at once.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 from discrl.envs import PAPER_TASKS
 
-__all__ = ["Job", "plan", "run_sweep"]
+__all__ = ["Job", "plan", "command", "run_sweep", "SweepError"]
 
 DEFAULT_BUDGET = 1_000_000  # for a task that is not one of the paper's
+
+
+class SweepError(Exception):
+    """A job that cannot be run as asked; the message says why and what to do."""
 
 
 @dataclass(frozen=True)
@@ -44,19 +50,19 @@ def plan(
     algos: Sequence[str], envs: Sequence[str], seeds: Sequence[int], out: Path,
     timesteps: int | None = None, stop_after: int | None = None,
 ) -> list[Job]:
-    """One job per (algorithm, task, seed), in that order; budgets default to the paper's (Table 1)."""
+    """One job per (task, algorithm, seed), repeats dropped; budgets default to the paper's (Table 1)."""
     jobs = []
-    for env_id in envs:
+    for env_id in dict.fromkeys(envs):
         budget = timesteps or PAPER_TASKS.get(env_id, DEFAULT_BUDGET)
-        for algo in algos:
-            for seed in seeds:
-                target = min(stop_after, budget) if stop_after else budget
+        target = min(stop_after, budget) if stop_after else budget
+        for algo in dict.fromkeys(algos):
+            for seed in dict.fromkeys(seeds):
                 jobs.append(Job(algo, env_id, seed, budget, target, out / f"{algo}_{env_id}_s{seed}"))
     return jobs
 
 
 def steps_done(run_dir: Path) -> int:
-    """The global step of the last row in ``metrics.csv`` (0 if none)."""
+    """The global step of the last whole row in ``metrics.csv`` (0 if none)."""
     path = run_dir / "metrics.csv"
     if not path.is_file():
         return 0
@@ -65,13 +71,33 @@ def steps_done(run_dir: Path) -> int:
     return int(rows[-1]["global_step"]) if rows else 0
 
 
+def _schedule(checkpoint: Path) -> int:
+    import torch
+
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False, mmap=True)  # no need to read the store
+    return int(state.get("schedule_timesteps", state["target_timesteps"]))
+
+
 def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | None:
-    """The ``discrl train`` command that brings ``job`` to its target, or ``None`` if it is there."""
+    """The ``discrl train`` command that brings ``job`` to its target, ``None`` if it is there.
+
+    Raises ``SweepError`` for a folder that cannot be continued as asked.
+    """
     base = [sys.executable, "-m", "discrl.cli", "train", "--no-progress"]
-    if (job.run_dir / "checkpoints" / "latest.pt").is_file():
+    latest = job.run_dir / "checkpoints" / "latest.pt"
+    if latest.is_file():
+        schedule = _schedule(latest)
+        if schedule != job.timesteps:
+            raise SweepError(f"{job.name} runs on a schedule of {schedule:,} steps, not {job.timesteps:,}: "
+                             f"give --timesteps {schedule} or another --out")
         if steps_done(job.run_dir) >= job.target:
             return None
         return [*base, "--resume", str(job.run_dir), "--stop-after", str(job.target)]
+    if job.run_dir.exists() and any(job.run_dir.iterdir()):
+        if steps_done(job.run_dir):
+            raise SweepError(f"{job.name} has rows but no checkpoints/latest.pt (ended before its first checkpoint?): "
+                             f"remove {job.run_dir} to start it over")
+        raise SweepError(f"{job.run_dir} is not empty and holds no run: remove it to start the run")
     args = [*base, "--algo", job.algo, "--env", job.env_id, "--seed", str(job.seed), "--timesteps",
             str(job.timesteps), "--threads", str(threads), "--out", str(job.run_dir)]
     if job.target < job.timesteps:
@@ -81,14 +107,16 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
     return args
 
 
-class _Stop:
-    """The first SIGINT/SIGTERM: start no more jobs (the runs, in the same process group, got it too)."""
+class _Runs:
+    """The running ``discrl train`` processes, in sessions of their own: signals reach them through us only."""
 
     def __init__(self) -> None:
         self.signum: int | None = None
+        self._procs: set[subprocess.Popen] = set()
+        self._lock = threading.Lock()
         self._previous: dict[int, object] = {}
 
-    def __enter__(self) -> _Stop:
+    def __enter__(self) -> _Runs:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 if signal.getsignal(sig) is not signal.SIG_IGN:
@@ -100,51 +128,94 @@ class _Stop:
             signal.signal(sig, handler)  # type: ignore[arg-type]
 
     def _handle(self, signum: int, frame: object) -> None:
-        if self.signum is None:
-            self.signum = signum
-            print(f"sweep: {signal.Signals(signum).name}: waiting for the running jobs to checkpoint", flush=True)
+        first = self.signum is None
+        self.signum = signum
+        with self._lock:
+            for proc in self._procs:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.send_signal(signum)
+        what = "waiting for the runs to checkpoint" if first else "passed on: the runs stop at once"
+        sys.stdout.write(f"sweep: {signal.Signals(signum).name}: {what}\n")
+        sys.stdout.flush()
+
+    @contextlib.contextmanager
+    def start(self, args: list[str], log: object) -> Iterator[subprocess.Popen | None]:
+        """A started process (``None`` once a signal came), tracked while the block runs."""
+        with self._lock:
+            if self.signum is not None:
+                yield None
+                return
+            proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            self._procs.add(proc)
+        try:
+            yield proc
+        finally:
+            with self._lock:
+                self._procs.discard(proc)
 
 
-def run_sweep(jobs: Sequence[Job], overrides: Sequence[str], parallel: int, threads: int) -> int:
-    """Run the jobs ``parallel`` at a time, each logging to ``RUN.log`` beside its folder; exit status."""
+def _lock_folder(out: Path) -> object:
+    """Hold ``OUT/.sweep.lock`` (POSIX), so that two sweeps never write one run folder."""
+    out.mkdir(parents=True, exist_ok=True)
+    handle = (out / ".sweep.lock").open("w")
+    try:
+        import fcntl
+    except ImportError:  # Windows: no lock
+        return handle
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.close()
+        raise SweepError(f"another sweep is running in {out}") from None
+    return handle
+
+
+def run_sweep(jobs: Sequence[Job], overrides: Sequence[str], parallel: int, threads: int, out: Path) -> int:
+    """Run the jobs ``parallel`` at a time, each logging to ``RUN.log`` beside its folder; the exit status."""
+    lock = _lock_folder(out)
     failed: list[str] = []
-    lock = threading.Lock()
+    said = threading.Lock()
 
     def say(message: str) -> None:
-        with lock:
+        with said:
             print(message, flush=True)
 
-    with _Stop() as stop:
+    with _Runs() as runs:
 
         def run(job: Job) -> None:
-            if stop.signum is not None:
+            if runs.signum is not None:
                 return
-            args = command(job, overrides, threads)
+            try:
+                args = command(job, overrides, threads)
+            except SweepError as exc:
+                say(f"FAILED   {exc}")
+                failed.append(job.name)
+                return
             if args is None:
                 say(f"done     {job.name} (at {steps_done(job.run_dir):,} steps)")
                 return
-            job.run_dir.parent.mkdir(parents=True, exist_ok=True)
             verb = "resume  " if "--resume" in args else "start   "
-            say(f"{verb} {job.name} -> {job.target:,} steps")
             started = time.monotonic()
-            with job.run_dir.with_name(job.name + ".log").open("a") as log:
-                code = subprocess.run(args, stdout=log, stderr=subprocess.STDOUT).returncode
+            with job.run_dir.with_name(job.name + ".log").open("a") as log, runs.start(args, log) as proc:
+                if proc is None:
+                    return
+                say(f"{verb} {job.name} -> {job.target:,} steps")
+                code = proc.wait()
             minutes = (time.monotonic() - started) / 60
             if code == 0:
                 say(f"finished {job.name} in {minutes:.1f} min")
-            elif stop.signum is not None and code in (130, 143):
+            elif runs.signum is not None:  # also a run that the signal met while it was starting
                 say(f"stopped  {job.name} after {minutes:.1f} min at {steps_done(job.run_dir):,} steps")
             else:
                 say(f"FAILED   {job.name} (exit {code}; see {job.name}.log)")
-                with lock:
-                    failed.append(job.name)
+                failed.append(job.name)
 
         with ThreadPoolExecutor(max_workers=parallel) as pool:
             list(pool.map(run, jobs))
-    if stop.signum is not None:
-        print("sweep: stopped; the same command goes on from the checkpoints")
-        return 128 + stop.signum
+    lock.close()
     if failed:
         print(f"sweep: {len(failed)} of {len(jobs)} failed: {', '.join(failed)}")
-        return 1
-    return 0
+    if runs.signum is not None:
+        print("sweep: stopped; the same command goes on from the checkpoints")
+        return 128 + runs.signum
+    return 1 if failed else 0

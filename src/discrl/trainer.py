@@ -223,6 +223,8 @@ class Trainer:
         total_iterations = self.schedule_timesteps // samples
         self._stop_requested = False
         self._start_envs()
+        if self._logger is not None:
+            self._logger.write_config(self._run_config())  # a longer learn() stretches the schedule
         cb = as_callback(callback)
         cb.on_training_start(self)
         bar = self._progress_bar(progress_bar)
@@ -366,14 +368,18 @@ class Trainer:
         self._obs = self._env.reset(seed=s.seed + 104_729 * self.iteration)  # a fresh episode on resume
         self._ep_return[:] = 0.0
         if self.run_dir is not None and self._logger is None:
-            config = {
-                "algo": self.settings.algo,
-                "env_id": self.env_id,
-                "settings": self.settings.to_dict(),
-                "versions": environment_versions(),
-            }
-            self._logger = RunLogger(self.run_dir, config, self.tensorboard, resume_at=self._resumed_at)
+            self._logger = RunLogger(self.run_dir, self._run_config(), self.tensorboard, resume_at=self._resumed_at)
             self._resumed_at = None  # the folder is cut once; a later logger (after close) only appends
+
+    def _run_config(self) -> dict[str, Any]:
+        """config.json: what ran, with the learning-rate schedule's length (which ``learn`` can stretch)."""
+        return {
+            "algo": self.settings.algo,
+            "env_id": self.env_id,
+            "settings": self.settings.to_dict(),
+            "schedule_timesteps": self.schedule_timesteps,
+            "versions": environment_versions(),
+        }
 
     def _collect(self) -> tuple[Batch, list[float]]:
         """Run the current policy for ``n_steps``; return the raw batch and finished-episode returns."""
