@@ -368,3 +368,24 @@ def test_the_table_quotes_table_1_only_for_runs_with_the_paper_s_settings(tmp_pa
         config = {"algo": "disc", "env_id": "HalfCheetah-v5", "settings": disc, "schedule_timesteps": steps}
         (budget / "config.json").write_text(json.dumps(config))
         assert paper_figure(budget) == expected
+
+
+def test_a_second_signal_stops_at_once_unless_it_is_the_same_stop_delivered_twice(monkeypatch) -> None:
+    from discrl.cli import GracefulStop, Interrupted
+
+    class Model:
+        stops = 0
+
+        def request_stop(self) -> None:
+            self.stops += 1
+
+    clock = iter([100.0, 100.01, 101.0])  # the first, a copy 10 ms later (sweep + batch system), a real second
+    monkeypatch.setattr("discrl.cli.time.monotonic", lambda: next(clock))
+    model = Model()
+    stop = GracefulStop(model)
+    stop._handle(signal.SIGTERM, None)
+    stop._handle(signal.SIGTERM, None)
+    assert model.stops == 1
+    with pytest.raises(Interrupted) as info:
+        stop._handle(signal.SIGTERM, None)
+    assert info.value.signum == signal.SIGTERM

@@ -44,10 +44,14 @@ class GracefulStop:
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    # A batch system that signals every process of a job, and a sweep that passes the signal on, deliver one
+    # stop twice within milliseconds: a second signal this soon is the same stop, not "at once".
+    SAME_STOP_S = 0.5
 
     def __init__(self, model: Any) -> None:
         self.model = model
         self.signum: int | None = None
+        self._first_at = 0.0
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> GracefulStop:
@@ -63,8 +67,10 @@ class GracefulStop:
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         if self.signum is not None:
+            if time.monotonic() - self._first_at < self.SAME_STOP_S:
+                return
             raise Interrupted(signum)
-        self.signum = signum
+        self.signum, self._first_at = signum, time.monotonic()
         self.model.request_stop()
         # os.write, not print: the handler may interrupt a write to stderr (the progress bar's)
         os.write(2, f"discrl: {signal.Signals(signum).name}: stopping after this iteration (again: at once)\n".encode())
