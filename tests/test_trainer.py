@@ -252,6 +252,17 @@ def test_background_evaluation_gives_the_same_rows(tiny, tmp_path: Path) -> None
     assert (tmp_path / "sync" / "eval.csv").read_text() == (tmp_path / "async" / "eval.csv").read_text()
 
 
+def test_the_wait_for_background_evaluations_is_logged_on_the_row_it_follows(tiny, tmp_path: Path) -> None:
+    for name, background in (("sync", False), ("async", True)):  # a checkpoint every 2 iterations waits for all
+        model = DISC("Pendulum-v1", seed=5, run_dir=tmp_path / name, tensorboard=False,
+                     **{**tiny, "eval_async": background})
+        model.learn(64 * 4)
+        model.close()
+    waits = {name: [float(r["time_eval_wait"]) for r in _metrics(tmp_path / name)] for name in ("sync", "async")}
+    assert waits["sync"] == [0.0] * 4  # evaluated in the foreground: in time_eval
+    assert waits["async"][0] == waits["async"][2] == 0.0 and waits["async"][1] > 0 and waits["async"][3] > 0
+
+
 def test_several_envs_per_iteration(tiny) -> None:
     model = DISC("Pendulum-v1", seed=0, num_envs=3, **tiny)
     model.learn(64 * 3 * 3)

@@ -49,11 +49,12 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "time_prepare",
     "time_update",
     "time_eval",
+    "time_eval_wait",
 )
 EVAL_COLUMNS: tuple[str, ...] = ("global_step", "iteration", "eval_return", "episode_returns")
 # Columns that measure the clock; everything else is a function of the seed.
 TIMING_COLUMNS: frozenset[str] = frozenset(
-    {"wall_time", "steps_per_second", "time_sample", "time_prepare", "time_update", "time_eval"}
+    {"wall_time", "steps_per_second", "time_sample", "time_prepare", "time_update", "time_eval", "time_eval_wait"}
 )
 
 

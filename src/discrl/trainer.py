@@ -320,6 +320,7 @@ class Trainer:
             "eval_steps": result[2] if result else None,
             "eval_episode_returns": result[1] if result else None,
             **{f"time_{phase}": clock[i + 1] - clock[i] for i, phase in enumerate(PHASES)},
+            "time_eval_wait": 0.0,  # set by _finish_rows if the trainer then waits for background evaluations
         }
         self._waiting.append((row, evaluation is True))
         every = self.settings.checkpoint_interval
@@ -337,9 +338,13 @@ class Trainer:
         if self._background is not None:
             for ticket, (mean, returns, steps) in self._background.collect(block=False):
                 self._fill(ticket, mean, returns, steps)
-            while block and self._background.in_flight:
-                for ticket, (mean, returns, steps) in self._background.collect(block=True):
-                    self._fill(ticket, mean, returns, steps)
+            if block and self._background.in_flight:
+                waited = time.perf_counter()
+                while self._background.in_flight:
+                    for ticket, (mean, returns, steps) in self._background.collect(block=True):
+                        self._fill(ticket, mean, returns, steps)
+                if self._waiting:  # the newest row: the wait (or the help with queued episodes) followed it
+                    self._waiting[-1][0]["time_eval_wait"] += time.perf_counter() - waited
         done = []
         while self._waiting and not self._waiting[0][1]:
             row, _ = self._waiting.popleft()
