@@ -48,3 +48,20 @@ def test_gpu_bench_runs_its_comparison_on_two_cpu_trainers(tmp_path: Path) -> No
     assert row["parity"]["advantages"] == row["parity"]["targets"] == 0.0
     assert row["cpu"]["update_s"] > 0 and results["end_to_end"]["device"]["steps_per_s"] > 0
     assert "| 2 | 128 |" in (tmp_path / "gpu.md").read_text()
+
+
+def test_eval_share_reads_a_checkpoint_and_writes_its_table(tmp_path: Path) -> None:
+    from discrl import PPO
+
+    spec = importlib.util.spec_from_file_location("eval_share", Path(__file__).parents[1] / "bench" / "eval_share.py")
+    eval_share = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(eval_share)
+    model = PPO("Pendulum-v1", seed=0, n_steps=256, epochs=1, grad_steps=2, minibatch_size=16, eval_episodes=2,
+                eval_max_steps=400)
+    model.learn(256)
+    model.save(tmp_path / "latest.pt", include_replay=True)
+    model.close()
+    out = tmp_path / "share.md"
+    assert eval_share.main([str(tmp_path / "latest.pt"), "--iterations", "1", "--rounds", "1", "--out", str(out)]) == 0
+    row = [line for line in out.read_text().splitlines() if line.startswith("| ppo Pendulum-v1")]
+    assert len(row) == 1 and row[0].count("|") == 6 and "%" in row[0]  # name, two timings, share, per round
