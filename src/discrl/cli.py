@@ -208,9 +208,10 @@ def cmd_table(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from discrl.config import SETTINGS_BY_ALGO, SettingsError, parse_overrides
-    from discrl.envs import EnvError, check_env_id, check_envpool
+    from discrl.envs import EnvError
     from discrl.plotting import read_eval, summarize_runs
     from discrl.sweep import SweepError, plan, run_sweep
+    from discrl.trainer import check_task
 
     if args.jobs < 0 or args.threads < 0:
         raise UsageError("--jobs and --threads must be >= 0 (0: one run per core; automatic threads)")
@@ -221,15 +222,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 if key in overrides:
                     raise SettingsError(f"{key}: give it as {flag}")
             settings = SETTINGS_BY_ALGO[algo](**overrides)
-            if settings.device.startswith("cuda"):
-                import torch
-
-                if not torch.cuda.is_available():
-                    raise SettingsError(f"device: {settings.device!r} requested but CUDA is not available")
             for env_id in args.env:
-                check_env_id(env_id, settings.env_kwargs)
-                if settings.sampler == "envpool":
-                    check_envpool(env_id)
+                check_task(env_id, settings)  # as discrl train's trainer will
     except (SettingsError, EnvError) as exc:
         raise UsageError(f"{algo}: {exc}") from None
     jobs = plan(args.algo, args.env, args.seeds, Path(args.out), args.timesteps, args.stop_after or None)

@@ -124,6 +124,19 @@ class Prepared:
     batch_rows: int  # rows per stored batch (all equal): batch i holds rows [i * batch_rows, (i + 1) * batch_rows)
 
 
+def check_task(env_id: str, settings: Settings) -> tuple[int, int]:
+    """What a trainer needs before it can run ``env_id`` with ``settings``: ``(obs_dim, act_dim)``.
+
+    Raises ``EnvError`` (task, EnvPool) or ``SettingsError`` (CUDA asked for but absent).
+    """
+    if settings.device.startswith("cuda") and not torch.cuda.is_available():
+        raise SettingsError(f"device: {settings.device!r} requested but CUDA is not available")
+    dims = check_env_id(env_id, settings.env_kwargs)
+    if settings.sampler == "envpool":
+        check_envpool(env_id)
+    return dims
+
+
 class Trainer:
     """Shared trainer. Use ``DISC``, ``PPO`` or ``PPOAMBER``; keyword arguments are settings."""
 
@@ -144,13 +157,9 @@ class Trainer:
             settings = settings.replace(**overrides)
         if seed is not None:
             settings = settings.replace(seed=seed)
-        if settings.device.startswith("cuda") and not torch.cuda.is_available():
-            raise SettingsError(f"device: {settings.device!r} requested but CUDA is not available")
         self.settings = settings
         self.env_id = env
-        self.obs_dim, self.act_dim = check_env_id(env, settings.env_kwargs)
-        if settings.sampler == "envpool":
-            check_envpool(env)
+        self.obs_dim, self.act_dim = check_task(env, settings)
         cap, limit = settings.eval_max_steps // settings.eval_episodes, episode_limit(env, settings.env_kwargs)
         if settings.eval_interval and limit is not None and cap < limit:
             warnings.warn(
