@@ -231,9 +231,9 @@ class Trainer:
             self.schedule_timesteps = max(self.schedule_timesteps, self.target_timesteps)
         total_iterations = self.schedule_timesteps // samples
         self._stop_requested = False
-        self._start_envs()
-        if self._logger is not None:
-            self._logger.write_config(self._run_config())  # a longer learn() stretches the schedule
+        if self._logger is not None:  # a later learn() on an open run folder may have stretched the schedule
+            self._logger.write_config(self._run_config())
+        self._start_envs()  # a new logger writes config.json itself
         cb = as_callback(callback)
         cb.on_training_start(self)
         bar = self._progress_bar(progress_bar)
