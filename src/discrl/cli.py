@@ -34,27 +34,16 @@ class Interrupted(KeyboardInterrupt):
         self.signum = signum
 
 
-class GracefulStop:
-    """The first SIGINT or SIGTERM stops training after the current iteration, a second one at once.
+class SignalScope:
+    """While the block runs, SIGINT and SIGTERM go to ``self._handle`` (main thread only), then back.
 
-    The first calls ``model.request_stop()``, so ``learn`` ends the usual way: the iteration is
-    logged, the background evaluations are collected and ``latest.pt`` is written, and ``--resume``
-    loses nothing. A cluster's SIGTERM before its SIGKILL is the case it is made for. A signal that
-    the shell ignores for this process (a job started with ``&`` in a script) stays ignored.
+    A signal that the shell ignores for this process (a job started with ``&`` in a script) stays ignored.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
-    # A batch system that signals every process of a job, and a sweep that passes the signal on, deliver one
-    # stop twice within milliseconds: a second signal this soon is the same stop, not "at once".
-    SAME_STOP_S = 0.5
 
-    def __init__(self, model: Any) -> None:
-        self.model = model
-        self.signum: int | None = None
-        self._first_at = 0.0
+    def __enter__(self) -> Any:
         self._previous: dict[int, Any] = {}
-
-    def __enter__(self) -> GracefulStop:
         if threading.current_thread() is threading.main_thread():  # signal handlers live in the main thread
             for sig in self.SIGNALS:
                 if signal.getsignal(sig) is not signal.SIG_IGN:
@@ -64,6 +53,27 @@ class GracefulStop:
     def __exit__(self, *exc: object) -> None:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        raise NotImplementedError
+
+
+class GracefulStop(SignalScope):
+    """The first SIGINT or SIGTERM stops training after the current iteration, a second one at once.
+
+    The first calls ``model.request_stop()``, so ``learn`` ends the usual way: the iteration is
+    logged, the background evaluations are collected and ``latest.pt`` is written, and ``--resume``
+    loses nothing. A cluster's SIGTERM before its SIGKILL is the case it is made for.
+    """
+
+    # A batch system that signals every process of a job, and a sweep that passes the signal on, deliver one
+    # stop twice within milliseconds: a second signal this soon is the same stop, not "at once".
+    SAME_STOP_S = 0.5
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+        self.signum: int | None = None
+        self._first_at = 0.0
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         if self.signum is not None:

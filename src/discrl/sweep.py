@@ -21,6 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from discrl.cli import SignalScope
 from discrl.envs import PAPER_TASKS
 
 __all__ = ["Job", "plan", "command", "run_sweep", "SweepError"]
@@ -107,25 +108,13 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
     return args
 
 
-class _Runs:
+class _Runs(SignalScope):
     """The running ``discrl train`` processes, in sessions of their own: signals reach them through us only."""
 
     def __init__(self) -> None:
         self.signum: int | None = None
         self._procs: set[subprocess.Popen] = set()
         self._lock = threading.Lock()
-        self._previous: dict[int, object] = {}
-
-    def __enter__(self) -> _Runs:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                if signal.getsignal(sig) is not signal.SIG_IGN:
-                    self._previous[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)  # type: ignore[arg-type]
 
     def _handle(self, signum: int, frame: object) -> None:
         first = self.signum is None
