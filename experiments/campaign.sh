@@ -1,0 +1,73 @@
+#!/usr/bin/env bash
+# The evidence campaign (issue 18): the paper's decisive runs, in its order of priority, two runs at a
+# time on a 2-core machine (one torch thread each). Every stage is a `discrl sweep`, so running this
+# script again skips what is done and resumes the rest from checkpoints/latest.pt.
+#
+#   CAMPAIGN=~/campaign nohup bash experiments/campaign.sh > ~/campaign/campaign.log 2>&1 &
+#   kill -TERM PID      # every run stops after its iteration with a checkpoint; run the script again to go on
+#
+# CAMPAIGN (default ~/campaign) holds the run folders, outside the work tree so that they survive a
+# fresh checkout; DISCRL (default `discrl`) is the command, e.g. a venv of its own pinned to one commit.
+set -u
+C=${CAMPAIGN:-$HOME/campaign}
+DISCRL=${DISCRL:-discrl}
+export OMP_NUM_THREADS=1
+mkdir -p "$C"
+
+pids=()
+stopping=0
+on_signal() {
+  stopping=1
+  [ ${#pids[@]} -gt 0 ] && kill -TERM "${pids[@]}" 2>/dev/null
+}
+trap on_signal TERM INT
+
+sweep() {  # a sweep in the background, joined by `together`
+  echo "$(date -u +%FT%TZ) sweep $*"
+  $DISCRL sweep --threads 1 "$@" &
+  pids+=($!)
+}
+
+together() {  # wait for this stage's sweeps; stop the script if a signal came
+  local pid
+  for pid in "${pids[@]}"; do
+    while kill -0 "$pid" 2>/dev/null; do wait "$pid"; done  # a trapped signal interrupts wait: wait again
+  done
+  pids=()
+  if [ "$stopping" = 1 ]; then
+    echo "$(date -u +%FT%TZ) campaign stopped; run it again to go on"
+    exit 143
+  fi
+}
+
+TEN_M=(--timesteps 10000000 --set eval_interval=5)  # the paper's 10M schedule; evaluation every 5th iteration
+
+# 1. Ant-v5, 3M steps: DISC and PPO, seeds 0 and 1; PPO-AMBER with eps_b = 0.1 and 0.2, seed 0.
+sweep --algo disc ppo --env Ant-v5 --seeds 0 1 --jobs 2 --out "$C/ant"
+together
+sweep --algo ppo-amber --env Ant-v5 --seeds 0 --jobs 1 --set batch_eps=0.1 --out "$C/ant_amber_eb0.1"
+sweep --algo ppo-amber --env Ant-v5 --seeds 0 --jobs 1 --set batch_eps=0.2 --out "$C/ant_amber_eb0.2"
+together
+
+# 2-3. Humanoid-v5 and HumanoidStandup-v5, the 10M schedule to the end: DISC and PPO, seed 0.
+sweep --algo disc ppo --env Humanoid-v5 --seeds 0 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
+together
+sweep --algo disc ppo --env HumanoidStandup-v5 --seeds 0 --jobs 2 "${TEN_M[@]}" --out "$C/standup10m"
+together
+
+# 4. BipedalWalker-v3 and BipedalWalkerHardcore-v3, 3M steps: DISC and PPO, seed 0.
+sweep --algo disc ppo --env BipedalWalker-v3 BipedalWalkerHardcore-v3 --seeds 0 --jobs 2 --out "$C/bipedal"
+together
+
+# 5. Humanoid-v5 ablations (Fig. 6): the first 2M steps of the 10M schedule, beside item 2's DISC run.
+ablation() {  # name, --set value
+  sweep --algo disc --env Humanoid-v5 --seeds 0 --jobs 1 "${TEN_M[@]}" --stop-after 2000000 --set "$2" \
+    --out "$C/ablation_$1"
+}
+ablation gae estimator=gae
+ablation kl penalty=kl
+together
+ablation eb0 batch_eps=0
+ablation rawactions clip_actions=false
+together
+echo "$(date -u +%FT%TZ) campaign complete"
