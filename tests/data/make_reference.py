@@ -1,0 +1,69 @@
+"""Record the training reference that tests/test_reference.py compares against.
+
+Three iterations each of DISC, PPO and PPO-AMBER on Hopper-v5 (seed 3, one torch thread, the
+paper's settings and protocol), through the command line; the clock columns are dropped. The files
+in tests/data/reference_a590bfd/ came from commit a590bfd with
+
+    git checkout a590bfd && python tests/data/make_reference.py tests/data/reference_a590bfd
+
+and the machine's fingerprint (library versions and the CPU's instruction set) is kept beside them,
+since floating-point results are only bit-identical on the same kernels.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ALGOS = ("disc", "ppo", "ppo-amber")
+ENV_ID, SEED, ITERATIONS = "Hopper-v5", 3, 3
+CLOCK = {"wall_time", "steps_per_second", "time_sample", "time_prepare", "time_update", "time_eval",
+         "time_eval_wait"}
+
+
+def fingerprint() -> dict[str, str]:
+    """What the floating-point results depend on besides the code."""
+    import gymnasium
+    import mujoco
+    import numpy
+    import torch
+
+    return {"torch": torch.__version__, "numpy": numpy.__version__, "gymnasium": gymnasium.__version__,
+            "mujoco": mujoco.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability()}
+
+
+def train(algo: str, run_dir: Path) -> None:
+    """The run, as a user would start it."""
+    subprocess.run(
+        [sys.executable, "-m", "discrl.cli", "train", "--algo", algo, "--env", ENV_ID, "--seed", str(SEED),
+         "--timesteps", str(2048 * ITERATIONS), "--threads", "1", "--no-progress", "--out", str(run_dir)],
+        check=True, capture_output=True,
+    )
+
+
+def rows_without_clock(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return [{k: v for k, v in row.items() if k not in CLOCK} for row in csv.DictReader(f)]
+
+
+def main(out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    for algo in ALGOS:
+        with tempfile.TemporaryDirectory() as tmp:
+            run = Path(tmp) / "run"
+            train(algo, run)
+            for name in ("metrics.csv", "eval.csv"):
+                rows = rows_without_clock(run / name)
+                with (out / f"{algo}_{name}").open("w", newline="") as f:
+                    writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+                    writer.writeheader()
+                    writer.writerows(rows)
+    (out / "fingerprint.json").write_text(json.dumps(fingerprint(), indent=2, sort_keys=True) + "\n")
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]))
