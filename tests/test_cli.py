@@ -157,7 +157,7 @@ def test_resume_with_stop_after_goes_on_along_the_schedule(tmp_path: Path, capsy
 
 
 def test_a_run_folder_from_an_older_version_gets_today_s_columns(tmp_path: Path) -> None:
-    from discrl.logging import METRIC_COLUMNS, RunLogger
+    from discrl.run_folder import METRIC_COLUMNS, RunLogger
 
     old = [c for c in METRIC_COLUMNS if not c.endswith("_update")]
     with (tmp_path / "metrics.csv").open("w", newline="") as f:
@@ -236,7 +236,7 @@ def test_a_resumed_model_that_is_closed_and_trained_again_keeps_its_rows(tmp_pat
 
 
 def test_a_row_cut_short_by_a_crash_is_dropped_on_resume(tmp_path: Path) -> None:
-    from discrl.logging import METRIC_COLUMNS, RunLogger
+    from discrl.run_folder import METRIC_COLUMNS, RunLogger
 
     cells = ["1" if c in ("iteration", "global_step") else "0.5" for c in METRIC_COLUMNS]
     whole = ",".join(cells) + "\n"
@@ -330,7 +330,7 @@ def test_a_signal_after_the_last_iteration_changes_nothing(tmp_path: Path, monke
 
 
 def test_a_signal_the_shell_ignores_stays_ignored() -> None:
-    from discrl.cli import GracefulStop
+    from discrl.signals import GracefulStop
 
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # bash starts `cmd &` in a script like this
     try:
@@ -371,7 +371,7 @@ def test_the_table_quotes_table_1_only_for_runs_with_the_paper_s_settings(tmp_pa
 
 
 def test_a_second_signal_stops_at_once_unless_it_is_the_same_stop_delivered_twice(monkeypatch) -> None:
-    from discrl.cli import GracefulStop, Interrupted
+    from discrl.signals import GracefulStop, Interrupted
 
     class Model:
         stops = 0

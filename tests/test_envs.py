@@ -186,7 +186,7 @@ def test_env_kwargs_reach_the_training_environments_and_the_observation_size(tin
 def test_env_kwargs_reach_the_background_evaluator_s_child(tiny) -> None:
     import time
 
-    from discrl.evaluation import BackgroundEvaluator
+    from discrl.background import BackgroundEvaluator
 
     model = PPO("Pendulum-v1", seed=0, **{**tiny, "eval_interval": 0})
     bg = BackgroundEvaluator("Pendulum-v1", 2, 300, env_kwargs={"max_episode_steps": 50})

@@ -11,15 +11,9 @@ import numpy as np
 import pytest
 
 from discrl import PPO
-from discrl.evaluation import (
-    BackgroundEvaluator,
-    Evaluator,
-    _Claims,
-    align_on_grid,
-    max_average_return,
-    moving_average,
-    summarize,
-)
+from discrl.background import BackgroundEvaluator, _Claims
+from discrl.evaluation import Evaluator, summarize
+from discrl.statistics import align_on_grid, max_average_return, moving_average
 
 
 def _snapshot(tiny):

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from discrl.checkpoint import write_checkpoint
 from discrl.cli import main
 from discrl.sweep import Job, SweepError, command, plan
 
@@ -54,10 +55,10 @@ def test_a_job_starts_resumes_or_is_done(tmp_path: Path) -> None:
         command(job, [], threads=1)
     (job.run_dir / "checkpoints").mkdir()
     latest = job.run_dir / "checkpoints" / "latest.pt"
-    torch.save({"schedule_timesteps": 2_000_000, "target_timesteps": 2_000_000}, latest)
+    write_checkpoint({"schedule_timesteps": 2_000_000, "target_timesteps": 2_000_000}, latest)
     with pytest.raises(SweepError, match="schedule of 2,000,000 steps, not 1,000,000"):
         command(job, [], threads=1)  # resuming would anneal the learning rate on another schedule
-    torch.save({"schedule_timesteps": 1_000_000, "target_timesteps": 500_000}, latest)
+    write_checkpoint({"schedule_timesteps": 1_000_000, "target_timesteps": 500_000}, latest)
     (job.run_dir / "metrics.csv").write_text("iteration,global_step\n1,2048\n2,4096\n3,")  # a cut last row
     args = command(job, ["lr=1e-4"], threads=1)
     assert args is not None and args[-4:] == ["--resume", str(job.run_dir), "--stop-after", "500000"]

@@ -12,8 +12,9 @@ import torch
 
 from discrl import DISC, PPO, PPOAMBER, DISCSettings, PPOAMBERSettings, PPOSettings, SettingsError
 from discrl.config import parse_overrides
-from discrl.logging import METRIC_COLUMNS, TIMING_COLUMNS
 from discrl.normalization import ObservationNormalizer, RewardScaler
+from discrl.run_folder import METRIC_COLUMNS, TIMING_COLUMNS
+from discrl.update import minibatch_indices
 
 ALGOS = [DISC, PPO, PPOAMBER]
 
@@ -146,7 +147,7 @@ def test_disc_reuses_batches_and_adapts_alpha(tiny) -> None:
 @pytest.mark.parametrize("cls,penalty", [(DISC, "is"), (DISC, "kl"), (PPO, "none")])
 def test_only_the_penalty_term_is_computed_in_every_step(cls, penalty, tiny, monkeypatch) -> None:
     """J_IS and J_KL: the penalty in all steps (its mean is what alpha adapts to), the other only in the last epoch."""
-    import discrl.trainer as trainer
+    import discrl.algorithms as algorithms
 
     calls = {"is": 0, "kl": 0}
 
@@ -157,8 +158,8 @@ def test_only_the_penalty_term_is_computed_in_every_step(cls, penalty, tiny, mon
 
         return wrapper
 
-    monkeypatch.setattr(trainer, "is_loss", counted("is", trainer.is_loss))
-    monkeypatch.setattr(trainer, "kl_loss", counted("kl", trainer.kl_loss))
+    monkeypatch.setattr(algorithms, "is_loss", counted("is", algorithms.is_loss))
+    monkeypatch.setattr(algorithms, "kl_loss", counted("kl", algorithms.kl_loss))
     model = cls("Pendulum-v1", seed=0, **{**tiny, "epochs": 3, "grad_steps": 4, "penalty": penalty})
     model._start_envs()
     model.store.append(model._collect()[0])
@@ -340,7 +341,7 @@ def test_per_age_deviation_in_the_update_is_over_each_batch_s_samples(tiny, monk
         group["lr"] = 1e-30  # Adam's steps round to nothing
     p = model._prepare()
     rows = len(model.store) * 64
-    monkeypatch.setattr(model, "_minibatches", lambda p: [torch.arange(rows)] * model.settings.grad_steps)
+    monkeypatch.setattr("discrl.update.minibatch_indices", lambda s, p, device: [torch.arange(rows)] * s.grad_steps)
     before = [x.detach().clone() for x in model.policy.parameters()]
     out = model._update(p)
     assert all(torch.equal(a, b) for a, b in zip(before, model.policy.parameters()))
@@ -353,7 +354,7 @@ def test_shuffled_minibatches_split_each_epoch_into_a_permutation_of_the_batch(t
     model = PPO("Pendulum-v1", seed=0, minibatch_sampling="shuffle", **tiny)
     model.learn(64)
     p = model._prepare()
-    mbs = model._minibatches(p)
+    mbs = minibatch_indices(model.settings, p, model.device)
     assert len(mbs) == 4 and all(len(mb) == 16 for mb in mbs)
     assert torch.equal(torch.sort(torch.cat(mbs)).values, torch.arange(*p.current))
 
@@ -416,15 +417,11 @@ def test_automatic_threads_only_for_large_minibatches(tiny, monkeypatch) -> None
     try:
         model = DISC("Pendulum-v1", seed=0, **{**tiny, "minibatch_size": 64, "torch_threads": 0})
         assert model._max_threads == 2
-        model._set_update_threads(SimpleNamespace(batches_used=1))  # 64 samples a step
-        assert torch.get_num_threads() == 1
-        model._set_update_threads(SimpleNamespace(batches_used=15))  # 960 samples a step
-        assert torch.get_num_threads() == 1
-        model._set_update_threads(SimpleNamespace(batches_used=16))  # 1,024 samples a step
-        assert torch.get_num_threads() == 2
+        assert model._update_threads(SimpleNamespace(batches_used=1)) == 1  # 64 samples a step
+        assert model._update_threads(SimpleNamespace(batches_used=15)) == 1  # 960 samples a step
+        assert model._update_threads(SimpleNamespace(batches_used=16)) == 2  # 1,024 samples a step
         fixed = DISC("Pendulum-v1", seed=0, **{**tiny, "torch_threads": 1})
-        fixed._set_update_threads(SimpleNamespace(batches_used=64))
-        assert torch.get_num_threads() == 1
+        assert fixed._update_threads(SimpleNamespace(batches_used=64)) == 1
     finally:
         torch.set_num_threads(before)
 
@@ -440,14 +437,13 @@ def test_eval_yield_threads_drops_to_one_thread_while_the_evaluator_works(tiny, 
         model.store.append(model._collect()[0])
         prepared = model._prepare()
         busy = iter([True] * 3 + [False] * 1000)  # the evaluator finishes after three checks
-        model._background = SimpleNamespace(busy=lambda: next(busy), close=lambda: None)
+        model.evaluations.background = SimpleNamespace(busy=lambda: next(busy), close=lambda: None)
         seen: list[int] = []
         step = model.optimizer.step
         model.optimizer.step = lambda: (seen.append(torch.get_num_threads()), step())
-        model._set_update_threads(prepared)
         model._update(prepared)
         steps = model.settings.epochs * model.settings.grad_steps
-        if yield_threads:  # busy at _set_update_threads and the first two steps, then both threads
+        if yield_threads:  # busy at the update's start and its first two steps, then both threads
             assert seen == [1, 1] + [2] * (steps - 2)
         else:
             assert seen == [2] * steps
@@ -556,8 +552,8 @@ def test_a_resumed_run_continues_exactly_as_the_run_itself_after_restarting_its_
     rows_loaded: list[dict] = []
     loaded.learn(64 * 3, callback=lambda m, row: rows_loaded.append(row), reset_num_timesteps=False)
 
-    model._env.close()  # what a resume does: the environments restart, the stored episode is cut
-    model._env = None
+    model.rollout.env.close()  # what a resume does: the environments restart, the stored episode is cut
+    model.rollout = None
     model.store.cut_after_current()
     torch.set_rng_state(rng)
     rows_model: list[dict] = []

@@ -2,8 +2,9 @@
 
 __version__ = "0.1.0"
 
+from discrl.algorithms import DISCSettings, PPOAMBERSettings, PPOSettings  # noqa: E402
 from discrl.callbacks import Callback  # noqa: E402
-from discrl.config import DISCSettings, PPOAMBERSettings, PPOSettings, Settings, SettingsError  # noqa: E402
+from discrl.config import Settings, SettingsError  # noqa: E402
 from discrl.trainer import DISC, PPO, PPOAMBER, Trainer, TrainingDiverged  # noqa: E402
 
 __all__ = [

@@ -7,15 +7,16 @@ import os
 import shutil
 import signal
 import sys
-import threading
 import time
 from pathlib import Path
-from types import FrameType
-from typing import Any
 
-__all__ = ["main"]
+from discrl.algorithms import ALGORITHMS, settings_class
+from discrl.run_folder import RunPaths
+from discrl.signals import GracefulStop, Interrupted, SignalScope
 
-ALGO_NAMES = ("disc", "ppo", "ppo-amber")
+__all__ = ["main", "GracefulStop", "Interrupted", "SignalScope"]
+
+ALGO_NAMES = tuple(ALGORITHMS)
 
 
 class UsageError(Exception):
@@ -24,66 +25,6 @@ class UsageError(Exception):
 
 class RunFailed(Exception):
     """Training stopped on its own (it diverged): printed as one line on stderr, exit status 1."""
-
-
-class Interrupted(KeyboardInterrupt):
-    """A second signal: training stops at once; the exit status is 128 + ``signum``."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signum)
-        self.signum = signum
-
-
-class SignalScope:
-    """While the block runs, SIGINT and SIGTERM go to ``self._handle`` (main thread only), then back.
-
-    A signal that the shell ignores for this process (a job started with ``&`` in a script) stays ignored.
-    """
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __enter__(self) -> Any:
-        self._previous: dict[int, Any] = {}
-        if threading.current_thread() is threading.main_thread():  # signal handlers live in the main thread
-            for sig in self.SIGNALS:
-                if signal.getsignal(sig) is not signal.SIG_IGN:
-                    self._previous[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-
-    def _handle(self, signum: int, frame: FrameType | None) -> None:
-        raise NotImplementedError
-
-
-class GracefulStop(SignalScope):
-    """The first SIGINT or SIGTERM stops training after the current iteration, a second one at once.
-
-    The first calls ``model.request_stop()``, so ``learn`` ends the usual way: the iteration is
-    logged, the background evaluations are collected and ``latest.pt`` is written, and ``--resume``
-    loses nothing. A cluster's SIGTERM before its SIGKILL is the case it is made for.
-    """
-
-    # A batch system that signals every process of a job, and a sweep that passes the signal on, deliver one
-    # stop twice within milliseconds: a second signal this soon is the same stop, not "at once".
-    SAME_STOP_S = 0.5
-
-    def __init__(self, model: Any) -> None:
-        self.model = model
-        self.signum: int | None = None
-        self._first_at = 0.0
-
-    def _handle(self, signum: int, frame: FrameType | None) -> None:
-        if self.signum is not None:
-            if time.monotonic() - self._first_at < self.SAME_STOP_S:
-                return
-            raise Interrupted(signum)
-        self.signum, self._first_at = signum, time.monotonic()
-        self.model.request_stop()
-        # os.write, not print: the handler may interrupt a write to stderr (the progress bar's)
-        os.write(2, f"discrl: {signal.Signals(signum).name}: stopping after this iteration (again: at once)\n".encode())
 
 
 def _learn(model, steps: int, **kwargs) -> int | None:  # noqa: ANN001 - a Trainer, imported lazily
@@ -117,15 +58,15 @@ def _default_out(algo: str, env_id: str, seed: int) -> Path:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from discrl.config import SETTINGS_BY_ALGO, SettingsError, parse_overrides
+    from discrl.config import SettingsError, parse_overrides
     from discrl.envs import EnvError
-    from discrl.trainer import ALGORITHMS, Trainer
+    from discrl.trainer import Trainer, trainer_class
 
     if args.resume:
         run_dir = Path(args.resume)
-        ckpt = run_dir / "checkpoints" / "latest.pt"
+        ckpt = RunPaths(run_dir).latest
         if not ckpt.is_file():
-            raise UsageError(f"{run_dir} has no checkpoints/latest.pt to resume from")
+            raise UsageError(f"{run_dir} has no {ckpt.relative_to(run_dir)} to resume from")
         model = Trainer.load(ckpt, run_dir=run_dir)
         target = args.stop_after or model.target_timesteps  # --stop-after moves the target along the schedule
         if target > model.schedule_timesteps:
@@ -141,7 +82,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if args.algo is None or args.env is None:
         raise UsageError("train needs --algo and --env (or --resume RUN)")
-    settings_cls = SETTINGS_BY_ALGO[args.algo]
+    settings_cls = settings_class(args.algo)
     out = Path(args.out) if args.out else _default_out(args.algo, args.env, args.seed)
     if out.exists() and any(out.iterdir()):
         raise UsageError(f"output folder {out} exists and is not empty (use --resume to continue a run)")
@@ -152,14 +93,14 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.threads:
             overrides["torch_threads"] = args.threads
         settings = settings_cls(**overrides)
-        model = ALGORITHMS[args.algo](args.env, settings=settings, run_dir=out)
+        model = trainer_class(args.algo)(args.env, settings=settings, run_dir=out)
     except (SettingsError, EnvError) as exc:
         raise UsageError(str(exc)) from None
     steps = min(args.stop_after, args.timesteps) if args.stop_after else args.timesteps
     try:
         signum = _learn(model, steps, progress_bar=not args.no_progress, schedule_timesteps=args.timesteps)
     except BaseException:
-        if created and not (out / "metrics.csv").exists():
+        if created and not RunPaths(out).metrics.exists():
             shutil.rmtree(out, ignore_errors=True)
         raise
     if signum:
@@ -170,11 +111,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _resolve_checkpoint(path: Path) -> Path:
     if path.is_dir():
-        for name in ("final.pt", "latest.pt"):
-            candidate = path / "checkpoints" / name
+        paths = RunPaths(path)
+        for candidate in (paths.final, paths.latest):
             if candidate.is_file():
                 return candidate
-        raise UsageError(f"{path} holds no checkpoints/final.pt or checkpoints/latest.pt")
+        raise UsageError(f"{path} holds no {paths.final.relative_to(path)} or {paths.latest.relative_to(path)}")
     if not path.is_file():
         raise UsageError(f"no run folder or checkpoint at {path}")
     return path
@@ -196,7 +137,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def _run_folders(paths: list[str]) -> list[Path]:
     runs = [Path(r) for r in paths]
     for r in runs:
-        if not (r / "eval.csv").is_file():
+        if not RunPaths(r).eval.is_file():
             raise UsageError(f"{r} has no eval.csv")
     return runs
 
@@ -217,21 +158,20 @@ def cmd_table(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from discrl.config import SETTINGS_BY_ALGO, SettingsError, parse_overrides
-    from discrl.envs import EnvError
+    from discrl.config import SettingsError, parse_overrides
+    from discrl.envs import EnvError, check_task
     from discrl.plotting import read_eval, summarize_runs
     from discrl.sweep import SweepError, plan, run_sweep
-    from discrl.trainer import check_task
 
     if args.jobs < 0 or args.threads < 0:
         raise UsageError("--jobs and --threads must be >= 0 (0: one run per core; automatic threads)")
     try:  # refuse bad input once, before any run starts
         for algo in args.algo:
-            overrides = parse_overrides(args.set or [], SETTINGS_BY_ALGO[algo])
+            overrides = parse_overrides(args.set or [], settings_class(algo))
             for key, flag in (("seed", "--seeds"), ("torch_threads", "--threads")):
                 if key in overrides:
                     raise SettingsError(f"{key}: give it as {flag}")
-            settings = SETTINGS_BY_ALGO[algo](**overrides)
+            settings = settings_class(algo)(**overrides)
             for env_id in args.env:
                 check_task(env_id, settings)  # as discrl train's trainer will
     except (SettingsError, EnvError) as exc:
@@ -245,7 +185,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         code = run_sweep(jobs, args.set or [], parallel=parallel, threads=args.threads, out=Path(args.out))
     except SweepError as exc:
         raise UsageError(str(exc)) from None
-    finished = [job.run_dir for job in jobs if (job.run_dir / "eval.csv").is_file() and len(read_eval(job.run_dir)[0])]
+    finished = [job.run_dir for job in jobs if RunPaths(job.run_dir).eval.is_file() and len(read_eval(job.run_dir)[0])]
     if finished:
         print(summarize_runs(finished))
     return code

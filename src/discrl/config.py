@@ -1,7 +1,7 @@
-"""Settings: one validated dataclass per algorithm, with SPEC section 2's defaults.
+"""Settings: the validated dataclass that every algorithm's settings extend, with SPEC section 2's defaults.
 
-The three algorithms differ only in the defaults of these switches (SPEC section 1):
-``replay_batches``, ``objective``, ``clip_eps``, ``estimator``, ``inclusion``,
+The algorithms (``discrl.algorithms``) differ only in the defaults of these switches (SPEC
+section 1): ``replay_batches``, ``objective``, ``clip_eps``, ``estimator``, ``inclusion``,
 ``batch_eps`` and ``penalty``. Every ablation of the paper is a change of fields.
 """
 
@@ -12,15 +12,7 @@ import json
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
-__all__ = [
-    "Settings",
-    "DISCSettings",
-    "PPOSettings",
-    "PPOAMBERSettings",
-    "SettingsError",
-    "parse_overrides",
-    "SETTINGS_BY_ALGO",
-]
+__all__ = ["Settings", "SettingsError", "parse_overrides"]
 
 
 class SettingsError(ValueError):
@@ -138,12 +130,12 @@ class Settings:
     device: str = "cpu"
     torch_threads: int = 0  # 0: automatic, one thread for minibatches under 1,024 samples, all cores above
     # torch.set_float32_matmul_precision during recomputation and update; "medium" lets CPUs with AMX
-    # multiply in bfloat16: a 4,096-sample DISC step 0.8x the time, a 64-sample one 1.3x, and log-ratios
-    # off by ~2e-3 per dimension (docs/performance.md); "high" is TF32 on recent GPUs
+    # multiply in bfloat16 and "high" recent GPUs in TF32: faster for large minibatches, not bit-faithful
     matmul_precision: str = "highest"
     seed: int = 0
 
-    algo: ClassVar[str] = "base"
+    algo: ClassVar[str] = "base"  # the name in the command line, config.json and checkpoints
+    label: ClassVar[str] = "base"  # the name in figures and tables
 
     def __post_init__(self) -> None:
         self.validate()
@@ -203,44 +195,6 @@ class Settings:
         if unknown:
             raise SettingsError(f"{sorted(unknown)[0]}: unknown setting for {cls.algo}")
         return cls(**values)
-
-
-@dataclass
-class PPOSettings(Settings):
-    """PPO (Schulman et al., 2017) as the paper ran it: one batch, joint clip 0.2, GAE."""
-
-    algo: ClassVar[str] = "ppo"
-
-
-@dataclass
-class PPOAMBERSettings(Settings):
-    """PPO-AMBER (Han & Sung, 2017): PPO plus 64 stored batches chosen by eq. (4)."""
-
-    replay_batches: int = 64
-    inclusion: str = "joint"
-    batch_eps: float = 0.1
-    algo: ClassVar[str] = "ppo-amber"
-
-
-@dataclass
-class DISCSettings(Settings):
-    """DISC (Han & Sung, 2019): dimension-wise clip 0.4, GAE-V, eq. (5) reuse, adaptive IS loss."""
-
-    replay_batches: int = 64
-    clip_eps: float = 0.4
-    batch_eps: float = 0.1
-    inclusion: str = "dim"
-    estimator: str = "gae_v"
-    objective: str = "dim_clip"
-    penalty: str = "is"
-    algo: ClassVar[str] = "disc"
-
-
-SETTINGS_BY_ALGO: dict[str, type[Settings]] = {
-    "disc": DISCSettings,
-    "ppo": PPOSettings,
-    "ppo-amber": PPOAMBERSettings,
-}
 
 
 def _parse_value(raw: str) -> Any:

@@ -9,7 +9,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["EnvError", "EnvColumns", "EnvPoolColumns", "make_sampler", "check_env_id", "check_envpool", "PAPER_TASKS"]
+from discrl.config import Settings, SettingsError
+
+__all__ = [
+    "EnvError", "EnvColumns", "EnvPoolColumns", "make_sampler", "check_env_id", "check_envpool", "check_task",
+    "action_bounds", "episode_limit", "PAPER_TASKS",
+]
 
 # The paper's tasks in today's versions (SPEC section 5), with the paper's budgets.
 PAPER_TASKS: dict[str, int] = {
@@ -65,6 +70,30 @@ def check_env_id(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tu
         env.close()
 
 
+def check_task(env_id: str, settings: Settings) -> tuple[int, int]:
+    """What a trainer needs before it can run ``env_id`` with ``settings``: ``(obs_dim, act_dim)``.
+
+    Raises ``EnvError`` (task, EnvPool) or ``SettingsError`` (CUDA asked for but absent).
+    """
+    import torch
+
+    if settings.device.startswith("cuda") and not torch.cuda.is_available():
+        raise SettingsError(f"device: {settings.device!r} requested but CUDA is not available")
+    dims = check_env_id(env_id, settings.env_kwargs)
+    if settings.sampler == "envpool":
+        check_envpool(env_id)
+    return dims
+
+
+def action_bounds(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)`` of the task's action space."""
+    env = _make(env_id, env_kwargs)
+    try:
+        return env.action_space.low, env.action_space.high  # type: ignore[attr-defined]
+    finally:
+        env.close()
+
+
 def episode_limit(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> int | None:
     """The time limit that ``gymnasium.make(env_id, **env_kwargs)`` gives (``None``: none)."""
     if env_kwargs and env_kwargs.get("max_episode_steps") is not None:  # None: gymnasium.make uses the spec's
@@ -76,7 +105,7 @@ class EnvColumns:
     """``num_envs`` environments stepped in turn, each a column of the time-major store.
 
     The semantics of ``SyncVectorEnv`` with same-step autoreset, without its per-step
-    bookkeeping of infos (measured at about a third of a Hopper step; docs/performance.md):
+    bookkeeping of infos (a sizeable part of a cheap MuJoCo step):
     ``step`` returns the reset observation for a finished episode and its final
     observation in ``final_obs[i]``.
     """

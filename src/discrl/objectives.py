@@ -71,7 +71,7 @@ def disc_policy_loss_from_log(
     A clipped factor is the constant ``c = 1+eps`` (``A > 0``, ``rho_d > c``) or ``1-eps``
     (``A < 0``, ``rho_d < c``) and every other factor is ``rho_d`` itself, so
     ``w = exp(sum_d where(clipped_d, log c, log rho_d))``. This skips the product's backward
-    and the min/max masks, which cost a quarter of a DISC gradient step (docs/performance.md).
+    and the min/max masks, a large part of a DISC gradient step's cost.
     """
     positive = advantages > 0
     low, high = math.log1p(-clip_eps), math.log1p(clip_eps)

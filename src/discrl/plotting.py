@@ -9,7 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from discrl.evaluation import align_on_grid, max_average_return, moving_average
+from discrl.algorithms import ALGORITHMS
+from discrl.run_folder import RunPaths
+from discrl.statistics import align_on_grid, max_average_return, moving_average
 
 __all__ = ["read_eval", "read_metrics", "group_runs", "plot_runs", "plot_diagnostics", "summarize_runs"]
 
@@ -24,7 +26,6 @@ DIAGNOSTICS = (
 )
 AGE_TITLE = "DISC: mean |rho_t,d - 1| + 1 of B_i..B_i-3 (Fig. 7b)"
 
-LABELS = {"disc": "DISC", "ppo": "PPO", "ppo-amber": "PPO-AMBER"}
 
 # The paper's Table 1 (max average return, v1 tasks, 5 seeds, the budgets of envs.PAPER_TASKS), by today's id.
 _TABLE1_COLUMNS = ("DISC", "PPO", "PPO-AMBER (eps_b=0.1)", "PPO-AMBER (eps_b=0.2)")
@@ -48,7 +49,7 @@ _NEUTRAL = {"seed", "torch_threads", "device", "eval_async", "eval_yield_threads
 
 def read_eval(run: Path) -> tuple[np.ndarray, np.ndarray]:
     """``(training steps, mean evaluation return)`` of one run folder."""
-    with (run / "eval.csv").open() as f:
+    with RunPaths(run).eval.open() as f:
         rows = [r for r in csv.DictReader(f) if r["eval_return"] != ""]
     steps = np.array([float(r["global_step"]) for r in rows])
     returns = np.array([float(r["eval_return"]) for r in rows])
@@ -56,9 +57,9 @@ def read_eval(run: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _label(run: Path) -> tuple[str, str]:
-    config = json.loads((run / "config.json").read_text())
+    config = json.loads(RunPaths(run).config.read_text())
     algo = config["algo"]
-    label = LABELS.get(algo, algo)
+    label = ALGORITHMS[algo].label if algo in ALGORITHMS else algo
     if algo == "ppo-amber":
         label += f" (eps_b={config['settings']['batch_eps']})"
     env_kwargs = config["settings"].get("env_kwargs")
@@ -107,7 +108,7 @@ def plot_runs(runs: list[Path], output: Path, window: int = 10, title: str | Non
 
 def read_metrics(run: Path, column: str) -> tuple[np.ndarray, np.ndarray]:
     """``(training steps, column)`` from a run's metrics.csv, empty cells skipped."""
-    with (run / "metrics.csv").open() as f:
+    with RunPaths(run).metrics.open() as f:
         rows = [r for r in csv.DictReader(f) if r.get(column, "") != ""]
     return np.array([float(r["global_step"]) for r in rows]), np.array([float(r[column]) for r in rows])
 
@@ -157,7 +158,7 @@ def _plot_batch_ages(ax, runs: list[Path], window: int) -> None:  # noqa: ANN001
 
 
 def _wall_time(run: Path) -> float:
-    with (run / "metrics.csv").open() as f:
+    with RunPaths(run).metrics.open() as f:
         rows = list(csv.DictReader(f))
     return float(rows[-1]["wall_time"]) if rows else float("nan")
 
@@ -168,12 +169,11 @@ def paper_figure(run: Path) -> str | None:
     The learning rate anneals over the schedule, so a run on a shorter schedule is not the paper's
     (a run folder from before ``schedule_timesteps`` was recorded is taken as it comes).
     """
-    from discrl.config import SETTINGS_BY_ALGO
     from discrl.envs import PAPER_TASKS
 
-    config = json.loads((run / "config.json").read_text())
+    config = json.loads(RunPaths(run).config.read_text())
     env_id, algo, settings = config["env_id"], config["algo"], config["settings"]
-    defaults = SETTINGS_BY_ALGO[algo]().to_dict() if algo in SETTINGS_BY_ALGO else None
+    defaults = ALGORITHMS[algo]().to_dict() if algo in ALGORITHMS else None
     neutral = _NEUTRAL | ({"batch_eps"} if algo == "ppo-amber" else set())  # Table 1 has eps_b = 0.1 and 0.2
     if defaults is None or any(settings.get(k, v) != v for k, v in defaults.items() if k not in neutral):
         return None

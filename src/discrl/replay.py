@@ -111,8 +111,8 @@ class PackedColumns:
         """``widths[name]`` is a column's width; 0 makes a scalar column (one value per row).
 
         The table lives in ``memory`` (a previous table's ``memory``) when that has the width and
-        enough rows, so that a new iteration's table does not map its pages afresh: 23,500 page
-        faults and 0.75x the recomputation's time at 28 Humanoid batches (docs/performance.md).
+        enough rows, so that a new iteration's table does not map its pages afresh (page faults
+        are a visible part of a large store's recomputation).
         """
         self.slices: dict[str, tuple[int, int, bool]] = {}
         start = 0
@@ -133,9 +133,9 @@ class PackedColumns:
     def gather(self, rows: Tensor) -> dict[str, Tensor]:
         """Views of ``rows`` of every column, valid until the next gather of as many rows.
 
-        The rows land in a buffer kept per row count: at 4,096 Humanoid samples a step, writing into
-        the same memory each step instead of a fresh allocation takes 0.89-0.92x the update's time
-        (docs/performance.md). Autograd notices if a graph still holds the previous minibatch.
+        The rows land in a buffer kept per row count: writing into the same memory each step is
+        cheaper than a fresh allocation of a large minibatch. Autograd notices if a graph still
+        holds the previous minibatch.
         """
         block = self._blocks.get(len(rows))
         if block is None:

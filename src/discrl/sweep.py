@@ -21,8 +21,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from discrl.cli import SignalScope
+from discrl.checkpoint import read_checkpoint
 from discrl.envs import PAPER_TASKS
+from discrl.run_folder import RunPaths
+from discrl.signals import SignalScope
 
 __all__ = ["Job", "plan", "command", "run_sweep", "SweepError"]
 
@@ -64,7 +66,7 @@ def plan(
 
 def steps_done(run_dir: Path) -> int:
     """The global step of the last whole row in ``metrics.csv`` (0 if none)."""
-    path = run_dir / "metrics.csv"
+    path = RunPaths(run_dir).metrics
     if not path.is_file():
         return 0
     with path.open() as f:
@@ -73,9 +75,7 @@ def steps_done(run_dir: Path) -> int:
 
 
 def _schedule(checkpoint: Path) -> int:
-    import torch
-
-    state = torch.load(checkpoint, map_location="cpu", weights_only=False, mmap=True)  # no need to read the store
+    state = read_checkpoint(checkpoint, mmap=True)  # no need to read the store
     return int(state.get("schedule_timesteps", state["target_timesteps"]))
 
 
@@ -85,7 +85,7 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
     Raises ``SweepError`` for a folder that cannot be continued as asked.
     """
     base = [sys.executable, "-m", "discrl.cli", "train", "--no-progress"]
-    latest = job.run_dir / "checkpoints" / "latest.pt"
+    latest = RunPaths(job.run_dir).latest
     if latest.is_file():
         schedule = _schedule(latest)
         if schedule != job.timesteps:
@@ -96,7 +96,8 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
         return [*base, "--resume", str(job.run_dir), "--stop-after", str(job.target)]
     if job.run_dir.exists() and any(job.run_dir.iterdir()):
         if steps_done(job.run_dir):
-            raise SweepError(f"{job.name} has rows but no checkpoints/latest.pt (ended before its first checkpoint?): "
+            raise SweepError(f"{job.name} has rows but no {latest.relative_to(job.run_dir)} (ended before its first "
+                             f"checkpoint?): "
                              f"remove {job.run_dir} to start it over")
         raise SweepError(f"{job.run_dir} is not empty and holds no run: remove it to start the run")
     args = [*base, "--algo", job.algo, "--env", job.env_id, "--seed", str(job.seed), "--timesteps",
@@ -185,7 +186,7 @@ def run_sweep(jobs: Sequence[Job], overrides: Sequence[str], parallel: int, thre
                 return
             verb = "resume  " if "--resume" in args else "start   "
             started = time.monotonic()
-            with job.run_dir.with_name(job.name + ".log").open("a") as log, runs.start(args, log) as proc:
+            with RunPaths(job.run_dir).sweep_log.open("a") as log, runs.start(args, log) as proc:
                 if proc is None:
                     return
                 say(f"{verb} {job.name} -> {job.target:,} steps")

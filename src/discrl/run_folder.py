@@ -1,17 +1,63 @@
-"""The run folder: config.json, metrics.csv, eval.csv and TensorBoard events."""
+"""The run folder: where its files are (``RunPaths``); writing config.json, metrics.csv, eval.csv, TensorBoard."""
 
 from __future__ import annotations
 
 import csv
+import importlib.metadata
 import json
 import math
 import os
 import platform
 import subprocess
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["RunLogger", "METRIC_COLUMNS", "TIMING_COLUMNS", "environment_versions"]
+__all__ = ["RunPaths", "RunLogger", "METRIC_COLUMNS", "EVAL_COLUMNS", "TIMING_COLUMNS", "environment_versions"]
+
+
+@dataclass(frozen=True)
+class RunPaths:
+    """The files of one run folder: the one place their names are spelled. ``RunPaths(Path(folder))``."""
+
+    root: Path
+
+    @property
+    def config(self) -> Path:
+        return self.root / "config.json"
+
+    @property
+    def metrics(self) -> Path:
+        return self.root / "metrics.csv"
+
+    @property
+    def eval(self) -> Path:
+        return self.root / "eval.csv"
+
+    @property
+    def tensorboard(self) -> Path:
+        return self.root / "tb"
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.root / "checkpoints"
+
+    @property
+    def latest(self) -> Path:
+        """The checkpoint to resume from, written every ``checkpoint_interval`` iterations and at the end."""
+        return self.checkpoints / "latest.pt"
+
+    @property
+    def final(self) -> Path:
+        """The checkpoint written when a ``learn`` call ends."""
+        return self.checkpoints / "final.pt"
+
+    @property
+    def sweep_log(self) -> Path:
+        """A sweep's log of this run's processes, beside the folder."""
+        return self.root.with_name(self.root.name + ".log")
+
+
 
 # One row per iteration (SPEC section 6), in this order.
 METRIC_COLUMNS: tuple[str, ...] = (
@@ -69,12 +115,17 @@ def _git_commit() -> str | None:
         return None
 
 
+def _discrl_version() -> str | None:
+    try:
+        return importlib.metadata.version("discrl")
+    except importlib.metadata.PackageNotFoundError:  # run from a source tree that is not installed
+        return None
+
+
 def environment_versions() -> dict[str, Any]:
     """Versions of the package and of what it runs on, for config.json."""
     import gymnasium
     import torch
-
-    import discrl
 
     try:
         import mujoco
@@ -83,7 +134,7 @@ def environment_versions() -> dict[str, Any]:
     except ImportError:
         mujoco_version = None
     return {
-        "discrl": discrl.__version__,
+        "discrl": _discrl_version(),
         "torch": torch.__version__,
         "gymnasium": gymnasium.__version__,
         "mujoco": mujoco_version,
@@ -145,12 +196,13 @@ class RunLogger:
     ) -> None:
         """``resume_at=(iteration, global_step)`` of the checkpoint a run resumes from: the rows
         logged after it (by the part of the run that the checkpoint does not hold) are removed."""
-        self.dir = Path(run_dir)
+        self.paths = RunPaths(Path(run_dir))
+        self.dir = self.paths.root
         self.dir.mkdir(parents=True, exist_ok=True)
-        (self.dir / "checkpoints").mkdir(exist_ok=True)
+        self.paths.checkpoints.mkdir(exist_ok=True)
         self.write_config(config)
-        self._metrics_path = self.dir / "metrics.csv"
-        self._eval_path = self.dir / "eval.csv"
+        self._metrics_path = self.paths.metrics
+        self._eval_path = self.paths.eval
         through = resume_at[0] if resume_at is not None else None
         _rewrite(self._metrics_path, METRIC_COLUMNS, through)
         _rewrite(self._eval_path, EVAL_COLUMNS, through)
@@ -170,10 +222,10 @@ class RunLogger:
 
             # on resume, TensorBoard hides the events past the checkpoint's step
             purge = resume_at[1] + 1 if resume_at is not None else None
-            self._tb = SummaryWriter(log_dir=str(self.dir / "tb"), purge_step=purge)
+            self._tb = SummaryWriter(log_dir=str(self.paths.tensorboard), purge_step=purge)
 
     def write_config(self, config: dict[str, Any]) -> None:
-        (self.dir / "config.json").write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+        self.paths.config.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
 
     def log(self, row: dict[str, Any], episode_returns: list[float] | None = None) -> None:
         self._writer.writerow([_format(row.get(c)) for c in METRIC_COLUMNS])

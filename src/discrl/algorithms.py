@@ -1,0 +1,130 @@
+"""PPO, PPO-AMBER and DISC: what makes each algorithm, and the one registry of their names.
+
+The three are one trainer (SPEC section 1). An algorithm is its settings' defaults, and four
+switches in those settings pick the math that differs:
+
+| switch | PPO | PPO-AMBER | DISC |
+|---|---|---|---|
+| ``estimator``: advantages | GAE | GAE | GAE-V, eq. (7) |
+| ``replay_batches``, ``inclusion``: old batches | none (L = 1) | eq. (4), joint ``rho_t`` | eq. (5), per ``rho_t,d`` |
+| ``objective``: policy loss | joint clip, eq. (1) | joint clip, eq. (1) | dimension-wise clip, eq. (2) |
+| ``penalty``: added loss | none | none | ``alpha_IS * J_IS``, alpha adapted by eq. (3) |
+
+An ablation is a change of one switch (``--set estimator=gae``); a new variant is a settings
+class with other defaults and, if it needs new math, a new choice in one of the functions below
+(docs/architecture.md shows one).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+from torch import Tensor
+
+from discrl.config import Settings
+from discrl.estimators import gae, gae_v
+from discrl.objectives import (
+    dim_inclusion_stat,
+    disc_policy_loss_from_log,
+    is_loss,
+    joint_inclusion_stat,
+    kl_loss,
+    ppo_policy_loss,
+)
+
+__all__ = [
+    "PPOSettings", "PPOAMBERSettings", "DISCSettings", "ALGORITHMS", "settings_class",
+    "advantages", "inclusion_stat", "policy_loss", "penalties", "adapt_alpha",
+]
+
+
+@dataclass
+class PPOSettings(Settings):
+    """PPO (Schulman et al., 2017) as the paper ran it: one batch, joint clip 0.2, GAE."""
+
+    algo: ClassVar[str] = "ppo"
+    label: ClassVar[str] = "PPO"
+
+
+@dataclass
+class PPOAMBERSettings(Settings):
+    """PPO-AMBER (Han & Sung, 2017): PPO plus 64 stored batches chosen by eq. (4)."""
+
+    replay_batches: int = 64
+    inclusion: str = "joint"
+    batch_eps: float = 0.1
+    algo: ClassVar[str] = "ppo-amber"
+    label: ClassVar[str] = "PPO-AMBER"
+
+
+@dataclass
+class DISCSettings(Settings):
+    """DISC (Han & Sung, 2019): dimension-wise clip 0.4, GAE-V, eq. (5) reuse, adaptive IS loss."""
+
+    replay_batches: int = 64
+    clip_eps: float = 0.4
+    batch_eps: float = 0.1
+    inclusion: str = "dim"
+    estimator: str = "gae_v"
+    objective: str = "dim_clip"
+    penalty: str = "is"
+    algo: ClassVar[str] = "disc"
+    label: ClassVar[str] = "DISC"
+
+
+ALGORITHMS: dict[str, type[Settings]] = {cls.algo: cls for cls in (DISCSettings, PPOSettings, PPOAMBERSettings)}
+
+
+def settings_class(algo: str) -> type[Settings]:
+    """The settings class of an algorithm name (``KeyError`` names the known ones)."""
+    try:
+        return ALGORITHMS[algo]
+    except KeyError:
+        raise KeyError(f"unknown algorithm {algo!r}; known: {', '.join(ALGORITHMS)}") from None
+
+
+def advantages(
+    s: Settings, rewards: Tensor, values: Tensor, next_values: Tensor, ends: Tensor, rho: Tensor
+) -> tuple[Tensor, Tensor]:
+    """``(advantages, value targets)``: GAE-V corrects the old batches' traces by ``min(1, rho_t)``."""
+    if s.estimator == "gae_v":
+        return gae_v(rewards, values, next_values, ends, rho, s.gamma, s.lam)
+    return gae(rewards, values, next_values, ends, s.gamma, s.lam)
+
+
+def inclusion_stat(s: Settings, log_ratio_per_dim: Tensor) -> Tensor:
+    """The statistic an old batch must keep within ``batch_eps``: eq. (5) per dimension, or eq. (4) joint."""
+    return dim_inclusion_stat(log_ratio_per_dim) if s.inclusion == "dim" else joint_inclusion_stat(log_ratio_per_dim)
+
+
+def policy_loss(s: Settings, log_ratio_per_dim: Tensor, adv: Tensor) -> Tensor:
+    """Eq. (2), dimension-wise clipping (from log-ratios), or eq. (1) on the joint ratio."""
+    if s.objective == "dim_clip":
+        return disc_policy_loss_from_log(log_ratio_per_dim, adv, s.clip_eps, s.self_normalize)
+    return ppo_policy_loss(torch.exp(log_ratio_per_dim.sum(dim=-1)), adv, s.clip_eps)
+
+
+def penalties(
+    s: Settings, on_log_ratio: Tensor, on_mean: Tensor, log_std: Tensor, mu_mean: Tensor, mu_log_std: Tensor,
+    diagnose: bool,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """``(penalty, J_IS, J_KL)`` on the on-policy samples; the one that is not the penalty only if ``diagnose``.
+
+    ``penalty`` is ``J_IS`` (DISC), ``J_KL`` (the ablation of Fig. 6c) or zero; whichever term is not
+    needed stays a zero, so that a step pays only for what it uses.
+    """
+    zero = torch.zeros((), device=on_log_ratio.device)
+    j_is = is_loss(on_log_ratio) if s.penalty == "is" or diagnose else zero
+    j_kl = kl_loss(on_mean, log_std.expand_as(on_mean), mu_mean, mu_log_std) if s.penalty == "kl" or diagnose else zero
+    return {"is": j_is, "kl": j_kl, "none": zero}[s.penalty], j_is, j_kl
+
+
+def adapt_alpha(alpha: float, j_mean: float, j_targ: float, low: float, high: float) -> float:
+    """Eq. (3): double above ``1.5 * J_targ``, halve below ``J_targ / 1.5``, clamp to ``[low, high]``."""
+    if j_mean > 1.5 * j_targ:
+        alpha *= 2.0
+    elif j_mean < j_targ / 1.5:
+        alpha /= 2.0
+    return float(min(max(alpha, low), high))

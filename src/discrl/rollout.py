@@ -1,0 +1,98 @@
+"""Phase 1: sampling N steps per environment with the current policy (SPEC section 3, step 1).
+
+The policy acts through its NumPy copy (``NumpyActor``): per step, a forward pass of a 2x64
+network costs less in NumPy than torch's dispatch. Every step updates the observation and
+reward statistics; the batch keeps the raw observations, rewards and Gaussian samples and each
+step's own behaviour policy, so the recomputation can renormalise and reweight them later.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from discrl.envs import EnvColumns, EnvPoolColumns
+from discrl.normalization import ObservationNormalizer, RewardScaler
+from discrl.policy import NumpyActor
+from discrl.replay import Batch
+
+__all__ = ["Rollout", "collect"]
+
+
+@dataclass
+class Rollout:
+    """What sampling carries from one iteration to the next: the environments, where they stand."""
+
+    env: EnvColumns | EnvPoolColumns
+    obs: np.ndarray  # [E, obs_dim], the raw observation the next step acts on
+    episode_return: np.ndarray  # [E], each running episode's undiscounted return so far
+
+    @classmethod
+    def start(cls, env: EnvColumns | EnvPoolColumns, seed: int) -> Rollout:
+        """Fresh episodes in every environment."""
+        obs = env.reset(seed=seed)
+        return cls(env, obs, np.zeros(len(obs)))
+
+
+def collect(
+    rollout: Rollout,
+    actor: NumpyActor,
+    obs_norm: ObservationNormalizer,
+    reward_scaler: RewardScaler,
+    rng: np.random.Generator,
+    n_steps: int,
+    clip_actions: bool,
+    device: torch.device,
+) -> tuple[Batch, list[float]]:
+    """Run ``actor`` for ``n_steps`` in every environment; the raw batch and the finished episodes' returns.
+
+    All steps' Gaussian noise is drawn first, in one call. With ``clip_actions`` the environment
+    gets the sample clipped to its bounds; the batch stores the sample itself.
+    """
+    env, obs = rollout.env, rollout.obs
+    e, d, obs_dim = len(obs), len(actor.log_std), obs.shape[-1]
+    noise = rng.standard_normal((n_steps, e, d), dtype=np.float32)
+    obs_buf = np.empty((n_steps, e, obs_dim), np.float32)
+    act_buf = np.empty((n_steps, e, d), np.float32)
+    mean_buf = np.empty((n_steps, e, d), np.float32)
+    rew_buf = np.empty((n_steps, e), np.float32)
+    term_buf = np.empty((n_steps, e), bool)
+    trunc_buf = np.empty((n_steps, e), bool)
+    trunc_index: list[int] = []  # flat t * E + e of each truncated step, with its final observation
+    trunc_obs: list[np.ndarray] = []
+    returns: list[float] = []
+    for t in range(n_steps):
+        obs_norm.update(obs)
+        mean = actor.mean(obs_norm.normalize_np(obs))
+        action = mean + actor.std * noise[t]
+        env_action = np.clip(action, env.low, env.high) if clip_actions else action
+        next_obs, reward, terminated, truncated, final_obs = env.step(env_action)
+        ended = terminated | truncated
+        reward_scaler.update(reward, ended)
+        obs_buf[t], act_buf[t], mean_buf[t] = obs, action, mean
+        rew_buf[t], term_buf[t], trunc_buf[t] = reward, terminated, truncated & ~terminated
+        rollout.episode_return += reward
+        if ended.any():
+            for i in np.flatnonzero(ended):
+                returns.append(float(rollout.episode_return[i]))
+                rollout.episode_return[i] = 0.0
+                if truncated[i] and not terminated[i]:  # the final observation, for V's bootstrap
+                    trunc_index.append(t * e + int(i))
+                    trunc_obs.append(final_obs[int(i)])
+        obs = next_obs
+    rollout.obs = obs
+    batch = Batch(
+        obs=torch.from_numpy(obs_buf).to(device),
+        actions=torch.from_numpy(act_buf).to(device),
+        rewards=torch.from_numpy(rew_buf).to(device),
+        terminated=torch.from_numpy(term_buf).to(device),
+        truncated=torch.from_numpy(trunc_buf).to(device),
+        mu_mean=torch.from_numpy(mean_buf).to(device),
+        mu_log_std=torch.from_numpy(np.broadcast_to(actor.log_std, (n_steps, e, d)).copy()).to(device),
+        trunc_index=torch.tensor(trunc_index, dtype=torch.long, device=device),
+        trunc_obs=torch.from_numpy(np.asarray(trunc_obs, np.float32).reshape(-1, obs_dim)).to(device),
+        last_next_obs=torch.from_numpy(np.asarray(obs, np.float32)).to(device),
+    )
+    return batch, returns

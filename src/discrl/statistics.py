@@ -1,0 +1,46 @@
+"""The paper's statistics over seeds: moving averages, a shared grid of steps, max average return."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["moving_average", "align_on_grid", "max_average_return"]
+
+
+def moving_average(values: np.ndarray, window: int = 10) -> np.ndarray:
+    """Trailing moving average over ``window`` points (shorter at the start), same length."""
+    values = np.asarray(values, dtype=np.float64)
+    csum = np.cumsum(np.insert(values, 0, 0.0))
+    idx = np.arange(1, len(values) + 1)
+    lo = np.maximum(idx - window, 0)
+    return (csum[idx] - csum[lo]) / (idx - lo)
+
+
+def align_on_grid(
+    runs: Sequence[tuple[np.ndarray, np.ndarray]], grid: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Put every seed's ``(steps, returns)`` on one grid of training steps by linear interpolation.
+
+    The default grid is the first run's evaluation steps, cut to the range all runs cover.
+    Returns ``(grid, matrix [seeds, len(grid)])``.
+    """
+    if grid is None:
+        last = min(float(s[-1]) for s, _ in runs)
+        first = max(float(s[0]) for s, _ in runs)
+        base = np.asarray(runs[0][0], dtype=np.float64)
+        grid = base[(base >= first) & (base <= last)]
+    matrix = np.stack([np.interp(grid, s, r) for s, r in runs])
+    return grid, matrix
+
+
+def max_average_return(runs: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float, float]:
+    """Tables 1 and 2: average over seeds on one grid, take the max over the grid.
+
+    Returns ``(max average return, std across seeds at that point, training step of it)``.
+    """
+    grid, matrix = align_on_grid(runs)
+    mean = matrix.mean(axis=0)
+    best = int(np.argmax(mean))
+    return float(mean[best]), float(matrix[:, best].std()), float(grid[best])

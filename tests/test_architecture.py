@@ -1,0 +1,107 @@
+"""The package's shape (issue 13): no import cycle, dependencies one way, modules and functions short.
+
+Imports are read from the source (``ast``), module-level and inside functions alike, so a cycle
+hidden behind a deferred import is found too. ``TYPE_CHECKING`` imports are left out: they never run.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "src" / "discrl"
+MAX_MODULE_LINES, MAX_FUNCTION_LINES = 400, 60
+
+# The layers, lowest first: a module may import from its own layer or below, never above.
+LAYERS: list[set[str]] = [
+    {"estimators", "objectives", "normalization", "policy", "replay", "config", "signals", "statistics", "threads",
+     "checkpoint"},
+    {"algorithms", "envs", "evaluation", "run_folder", "callbacks"},
+    {"rollout", "prepare", "update", "background", "observers"},
+    {"trainer"},
+    {"plotting", "sweep"},
+    {"cli"},
+]
+LAYER = {name: i for i, layer in enumerate(LAYERS) for name in layer}
+
+
+def _is_type_checking(node: ast.If) -> bool:
+    return isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING"
+
+
+def imports_of(path: Path) -> set[str]:
+    """The ``discrl`` modules that ``path`` imports anywhere (outside ``if TYPE_CHECKING:``)."""
+    tree = ast.parse(path.read_text())
+    skipped = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If) and _is_type_checking(node)
+               for n in ast.walk(node)}
+    found = set()
+    for node in ast.walk(tree):
+        if id(node) in skipped:
+            continue
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "discrl":
+            if node.module == "discrl":  # from discrl import trainer / __version__
+                found |= {a.name for a in node.names if (PACKAGE / f"{a.name}.py").exists()}
+                found.add("__init__")
+            else:
+                found.add(node.module.split(".")[1])
+        elif isinstance(node, ast.Import):
+            found |= {a.name.split(".")[1] for a in node.names if a.name.startswith("discrl.")}
+            found |= {"__init__" for a in node.names if a.name == "discrl"}
+    return found - {path.stem}
+
+
+GRAPH = {p.stem: imports_of(p) for p in PACKAGE.glob("*.py")}
+
+
+def test_every_module_has_a_layer() -> None:
+    assert set(GRAPH) - {"__init__"} == set(LAYER)
+
+
+def test_no_import_cycle() -> None:
+    graph = {k: v - {"__init__"} for k, v in GRAPH.items() if k != "__init__"}
+    state: dict[str, int] = {}  # 1: on the path, 2: done
+
+    def visit(node: str, path: list[str]) -> None:
+        state[node] = 1
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                raise AssertionError("import cycle: " + " -> ".join([*path, node, nxt]))
+            if nxt not in state:
+                visit(nxt, [*path, node])
+        state[node] = 2
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node, [])
+
+
+@pytest.mark.parametrize("module", sorted(set(GRAPH) - {"__init__"}))
+def test_dependencies_run_one_way(module: str) -> None:
+    upward = {m for m in GRAPH[module] - {"__init__"} if LAYER[m] > LAYER[module]}
+    assert not upward, f"{module} (layer {LAYER[module]}) imports {sorted(upward)} from a higher layer"
+    if module != "cli":
+        assert "__init__" not in GRAPH[module], f"{module} imports the package's __init__ (the top of the graph)"
+
+
+def test_the_cycle_finder_finds_a_cycle(tmp_path: Path) -> None:
+    (tmp_path / "a.py").write_text("def f():\n    from discrl.b import g\n")
+    (tmp_path / "b.py").write_text("from discrl.a import f\n")
+    assert imports_of(tmp_path / "a.py") == {"b"} and imports_of(tmp_path / "b.py") == {"a"}
+
+
+def _says_why(doc: str | None) -> bool:
+    return bool(doc) and "lines because" in doc
+
+
+@pytest.mark.parametrize("path", sorted(PACKAGE.glob("*.py")), ids=lambda p: p.name)
+def test_modules_and_functions_are_short_or_say_why(path: Path) -> None:
+    tree = ast.parse(path.read_text())
+    lines = len(path.read_text().splitlines())
+    assert lines <= MAX_MODULE_LINES or _says_why(ast.get_docstring(tree)), f"{path.name}: {lines} lines"
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            length = node.end_lineno - node.lineno + 1
+            assert length <= MAX_FUNCTION_LINES or _says_why(ast.get_docstring(node)), (
+                f"{path.name}: {node.name} is {length} lines")
