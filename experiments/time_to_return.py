@@ -19,8 +19,9 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "bench"))
-from speed import PHASES, flops_per_sample  # noqa: E402
+sys.path.insert(0, str(Path(__file__).parents[1]))  # the repository root, for the bench package
+from bench.sections.arithmetic import flops_per_sample  # noqa: E402
+from bench.sections.training import PHASES  # noqa: E402
 
 from discrl.envs import check_env_id  # noqa: E402
 
@@ -61,8 +62,8 @@ def plot(runs: list[Path], output: Path, threshold: float, sb3_minutes: float | 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from discrl.evaluation import moving_average
     from discrl.plotting import read_eval, read_metrics
+    from discrl.statistics import moving_average
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for run in runs:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ast
 from pathlib import Path
+from typing import ClassVar  # at module level, where dataclasses look for it in string annotations
 
 import pytest
 
@@ -17,7 +18,7 @@ MAX_MODULE_LINES, MAX_FUNCTION_LINES = 400, 60
 # The layers, lowest first: a module may import from its own layer or below, never above.
 LAYERS: list[set[str]] = [
     {"estimators", "objectives", "normalization", "policy", "replay", "config", "signals", "statistics", "threads",
-     "checkpoint"},
+     "checkpoint", "version"},
     {"algorithms", "envs", "evaluation", "run_folder", "callbacks"},
     {"rollout", "prepare", "update", "background", "observers"},
     {"trainer"},
@@ -105,3 +106,34 @@ def test_modules_and_functions_are_short_or_say_why(path: Path) -> None:
             length = node.end_lineno - node.lineno + 1
             assert length <= MAX_FUNCTION_LINES or _says_why(ast.get_docstring(node)), (
                 f"{path.name}: {node.name} is {length} lines")
+
+
+def test_a_variant_is_a_settings_class_and_a_registry_entry(tmp_path: Path, monkeypatch, capsys) -> None:
+    """docs/architecture.md's example: DISC with GAE as an algorithm of its own, from the command line on."""
+    import json
+    from dataclasses import dataclass
+
+    from discrl import DISCSettings, Trainer
+    from discrl.algorithms import ALGORITHMS
+    from discrl.cli import main
+
+    @dataclass
+    class DISCGAESettings(DISCSettings):
+        estimator: str = "gae"
+        algo: ClassVar[str] = "disc-gae"
+        label: ClassVar[str] = "DISC (GAE)"
+
+    monkeypatch.setitem(ALGORITHMS, "disc-gae", DISCGAESettings)
+    out = tmp_path / "run"
+    tiny = ["n_steps=64", "epochs=1", "grad_steps=2", "minibatch_size=16", "eval_episodes=2", "eval_max_steps=400"]
+    args = ["train", "--algo", "disc-gae", "--env", "Pendulum-v1", "--timesteps", "128", "--out", str(out),
+            "--no-progress"]
+    assert main([*args, *(x for item in tiny for x in ("--set", item))]) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["algo"] == "disc-gae" and config["settings"]["estimator"] == "gae"
+    model = Trainer.load(out / "checkpoints" / "final.pt")
+    assert type(model.settings) is DISCGAESettings and model.num_timesteps == 128
+    model.close()
+    capsys.readouterr()
+    assert main(["table", str(out)]) == 0
+    assert "| DISC (GAE) |" in capsys.readouterr().out

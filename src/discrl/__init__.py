@@ -1,11 +1,12 @@
 """discrl: DISC, PPO and PPO-AMBER for continuous control (Han & Sung, ICML 2019)."""
 
-__version__ = "0.1.0"
-
 from discrl.algorithms import DISCSettings, PPOAMBERSettings, PPOSettings  # noqa: E402
 from discrl.callbacks import Callback  # noqa: E402
+from discrl.checkpoint import CheckpointError  # noqa: E402
 from discrl.config import Settings, SettingsError  # noqa: E402
+from discrl.envs import EnvFailure  # noqa: E402
 from discrl.trainer import DISC, PPO, PPOAMBER, Trainer, TrainingDiverged  # noqa: E402
+from discrl.version import __version__
 
 __all__ = [
     "DISC",
@@ -19,5 +20,7 @@ __all__ = [
     "PPOAMBERSettings",
     "SettingsError",
     "TrainingDiverged",
+    "EnvFailure",
+    "CheckpointError",
     "__version__",
 ]

@@ -2,7 +2,8 @@
 
 ``BackgroundEvaluator`` runs the queued evaluations' episodes in a child process at the lowest
 priority; a trainer that has to wait takes the episodes the child has not started.
-``PendingRows`` holds the trainer's metrics rows until their evaluations are in.
+``PendingRows`` holds the trainer's metrics rows until their evaluations are in; ``Evaluations``
+decides when the protocol evaluates, with which seeds, and in which process.
 """
 
 from __future__ import annotations
@@ -16,13 +17,13 @@ import time
 import traceback
 import warnings
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from discrl.evaluation import EpisodeOutcome, EvalResult, Evaluator, FrozenPolicy, summarize
 from discrl.signals import sigint_ignored
 
-__all__ = ["BackgroundEvaluator", "PendingRows", "child_slots", "MAX_IN_FLIGHT"]
+__all__ = ["BackgroundEvaluator", "PendingRows", "Evaluations", "child_slots", "MAX_IN_FLIGHT"]
 
 EVAL_NICENESS = 19  # the evaluator takes only the cycles that the trainer's threads leave free
 MAX_IN_FLIGHT = 64  # evaluations queued at once (the trainer lets them lag by two iterations)
@@ -308,11 +309,15 @@ class Evaluations:
     With ``eval_async`` they go to a ``BackgroundEvaluator``, started on first use.
     """
 
-    def __init__(self, env_id: str, settings: Any) -> None:
-        self.env_id, self.settings = env_id, settings
+    def __init__(self, env_id: str, settings: Callable[[], Any]) -> None:
+        self.env_id, self._settings = env_id, settings  # the trainer's settings as they are at each call
         self.count = 0
         self.background: BackgroundEvaluator | None = None
         self._foreground: Evaluator | None = None
+
+    @property
+    def settings(self) -> Any:
+        return self._settings()
 
     def due(self, iteration: int) -> bool:
         """Whether the protocol evaluates after ``iteration`` (counted from 1)."""

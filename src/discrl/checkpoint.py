@@ -1,63 +1,146 @@
-"""Checkpoint files: a dictionary written atomically and read back with its format version checked.
+"""Checkpoint files: a dictionary written atomically, checksummed, and read back with its format checked.
 
 What goes into the dictionary is the trainer's business (``Trainer.state_dict``); this module
-knows only the file: the temporary file and rename that keep the old checkpoint whole if a save
-is interrupted, the format version every checkpoint carries, and the migrations that bring an
-older version's dictionary up to date, so that long runs resume across upgrades.
+knows only the file. A write goes to a temporary file, is flushed to the disk (fsync), keeps the
+checkpoint it replaces as ``previous`` (when asked), and is renamed into place, with the folder
+synced, so that a crash at any moment leaves the old or the new checkpoint whole. The file ends
+with the SHA-256 of its bytes, so a file cut short or with a flipped bit is caught on reading.
+Format versions: 1 (no checksum, no environment state: discrl before this module's version 2) is
+migrated on reading.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import io
 import os
-from collections.abc import Callable
+import shutil
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
 
-__all__ = ["FORMAT_VERSION", "CheckpointError", "write_checkpoint", "read_checkpoint"]
+__all__ = ["FORMAT_VERSION", "CheckpointError", "write_checkpoint", "read_checkpoint", "first_good_checkpoint"]
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+FOOTER = b"\ndiscrl-sha256:"  # then 64 hex digits and a newline
+_FOOTER_LEN = len(FOOTER) + 64 + 1
+
+
+def _to_v2(state: dict[str, Any]) -> dict[str, Any]:
+    note = "it was written by a discrl before checkpoint format 2, without the environments' state"
+    return {**state, "rollout": None, "rollout_note": note}
+
 
 # version -> the function that turns that version's dictionary into the next version's
-MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {}
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {1: _to_v2}
 
 
 class CheckpointError(ValueError):
     """A file that is not a checkpoint this discrl can read; the message says which and why."""
 
 
-def write_checkpoint(state: dict[str, Any], path: Path) -> None:
-    """Write ``state`` with the format version, atomically: a crash never leaves half a checkpoint."""
+def _write_file(path: Path, data: bytes) -> None:
+    with path.open("wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _sync_folder(folder: Path) -> None:
+    with contextlib.suppress(OSError):  # not every platform or file system syncs a folder
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def write_checkpoint(state: dict[str, Any], path: Path, previous: Path | None = None) -> None:
+    """Write ``state`` with the format version and a checksum, atomically; the old file becomes ``previous``.
+
+    At every moment ``path`` is the old checkpoint or the new one, whole (``previous`` is a hard link
+    to the old one, or a copy where the file system has no links).
+    """
+    buffer = io.BytesIO()
+    torch.save({**state, "format_version": FORMAT_VERSION}, buffer)
+    payload = buffer.getvalue()
+    data = payload + FOOTER + hashlib.sha256(payload).hexdigest().encode() + b"\n"
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     try:
-        torch.save({"format_version": FORMAT_VERSION, **state}, tmp)
+        _write_file(tmp, data)
+        if previous is not None and path.is_file():
+            link = previous.with_name(previous.name + ".tmp")
+            link.unlink(missing_ok=True)
+            try:
+                os.link(path, link)
+            except OSError:
+                shutil.copyfile(path, link)
+            os.replace(link, previous)
         os.replace(tmp, path)
     except BaseException:  # a full disk, an interrupt: the old checkpoint stays, no half-written file beside it
         tmp.unlink(missing_ok=True)
         raise
+    _sync_folder(path.parent)
 
 
-def read_checkpoint(path: Path, mmap: bool = False) -> dict[str, Any]:
-    """The dictionary of ``path``, migrated to ``FORMAT_VERSION``; ``mmap`` reads tensors lazily.
+def _payload(path: Path, data: bytes) -> tuple[bytes, bool]:
+    """The bytes before the checksum, and whether a checksum was there (and matched)."""
+    footer = data[-_FOOTER_LEN:]
+    if footer.startswith(FOOTER) and footer.endswith(b"\n"):
+        payload, digest = data[:-_FOOTER_LEN], footer[len(FOOTER) : -1]
+        if hashlib.sha256(payload).hexdigest().encode() != digest:
+            raise CheckpointError(f"{path} is corrupt: its checksum does not match its contents")
+        return payload, True
+    if FOOTER in data[-_FOOTER_LEN:]:  # a checksum line cut short
+        raise CheckpointError(f"{path} is corrupt: its checksum line is cut short")
+    return data, False  # format 1, or cut short: torch.load and the version check tell
 
-    Raises ``FileNotFoundError`` for a missing file and ``CheckpointError`` for one that is not a
-    checkpoint or comes from a newer discrl.
+
+def read_checkpoint(path: Path) -> dict[str, Any]:
+    """The dictionary of ``path``, migrated to ``FORMAT_VERSION``.
+
+    Raises ``FileNotFoundError`` for a missing file and ``CheckpointError`` for one that is cut
+    short, damaged, not a checkpoint, or of a newer format.
     """
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
+    payload, checked = _payload(path, path.read_bytes())
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False, mmap=mmap)
-    except Exception as exc:  # truncated, not a torch file, unpickling failed
-        raise CheckpointError(f"{path} cannot be read as a checkpoint: {type(exc).__name__}: {exc}") from None
+        state = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=False)
+    except MemoryError:
+        raise
+    except Exception as exc:  # cut short, not a torch file, unpickling failed
+        raise CheckpointError(f"{path} cannot be read as a checkpoint ({type(exc).__name__}: {exc})") from None
     if not isinstance(state, dict) or not isinstance(state.get("format_version"), int):
         raise CheckpointError(f"{path} is not a discrl checkpoint (no format version)")
     version = state["format_version"]
     if version > FORMAT_VERSION:
         raise CheckpointError(f"{path} has checkpoint format {version}; this discrl reads up to {FORMAT_VERSION}: "
                               f"upgrade discrl")
+    if version >= 2 and not checked:
+        raise CheckpointError(f"{path} is corrupt: format {version} without its checksum (cut short?)")
     while version < FORMAT_VERSION:
         state = MIGRATIONS[version](state)
         version = state["format_version"] = version + 1
     return state
+
+
+def first_good_checkpoint(candidates: Sequence[Path]) -> tuple[Path, dict[str, Any], list[str]]:
+    """The first of ``candidates`` that reads, its dictionary, and one line for each one skipped.
+
+    Raises ``CheckpointError`` listing every file tried when none reads.
+    """
+    skipped: list[str] = []
+    for path in candidates:
+        if not path.is_file():
+            continue
+        try:
+            return path, read_checkpoint(path), skipped
+        except CheckpointError as exc:
+            skipped.append(str(exc))
+    tried = ", ".join(str(p) for p in candidates)
+    raise CheckpointError(f"no readable checkpoint among {tried}" + (f": {'; '.join(skipped)}" if skipped else ""))

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import os
 import shutil
 import signal
 import sys
 import time
+import traceback
+import warnings
 from pathlib import Path
 
 from discrl.algorithms import ALGORITHMS, settings_class
@@ -16,7 +20,6 @@ from discrl.signals import GracefulStop, Interrupted, SignalScope
 
 __all__ = ["main", "GracefulStop", "Interrupted", "SignalScope"]
 
-ALGO_NAMES = tuple(ALGORITHMS)
 
 
 class UsageError(Exception):
@@ -29,16 +32,32 @@ class RunFailed(Exception):
 
 def _learn(model, steps: int, **kwargs) -> int | None:  # noqa: ANN001 - a Trainer, imported lazily
     """Train, closing the model in any case; the signal number if a signal ended it before its target."""
+    from discrl.envs import EnvFailure
     from discrl.trainer import TrainingDiverged
 
     try:
         with GracefulStop(model) as stop:
             model.learn(steps, **kwargs)
-    except TrainingDiverged as exc:
-        raise RunFailed(f"training diverged: {exc}") from None
+    except (TrainingDiverged, EnvFailure) as exc:
+        what = "training diverged" if isinstance(exc, TrainingDiverged) else "the environment failed"
+        _write_error(model, exc)
+        raise RunFailed(f"{what}: {exc}") from None
+    except Exception as exc:
+        _write_error(model, exc)
+        raise
     finally:
         model.close()
     return stop.signum if model.num_timesteps < model.target_timesteps else None  # a late signal changes nothing
+
+
+def _write_error(model, exc: BaseException) -> None:  # noqa: ANN001 - a Trainer
+    """``error.txt`` in the run folder: the step, the error and its traceback, for a run left unattended."""
+    if model.run_dir is None:
+        return
+    lines = traceback.format_exception(type(exc), exc, exc.__traceback__)
+    head = f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')} at step {model.num_timesteps} (iteration {model.iteration + 1}): "
+    with contextlib.suppress(OSError), RunPaths(model.run_dir).error.open("a") as f:
+        f.write(head + f"{type(exc).__name__}: {exc}\n" + "".join(lines) + "\n")
 
 
 def _stopped(model, run_dir: Path, signum: int) -> int:  # noqa: ANN001 - a Trainer
@@ -47,8 +66,13 @@ def _stopped(model, run_dir: Path, signum: int) -> int:  # noqa: ANN001 - a Trai
     return 128 + signum  # the shell's convention for a process ended by a signal
 
 
+def _one_line(message: str) -> str:
+    """``message`` on one line, whatever line breaks the user's input brought into it."""
+    return " ".join(message.splitlines())
+
+
 def _fail(message: str) -> int:
-    print(f"discrl: error: {message}", file=sys.stderr)
+    print(f"discrl: error: {_one_line(message)}", file=sys.stderr)
     return 2
 
 
@@ -57,17 +81,38 @@ def _default_out(algo: str, env_id: str, seed: int) -> Path:
     return Path("runs") / f"{algo}_{env_id}_s{seed}_{stamp}"
 
 
+def _open_for_resume(run_dir: Path):  # noqa: ANN202 - a Trainer, imported lazily
+    """The run's trainer from ``latest.pt``, or from ``previous.pt`` (with a warning) if that one is damaged."""
+    from discrl.checkpoint import CheckpointError, first_good_checkpoint
+    from discrl.trainer import Trainer
+
+    paths = RunPaths(run_dir)
+    if not (paths.latest.is_file() or paths.previous.is_file()):
+        raise UsageError(f"{run_dir} has no {paths.latest.relative_to(run_dir)} to resume from")
+    for partial in paths.checkpoints.glob("*.tmp"):  # a write that a kill cut short
+        partial.unlink(missing_ok=True)
+    try:
+        path, state, skipped = first_good_checkpoint([paths.latest, paths.previous])
+    except CheckpointError as exc:
+        raise UsageError(str(exc)) from None
+    for line in skipped:
+        print(f"discrl: warning: {line}; resuming from {path}", file=sys.stderr)
+    if paths.config.is_file():
+        config = json.loads(paths.config.read_text())
+        ran, held = (config.get("algo"), config.get("env_id")), (state["algo"], state["env_id"])
+        if ran != held:
+            raise UsageError(f"{path} holds {held[0]} on {held[1]}, but {run_dir} is a run of {ran[0]} on {ran[1]}")
+    return Trainer.from_state_dict(state, run_dir=run_dir, source=path)
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from discrl.config import SettingsError, parse_overrides
     from discrl.envs import EnvError
-    from discrl.trainer import Trainer, trainer_class
+    from discrl.trainer import trainer_class
 
     if args.resume:
         run_dir = Path(args.resume)
-        ckpt = RunPaths(run_dir).latest
-        if not ckpt.is_file():
-            raise UsageError(f"{run_dir} has no {ckpt.relative_to(run_dir)} to resume from")
-        model = Trainer.load(ckpt, run_dir=run_dir)
+        model = _open_for_resume(run_dir)
         target = args.stop_after or model.target_timesteps  # --stop-after moves the target along the schedule
         if target > model.schedule_timesteps:
             raise UsageError(f"--stop-after {target} is past the run's schedule of {model.schedule_timesteps} steps")
@@ -89,6 +134,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     created = not out.exists()
     try:
         overrides = parse_overrides(args.set or [], settings_cls)
+        if "seed" in overrides:  # it would be overwritten by --seed (default 0) without a word
+            raise SettingsError("seed: give it as --seed")
         overrides["seed"] = args.seed
         if args.threads:
             overrides["torch_threads"] = args.threads
@@ -122,10 +169,14 @@ def _resolve_checkpoint(path: Path) -> Path:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    from discrl.checkpoint import CheckpointError
     from discrl.trainer import Trainer
 
     ckpt = _resolve_checkpoint(Path(args.run))
-    model = Trainer.load(ckpt)
+    try:
+        model = Trainer.load(ckpt)
+    except CheckpointError as exc:
+        raise UsageError(str(exc)) from None
     mean, returns, steps = model.evaluate(args.episodes)
     model.close()
     print(f"{model.settings.algo} {model.env_id} step {model.num_timesteps}: "
@@ -191,15 +242,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return code
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a mistake in the arguments said in one line (as every other refusal is)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"discrl: error: {_one_line(message)} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from discrl import __version__
 
-    parser = argparse.ArgumentParser(prog="discrl", description=__doc__)
+    parser = _Parser(prog="discrl", description=__doc__)
     parser.add_argument("--version", action="version", version=f"discrl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     train = sub.add_parser("train", help="train DISC, PPO or PPO-AMBER into a run folder")
-    train.add_argument("--algo", choices=ALGO_NAMES)
+    train.add_argument("--algo", choices=tuple(ALGORITHMS))
     train.add_argument("--env", help="Gymnasium id with a Box action space, e.g. Hopper-v5")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--timesteps", type=int, default=1_000_000)
@@ -221,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "OUT/ALGO_ENV_sSEED.log. Again with the same arguments, runs at their target are skipped and "
                     "the others resumed from checkpoints/latest.pt. Ctrl-C or SIGTERM is passed on to the runs, "
                     "which stop after their iteration with a checkpoint (a second one: at once).")
-    sweep.add_argument("--algo", nargs="+", choices=ALGO_NAMES, required=True)
+    sweep.add_argument("--algo", nargs="+", choices=tuple(ALGORITHMS), required=True)
     sweep.add_argument("--env", nargs="+", required=True, metavar="ENV")
     sweep.add_argument("--seeds", nargs="+", type=int, default=[0], metavar="SEED")
     sweep.add_argument("--timesteps", type=int, default=None,
@@ -251,15 +309,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warning(message: Warning | str, category: type[Warning], *args: object, **kwargs: object) -> str:
+    return f"discrl: warning: {message}\n"
+
+
 def main(argv: list[str] | None = None) -> int:
+    warnings.formatwarning = _one_line_warning  # type: ignore[assignment]  # a run's log reads one line each
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or a mistake already said in one line
+        return int(exc.code or 0)
     try:
         return int(args.func(args))
     except UsageError as exc:
         return _fail(str(exc))
     except RunFailed as exc:  # a run left unattended: one line, not a traceback
-        print(f"discrl: {exc}", file=sys.stderr)
+        print(f"discrl: {_one_line(str(exc))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt as exc:  # Ctrl-C before training started, or a second signal during it
         return 128 + getattr(exc, "signum", signal.SIGINT)

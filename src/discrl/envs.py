@@ -12,8 +12,9 @@ from gymnasium import spaces
 from discrl.config import Settings, SettingsError
 
 __all__ = [
-    "EnvError", "EnvColumns", "EnvPoolColumns", "make_sampler", "check_env_id", "check_envpool", "check_task",
-    "action_bounds", "episode_limit", "PAPER_TASKS",
+    "EnvError", "EnvFailure", "EnvColumns", "EnvPoolColumns", "make_sampler", "check_env_id", "check_envpool",
+    "check_task", "action_bounds", "episode_limit", "env_state", "restore_env_state", "unsaveable_reason",
+    "PAPER_TASKS",
 ]
 
 # The paper's tasks in today's versions (SPEC section 5), with the paper's budgets.
@@ -35,6 +36,10 @@ _ALIASES: dict[str, tuple[str, dict[str, Any]]] = {"BipedalWalkerHardcore-v3": (
 
 class EnvError(ValueError):
     """The environment id is unknown or its spaces are not supported."""
+
+
+class EnvFailure(RuntimeError):
+    """An environment raised in ``step`` or ``reset``, or gave a non-finite observation or reward."""
 
 
 def _registered(env_id: str) -> tuple[str, dict[str, Any]]:
@@ -101,6 +106,54 @@ def episode_limit(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> i
     return gym.spec(_registered(env_id)[0]).max_episode_steps
 
 
+def _wrappers(env: gym.Env) -> list[gym.Env]:
+    chain = [env]
+    while isinstance(chain[-1], gym.Wrapper):
+        chain.append(chain[-1].env)
+    return chain
+
+
+def unsaveable_reason(env: gym.Env) -> str | None:
+    """Why ``env_state`` cannot capture ``env`` (``None``: it can): only MuJoCo's simulator can be saved."""
+    try:
+        from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+    except ImportError:
+        return "MuJoCo is not installed"
+    if not isinstance(env.unwrapped, MujocoEnv):
+        return f"{type(env.unwrapped).__name__} is not a MuJoCo task (its simulator's state cannot be saved)"
+    return None
+
+
+def env_state(env: gym.Env) -> dict[str, Any]:
+    """Everything that decides ``env``'s next steps: the whole ``MjData`` (state, warm start and the
+    derived quantities that rewards read before the next step), the environment's RNG and every
+    wrapper's counters (the time limit's elapsed steps). Only for ``unsaveable_reason(env) is None``."""
+    import pickle
+
+    base = env.unwrapped
+    wrappers = {i: {k: v for k, v in vars(w).items() if k in _WRAPPER_FIELDS} for i, w in enumerate(_wrappers(env))}
+    return {"mjdata": pickle.dumps(base.data), "np_random": base.np_random.bit_generator.state,  # type: ignore[attr-defined]
+            "wrappers": wrappers}
+
+
+def restore_env_state(env: gym.Env, state: dict[str, Any]) -> None:
+    """Put ``env`` (reset once, so its wrappers are ready) where ``env_state`` found it."""
+    import pickle
+
+    import mujoco
+
+    base = env.unwrapped
+    mujoco.mj_copyData(base.data, base.model, pickle.loads(state["mjdata"]))  # type: ignore[attr-defined]
+    base.np_random.bit_generator.state = state["np_random"]  # type: ignore[attr-defined]
+    chain = _wrappers(env)
+    for i, fields in state["wrappers"].items():
+        vars(chain[int(i)]).update(fields)
+
+
+# Wrapper attributes that change as an episode runs (TimeLimit, OrderEnforcing, the passive checker).
+_WRAPPER_FIELDS = ("_elapsed_steps", "_has_reset", "checked_reset", "checked_step")
+
+
 class EnvColumns:
     """``num_envs`` environments stepped in turn, each a column of the time-major store.
 
@@ -121,6 +174,20 @@ class EnvColumns:
         for i, env in enumerate(self.envs):
             env.action_space.seed(seed + i)
         return np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(self.envs)]).astype(np.float32)
+
+    def unsaveable_reason(self) -> str | None:
+        return unsaveable_reason(self.envs[0])
+
+    def state_dict(self) -> list[dict[str, Any]]:
+        """Each environment's ``env_state``; only when ``unsaveable_reason()`` is ``None``."""
+        return [env_state(env) for env in self.envs]
+
+    def load_state_dict(self, states: list[dict[str, Any]]) -> None:
+        """Continue where ``state_dict`` was taken (after a ``reset``, which readies the wrappers)."""
+        if len(states) != len(self.envs):
+            raise ValueError(f"{len(states)} environment states for {len(self.envs)} environments")
+        for env, state in zip(self.envs, states):
+            restore_env_state(env, state)
 
     def step(
         self, actions: np.ndarray
@@ -175,6 +242,15 @@ class EnvPoolColumns:
         self.max_episode_steps = reference.spec.max_episode_steps if reference.spec else None
         reference.close()
         self.pool: Any = None
+
+    def unsaveable_reason(self) -> str | None:
+        return "EnvPool's environments cannot be saved"
+
+    def state_dict(self) -> list[dict[str, Any]]:
+        raise NotImplementedError(self.unsaveable_reason())
+
+    def load_state_dict(self, states: list[dict[str, Any]]) -> None:
+        raise NotImplementedError(self.unsaveable_reason())
 
     def reset(self, seed: int) -> np.ndarray:
         import envpool

@@ -16,7 +16,7 @@ from discrl.run_folder import RunLogger, RunPaths
 if TYPE_CHECKING:
     from discrl.trainer import Trainer
 
-__all__ = ["Observer", "RunFolderRows", "Checkpoints", "ProgressBar", "UserCallback"]
+__all__ = ["Observer", "RunFolderRows", "Checkpoints", "ProgressBar", "UserCallback", "run_folder_observers"]
 
 
 class Observer:
@@ -74,13 +74,16 @@ class Checkpoints(Observer):
     ``final.pt`` at the end. A checkpoint is written after its iteration's rows, with no evaluation
     in flight, so resuming from it loses no row."""
 
-    def __init__(self, paths: RunPaths, every: int) -> None:
+    def __init__(self, paths: RunPaths) -> None:
         self.paths = paths
-        self.every = every
-        self.saved_at = -1  # the iteration of the last latest.pt written
+        self.saved_at = -1  # the iteration of the last latest.pt written in this learn() call
+
+    def on_start(self, model: Trainer) -> None:
+        self.saved_at = -1
 
     def settle(self, model: Trainer) -> bool:
-        return bool(self.every) and model.iteration % self.every == 0
+        every = model.settings.checkpoint_interval
+        return bool(every) and model.iteration % every == 0
 
     def after_iteration(self, model: Trainer) -> None:
         if self.settle(model):
@@ -92,7 +95,7 @@ class Checkpoints(Observer):
         model.save(self.paths.final)
 
     def _save_latest(self, model: Trainer) -> None:
-        model.save(self.paths.latest, include_replay=True)
+        model.save(self.paths.latest, include_replay=True, previous=self.paths.previous)
         self.saved_at = model.iteration
 
 
@@ -138,8 +141,7 @@ class UserCallback(Observer):
         self.callback.on_training_end(model)
 
 
-def run_folder_observers(run_dir: str | Path, tensorboard: bool, checkpoint_interval: int) -> tuple[
-        RunFolderRows, Checkpoints]:
-    """The two observers that a trainer with a run folder keeps for its lifetime."""
+def run_folder_observers(run_dir: str | Path, tensorboard: bool) -> tuple[RunFolderRows, Checkpoints]:
+    """The two observers that a trainer keeps while its run folder is open."""
     paths = RunPaths(Path(run_dir))
-    return RunFolderRows(paths, tensorboard), Checkpoints(paths, checkpoint_interval)
+    return RunFolderRows(paths, tensorboard), Checkpoints(paths)

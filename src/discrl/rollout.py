@@ -9,16 +9,17 @@ step's own behaviour policy, so the recomputation can renormalise and reweight t
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 
-from discrl.envs import EnvColumns, EnvPoolColumns
+from discrl.envs import EnvColumns, EnvFailure, EnvPoolColumns
 from discrl.normalization import ObservationNormalizer, RewardScaler
 from discrl.policy import NumpyActor
 from discrl.replay import Batch
 
-__all__ = ["Rollout", "collect"]
+__all__ = ["Rollout", "collect", "check_finite"]
 
 
 @dataclass
@@ -34,6 +35,52 @@ class Rollout:
         """Fresh episodes in every environment."""
         obs = env.reset(seed=seed)
         return cls(env, obs, np.zeros(len(obs)))
+
+    def state_dict(self) -> dict[str, Any] | None:
+        """Where the episodes stand, to go on exactly (``None``: the simulator cannot be saved)."""
+        if self.env.unsaveable_reason() is not None:
+            return None
+        return {"obs": self.obs.copy(), "episode_return": self.episode_return.copy(), "envs": self.env.state_dict()}
+
+    @classmethod
+    def resume(cls, env: EnvColumns | EnvPoolColumns, seed: int, state: dict[str, Any]) -> Rollout:
+        """The episodes of ``state_dict`` in fresh environments (reset first, which readies their wrappers)."""
+        env.reset(seed=seed)
+        env.load_state_dict(state["envs"])
+        return cls(env, np.array(state["obs"], np.float32), np.array(state["episode_return"], np.float64))
+
+
+def check_finite(obs: np.ndarray, rewards: np.ndarray, last_obs: np.ndarray, final_obs: list[np.ndarray]) -> None:
+    """Raise ``EnvFailure`` naming the first non-finite observation or reward of a batch ``[N, E, ...]``."""
+    for name, values in (("observation", obs), ("reward", rewards)):
+        bad = ~np.isfinite(values)
+        if bad.any():
+            where = np.argwhere(bad)[0]
+            value = values[tuple(where)]
+            dims = f", dimension {where[2]}" if len(where) > 2 else ""
+            raise EnvFailure(f"non-finite {name} {value} at step {where[0]} of the batch, environment {where[1]}{dims}")
+    if not np.isfinite(last_obs).all() or not all(np.isfinite(o).all() for o in final_obs):
+        raise EnvFailure("non-finite observation after the batch's last step or at an episode's end")
+
+
+def _to_batch(
+    buffers: tuple[np.ndarray, ...], log_std: np.ndarray, trunc_index: list[int], trunc_obs: list[np.ndarray],
+    last_obs: np.ndarray, device: torch.device,
+) -> Batch:
+    obs, actions, rewards, terminated, truncated, mean = buffers
+    n, e, d = actions.shape
+    return Batch(
+        obs=torch.from_numpy(obs).to(device),
+        actions=torch.from_numpy(actions).to(device),
+        rewards=torch.from_numpy(rewards).to(device),
+        terminated=torch.from_numpy(terminated).to(device),
+        truncated=torch.from_numpy(truncated).to(device),
+        mu_mean=torch.from_numpy(mean).to(device),
+        mu_log_std=torch.from_numpy(np.broadcast_to(log_std, (n, e, d)).copy()).to(device),
+        trunc_index=torch.tensor(trunc_index, dtype=torch.long, device=device),
+        trunc_obs=torch.from_numpy(np.asarray(trunc_obs, np.float32).reshape(-1, obs.shape[-1])).to(device),
+        last_next_obs=torch.from_numpy(np.asarray(last_obs, np.float32)).to(device),
+    )
 
 
 def collect(
@@ -68,7 +115,10 @@ def collect(
         mean = actor.mean(obs_norm.normalize_np(obs))
         action = mean + actor.std * noise[t]
         env_action = np.clip(action, env.low, env.high) if clip_actions else action
-        next_obs, reward, terminated, truncated, final_obs = env.step(env_action)
+        try:
+            next_obs, reward, terminated, truncated, final_obs = env.step(env_action)
+        except Exception as exc:  # the environment's own error, with where it happened
+            raise EnvFailure(f"step {t} of the batch: the environment raised {type(exc).__name__}: {exc}") from exc
         ended = terminated | truncated
         reward_scaler.update(reward, ended)
         obs_buf[t], act_buf[t], mean_buf[t] = obs, action, mean
@@ -83,16 +133,7 @@ def collect(
                     trunc_obs.append(final_obs[int(i)])
         obs = next_obs
     rollout.obs = obs
-    batch = Batch(
-        obs=torch.from_numpy(obs_buf).to(device),
-        actions=torch.from_numpy(act_buf).to(device),
-        rewards=torch.from_numpy(rew_buf).to(device),
-        terminated=torch.from_numpy(term_buf).to(device),
-        truncated=torch.from_numpy(trunc_buf).to(device),
-        mu_mean=torch.from_numpy(mean_buf).to(device),
-        mu_log_std=torch.from_numpy(np.broadcast_to(actor.log_std, (n_steps, e, d)).copy()).to(device),
-        trunc_index=torch.tensor(trunc_index, dtype=torch.long, device=device),
-        trunc_obs=torch.from_numpy(np.asarray(trunc_obs, np.float32).reshape(-1, obs_dim)).to(device),
-        last_next_obs=torch.from_numpy(np.asarray(obs, np.float32)).to(device),
-    )
+    check_finite(obs_buf, rew_buf, obs, trunc_obs)
+    buffers = (obs_buf, act_buf, rew_buf, term_buf, trunc_buf, mean_buf)
+    batch = _to_batch(buffers, actor.log_std, trunc_index, trunc_obs, obs, device)
     return batch, returns

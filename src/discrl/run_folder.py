@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.metadata
 import json
 import math
 import os
@@ -12,6 +11,8 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from discrl.version import __version__
 
 __all__ = ["RunPaths", "RunLogger", "METRIC_COLUMNS", "EVAL_COLUMNS", "TIMING_COLUMNS", "environment_versions"]
 
@@ -48,9 +49,19 @@ class RunPaths:
         return self.checkpoints / "latest.pt"
 
     @property
+    def previous(self) -> Path:
+        """The ``latest.pt`` before the newest one, kept in case that one is damaged."""
+        return self.checkpoints / "previous.pt"
+
+    @property
     def final(self) -> Path:
         """The checkpoint written when a ``learn`` call ends."""
         return self.checkpoints / "final.pt"
+
+    @property
+    def error(self) -> Path:
+        """What ended a run that failed: its step, the error and the traceback."""
+        return self.root / "error.txt"
 
     @property
     def sweep_log(self) -> Path:
@@ -115,13 +126,6 @@ def _git_commit() -> str | None:
         return None
 
 
-def _discrl_version() -> str | None:
-    try:
-        return importlib.metadata.version("discrl")
-    except importlib.metadata.PackageNotFoundError:  # run from a source tree that is not installed
-        return None
-
-
 def environment_versions() -> dict[str, Any]:
     """Versions of the package and of what it runs on, for config.json."""
     import gymnasium
@@ -134,7 +138,7 @@ def environment_versions() -> dict[str, Any]:
     except ImportError:
         mujoco_version = None
     return {
-        "discrl": _discrl_version(),
+        "discrl": __version__,
         "torch": torch.__version__,
         "gymnasium": gymnasium.__version__,
         "mujoco": mujoco_version,

@@ -21,7 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from discrl.checkpoint import read_checkpoint
+from discrl.checkpoint import CheckpointError, first_good_checkpoint
 from discrl.envs import PAPER_TASKS
 from discrl.run_folder import RunPaths
 from discrl.signals import SignalScope
@@ -74,8 +74,11 @@ def steps_done(run_dir: Path) -> int:
     return int(rows[-1]["global_step"]) if rows else 0
 
 
-def _schedule(checkpoint: Path) -> int:
-    state = read_checkpoint(checkpoint, mmap=True)  # no need to read the store
+def _schedule(paths: RunPaths) -> int:
+    try:
+        _, state, _ = first_good_checkpoint([paths.latest, paths.previous])
+    except CheckpointError as exc:
+        raise SweepError(f"{paths.root.name}: {exc}") from None
     return int(state.get("schedule_timesteps", state["target_timesteps"]))
 
 
@@ -85,9 +88,10 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
     Raises ``SweepError`` for a folder that cannot be continued as asked.
     """
     base = [sys.executable, "-m", "discrl.cli", "train", "--no-progress"]
-    latest = RunPaths(job.run_dir).latest
-    if latest.is_file():
-        schedule = _schedule(latest)
+    paths = RunPaths(job.run_dir)
+    latest = paths.latest
+    if latest.is_file() or paths.previous.is_file():
+        schedule = _schedule(paths)
         if schedule != job.timesteps:
             raise SweepError(f"{job.name} runs on a schedule of {schedule:,} steps, not {job.timesteps:,}: "
                              f"give --timesteps {schedule} or another --out")

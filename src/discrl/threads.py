@@ -1,4 +1,4 @@
-"""How many torch threads each phase uses, and the matmul precision of the update.
+"""How many torch threads each phase uses, and the matmul precision of the recomputation and the update.
 
 Small minibatches run fastest on one thread (threading overhead exceeds the work); from about
 1,024 samples a step every core pays, so ``torch_threads=0`` switches per iteration, by the

@@ -21,15 +21,15 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from discrl.algorithms import DISCSettings, PPOAMBERSettings, PPOSettings, adapt_alpha
+from discrl.algorithms import DISCSettings, PPOAMBERSettings, PPOSettings, adapt_alpha, settings_class
 from discrl.background import Evaluations, PendingRows
 from discrl.callbacks import CallbackLike
 from discrl.checkpoint import read_checkpoint, write_checkpoint
 from discrl.config import Settings
-from discrl.envs import action_bounds, check_task, episode_limit, make_sampler
+from discrl.envs import EnvFailure, action_bounds, check_task, episode_limit, make_sampler
 from discrl.evaluation import EvalResult, FrozenPolicy
 from discrl.normalization import ObservationNormalizer, RewardScaler
-from discrl.observers import Observer, ProgressBar, UserCallback, run_folder_observers
+from discrl.observers import Checkpoints, Observer, ProgressBar, RunFolderRows, UserCallback, run_folder_observers
 from discrl.policy import ActorCritic
 from discrl.prepare import Prepared, prepare
 from discrl.replay import Batch, ReplayStore
@@ -94,12 +94,15 @@ class Trainer:
         self.num_timesteps = 0
         self.target_timesteps = 0
         self.schedule_timesteps = 0  # the learning rate anneals over this many steps
-        self.run_dir = Path(run_dir) if run_dir is not None else None
-        self._run_folder, self._checkpoints = (
-            run_folder_observers(run_dir, tensorboard, s.checkpoint_interval) if run_dir is not None else (None, None)
-        )
+        self.run_dir = Path(run_dir) if run_dir is not None else None  # read when learn() opens the folder
+        self.tensorboard = tensorboard
+        self._run_folder: RunFolderRows | None = None  # the open run folder's writer and checkpoint cadence
+        self._checkpoints: Checkpoints | None = None
+        self._resume_at: tuple[int, int] | None = None  # (iteration, step) of a checkpoint loaded into the folder
         self.rollout: Rollout | None = None  # the training environments and where they stand
-        self.evaluations = Evaluations(env, s)
+        self._rollout_state: dict[str, Any] | None = None  # where a loaded or closed run's episodes stood
+        self._rollout_note = "its environments cannot be saved"  # why there is no such state, if none
+        self.evaluations = Evaluations(env, lambda: self.settings)
         self._pending = PendingRows()  # rows whose evaluation is still running
         self._wall_offset = 0.0  # wall time of earlier learn() calls (and of the run before a resume)
         self._clock_start: float | None = None  # perf_counter() at which this learn()'s wall time is 0
@@ -124,28 +127,38 @@ class Trainer:
         """
         self._set_targets(int(total_timesteps), reset_num_timesteps, schedule_timesteps)
         self._start_envs()
+        self._open_run_folder()
         # rows reach metrics.csv, then a due checkpoint is written, then the bar and the callback see them
         observers = [o for o in (self._run_folder, self._checkpoints, ProgressBar() if progress_bar else None,
                                  UserCallback(callback)) if o is not None]
-        for o in observers:
-            o.on_start(self)
         self._clock_start = time.perf_counter() - self._wall_offset
         try:
+            for o in observers:
+                o.on_start(self)
             stop = False
             while self.num_timesteps < self.target_timesteps and not stop:
                 row, evaluating = self._iteration()  # collect, store, recompute, update, adapt, evaluate
                 stop = self._publish(observers, row, evaluating)
             self._publish_rest(observers)  # evaluations still running in the background
         except TrainingDiverged:
-            self._publish_rest(observers)  # the good iterations before it
+            self._publish_rest([self._run_folder] if self._run_folder else [])  # the good rows reach the CSV only
             raise
         finally:
             self._wall_offset, self._clock_start = self.wall_time, None
             for o in observers:
                 o.on_exit(self)
-        for o in observers:
+        for o in reversed(observers):  # the callback's on_training_end first, then the final checkpoints
             o.on_end(self)
         return self
+
+    def _open_run_folder(self) -> None:
+        """The run folder's observers, for ``self.run_dir`` as it is now (kept open until ``close``)."""
+        if self.run_dir is None or (self._run_folder is not None and self._run_folder.paths.root == self.run_dir):
+            return
+        if self._run_folder is not None:
+            self._run_folder.close()
+        self._run_folder, self._checkpoints = run_folder_observers(self.run_dir, self.tensorboard)
+        self._run_folder.resume_at, self._resume_at = self._resume_at, None
 
     def _iteration(self) -> tuple[dict[str, Any], bool]:
         """One iteration (SPEC section 3); its row and whether its evaluation runs in the background."""
@@ -159,7 +172,7 @@ class Trainer:
         clock.append(time.perf_counter())
         with matmul_precision(s.matmul_precision):
             try:
-                set_threads(self._max_threads)
+                self._set_threads(self._max_threads)
                 prepared = self._prepare()  # 3. V, rho, advantages, inclusion, once
                 clock.append(time.perf_counter())
                 stats = self._update(prepared)  # 4-6. epochs of minibatch gradient steps
@@ -248,16 +261,32 @@ class Trainer:
 
     # ------------------------------------------------------------------ the phases, with this trainer's state
     def _start_envs(self) -> None:
-        if self.rollout is None:  # a resumed run starts fresh episodes
-            s = self.settings
-            env = make_sampler(s.sampler, self.env_id, s.num_envs, s.env_kwargs)
-            self.rollout = Rollout.start(env, seed=s.seed + 104_729 * self.iteration)
+        """The training environments: where a loaded or closed run's episodes stood, else fresh episodes."""
+        if self.rollout is not None:
+            return
+        s = self.settings
+        env = make_sampler(s.sampler, self.env_id, s.num_envs, s.env_kwargs)
+        seed = s.seed + 104_729 * self.iteration
+        state, self._rollout_state = self._rollout_state, None
+        try:
+            self.rollout = Rollout.resume(env, seed, state) if state is not None else Rollout.start(env, seed)
+        except Exception as exc:
+            env.close()
+            raise EnvFailure(f"starting the environments: {type(exc).__name__}: {exc}") from exc
+        if state is None and len(self.store):  # the stored episodes end here: V bootstraps their last step
+            self.store.cut_after_current()
+            warnings.warn(f"resuming at step {self.num_timesteps} with fresh episodes, because {self._rollout_note}: "
+                          f"the run goes on, but not bit-identical to one never interrupted", RuntimeWarning,
+                          stacklevel=3)
 
     def _collect(self) -> tuple[Batch, list[float]]:
         s = self.settings
         assert self.rollout is not None
-        return collect(self.rollout, self.policy.numpy_actor(), self.obs_norm, self.reward_scaler, self.np_rng,
-                       s.n_steps, s.clip_actions, self.device)
+        try:
+            return collect(self.rollout, self.policy.numpy_actor(), self.obs_norm, self.reward_scaler, self.np_rng,
+                           s.n_steps, s.clip_actions, self.device)
+        except EnvFailure as exc:
+            raise EnvFailure(f"iteration {self.iteration + 1}: {exc}") from exc.__cause__
 
     def _prepare(self) -> Prepared:
         p = prepare(self.settings, self.store, self.policy, self.obs_norm, self.reward_scaler, self.device,
@@ -366,7 +395,17 @@ class Trainer:
             "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
             "numpy_rng": self.np_rng.bit_generator.state,
             "replay": self.store.state_dict() if include_replay else None,
+            "rollout": self._rollout_state_now() if include_replay else None,  # with the store it continues
+            "rollout_note": self._rollout_note,
         }
+
+    def _rollout_state_now(self) -> dict[str, Any] | None:
+        if self.rollout is None:
+            return self._rollout_state
+        state = self.rollout.state_dict()
+        if state is None:
+            self._rollout_note = self.rollout.env.unsaveable_reason() or self._rollout_note
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """The counterpart of ``state_dict``; a stored replay store ends with its environments' episodes cut."""
@@ -388,31 +427,42 @@ class Trainer:
         self.np_rng.bit_generator.state = state["numpy_rng"]
         if state["replay"] is not None:
             self.store.load_state_dict(state["replay"], self.device)
-            self.store.cut_after_current()  # the environments restart after it
-        if self._run_folder is not None:  # the folder's rows past the checkpoint are cut when it opens
-            self._run_folder.resume_at = (self.iteration, self.num_timesteps)
+            self._rollout_state, self._rollout_note = state["rollout"], state["rollout_note"]
 
-    def save(self, path: str | Path, include_replay: bool = False) -> None:
-        """Everything needed to act and to continue training; the replay store on request."""
-        write_checkpoint(self.state_dict(include_replay), Path(path))
+    def save(self, path: str | Path, include_replay: bool = False, previous: str | Path | None = None) -> None:
+        """Everything needed to act; with ``include_replay`` also the store and the episodes, to continue exactly.
+
+        ``previous``: keep the checkpoint that ``path`` replaces under this name.
+        """
+        write_checkpoint(self.state_dict(include_replay), Path(path), Path(previous) if previous else None)
 
     @classmethod
     def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None) -> Trainer:
         """Rebuild a trainer from ``save``; ``DISC.load`` and friends check the algorithm."""
-        state = read_checkpoint(Path(path))
+        return cls.from_state_dict(read_checkpoint(Path(path)), device, run_dir, source=path)
+
+    @classmethod
+    def from_state_dict(
+        cls, state: dict[str, Any], device: str | None = None, run_dir: str | Path | None = None,
+        source: str | Path = "the checkpoint",
+    ) -> Trainer:
+        """``load`` from a checkpoint's dictionary (``discrl.checkpoint.read_checkpoint``)."""
         algo = state["algo"]
         if cls is Trainer:
             cls = trainer_class(algo)
         elif cls.settings_cls.algo != algo:
-            raise ValueError(f"{path} holds a {algo} model, not {cls.settings_cls.algo}")
+            raise ValueError(f"{source} holds a {algo} model, not {cls.settings_cls.algo}")
         values = dict(state["settings"], **({"device": device} if device is not None else {}))
-        model = cls(state["env_id"], settings=cls.settings_cls.from_dict(values), run_dir=run_dir)
+        model = cls(state["env_id"], settings=settings_class(algo).from_dict(values), run_dir=run_dir)
         model.load_state_dict(state)
+        if run_dir is not None:  # the folder's rows past the checkpoint are cut when it opens
+            model._resume_at = (model.iteration, model.num_timesteps)
         return model
 
     def close(self) -> None:
         """Close the environments, the evaluators and the run folder's files."""
-        if self.rollout is not None:
+        if self.rollout is not None:  # a later learn() goes on with these episodes
+            self._rollout_state = self._rollout_state_now()
             self.rollout.env.close()
             self.rollout = None
         self.evaluations.close()
@@ -439,8 +489,7 @@ class PPOAMBER(Trainer):
 
 
 def trainer_class(algo: str) -> type[Trainer]:
-    """The trainer class of an algorithm name (``discrl.algorithms.ALGORITHMS``)."""
-    for cls in Trainer.__subclasses__():
-        if cls.settings_cls.algo == algo:
-            return cls
-    raise KeyError(f"no trainer for algorithm {algo!r}")
+    """The class to train an algorithm of ``discrl.algorithms.ALGORITHMS`` with: its named subclass
+    (``DISC``, ``PPO``, ``PPOAMBER``), or ``Trainer`` itself for a variant that has none."""
+    settings_cls = settings_class(algo)
+    return next((cls for cls in Trainer.__subclasses__() if cls.settings_cls is settings_cls), Trainer)

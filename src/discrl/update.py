@@ -1,4 +1,4 @@
-"""Phases 4-7: the epochs of minibatch gradient steps (SPEC section 3, steps 4-6) and their diagnostics.
+"""Steps 4-6 of the iteration (SPEC section 3): the epochs of minibatch gradient steps and their diagnostics.
 
 ``update`` runs ``epochs x grad_steps`` Adam steps on minibatches drawn from the prepared table;
 ``loss`` is one step's loss and returns the terms it is made of, as TorchRL's losses do;

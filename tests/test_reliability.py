@@ -1,0 +1,275 @@
+"""Issue 14: a run killed at any moment resumes bit-identical to one never interrupted; damaged
+checkpoints are caught; environment faults end a run with the error written down.
+
+The kill points are drawn at random on every run of the suite; the seed is printed (and named in
+a failure's message), and ``DISCRL_FAULT_SEED=N`` replays a draw.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import random
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from discrl.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
+from discrl.run_folder import TIMING_COLUMNS
+
+RUNNER = Path(__file__).parent / "data" / "fault_runner.py"
+N_STEPS, ITERATIONS = 256, 6
+SETTINGS = ["n_steps=256", "epochs=2", "grad_steps=4", "minibatch_size=32", "eval_episodes=2", "eval_max_steps=2000",
+            "checkpoint_interval=2"]
+SEED = int(os.environ.get("DISCRL_FAULT_SEED", random.SystemRandom().randrange(10**6)))
+print(f"\ntests/test_reliability.py: fault seed {SEED} (DISCRL_FAULT_SEED={SEED} replays it)")
+
+
+def _train_args(out: Path) -> list[str]:
+    args = ["train", "--algo", "disc", "--env", "Hopper-v5", "--seed", "5", "--timesteps", str(N_STEPS * ITERATIONS),
+            "--threads", "1", "--no-progress", "--out", str(out)]
+    return args + [x for item in SETTINGS for x in ("--set", item)]
+
+
+def _run(args: list[str], timeout: float = 240) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.run(args, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("reference") / "run"
+    done = _run([sys.executable, "-m", "discrl.cli", *_train_args(out)])
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def _assert_same_run(run: Path, reference: Path, what: str) -> None:
+    for name in ("metrics.csv", "eval.csv"):
+        got, want = _rows(run / name), _rows(reference / name)
+        assert [r["iteration"] for r in got] == [str(i) for i in range(1, ITERATIONS + 1)], f"{what}: {name} rows"
+        for g, w in zip(got, want):
+            diff = {k: (w[k], g.get(k)) for k in w if g.get(k) != w[k]}
+            assert not diff, f"{what} (fault seed {SEED}), {name}, iteration {w['iteration']}: {diff}"
+
+
+# (phase, first and last count at which it may strike): after the first checkpoint (iteration 2), before the end
+KILL_POINTS = {
+    "sample": (2 * N_STEPS + 1, ITERATIONS * N_STEPS),  # an environment step of iterations 3-6
+    "prepare": (3, ITERATIONS),
+    "update": (2 * 8 + 1, ITERATIONS * 8),  # 2 epochs x 4 steps per iteration
+    "eval": (3, ITERATIONS),
+    "checkpoint": (2, 3),  # iteration 4's or 6's latest.pt, half written
+}
+
+
+@pytest.mark.parametrize("phase", [*KILL_POINTS, "sample-twice"])
+def test_a_run_killed_anywhere_resumes_bit_identical(phase: str, uninterrupted: Path, tmp_path: Path) -> None:
+    rng = random.Random(f"{SEED}-{phase}")
+    out = tmp_path / "run"
+    kills = [("sample", rng.randint(2 * N_STEPS + 1, 4 * N_STEPS)), ("sample", rng.randint(1, 2 * N_STEPS))] \
+        if phase == "sample-twice" else [(phase, rng.randint(*KILL_POINTS[phase]))]
+    for i, (where, count) in enumerate(kills):
+        args = _train_args(out) if i == 0 else ["train", "--resume", str(out), "--no-progress"]
+        killed = _run([sys.executable, str(RUNNER), where, str(count), "--", *args])
+        assert killed.returncode == -9, f"{where} at call {count} (seed {SEED}): {killed.returncode} {killed.stderr}"
+    resumed = _run([sys.executable, "-m", "discrl.cli", "train", "--resume", str(out), "--no-progress"])
+    assert resumed.returncode == 0, resumed.stderr
+    assert "not bit-identical" not in resumed.stderr
+    _assert_same_run(out, uninterrupted, f"killed at {kills}")
+
+
+def test_a_graceful_stop_resumes_bit_identical(uninterrupted: Path, tmp_path: Path) -> None:
+    count = random.Random(f"{SEED}-term").randint(N_STEPS + 1, (ITERATIONS - 1) * N_STEPS)
+    out = tmp_path / "run"
+    stopped = _run([sys.executable, str(RUNNER), "term", str(count), "--", *_train_args(out)])
+    assert stopped.returncode == 143, stopped.stderr
+    resumed = _run([sys.executable, "-m", "discrl.cli", "train", "--resume", str(out), "--no-progress"])
+    assert resumed.returncode == 0, resumed.stderr
+    _assert_same_run(out, uninterrupted, f"SIGTERM at step {count}")
+
+
+def test_save_load_and_learn_on_continue_bit_identical_through_the_python_api(tmp_path: Path) -> None:
+    from discrl import DISC
+
+    settings = dict(n_steps=256, epochs=2, grad_steps=4, minibatch_size=32, eval_episodes=2, eval_max_steps=2000,
+                    eval_async=False, torch_threads=1)
+
+    def strip(rows: list[dict]) -> list[dict]:
+        return [{k: "nan" if v != v else v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+    straight: list[dict] = []
+    model = DISC("Hopper-v5", seed=4, **settings)
+    model.learn(N_STEPS * 5, callback=lambda m, row: straight.append(row))
+    model.close()
+    pieces: list[dict] = []
+    model = DISC("Hopper-v5", seed=4, **settings)
+    model.learn(N_STEPS * 5, callback=lambda m, row: (pieces.append(row), row["iteration"] < 2)[1])
+    model.save(tmp_path / "model.pt", include_replay=True)
+    model.close()
+    model = DISC.load(tmp_path / "model.pt")
+    model.learn(N_STEPS * 2, reset_num_timesteps=False, callback=lambda m, row: pieces.append(row))
+    model.close()  # and a later learn() on the same object goes on from where close() left the episodes
+    model.learn(N_STEPS, reset_num_timesteps=False, callback=lambda m, row: pieces.append(row))
+    model.close()
+    assert [r["iteration"] for r in pieces] == [1, 2, 3, 4, 5]
+    assert strip(pieces) == strip(straight)
+
+
+# ---------------------------------------------------------------- damaged checkpoints
+@pytest.fixture(scope="module")
+def checkpoint_bytes(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    from discrl import PPO
+
+    path = tmp_path_factory.mktemp("ckpt") / "latest.pt"
+    model = PPO("Pendulum-v1", seed=0, n_steps=64, epochs=1, grad_steps=2, minibatch_size=16, eval_interval=0)
+    model.learn(64)
+    model.save(path, include_replay=True)
+    model.close()
+    return path.read_bytes()
+
+
+def test_a_checkpoint_cut_short_anywhere_is_caught(checkpoint_bytes: bytes, tmp_path: Path) -> None:
+    rng = random.Random(f"{SEED}-truncate")
+    size = len(checkpoint_bytes)
+    lengths = {0, 1, size - 1, size - 30, size - 70, size // 2, *(rng.randrange(size) for _ in range(25))}
+    path = tmp_path / "cut.pt"
+    for length in sorted(lengths):
+        path.write_bytes(checkpoint_bytes[:length])
+        with pytest.raises(CheckpointError):
+            read_checkpoint(path)
+            pytest.fail(f"cut at {length} of {size} bytes not caught (fault seed {SEED})")
+
+
+def test_a_checkpoint_with_a_flipped_byte_is_caught(checkpoint_bytes: bytes, tmp_path: Path) -> None:
+    rng = random.Random(f"{SEED}-flip")
+    size = len(checkpoint_bytes)
+    positions = {0, size // 2, size - 1, size - 40, *(rng.randrange(size) for _ in range(40))}
+    path = tmp_path / "flipped.pt"
+    for position in sorted(positions):
+        damaged = bytearray(checkpoint_bytes)
+        damaged[position] ^= 1 << rng.randrange(8)
+        path.write_bytes(bytes(damaged))
+        with pytest.raises(CheckpointError):
+            read_checkpoint(path)
+            pytest.fail(f"flipped byte {position} of {size} not caught (fault seed {SEED})")
+
+
+def test_resume_falls_back_to_the_previous_checkpoint_and_refuses_when_none_reads(
+    uninterrupted: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "run"
+    shutil.copytree(uninterrupted, out)
+    latest, previous = out / "checkpoints" / "latest.pt", out / "checkpoints" / "previous.pt"
+    assert read_checkpoint(previous)["iteration"] == 4 and read_checkpoint(latest)["iteration"] == 6
+    data = bytearray(latest.read_bytes())
+    data[len(data) // 3] ^= 0xFF
+    latest.write_bytes(bytes(data))
+    done = _run([sys.executable, "-m", "discrl.cli", "train", "--resume", str(out), "--no-progress",
+                 "--stop-after", str(N_STEPS * ITERATIONS)])
+    assert done.returncode == 0, done.stderr
+    warnings = [line for line in done.stderr.splitlines() if "checksum" in line]
+    assert len(warnings) == 1 and "resuming from" in warnings[0] and "previous.pt" in warnings[0]
+    _assert_same_run(out, uninterrupted, "resumed from previous.pt")
+    for path in (latest, previous):
+        path.write_bytes(path.read_bytes()[:1000])
+    refused = _run([sys.executable, "-m", "discrl.cli", "train", "--resume", str(out), "--no-progress"])
+    assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1
+    assert "latest.pt" in refused.stderr and "previous.pt" in refused.stderr
+
+
+def test_a_newer_format_or_another_task_is_refused_in_one_line(
+    uninterrupted: Path, tmp_path: Path, monkeypatch
+) -> None:
+    import json
+
+    import discrl.checkpoint
+
+    out = tmp_path / "run"
+    shutil.copytree(uninterrupted, out)
+    state = read_checkpoint(out / "checkpoints" / "latest.pt")
+    with monkeypatch.context() as patch:  # as a later discrl would write it
+        patch.setattr(discrl.checkpoint, "FORMAT_VERSION", 99)
+        for name in ("latest.pt", "previous.pt"):
+            write_checkpoint(state, out / "checkpoints" / name)
+    with pytest.raises(CheckpointError, match="format 99; this discrl reads up to"):
+        read_checkpoint(out / "checkpoints" / "latest.pt")
+    refused = _run([sys.executable, "-m", "discrl.cli", "train", "--resume", str(out), "--no-progress"])
+    assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1 and "format 99" in refused.stderr
+    other = tmp_path / "other"
+    shutil.copytree(uninterrupted, other)
+    config = json.loads((other / "config.json").read_text())
+    (other / "config.json").write_text(json.dumps({**config, "env_id": "Walker2d-v5"}))
+    refused = _run([sys.executable, "-m", "discrl.cli", "train", "--resume", str(other), "--no-progress"])
+    assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1
+    assert "Hopper-v5" in refused.stderr and "Walker2d-v5" in refused.stderr
+
+
+def test_a_format_1_checkpoint_from_commit_a590bfd_loads_and_says_it_cannot_resume_exactly(tmp_path: Path) -> None:
+    from discrl import Trainer
+
+    source = Path(__file__).parent / "data" / "checkpoint_v1_a590bfd.pt"
+    model = Trainer.load(source)
+    assert model.settings.algo == "disc" and model.iteration == 2 and len(model.store) == 2
+    with pytest.warns(RuntimeWarning, match="not bit-identical"):
+        model.learn(model.settings.n_steps, reset_num_timesteps=False)
+    assert model.iteration == 3
+    model.close()
+
+
+# ---------------------------------------------------------------- faults inside a run
+def _register_faulty(kind: str, at: int) -> str:
+    import gymnasium as gym
+
+    class Faulty(gym.Wrapper):
+        def __init__(self, env: gym.Env) -> None:
+            super().__init__(env)
+            self.steps = 0
+
+        def step(self, action):  # noqa: ANN001, ANN201
+            self.steps += 1
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            if self.steps == at and kind == "raise":
+                raise RuntimeError("the simulator lost its licence")
+            if self.steps == at and kind == "nan":
+                obs = np.array(obs)
+                obs[3] = np.nan
+            return obs, reward, terminated, truncated, info
+
+    env_id = f"discrl-test/Faulty{kind.title()}{at}-v0"
+    if env_id not in gym.registry:
+        gym.register(env_id, entry_point=lambda **kw: Faulty(gym.make("Pendulum-v1", **kw)), max_episode_steps=200)
+    return env_id
+
+
+@pytest.mark.parametrize("kind,says", [("raise", "RuntimeError: the simulator lost its licence"),
+                                       ("nan", "non-finite observation nan at step 43 of the batch, environment 0, "
+                                               "dimension 3")])
+def test_an_environment_fault_ends_the_run_with_the_error_written_and_the_checkpoint_intact(
+    kind: str, says: str, tmp_path: Path, capsys
+) -> None:
+    from discrl import Trainer
+    from discrl.cli import main
+
+    env_id = _register_faulty(kind, at=64 * 2 + 44)  # iteration 3, step 43 (from 0) of its batch
+    out = tmp_path / "run"
+    args = ["train", "--algo", "ppo", "--env", env_id, "--timesteps", "320", "--out", str(out), "--no-progress"]
+    tiny = ["n_steps=64", "epochs=1", "grad_steps=2", "minibatch_size=16", "eval_interval=0", "checkpoint_interval=1"]
+    capsys.readouterr()
+    assert main([*args, *(x for item in tiny for x in ("--set", item))]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "iteration 3" in err[0] and says in err[0], err
+    assert "iteration 3" in (out / "error.txt").read_text() and "Traceback" in (out / "error.txt").read_text()
+    assert [r["iteration"] for r in _rows(out / "metrics.csv")] == ["1", "2"]
+    good = Trainer.load(out / "checkpoints" / "latest.pt")
+    assert good.iteration == 2
+    good.close()
