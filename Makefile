@@ -35,7 +35,7 @@ lint: install
 
 bench: install
 	$(BIN)/python -m pip install --quiet -e ".[bench]"
-	OMP_NUM_THREADS=1 $(BIN)/python bench/speed.py
+	OMP_NUM_THREADS=1 $(BIN)/python -m bench.speed
 
 clean:
 	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .ruff_cache

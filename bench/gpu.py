@@ -1,44 +1,45 @@
-"""DISC's recomputation and update on a GPU against the CPU, in one process (issue 3's GPU item).
+"""DISC's recomputation and update on a GPU against the CPU, in one process.
 
-    python bench/gpu.py [--device cuda] [--env Humanoid-v5] [--batches 1 8 28 64] [--out docs]
+    python -m bench.gpu [--device cuda] [--env Humanoid-v5] [--batches 1 8 28 64] [--out docs]
 
-writes ``OUT/gpu.md`` and ``OUT/gpu.json``. For each L in ``--batches`` two DISC trainers, one on the
-CPU and one on ``--device``, hold L copies of the same sampled batch (all pass the inclusion rule,
-so every gradient step draws 64 L samples, as in ``bench/speed.py`` section 4) and the same weights.
-The script times ``Trainer._prepare`` (the recomputation) and ``Trainer._update`` (10 epochs x 32
-gradient steps) on each, synchronising the device around every timed call, and checks that the two
-devices compute the same thing: the recomputed advantages and value targets, and the weights after
-one epoch of the update on the same minibatch indices. Then ``learn()`` for a few iterations on each
-device gives steps/s end to end with the phase split (sampling always runs on the CPU).
+writes ``OUT/gpu.md`` and ``OUT/gpu.json``. For each L in ``--batches`` two DISC workloads
+(``bench.workload``), one on the CPU and one on ``--device``, hold L copies of the same sampled
+batch (all pass the inclusion rule, so every gradient step draws 64 L samples, as in
+``bench.speed`` section 4) and the same weights. It times ``discrl.prepare.prepare`` and
+``discrl.update.update`` (10 epochs x 32 gradient steps) on each, synchronising the device around
+every timed call, and checks that the two devices compute the same thing: the recomputed
+advantages and value targets, and the weights after one epoch of gradient steps
+(``discrl.update.loss``, backward, Adam) on the same minibatch indices. Then ``learn()`` for a few
+iterations on each device gives steps/s end to end with the phase split (sampling always runs on
+the CPU).
 
-``--device cpu`` runs the same code with two CPU trainers (the test suite's smoke run). On the
+``--device cpu`` runs the same code with two CPU workloads (the test suite's smoke run). On the
 workplace's GPU machine, which has torch but neither Gymnasium nor MuJoCo, first fetch their wheels
 here with ``bench/gpu_wheels.sh``, then run there (``carry: [".whl"]``)::
 
     python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl && \\
-    PYTHONPATH=/tmp/site:src python3 bench/gpu.py --out $OUT
+    PYTHONPATH=/tmp/site:src python3 -m bench.gpu --out $OUT
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import platform
-import shlex
 import statistics
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from bench.harness import N_STEPS, command_line, now, time_calls
+from bench.sections.training import discrl_run
+from bench.workload import Workload, fill, sample
 from discrl import DISC
-from discrl.trainer import Trainer
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from speed import N_STEPS, discrl_run, time_calls  # noqa: E402 - the benchmark suite, beside this file
+from discrl.update import minibatch_indices
 
 
 def synchronize(device: torch.device) -> None:
@@ -47,80 +48,65 @@ def synchronize(device: torch.device) -> None:
 
 
 def timed(fn: Callable[[], Any], device: torch.device, repeats: int) -> list[float]:
-    """``speed.time_calls`` with the device drained after each call (so also before the next)."""
+    """``time_calls`` with the device drained after each call (so also before the next)."""
     return time_calls(lambda: (fn(), synchronize(device)), repeats, warmup=1)
 
 
-def twin_trainers(env_id: str, device: str, batches: int, threads: int) -> tuple[Trainer, Trainer]:
-    """A CPU trainer and a ``device`` trainer with the same weights, statistics and L stored copies of one batch."""
+@contextmanager
+def twin_workloads(env_id: str, device: str, batches: int, threads: int) -> Iterator[tuple[Workload, Workload]]:
+    """A CPU workload and a ``device`` one with the same weights, statistics and L stored copies of one batch."""
     cpu = DISC(env_id, seed=0, eval_interval=0, torch_threads=threads)
     other = DISC(env_id, seed=0, eval_interval=0, torch_threads=threads, device=device)
-    cpu._start_envs()
-    batch = cpu._collect()[0]
-    other.policy.load_state_dict(cpu.policy.state_dict())
-    other.obs_norm.load_state_dict(cpu.obs_norm.state_dict())
-    other.reward_scaler.load_state_dict(cpu.reward_scaler.state_dict())
-    for _ in range(batches):
-        cpu.store.append(batch)
-        other.store.append(batch.to(other.device))
-    return cpu, other
+    try:
+        batch = sample(cpu)
+        other.policy.load_state_dict(cpu.policy.state_dict())
+        other.obs_norm.load_state_dict(cpu.obs_norm.state_dict())
+        other.reward_scaler.load_state_dict(cpu.reward_scaler.state_dict())
+        fill(cpu.store, batch, batches)
+        fill(other.store, batch.to(other.device), batches)
+        yield Workload.of(cpu), Workload.of(other)
+    finally:
+        cpu.close()
+        other.close()
 
 
 def max_difference(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a.detach().double() - b.detach().double().cpu()).abs().max())
 
 
-def parity(cpu: Trainer, other: Trainer) -> dict[str, float]:
+def parity(cpu: Workload, other: Workload) -> dict[str, float]:
     """Largest differences between the devices: recomputation, and weights after one epoch on the same minibatches."""
     other.policy.load_state_dict(cpu.policy.state_dict())
     other.optimizer.load_state_dict(cpu.optimizer.state_dict())
-    p_cpu, p_other = cpu._prepare(), other._prepare()
-    out = {
-        name: max_difference(p_cpu.samples.column(name), p_other.samples.column(name))
-        for name in ("values", "advantages", "targets")
-    }
+    p_cpu, p_other = cpu.prepare(), other.prepare()
+    out = {name: max_difference(p_cpu.samples.column(name), p_other.samples.column(name))
+           for name in ("values", "advantages", "targets")}
     out["batches_used"] = float(p_cpu.batches_used == p_other.batches_used)
     before = [w.detach().clone() for w in cpu.policy.parameters()]
-    indices = cpu._minibatches(p_cpu)
-    epochs = cpu.settings.epochs
-    try:
-        for model, idx in ((cpu, indices), (other, [i.to(other.device) for i in indices])):
-            model.settings = model.settings.replace(epochs=1)
-            model._minibatches = lambda p, idx=idx: idx  # the same 32 minibatches on both devices
-            model._update(p_cpu if model is cpu else p_other)
-    finally:
-        for model in (cpu, other):
-            model.settings = model.settings.replace(epochs=epochs)
-            model.__dict__.pop("_minibatches", None)
+    indices = minibatch_indices(cpu.settings, p_cpu, cpu.device)  # one epoch, the same on both devices
+    for w, p, device in ((cpu, p_cpu, cpu.device), (other, p_other, other.device)):
+        for rows in indices:
+            w.step(p.samples.gather(rows.to(device)), p.use_current)
     out["weights_after_epoch"] = max(
-        max_difference(a, b) for a, b in zip(cpu.policy.parameters(), other.policy.parameters())
-    )
+        max_difference(a, b) for a, b in zip(cpu.policy.parameters(), other.policy.parameters()))
     out["weights_moved"] = max(max_difference(a, b) for a, b in zip(cpu.policy.parameters(), before))
     return out
 
 
 def iteration_times(env_id: str, device: str, batches: int, threads: int, repeats: int) -> dict[str, Any]:
-    cpu, other = twin_trainers(env_id, device, batches, threads)
-    try:
+    """Seconds per ``prepare`` and per ``update`` on either device, and their parity."""
+    with twin_workloads(env_id, device, batches, threads) as (cpu, other):
         result: dict[str, Any] = {"batches": batches, "parity": parity(cpu, other)}
-        for name, model in (("cpu", cpu), ("device", other)):
-            prepared = model._prepare()
+        for name, w in (("cpu", cpu), ("device", other)):
+            prepared = w.prepare()
             result[name] = {
-                "samples_per_step": 64 * prepared.batches_used,
-                "prepare_s": statistics.median(timed(model._prepare, model.device, repeats)),
-                "update_s": statistics.median(timed(lambda m=model, p=prepared: m._update(p), model.device, repeats)),
+                "samples_per_step": w.settings.minibatch_size * prepared.batches_used,
+                "prepare_s": statistics.median(timed(w.prepare, w.device, repeats)),
+                "update_s": statistics.median(timed(lambda w=w, p=prepared: w.update(p), w.device, repeats)),
             }
-            steps = model.settings.epochs * model.settings.grad_steps
+            steps = w.settings.epochs * w.settings.grad_steps
             result[name]["step_ms"] = result[name]["update_s"] / steps * 1e3
-    finally:
-        cpu.close()
-        other.close()
     return result
-
-
-def end_to_end(env_id: str, device: str, iterations: int, threads: int) -> dict[str, Any]:
-    """``learn()`` for ``iterations`` after one warm-up iteration: steps/s and seconds per phase."""
-    return discrl_run(DISC, env_id, iterations * N_STEPS, threads=threads, device=device)
 
 
 def report(results: dict[str, Any], device: str) -> list[str]:
@@ -161,8 +147,8 @@ def report(results: dict[str, Any], device: str) -> list[str]:
     return md + [""]
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m bench.gpu", description=__doc__.split("\n\n")[0])
     parser.add_argument("--device", default="cuda", help="the device to time against the CPU (default: cuda)")
     parser.add_argument("--env", default="Humanoid-v5")
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 8, 28, 64], help="stored batches L")
@@ -170,7 +156,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--iterations", type=int, default=3, help="timed learn() iterations (default: 3)")
     parser.add_argument("--threads", type=int, default=0, help="torch threads on the CPU (default 0: all cores)")
     parser.add_argument("--out", default="docs", help="folder for gpu.md and gpu.json (default: docs)")
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
         print("CUDA is not available here: nothing to time (use --device cpu for a smoke run)", file=sys.stderr)
@@ -179,8 +169,8 @@ def main(argv: list[str] | None = None) -> int:
         "env": args.env,
         "repeats": args.repeats,
         "machine": {
-            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-            "command": shlex.join(["python", "bench/gpu.py", *(argv if argv is not None else sys.argv[1:])]),
+            "date": now(),
+            "command": command_line("bench.gpu", argv),
             "platform": platform.platform(),
             "python": platform.python_version(),
             "torch": torch.__version__,
@@ -194,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         results["iterations"].append(iteration_times(args.env, args.device, batches, args.threads, args.repeats))
         print(json.dumps(results["iterations"][-1]), flush=True)
     for name, dev in (("cpu", "cpu"), ("device", args.device)):
-        results["end_to_end"][name] = end_to_end(args.env, dev, args.iterations, args.threads)
+        results["end_to_end"][name] = discrl_run(DISC, args.env, args.iterations * N_STEPS, args.threads, dev)
         print(name, json.dumps(results["end_to_end"][name]), flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

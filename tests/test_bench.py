@@ -1,42 +1,39 @@
-"""The benchmark's own arithmetic: FLOP counts and the choice of the median round."""
+"""The benchmarks' own arithmetic and smoke runs of their code paths (``python -m bench.*``)."""
 
 from __future__ import annotations
 
-import importlib.util
+import json
 from pathlib import Path
 
-spec = importlib.util.spec_from_file_location("speed", Path(__file__).parents[1] / "bench" / "speed.py")
-speed = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(speed)
+import pytest
+from bench import ab, eval_share, gpu
+from bench.harness import REPO, median_run
+from bench.sections.arithmetic import GRAD_STEPS_PER_ITERATION, flops_per_sample
+from bench.sections.iteration import trainer_iteration
 
 
 def test_flops_per_sample_counts_both_networks_forward_and_backward() -> None:
     actor = 348 * 64 + 64 * 64 + 64 * 17
     critic = 348 * 64 + 64 * 64 + 64 * 1
-    assert speed.flops_per_sample(348, 17) == 3 * 2 * (actor + critic) == 323_328
-    assert speed.flops_per_sample(11, 3) == 59_136
+    assert flops_per_sample(348, 17) == 3 * 2 * (actor + critic) == 323_328
+    assert flops_per_sample(11, 3) == 59_136
 
 
 def test_median_run_keeps_a_whole_round() -> None:
     runs = [{"wall_s": 3.0, "tag": "a"}, {"wall_s": 1.0, "tag": "b"}, {"wall_s": 2.0, "tag": "c"}]
-    assert speed.median_run(runs)["tag"] == "c"
-    assert speed.median_run(runs[:1])["tag"] == "a"
+    assert median_run(runs)["tag"] == "c"
+    assert median_run(runs[:1])["tag"] == "a"
 
 
 def test_trainer_iteration_draws_64_samples_per_stored_copy() -> None:
-    res = speed.trainer_iteration("Hopper-v5", batches=2, update_repeats=1)
+    res = trainer_iteration("Hopper-v5", batches=2, update_repeats=1, prepare_repeats=1)
     assert res["batches_used"] == 2  # copies of one batch all pass the inclusion rule
     assert res["samples_per_step"] == 128
-    assert res["update_s"] > 0 and res["step_s"] == res["update_s"] / speed.GRAD_STEPS_PER_ITERATION
+    assert res["update_s"] > 0 and res["step_s"] == res["update_s"] / GRAD_STEPS_PER_ITERATION
 
 
 def test_gpu_bench_runs_its_comparison_on_two_cpu_trainers(tmp_path: Path) -> None:
-    """bench/gpu.py with ``--device cpu``: the code path a GPU run takes, with two CPU trainers that must agree."""
-    import json
-
-    gpu_spec = importlib.util.spec_from_file_location("gpu", Path(__file__).parents[1] / "bench" / "gpu.py")
-    gpu = importlib.util.module_from_spec(gpu_spec)
-    gpu_spec.loader.exec_module(gpu)
+    """bench.gpu with ``--device cpu``: the code path a GPU run takes, with two CPU workloads that must agree."""
     argv = ["--device", "cpu", "--env", "Hopper-v5", "--batches", "2", "--repeats", "1", "--iterations", "1",
             "--threads", "1", "--out", str(tmp_path)]
     assert gpu.main(argv) == 0
@@ -50,12 +47,10 @@ def test_gpu_bench_runs_its_comparison_on_two_cpu_trainers(tmp_path: Path) -> No
     assert "| 2 | 128 |" in (tmp_path / "gpu.md").read_text()
 
 
+@pytest.mark.filterwarnings("ignore:resuming at step:RuntimeWarning")  # Pendulum's episodes cannot be saved
 def test_eval_share_reads_a_checkpoint_and_writes_its_table(tmp_path: Path) -> None:
     from discrl import PPO
 
-    spec = importlib.util.spec_from_file_location("eval_share", Path(__file__).parents[1] / "bench" / "eval_share.py")
-    eval_share = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(eval_share)
     model = PPO("Pendulum-v1", seed=0, n_steps=256, epochs=1, grad_steps=2, minibatch_size=16, eval_episodes=2,
                 eval_max_steps=400)
     model.learn(256)
@@ -65,3 +60,15 @@ def test_eval_share_reads_a_checkpoint_and_writes_its_table(tmp_path: Path) -> N
     assert eval_share.main([str(tmp_path / "latest.pt"), "--iterations", "1", "--rounds", "1", "--out", str(out)]) == 0
     row = [line for line in out.read_text().splitlines() if line.startswith("| ppo Pendulum-v1")]
     assert len(row) == 1 and row[0].count("|") == 6 and "%" in row[0]  # name, two timings, share, per round
+
+
+def test_ab_timing_script_times_the_working_tree() -> None:
+    """bench.ab's timing script in a fresh process, importing discrl from this checkout's src."""
+    result = ab.time_revision(REPO / "src", "ppo", "Pendulum-v1", iterations=1)
+    assert result["timesteps"] == 2048 and result["steps_per_s"] > 0
+    assert Path(result["discrl"]).resolve().is_relative_to(REPO / "src")
+
+
+def test_ab_table_reports_medians_spreads_and_the_ratio() -> None:
+    rates = {"disc": {"A": [100.0, 300.0, 200.0], "B": [250.0, 150.0, 300.0]}}
+    assert ab.rows(rates) == [["disc", "200", "100-300", "250", "150-300", "1.250"]]

@@ -20,7 +20,9 @@ from discrl.objectives import clipped_dim_fraction, clipped_value_loss, gaussian
 from discrl.policy import ActorCritic
 from discrl.prepare import AGES_REPORTED, Prepared
 
-__all__ = ["adam", "learning_rate", "normalize_advantages", "minibatch_indices", "loss", "UpdateDiagnostics", "update"]
+__all__ = [
+    "adam", "learning_rate", "normalize_advantages", "minibatch_indices", "loss", "step", "UpdateDiagnostics", "update",
+]
 
 
 def adam(params: Any, lr: float, eps: float) -> torch.optim.Adam:
@@ -146,6 +148,20 @@ class UpdateDiagnostics:
         return out
 
 
+def step(
+    s: Settings, policy: ActorCritic, optimizer: torch.optim.Optimizer, mb: dict[str, Tensor], use_current: bool,
+    alpha_is: float, diagnose: bool,
+) -> dict[str, Tensor]:
+    """One Adam step on a gathered minibatch (with ``max_grad_norm`` clipping if set); the loss's terms."""
+    total, terms = loss(s, policy, mb, use_current, alpha_is, diagnose)
+    optimizer.zero_grad(set_to_none=True)
+    total.backward()
+    if s.max_grad_norm > 0:
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), s.max_grad_norm)
+    optimizer.step()
+    return terms
+
+
 def update(
     s: Settings, policy: ActorCritic, optimizer: torch.optim.Optimizer, p: Prepared, alpha_is: float,
     device: torch.device, before_step: Callable[[], None] | None = None,
@@ -160,12 +176,7 @@ def update(
         for rows in minibatch_indices(s, p, device):
             if before_step is not None:
                 before_step()
-            total, terms = loss(s, policy, p.samples.gather(rows), p.use_current, alpha_is, diagnose=last_epoch)
-            optimizer.zero_grad(set_to_none=True)
-            total.backward()
-            if s.max_grad_norm > 0:
-                torch.nn.utils.clip_grad_norm_(policy.parameters(), s.max_grad_norm)
-            optimizer.step()
+            terms = step(s, policy, optimizer, p.samples.gather(rows), p.use_current, alpha_is, diagnose=last_epoch)
             diagnostics.add(terms)
             if last_epoch:
                 diagnostics.add_last_epoch(s, terms, rows, p)

@@ -1,0 +1,1 @@
+"""The suite's sections: each returns ``(results, markdown lines)`` for docs/benchmarks.json and .md."""
