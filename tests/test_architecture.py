@@ -137,3 +137,10 @@ def test_a_variant_is_a_settings_class_and_a_registry_entry(tmp_path: Path, monk
     capsys.readouterr()
     assert main(["table", str(out)]) == 0
     assert "| DISC (GAE) |" in capsys.readouterr().out
+
+
+def test_the_readme_layout_names_every_module() -> None:
+    readme = (PACKAGE.parents[1] / "README.md").read_text()
+    layout = readme[readme.index("## Layout") : readme.index("## Results")]
+    missing = [p.name for p in sorted(PACKAGE.glob("*.py")) if p.name != "__init__.py" and f" {p.name} " not in layout]
+    assert not missing, f"README's Layout section does not name {missing}"

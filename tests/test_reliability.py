@@ -242,7 +242,7 @@ def _register_faulty(kind: str, at: int) -> str:
                 raise RuntimeError("the simulator lost its licence")
             if self.steps == at and kind == "nan":
                 obs = np.array(obs)
-                obs[3] = np.nan
+                obs[2] = np.nan
             return obs, reward, terminated, truncated, info
 
     env_id = f"discrl-test/Faulty{kind.title()}{at}-v0"
@@ -252,15 +252,15 @@ def _register_faulty(kind: str, at: int) -> str:
 
 
 @pytest.mark.parametrize("kind,says", [("raise", "RuntimeError: the simulator lost its licence"),
-                                       ("nan", "non-finite observation nan at step 43 of the batch, environment 0, "
-                                               "dimension 3")])
+                                       ("nan", "non-finite observation nan at step 44 of the batch, environment 0, "
+                                               "dimension 2")])
 def test_an_environment_fault_ends_the_run_with_the_error_written_and_the_checkpoint_intact(
     kind: str, says: str, tmp_path: Path, capsys
 ) -> None:
     from discrl import Trainer
     from discrl.cli import main
 
-    env_id = _register_faulty(kind, at=64 * 2 + 44)  # iteration 3, step 43 (from 0) of its batch
+    env_id = _register_faulty(kind, at=64 * 2 + 44)  # iteration 3, step 43 (from 0); its observation is step 44's
     out = tmp_path / "run"
     args = ["train", "--algo", "ppo", "--env", env_id, "--timesteps", "320", "--out", str(out), "--no-progress"]
     tiny = ["n_steps=64", "epochs=1", "grad_steps=2", "minibatch_size=16", "eval_interval=0", "checkpoint_interval=1"]

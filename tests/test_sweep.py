@@ -78,7 +78,8 @@ def test_a_sweep_runs_skips_and_resumes(tmp_path: Path, capsys) -> None:
     assert capsys.readouterr().out.count("resume ") == 2
     for seed in (0, 1):
         assert _iterations(out / f"disc_Pendulum-v1_s{seed}") == [1, 2, 3]
-    assert (out / "disc_Pendulum-v1_s0.log").read_text().count("resuming") == 1
+    log = (out / "disc_Pendulum-v1_s0.log").read_text().splitlines()
+    assert sum(line.startswith("resuming ") for line in log) == 1
 
 
 def test_bad_input_stops_a_sweep_before_any_run(tmp_path: Path, capsys) -> None:
