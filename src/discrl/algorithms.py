@@ -108,14 +108,14 @@ def policy_loss(s: Settings, log_ratio_per_dim: Tensor, adv: Tensor) -> Tensor:
 
 def penalties(
     s: Settings, on_log_ratio: Tensor, on_mean: Tensor, log_std: Tensor, mu_mean: Tensor, mu_log_std: Tensor,
-    diagnose: bool,
+    diagnose: bool, zero: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """``(penalty, J_IS, J_KL)`` on the on-policy samples; the one that is not the penalty only if ``diagnose``.
 
     ``penalty`` is ``J_IS`` (DISC), ``J_KL`` (the ablation of Fig. 6c) or zero; whichever term is not
-    needed stays a zero, so that a step pays only for what it uses.
+    needed stays a zero (``zero``, if given, saves making one per step), so a step pays only for what it uses.
     """
-    zero = torch.zeros((), device=on_log_ratio.device)
+    zero = torch.zeros((), device=on_log_ratio.device) if zero is None else zero
     j_is = is_loss(on_log_ratio) if s.penalty == "is" or diagnose else zero
     j_kl = kl_loss(on_mean, log_std.expand_as(on_mean), mu_mean, mu_log_std) if s.penalty == "kl" or diagnose else zero
     return {"is": j_is, "kl": j_kl, "none": zero}[s.penalty], j_is, j_kl

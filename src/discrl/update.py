@@ -67,7 +67,8 @@ def minibatch_indices(s: Settings, p: Prepared, device: torch.device) -> list[Te
 
 
 def loss(
-    s: Settings, policy: ActorCritic, mb: dict[str, Tensor], use_current: bool, alpha_is: float, diagnose: bool
+    s: Settings, policy: ActorCritic, mb: dict[str, Tensor], use_current: bool, alpha_is: float, diagnose: bool,
+    zero: Tensor | None = None,
 ) -> tuple[Tensor, dict[str, Tensor]]:
     """Step 6 on one minibatch: policy loss + alpha_IS * penalty + vf_coef * value loss, and its terms.
 
@@ -83,7 +84,7 @@ def loss(
     policy_term = policy_loss(s, log_ratio_dim[first:], adv[first:])
     on_mean, on_log_ratio = mean[:n_on], log_ratio_dim[:n_on].sum(-1)
     penalty, j_is, j_kl = penalties(
-        s, on_log_ratio, on_mean, policy.log_std, mb["mu_mean"][:n_on], mb["mu_log_std"][:n_on], diagnose
+        s, on_log_ratio, on_mean, policy.log_std, mb["mu_mean"][:n_on], mb["mu_log_std"][:n_on], diagnose, zero
     )
     values = policy.value(mb["obs"][first:])
     value_loss = clipped_value_loss(values, mb["values"][first:], mb["targets"][first:], s.clip_eps)
@@ -108,8 +109,7 @@ class UpdateDiagnostics:
         self.age_count = torch.zeros(AGES_REPORTED + 1, device=device)
         self.steps = self.last_steps = 0
 
-    @torch.no_grad()
-    def add(self, terms: dict[str, Tensor]) -> None:
+    def add(self, terms: dict[str, Tensor]) -> None:  # detached operands: nothing to record, no no_grad needed
         self.steps += 1
         for k in self.sums:  # j_penalty: J-bar of eq. (3), over all steps
             self.sums[k] += terms[k].detach()
@@ -150,10 +150,10 @@ class UpdateDiagnostics:
 
 def step(
     s: Settings, policy: ActorCritic, optimizer: torch.optim.Optimizer, mb: dict[str, Tensor], use_current: bool,
-    alpha_is: float, diagnose: bool,
+    alpha_is: float, diagnose: bool, zero: Tensor | None = None,
 ) -> dict[str, Tensor]:
     """One Adam step on a gathered minibatch (with ``max_grad_norm`` clipping if set); the loss's terms."""
-    total, terms = loss(s, policy, mb, use_current, alpha_is, diagnose)
+    total, terms = loss(s, policy, mb, use_current, alpha_is, diagnose, zero)
     optimizer.zero_grad(set_to_none=True)
     total.backward()
     if s.max_grad_norm > 0:
@@ -171,12 +171,13 @@ def update(
     ``before_step`` runs before each step (the trainer's thread policy while an evaluator works).
     """
     diagnostics = UpdateDiagnostics(device)
+    zero = torch.zeros((), device=device)
     for epoch in range(s.epochs):
         last_epoch = epoch == s.epochs - 1  # SPEC section 6: diagnostics over the last epoch
         for rows in minibatch_indices(s, p, device):
             if before_step is not None:
                 before_step()
-            terms = step(s, policy, optimizer, p.samples.gather(rows), p.use_current, alpha_is, diagnose=last_epoch)
+            terms = step(s, policy, optimizer, p.samples.gather(rows), p.use_current, alpha_is, last_epoch, zero)
             diagnostics.add(terms)
             if last_epoch:
                 diagnostics.add_last_epoch(s, terms, rows, p)
