@@ -18,7 +18,7 @@ MAX_MODULE_LINES, MAX_FUNCTION_LINES = 400, 60
 # The layers, lowest first: a module may import from its own layer or below, never above.
 LAYERS: list[set[str]] = [
     {"estimators", "objectives", "normalization", "policy", "replay", "config", "signals", "statistics", "threads",
-     "checkpoint", "version"},
+     "checkpoint", "version", "aggregate"},
     {"algorithms", "envs", "evaluation", "run_folder", "callbacks"},
     {"rollout", "prepare", "update", "background", "observers"},
     {"trainer"},
