@@ -273,3 +273,36 @@ def test_an_environment_fault_ends_the_run_with_the_error_written_and_the_checkp
     good = Trainer.load(out / "checkpoints" / "latest.pt")
     assert good.iteration == 2
     good.close()
+
+
+@pytest.mark.parametrize("env_id", ["Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5", "Humanoid-v5",
+                                    "HumanoidStandup-v5"])
+def test_an_environment_state_continues_bit_identical_on_every_paper_mujoco_task(env_id: str) -> None:
+    """env_state in one environment, restore_env_state in a fresh one: the same observations, rewards and
+    episode ends after it, across resets (the RNG) and time limits (the wrappers' counters)."""
+    import gymnasium as gym
+
+    from discrl.envs import env_state, restore_env_state
+
+    def run(env: gym.Env, actions: np.ndarray) -> list:
+        out = []
+        for a in actions:
+            obs, reward, terminated, truncated, _ = env.step(a)
+            out.append((obs.tobytes(), reward, terminated, truncated))
+            if terminated or truncated:
+                env.reset()
+        return out
+
+    env = gym.make(env_id, max_episode_steps=60)  # a short limit, so truncations come after the snapshot too
+    env.reset(seed=1)
+    actions = np.random.default_rng(0).uniform(-0.4, 0.4, (250, env.action_space.shape[0])).astype(np.float32)
+    run(env, actions[:130])
+    state = env_state(env)
+    expected = run(env, actions[130:])
+    fresh = gym.make(env_id, max_episode_steps=60)
+    fresh.reset(seed=99)
+    restore_env_state(fresh, state)
+    assert run(fresh, actions[130:]) == expected
+    assert sum(t or u for _, _, t, u in expected) >= 1  # the stretch crossed an episode's end
+    env.close()
+    fresh.close()
