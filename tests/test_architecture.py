@@ -22,7 +22,7 @@ LAYERS: list[set[str]] = [
     {"algorithms", "envs", "evaluation", "run_folder", "callbacks"},
     {"rollout", "prepare", "update", "background", "observers"},
     {"trainer"},
-    {"plotting", "sweep"},
+    {"plotting", "sweep", "report"},
     {"cli"},
 ]
 LAYER = {name: i for i, layer in enumerate(LAYERS) for name in layer}

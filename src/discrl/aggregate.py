@@ -51,9 +51,21 @@ def stratified_bootstrap_ci(
     """
     from scipy.stats import bootstrap
 
+    samples = [np.asarray(s, dtype=np.float64) for s in samples]
+    varying = [i for i, s in enumerate(samples) if len(s) > 1]  # SciPy resamples only these; a single run stays
+    if not varying:
+        value = float(statistic(*samples))
+        return value, value
+
+    def with_fixed(*resampled: np.ndarray) -> float:
+        full = list(samples)
+        for i, s in zip(varying, resampled):
+            full[i] = s
+        return float(statistic(*full))
+
     result = bootstrap(
-        tuple(np.asarray(s, dtype=np.float64) for s in samples), statistic, n_resamples=resamples,
-        confidence_level=confidence, method="percentile", vectorized=False, random_state=np.random.default_rng(seed),
+        tuple(samples[i] for i in varying), with_fixed, n_resamples=resamples, confidence_level=confidence,
+        method="percentile", vectorized=False, random_state=np.random.default_rng(seed),
     )
     return float(result.confidence_interval.low), float(result.confidence_interval.high)
 

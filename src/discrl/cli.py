@@ -208,6 +208,18 @@ def cmd_table(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from discrl.report import find_runs, write_report
+
+    runs = find_runs([Path(p) for p in args.runs])
+    if not runs:
+        raise UsageError(f"no run folders (with eval.csv and config.json) in {' '.join(args.runs)}")
+    for path in write_report(runs, Path(args.out)):
+        print(f"wrote {path}")
+    print((Path(args.out) / "table1.md").read_text(), end="")
+    return 0
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from discrl.config import SettingsError, parse_overrides
     from discrl.envs import EnvError, check_task
@@ -291,6 +303,12 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", required=True, help="folder of the run folders (OUT/ALGO_ENV_sSEED) and their logs")
     sweep.set_defaults(func=cmd_sweep)
 
+    _add_view_parsers(sub)
+    return parser
+
+
+def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
+    """``eval``, ``plot``, ``table`` and ``report``: commands that read run folders."""
     ev = sub.add_parser("eval", help="evaluate a run folder or checkpoint deterministically")
     ev.add_argument("run", metavar="RUN_OR_CHECKPOINT")
     ev.add_argument("--episodes", type=int, default=10)
@@ -306,7 +324,12 @@ def build_parser() -> argparse.ArgumentParser:
     table = sub.add_parser("table", help="max average return (Tables 1-2) of runs, grouped by algorithm")
     table.add_argument("runs", nargs="+")
     table.set_defaults(func=cmd_table)
-    return parser
+
+    report = sub.add_parser("report", help="Table 1 (sample std, full-window averages) and IQM / P(improvement) "
+                                           "across tasks, as Markdown, CSV and a performance profile")
+    report.add_argument("runs", nargs="+")
+    report.add_argument("--out", default="report", help="folder for table1.md/.csv, aggregate.md, profile.png")
+    report.set_defaults(func=cmd_report)
 
 
 def _one_line_warning(message: Warning | str, category: type[Warning], *args: object, **kwargs: object) -> str:

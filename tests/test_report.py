@@ -1,0 +1,90 @@
+"""discrl report on hand-made run folders whose answers are worked out by hand."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from discrl.cli import main
+from discrl.report import full_window_average, group_by_settings, summarize_group, write_report
+
+
+def _run(root: Path, name: str, algo: str, env: str, seed: int, points: list[tuple[int, float]]) -> Path:
+    run = root / name
+    run.mkdir(parents=True)
+    settings = {"seed": seed, "n_steps": 2048, "num_envs": 1, "lr": 3e-4}
+    (run / "config.json").write_text(json.dumps({"algo": algo, "env_id": env, "settings": settings,
+                                                 "schedule_timesteps": points[-1][0]}))
+    with (run / "eval.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["global_step", "iteration", "eval_return", "episode_returns"])
+        for i, (step, value) in enumerate(points, 1):
+            writer.writerow([step, i, value, f"{value:.3f}"])
+    with (run / "metrics.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["iteration", "global_step", "wall_time", "lr"])
+        for i, (step, _) in enumerate(points, 1):
+            writer.writerow([i, step, float(i), 3e-4])
+    return run
+
+
+def test_full_window_average_has_no_partial_windows() -> None:
+    assert full_window_average([1.0] * 9).size == 0
+    assert full_window_average(list(range(12))).tolist() == [4.5, 5.5, 6.5]
+
+
+def test_max_average_return_on_a_shared_grid_with_missing_points_and_the_sample_std(tmp_path: Path) -> None:
+    a = _run(tmp_path, "a", "disc", "Pendulum-v1", 0, [(100 * k, k) for k in range(1, 21)])
+    b = _run(tmp_path, "b", "disc", "Pendulum-v1", 1, [(100 * k, k + 10.0) for k in range(2, 21, 2)])  # half the points
+    row = summarize_group("Pendulum-v1", "DISC", [a, b])
+    # the grid is a's steps from 200 (b's first) to 2000; b interpolates exactly (linear); the mean is k + 5
+    assert row["max_average_return"] == pytest.approx(25.0) and row["at_step"] == 2000
+    assert row["std"] == pytest.approx(math.sqrt(50.0))  # 20 and 30: sample std, not the population's 5
+    assert row["final"] == pytest.approx((15.5 + 21.0) / 2)  # a's last 10: k = 11..20; b's 10: k + 10, k = 2..20 even
+    assert row["seeds"] == 2 and row["steps"] == 2000
+
+
+def test_one_seed_has_no_spread_and_a_maximum_at_the_first_evaluations_is_flagged(tmp_path: Path) -> None:
+    run = _run(tmp_path, "falling", "ppo", "Pendulum-v1", 0, [(100 * k, 100.0 - k) for k in range(1, 21)])
+    row = summarize_group("Pendulum-v1", "PPO", [run])
+    assert math.isnan(row["std"]) and row["ma10_at_first_evaluations"]
+    assert row["max_ma10"] == pytest.approx(100.0 - 5.5)  # evaluations 1..10, not a partial first window
+    write_report([run], tmp_path / "report")
+    table = (tmp_path / "report" / "table1.md").read_text()
+    assert "±" not in table and "(at the first evaluations)" in table
+
+
+def test_the_step_that_first_reached_the_paper_s_ppo_figure(tmp_path: Path) -> None:
+    # Hopper's PPO figure is 3571.22; r_k = 400 k, so the 10-point average ending at k is 400 (k - 4.5): k = 14
+    run = _run(tmp_path, "hopper", "disc", "Hopper-v5", 0, [(100 * k, 400.0 * k) for k in range(1, 21)])
+    assert summarize_group("Hopper-v5", "DISC", [run])["reached_paper_ppo_at"] == 1400
+
+
+def test_groups_split_by_settings_and_a_repeated_seed_counts_once(tmp_path: Path) -> None:
+    runs = [_run(tmp_path, f"r{i}", "disc", "Pendulum-v1", seed, [(100 * k, k) for k in range(1, 12)])
+            for i, seed in enumerate([0, 1, 1])]
+    config = json.loads((runs[2] / "config.json").read_text())
+    config["settings"]["clip_eps"] = 0.8
+    (runs[2] / "config.json").write_text(json.dumps(config))
+    _run(tmp_path, "r3", "disc", "Pendulum-v1", 0, [(100 * k, k) for k in range(1, 12)])  # seed 0 again
+    groups = group_by_settings(sorted(tmp_path.iterdir()))
+    assert {k: len(v) for k, v in groups.items()} == {("Pendulum-v1", "DISC"): 2,
+                                                      ("Pendulum-v1", "DISC (clip_eps=0.8)"): 1}
+
+
+def test_the_command_writes_every_file_with_the_aggregate_statistics(tmp_path: Path, capsys) -> None:
+    for seed in range(3):
+        for algo, level in (("disc", 3000.0), ("ppo", 1000.0)):
+            points = [(100 * k, level + seed) for k in range(1, 21)]
+            _run(tmp_path / "runs", f"{algo}_{seed}", algo, "Hopper-v5", seed, points)
+    assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
+    for name in ("table1.md", "table1.csv", "aggregate.md", "profile.png"):
+        assert (tmp_path / "out" / name).stat().st_size > 0
+    aggregate = (tmp_path / "out" / "aggregate.md").read_text()
+    assert "P(DISC > PPO) over Hopper-v5: 1.000, 95% interval [1.000, 1.000]" in aggregate
+    assert "| DISC | 1 | 3 | 0.840 |" in aggregate  # IQM of (3000, 3001, 3002) / 3571.22
+    assert main(["report", str(tmp_path / "nothing-here")]) == 2
