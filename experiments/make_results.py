@@ -12,7 +12,9 @@ import re
 import shutil
 from pathlib import Path
 
-from discrl.plotting import group_runs, plot_diagnostics, plot_runs, summarize_runs
+from discrl.plotting import plot_diagnostics, plot_runs
+from discrl.report import summarize_runs
+from discrl.runs import group_runs
 
 
 def main() -> None:

@@ -20,7 +20,7 @@ LAYERS: list[set[str]] = [
     {"estimators", "objectives", "normalization", "policy", "replay", "config", "signals", "statistics", "threads",
      "checkpoint", "version", "aggregate"},
     {"algorithms", "envs", "evaluation", "run_folder", "callbacks"},
-    {"rollout", "prepare", "update", "background", "observers"},
+    {"rollout", "prepare", "update", "background", "observers", "runs"},
     {"trainer"},
     {"plotting", "sweep", "report"},
     {"cli"},
@@ -136,7 +136,7 @@ def test_a_variant_is_a_settings_class_and_a_registry_entry(tmp_path: Path, monk
     model.close()
     capsys.readouterr()
     assert main(["table", str(out)]) == 0
-    assert "| DISC (GAE) |" in capsys.readouterr().out
+    assert "| DISC (GAE) (" in capsys.readouterr().out  # then the tiny settings
 
 
 def test_the_readme_layout_names_every_module() -> None:

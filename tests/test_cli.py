@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -105,7 +106,8 @@ def test_train_eval_resume_plot_table(tmp_path: Path, capsys) -> None:
     capsys.readouterr()
     assert main(["table", str(out), str(out2)]) == 0
     table = capsys.readouterr().out
-    assert "| Pendulum-v1 | DISC | 2 |" in table
+    # one group (the tiny settings); the same seed twice counts once, the longer run kept
+    assert re.search(r"\| Pendulum-v1 \| DISC \([^|]*n_steps=64[^|]*\) \| 1 \| 320 \|", table), table
 
 
 class Crash(Exception):
@@ -257,7 +259,7 @@ def test_the_diagnostics_figure_has_fig_7b_for_disc_runs_only(tmp_path: Path) ->
     disc, ppo = tmp_path / "disc", tmp_path / "ppo"
     assert main(_train_args(disc, steps=256)) == 0 and main(_train_args(ppo, algo="ppo", steps=256)) == 0
     _, ax = plt.subplots()
-    _plot_batch_ages(ax, [disc, ppo], window=2)
+    _plot_batch_ages(ax, [disc, ppo], window=1)  # full windows of one point: the values themselves
     assert [line.get_label() for line in ax.lines] == ["B_i", "B_i-1", "B_i-2", "B_i-3"]  # DISC's four ages
     assert [len(line.get_xdata()) for line in ax.lines] == [4, 3, 2, 1]  # an age exists from iteration age + 1
     plt.close("all")
@@ -344,7 +346,7 @@ def test_a_signal_the_shell_ignores_stays_ignored() -> None:
 
 def test_the_table_quotes_table_1_only_for_runs_with_the_paper_s_settings(tmp_path: Path) -> None:
     from discrl import DISCSettings, PPOAMBERSettings
-    from discrl.plotting import paper_figure
+    from discrl.runs import paper_figure
 
     def run(name: str, algo: str, env_id: str, settings: dict) -> Path:
         folder = tmp_path / name

@@ -247,7 +247,7 @@ def test_bad_env_kwargs_are_refused() -> None:
 def test_runs_that_differ_in_env_kwargs_are_grouped_apart(tmp_path) -> None:
     import json
 
-    from discrl.plotting import group_runs
+    from discrl.runs import group_runs
 
     runs = []
     for name, kwargs in (("a", {}), ("b", {}), ("c", {"max_episode_steps": 50})):

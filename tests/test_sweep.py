@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import re
 import signal
 import subprocess
 import sys
@@ -71,7 +72,8 @@ def test_a_sweep_runs_skips_and_resumes(tmp_path: Path, capsys) -> None:
     out = tmp_path / "sweep"
     assert main(_sweep_args(out, "--timesteps", "192", "--stop-after", "64")) == 0
     text = capsys.readouterr().out
-    assert text.count("start ") == 2 and text.count("finished") == 2 and "| Pendulum-v1 | DISC | 2 | 64 |" in text
+    assert text.count("start ") == 2 and text.count("finished") == 2
+    assert re.search(r"\| Pendulum-v1 \| DISC \([^|]*\) \| 2 \| 64 \|", text), text  # DISC with TINY's settings
     assert main(_sweep_args(out, "--timesteps", "192", "--stop-after", "64")) == 0
     assert capsys.readouterr().out.count("done ") == 2  # nothing run twice
     assert main(_sweep_args(out, "--timesteps", "192")) == 0

@@ -202,14 +202,15 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_table(args: argparse.Namespace) -> int:
-    from discrl.plotting import summarize_runs
+    from discrl.report import summarize_runs
 
     print(summarize_runs(_run_folders(args.runs)))
     return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from discrl.report import find_runs, write_report
+    from discrl.report import write_report
+    from discrl.runs import find_runs
 
     runs = find_runs([Path(p) for p in args.runs])
     if not runs:
@@ -223,7 +224,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from discrl.config import SettingsError, parse_overrides
     from discrl.envs import EnvError, check_task
-    from discrl.plotting import read_eval, summarize_runs
+    from discrl.report import summarize_runs
+    from discrl.runs import read_eval
     from discrl.sweep import SweepError, plan, run_sweep
 
     if args.jobs < 0 or args.threads < 0:

@@ -18,35 +18,20 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 from pathlib import Path
 
 import numpy as np
 
 from discrl.aggregate import iqm_with_ci, performance_profile, probability_of_improvement_with_ci, sample_std
-from discrl.algorithms import ALGORITHMS
 from discrl.envs import PAPER_TASKS
-from discrl.plotting import _NEUTRAL, PAPER_TABLE1, group_runs, paper_figure, read_eval
-from discrl.run_folder import RunPaths
-from discrl.statistics import align_on_grid
+from discrl.plotting import plot_diagnostics, plot_profile, plot_runs
+from discrl.runs import group_by_settings, paper_figure, paper_ppo, read_eval, wall_time
+from discrl.statistics import align_on_grid, full_window_average
 
-__all__ = ["GroupSummary", "summarize_group", "write_report", "full_window_average", "paper_ppo"]
+__all__ = ["GroupSummary", "summarize_group", "summarize_runs", "table1_markdown", "write_report"]
 
 WINDOW = 10
-
-
-def full_window_average(values: np.ndarray, window: int = WINDOW) -> np.ndarray:
-    """Trailing means over full windows only: ``len(values) - window + 1`` points (none if fewer values)."""
-    values = np.asarray(values, dtype=np.float64)
-    if len(values) < window:
-        return np.empty(0)
-    csum = np.cumsum(np.insert(values, 0, 0.0))
-    return (csum[window:] - csum[:-window]) / window
-
-
-def paper_ppo(env_id: str) -> float | None:
-    """The paper's Table 1 figure for PPO on this task (the reference scores are normalised by)."""
-    value = PAPER_TABLE1.get(env_id, {}).get("PPO")
-    return float(value) if value else None
 
 
 class GroupSummary(dict):
@@ -59,7 +44,7 @@ def summarize_group(env_id: str, label: str, runs: list[Path]) -> GroupSummary:
     grid, matrix = align_on_grid(data)
     mean = matrix.mean(axis=0)
     best = int(np.argmax(mean))
-    smooth = [full_window_average(row) for row in matrix]
+    smooth = [full_window_average(row, WINDOW) for row in matrix]
     mean_smooth = np.mean(smooth, axis=0) if all(len(s) for s in smooth) else np.empty(0)
     finals = [float(np.mean(r[-WINDOW:])) for _, r in data]
     reference = paper_ppo(env_id.split(" ")[0])
@@ -121,62 +106,23 @@ def aggregate_markdown(groups: dict[tuple[str, str], list[Path]]) -> tuple[str, 
     return "\n".join(lines), scores
 
 
-def find_runs(paths: list[Path]) -> list[Path]:
-    """The run folders in ``paths``: each path itself if it is one, else every run folder below it."""
-    found: list[Path] = []
-    for path in paths:
-        found += [path] if RunPaths(path).eval.is_file() else sorted(p.parent for p in path.rglob("eval.csv"))
-    return [p for p in dict.fromkeys(found) if RunPaths(p).config.is_file()]
-
-
-def _settings_note(run: Path) -> str:
-    """What a run changed from its algorithm's defaults (learning-neutral settings aside), and its schedule."""
-    import json
-
-    config = json.loads(RunPaths(run).config.read_text())
-    defaults = ALGORITHMS[config["algo"]]().to_dict() if config["algo"] in ALGORITHMS else {}
-    changed = [f"{k}={v}" for k, v in sorted(config["settings"].items())
-               if k not in _NEUTRAL | {"env_kwargs", "batch_eps"} and defaults.get(k, v) != v]
-    schedule, reached = config.get("schedule_timesteps") or _schedule_from_lr(run, config), read_eval(run)[0]
-    if schedule and len(reached) and schedule > reached[-1] + config["settings"]["n_steps"]:
-        changed.append(f"part of a {round(schedule, -5) / 1e6:g}M schedule")  # the lr anneals over all of it
-    return "; ".join(changed)
-
-
-def _schedule_from_lr(run: Path, config: dict) -> int | None:
-    """The schedule of a run folder from before config.json recorded it: ``lr_1 = lr (1 - 1/K)`` gives K."""
-    s = config["settings"]
-    with RunPaths(run).metrics.open() as f:
-        rows = [r for _, r in zip(range(2), csv.DictReader(f))]
-    if len(rows) < 2 or not rows[1]["lr"] or float(rows[1]["lr"]) >= s["lr"]:
-        return None
-    iterations = round(1.0 / (1.0 - float(rows[1]["lr"]) / s["lr"]))
-    return iterations * s["n_steps"] * s["num_envs"]
-
-
-def group_by_settings(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
-    """Seeds together: one task, algorithm and settings (and learning-rate schedule) per group."""
-    import json
-
-    groups: dict[tuple[str, str], list[Path]] = {}
-    for (env, label), members in group_runs(runs).items():
-        for run in members:
-            note = _settings_note(run)
-            groups.setdefault((env, f"{label} ({note})" if note else label), []).append(run)
-    for key, members in groups.items():  # a seed run again (another commit, the same trajectory) counts once
-        by_seed: dict[int, Path] = {}
-        for run in sorted(members, key=lambda r: -read_eval(r)[0][-1] if len(read_eval(r)[0]) else 0):
-            by_seed.setdefault(json.loads(RunPaths(run).config.read_text())["settings"]["seed"], run)
-        groups[key] = sorted(by_seed.values())
-    return groups
+def summarize_runs(runs: list[Path]) -> str:
+    """``discrl table``: Table 1 of the report for these runs, with each group's mean wall time."""
+    rows = [summarize_group(env, label, members) for (env, label), members in sorted(group_by_settings(runs).items())]
+    walls = [np.mean([wall_time(r) for r in members]) for _, members in sorted(group_by_settings(runs).items())]
+    table = table1_markdown(rows).split("\n")
+    table[0] += " wall time |"
+    table[1] += "---|"
+    return "\n".join(table[:2] + [line + f" {w / 60:.1f} min |" for line, w in zip(table[2:], walls)])
 
 
 def write_report(runs: list[Path], out: Path) -> list[Path]:
-    """Write table1.md/.csv, aggregate.md and profile.png into ``out``; the files written."""
+    """Write Table 1 (Markdown, CSV), the aggregate statistics, the curves of every task with their
+    diagnostics, and the performance profile into ``out``; the files written."""
     out.mkdir(parents=True, exist_ok=True)
     groups = group_by_settings(runs)
     rows = [summarize_group(env, label, members) for (env, label), members in sorted(groups.items())]
-    (out / "table1.md").write_text(table1_markdown(rows) + "\n")
+    (out / "table1.md").write_text(summarize_runs(runs) + "\n")
     with (out / "table1.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
@@ -184,28 +130,18 @@ def write_report(runs: list[Path], out: Path) -> list[Path]:
     text, scores = aggregate_markdown(groups)
     (out / "aggregate.md").write_text(text + "\n")
     written = [out / "table1.md", out / "table1.csv", out / "aggregate.md"]
+    for env in sorted({env for env, _ in groups}):
+        members = [r for (e, _), rs in groups.items() if e == env for r in rs]
+        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", env).strip("_")  # a task label may carry env_kwargs as JSON
+        written.append(plot_runs(members, out / f"{name}.png"))
+        written.append(plot_diagnostics(members, out / f"{name}_diagnostics.png"))
     if scores:
-        written.append(_profile_figure(scores, out / "profile.png"))
+        written.append(plot_profile(_profiles(scores), out / "profile.png"))
     return written
 
 
-def _profile_figure(scores: dict[str, dict[str, np.ndarray]], output: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    taus = np.linspace(0.0, max(float(np.concatenate(list(s.values())).max()) for s in scores.values()) * 1.05, 200)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for label, by_task in sorted(scores.items()):
-        runs = sum(len(v) for v in by_task.values())
-        ax.plot(taus, performance_profile(by_task, taus), label=f"{label} ({runs} runs, {len(by_task)} tasks)")
-    ax.set_xlabel("final return / the paper's PPO figure for the task (tau)")
-    ax.set_ylabel("fraction of runs with score > tau")
-    ax.set_title("Performance profile (Agarwal et al., 2021)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    fig.tight_layout()
-    fig.savefig(output, dpi=110)
-    plt.close(fig)
-    return output
+def _profiles(scores: dict[str, dict[str, np.ndarray]]) -> dict[str, tuple[np.ndarray, np.ndarray, int, int]]:
+    top = max(float(np.concatenate(list(s.values())).max()) for s in scores.values())
+    taus = np.linspace(0.0, top * 1.05, 200)
+    return {label: (taus, performance_profile(by_task, taus), sum(len(v) for v in by_task.values()), len(by_task))
+            for label, by_task in scores.items()}

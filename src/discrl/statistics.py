@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["moving_average", "align_on_grid", "max_average_return"]
+__all__ = ["moving_average", "full_window_average", "align_on_grid", "max_average_return"]
 
 
 def moving_average(values: np.ndarray, window: int = 10) -> np.ndarray:
@@ -44,3 +44,16 @@ def max_average_return(runs: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[f
     mean = matrix.mean(axis=0)
     best = int(np.argmax(mean))
     return float(mean[best]), float(matrix[:, best].std()), float(grid[best])
+
+
+def full_window_average(values: np.ndarray, window: int = 10) -> np.ndarray:
+    """Trailing means over full windows only: ``len(values) - window + 1`` points (none if fewer values).
+
+    Unlike ``moving_average`` it has no shorter windows at the start, where a few early evaluations
+    would stand for the whole window.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    if len(values) < window:
+        return np.empty(0)
+    csum = np.cumsum(np.insert(values, 0, 0.0))
+    return (csum[window:] - csum[:-window]) / window

@@ -1,0 +1,156 @@
+"""Reading run folders: their evaluations and metrics, how they group into seeds, the paper's figures.
+
+A group is one task, algorithm and settings (and learning-rate schedule): the seeds of one curve
+or table row. Settings that do not change what is learned (the seed, threads, device, the
+evaluator's process, the checkpoint cadence) do not split groups.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from discrl.algorithms import ALGORITHMS
+from discrl.envs import PAPER_TASKS
+from discrl.run_folder import RunPaths
+
+__all__ = [
+    "PAPER_TABLE1", "read_eval", "read_metrics", "run_label", "group_runs", "group_by_settings", "find_runs",
+    "paper_figure", "wall_time", "paper_ppo",
+]
+
+# The paper's Table 1 (max average return, v1 tasks, 5 seeds, the budgets of envs.PAPER_TASKS), by today's id.
+_TABLE1_COLUMNS = ("DISC", "PPO", "PPO-AMBER (eps_b=0.1)", "PPO-AMBER (eps_b=0.2)")
+PAPER_TABLE1: dict[str, dict[str, str]] = {
+    env: dict(zip(_TABLE1_COLUMNS, values, strict=True))
+    for env, values in {
+        "Ant-v5": ("5469.04 ± 283.62", "1628.96", "1935.02", "831.09"),
+        "BipedalWalker-v3": ("314.29 ± 5.16", "302.90", "297.24", "294.20"),
+        "BipedalWalkerHardcore-v3": ("8.89 ± 25.81", "-62.11", "-54.67", "-45.90"),
+        "HalfCheetah-v5": ("7413.89 ± 635.30", "2342.75", "1814.84", "4073.58"),
+        "Hopper-v5": ("3570.40 ± 227.53", "3571.22", "3498.32", "2445.57"),
+        "Humanoid-v5": ("6705.12 ± 313.44", "821.30", "917.44", "901.33"),
+        "HumanoidStandup-v5": ("246435.89 ± 40387.30", "154048.51", "153212.20", "154163.24"),
+        "Walker2d-v5": ("4769.96 ± 142.25", "4202.48", "4168.16", "4654.61"),
+    }.items()
+}
+# Settings that do not change what is learned: a run that differs from the defaults only in these is the paper's.
+# (Not matmul_precision or sampler: bfloat16 products and EnvPool's own MuJoCo change the numbers.)
+_NEUTRAL = {"seed", "torch_threads", "device", "eval_async", "eval_yield_threads", "checkpoint_interval"}
+
+
+def read_eval(run: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``(training steps, mean evaluation return)`` of one run folder."""
+    with RunPaths(run).eval.open() as f:
+        rows = [r for r in csv.DictReader(f) if r["eval_return"] != ""]
+    steps = np.array([float(r["global_step"]) for r in rows])
+    returns = np.array([float(r["eval_return"]) for r in rows])
+    return steps, returns
+
+
+def read_metrics(run: Path, column: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(training steps, column)`` from a run's metrics.csv, empty cells skipped."""
+    with RunPaths(run).metrics.open() as f:
+        rows = [r for r in csv.DictReader(f) if r.get(column, "") != ""]
+    return np.array([float(r["global_step"]) for r in rows]), np.array([float(r[column]) for r in rows])
+
+
+def run_label(run: Path) -> tuple[str, str]:
+    config = json.loads(RunPaths(run).config.read_text())
+    algo = config["algo"]
+    label = ALGORITHMS[algo].label if algo in ALGORITHMS else algo
+    if algo == "ppo-amber":
+        label += f" (eps_b={config['settings']['batch_eps']})"
+    env_kwargs = config["settings"].get("env_kwargs")
+    env = f"{config['env_id']} {json.dumps(env_kwargs, sort_keys=True)}" if env_kwargs else config["env_id"]
+    return env, label
+
+
+def group_runs(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
+    """Runs of one environment and algorithm (the seeds) together."""
+    groups: dict[tuple[str, str], list[Path]] = defaultdict(list)
+    for run in runs:
+        groups[run_label(run)].append(run)
+    return dict(groups)
+
+
+def wall_time(run: Path) -> float:
+    with RunPaths(run).metrics.open() as f:
+        rows = list(csv.DictReader(f))
+    return float(rows[-1]["wall_time"]) if rows else float("nan")
+
+
+def paper_figure(run: Path) -> str | None:
+    """The paper's Table 1 entry for this run's task and algorithm, if it ran the paper's settings and budget.
+
+    The learning rate anneals over the schedule, so a run on a shorter schedule is not the paper's
+    (a run folder from before ``schedule_timesteps`` was recorded is taken as it comes).
+    """
+
+    config = json.loads(RunPaths(run).config.read_text())
+    env_id, algo, settings = config["env_id"], config["algo"], config["settings"]
+    defaults = ALGORITHMS[algo]().to_dict() if algo in ALGORITHMS else None
+    # Table 1 has eps_b = 0.1 and 0.2; evaluating every k-th iteration samples the same curve more sparsely
+    neutral = _NEUTRAL | {"eval_interval"} | ({"batch_eps"} if algo == "ppo-amber" else set())
+    if defaults is None or any(settings.get(k, v) != v for k, v in defaults.items() if k not in neutral):
+        return None
+    if env_id in PAPER_TASKS and config.get("schedule_timesteps", PAPER_TASKS[env_id]) != PAPER_TASKS[env_id]:
+        return None
+    value = PAPER_TABLE1.get(env_id, {}).get(run_label(run)[1])
+    return f"{value} ({PAPER_TASKS[env_id] / 1e6:g}M)" if value else None
+
+
+def paper_ppo(env_id: str) -> float | None:
+    """The paper's Table 1 figure for PPO on this task (the reference scores are normalised by)."""
+    value = PAPER_TABLE1.get(env_id, {}).get("PPO")
+    return float(value) if value else None
+
+
+def find_runs(paths: list[Path]) -> list[Path]:
+    """The run folders in ``paths``: each path itself if it is one, else every run folder below it."""
+    found: list[Path] = []
+    for path in paths:
+        found += [path] if RunPaths(path).eval.is_file() else sorted(p.parent for p in path.rglob("eval.csv"))
+    return [p for p in dict.fromkeys(found) if RunPaths(p).config.is_file()]
+
+
+def _settings_note(run: Path) -> str:
+    """What a run changed from its algorithm's defaults (learning-neutral settings aside), and its schedule."""
+    config = json.loads(RunPaths(run).config.read_text())
+    defaults = ALGORITHMS[config["algo"]]().to_dict() if config["algo"] in ALGORITHMS else {}
+    changed = [f"{k}={v}" for k, v in sorted(config["settings"].items())
+               if k not in _NEUTRAL | {"env_kwargs", "batch_eps"} and defaults.get(k, v) != v]
+    schedule, reached = config.get("schedule_timesteps") or _schedule_from_lr(run, config), read_eval(run)[0]
+    if schedule and len(reached) and schedule > reached[-1] + config["settings"]["n_steps"]:
+        changed.append(f"part of a {round(schedule, -5) / 1e6:g}M schedule")  # the lr anneals over all of it
+    return "; ".join(changed)
+
+
+def _schedule_from_lr(run: Path, config: dict) -> int | None:
+    """The schedule of a run folder from before config.json recorded it: ``lr_1 = lr (1 - 1/K)`` gives K."""
+    s = config["settings"]
+    with RunPaths(run).metrics.open() as f:
+        rows = [r for _, r in zip(range(2), csv.DictReader(f))]
+    if len(rows) < 2 or not rows[1]["lr"] or float(rows[1]["lr"]) >= s["lr"]:
+        return None
+    iterations = round(1.0 / (1.0 - float(rows[1]["lr"]) / s["lr"]))
+    return iterations * s["n_steps"] * s["num_envs"]
+
+
+def group_by_settings(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
+    """Seeds together: one task, algorithm and settings (and learning-rate schedule) per group."""
+    groups: dict[tuple[str, str], list[Path]] = {}
+    for (env, label), members in group_runs(runs).items():
+        for run in members:
+            note = _settings_note(run)
+            groups.setdefault((env, f"{label} ({note})" if note else label), []).append(run)
+    for key, members in groups.items():  # a seed run again (another commit, the same trajectory) counts once
+        by_seed: dict[int, Path] = {}
+        for run in sorted(members, key=lambda r: -read_eval(r)[0][-1] if len(read_eval(r)[0]) else 0):
+            by_seed.setdefault(json.loads(RunPaths(run).config.read_text())["settings"]["seed"], run)
+        groups[key] = sorted(by_seed.values())
+    return groups
