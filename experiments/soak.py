@@ -5,9 +5,9 @@ and compare the result with the same run never interrupted (docs/reliability.md)
 
 The kill times are drawn uniformly from ``--min-wait``..``--max-wait`` seconds after each start
 (so kills land in every phase: start-up, sampling, recomputation, update, evaluation, checkpoint
-writing); ``--seed`` fixes the draw. The report (JSON and a Markdown line) says how many kills
-there were, how many iterations each one cost (the rows logged after the last checkpoint, which
-the resume cut and ran again), and whether metrics.csv and eval.csv equal the uninterrupted run's
+writing); ``--kill-seed`` fixes the draw, ``--seed`` is the training seed of both runs. The
+report (JSON and a Markdown line) says how many kills there were, how many iterations each one
+cost (the rows logged after the last checkpoint, which the resume cut and ran again), and whether metrics.csv and eval.csv equal the uninterrupted run's
 in every column but the clock's.
 """
 
@@ -62,7 +62,7 @@ def checkpoint_iteration(run: Path) -> int:
 
 def killed_run(args: argparse.Namespace, out: Path, log: Path) -> list[dict]:
     """Start, kill and resume ``args.kills`` times; each kill's time, rows before it and iterations lost."""
-    rng = random.Random(args.seed)
+    rng = random.Random(args.kill_seed)
     kills: list[dict] = []
     while len(kills) < args.kills:
         resume = (out / "checkpoints" / "latest.pt").is_file() or (out / "checkpoints" / "previous.pt").is_file()
@@ -104,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", default="disc")
     parser.add_argument("--env", default="Hopper-v5")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="the training seed (both runs)")
+    parser.add_argument("--kill-seed", type=int, default=0, help="the seed of the kill times")
     parser.add_argument("--timesteps", type=int, default=200_000)
     parser.add_argument("--kills", type=int, default=50)
     parser.add_argument("--min-wait", type=float, default=3.0)
@@ -115,11 +116,11 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     log = args.out / "soak.log"
     started = time.time()
-    reference = args.out / "reference"
+    reference = args.out / f"reference_s{args.seed}"  # the uninterrupted run of the same seed and settings
     if not (reference / "checkpoints" / "final.pt").is_file():
         assert run_to_end(train_command(args, reference), log) == 0, f"the uninterrupted run failed; see {log}"
     reference_s = time.time() - started
-    killed = args.out / "killed"
+    killed = args.out / f"killed_s{args.seed}_k{args.kill_seed}"
     kills = killed_run(args, killed, log)
     assert run_to_end([sys.executable, "-m", "discrl.cli", "train", "--resume", str(killed), "--no-progress"],
                       log) in (0, 2), f"the last resume failed; see {log}"  # 2: it had already finished
