@@ -7,8 +7,8 @@ The kill times are drawn uniformly from ``--min-wait``..``--max-wait`` seconds a
 (so kills land in every phase: start-up, sampling, recomputation, update, evaluation, checkpoint
 writing); ``--kill-seed`` fixes the draw, ``--seed`` is the training seed of both runs. The
 report (JSON and a Markdown line) says how many kills there were, how many iterations each one
-cost (the rows logged after the last checkpoint, which the resume cut and ran again), and whether metrics.csv and eval.csv equal the uninterrupted run's
-in every column but the clock's.
+cost (the rows logged after the last checkpoint, which the resume cut and ran again), and whether
+metrics.csv and eval.csv equal the uninterrupted run's in every column but the clock's.
 """
 
 from __future__ import annotations
