@@ -13,12 +13,13 @@ from discrl.cli import main
 from discrl.report import full_window_average, group_by_settings, summarize_group, write_report
 
 
-def _run(root: Path, name: str, algo: str, env: str, seed: int, points: list[tuple[int, float]]) -> Path:
+def _run(root: Path, name: str, algo: str, env: str, seed: int, points: list[tuple[int, float]],
+         schedule: int | None = None) -> Path:
     run = root / name
     run.mkdir(parents=True)
     settings = {"seed": seed, "n_steps": 2048, "num_envs": 1, "lr": 3e-4}
     (run / "config.json").write_text(json.dumps({"algo": algo, "env_id": env, "settings": settings,
-                                                 "schedule_timesteps": points[-1][0]}))
+                                                 "schedule_timesteps": schedule or points[-1][0]}))
     with (run / "eval.csv").open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["global_step", "iteration", "eval_return", "episode_returns"])
@@ -88,3 +89,15 @@ def test_the_command_writes_every_file_with_the_aggregate_statistics(tmp_path: P
     assert "P(DISC > PPO) over Hopper-v5: 1.000, 95% interval [1.000, 1.000]" in aggregate
     assert "| DISC | 1 | 3 | 0.840 |" in aggregate  # IQM of (3000, 3001, 3002) / 3571.22
     assert main(["report", str(tmp_path / "nothing-here")]) == 2
+
+
+def test_the_paper_layout_fills_a_cell_only_for_the_paper_s_settings_at_its_budget(tmp_path: Path) -> None:
+    from discrl.report import TABLE1_COLUMNS, paper_layout
+    from discrl.runs import PAPER_TABLE1
+
+    steps = [(2048 * k, 3000.0) for k in range(1, 490)]  # Hopper's 1M steps
+    full = _run(tmp_path, "full", "disc", "Hopper-v5", 0, steps, schedule=1_000_000)
+    short = _run(tmp_path, "short", "ppo", "Hopper-v5", 0, steps[:100])  # 205k of a 205k schedule: not the budget
+    rows = [summarize_group("Hopper-v5", label, [run]) for label, run in (("DISC", full), ("PPO", short))]
+    table = paper_layout(rows, TABLE1_COLUMNS, PAPER_TABLE1)
+    assert "| Hopper-v5 | 3000.0 (1) / 3570.40 ± 227.53 | no run / 3571.22 | no run / 3498.32 |" in table

@@ -106,6 +106,42 @@ def aggregate_markdown(groups: dict[tuple[str, str], list[Path]]) -> tuple[str, 
     return "\n".join(lines), scores
 
 
+# The paper's Table 2 (max average return, v1 tasks), by today's id; ACKTR, Trust-PCL and SQL have no maintained
+# PyTorch implementation to run, so their columns can only ever hold the paper's figures.
+_TABLE2_COLUMNS = ("DISC", "DDPG", "TRPO", "ACKTR", "Trust-PCL", "SQL", "TD3", "SAC")
+PAPER_TABLE2: dict[str, dict[str, float]] = {
+    env: dict(zip(_TABLE2_COLUMNS, values, strict=True))
+    for env, values in {
+        "Ant-v5": (5469.04, -6.87, 1562.98, 3015.22, 5482.45, 2802.18, 5508.08, 5671.21),
+        "HalfCheetah-v5": (7413.89, 4020.33, 2394.03, 3678.57, 5597.58, 6673.42, 11244.30, 14817.63),
+        "Hopper-v5": (3570.40, 729.23, 2662.36, 3004.15, 3073.03, 2432.42, 2942.88, 3322.59),
+        "Humanoid-v5": (6705.12, 857.98, 1420.34, 4814.80, 138.46, 5010.72, 63.33, 6883.53),
+        "HumanoidStandup-v5": (246435.89, 142220.05, 147258.61, 109655.30, 79492.38, 138996.84, 58693.87, 139513.04),
+        "Walker2d-v5": (4769.96, 810.93, 2468.22, 2350.81, 2226.43, 2592.78, 4633.84, 3884.05),
+    }.items()
+}
+TABLE1_COLUMNS = ("DISC", "PPO", "PPO-AMBER (eps_b=0.1)", "PPO-AMBER (eps_b=0.2)")
+
+
+def _cell(ours: GroupSummary | None, paper: str | float | None) -> str:
+    mine = _pm(ours["max_average_return"], ours["std"]) + f" ({ours['seeds']})" if ours else "no run"
+    return f"{mine} / {paper}" if paper is not None else mine
+
+
+def paper_layout(rows: list[GroupSummary], columns: tuple[str, ...], paper: dict[str, dict]) -> str:
+    """A table in the paper's layout: a row per task, a column per algorithm, "ours (seeds) / the paper's".
+
+    Only groups run with the paper's settings (no settings note) and to its budget fill a cell.
+    """
+    at_budget = {(r["env"], r["algorithm"]): r for r in rows if r["paper"]}
+    tasks = sorted({r["env"] for r in rows} & set(paper)) or sorted(paper)
+    lines = ["| task | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
+    for task in tasks:
+        cells = [_cell(at_budget.get((task, c)), paper.get(task, {}).get(c)) for c in columns]
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def summarize_runs(runs: list[Path]) -> str:
     """``discrl table``: Table 1 of the report for these runs, with each group's mean wall time."""
     rows = [summarize_group(env, label, members) for (env, label), members in sorted(group_by_settings(runs).items())]
@@ -127,14 +163,26 @@ def write_report(runs: list[Path], out: Path) -> list[Path]:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
+    from discrl.runs import PAPER_TABLE1
+
+    note = ("Max average return ± sample std (seeds) of ours / the paper's, for runs with the paper's settings "
+            "that reached its budget (evaluation every k-th iteration allowed: a sparser grid of the same curve).\n\n")
+    (out / "table1_paper_layout.md").write_text(note + paper_layout(rows, TABLE1_COLUMNS, PAPER_TABLE1) + "\n")
+    table2 = paper_layout(rows, _TABLE2_COLUMNS, PAPER_TABLE2)
+    (out / "table2_paper_layout.md").write_text(note + table2 + "\n\nACKTR, Trust-PCL and SQL: the paper's figures "
+                                                "only (no maintained PyTorch implementation to run).\n")
     text, scores = aggregate_markdown(groups)
     (out / "aggregate.md").write_text(text + "\n")
-    written = [out / "table1.md", out / "table1.csv", out / "aggregate.md"]
+    written = [out / "table1.md", out / "table1.csv", out / "table1_paper_layout.md", out / "table2_paper_layout.md",
+               out / "aggregate.md"]
     for env in sorted({env for env, _ in groups}):
         members = [r for (e, _), rs in groups.items() if e == env for r in rs]
         name = re.sub(r"[^A-Za-z0-9_.-]+", "_", env).strip("_")  # a task label may carry env_kwargs as JSON
         written.append(plot_runs(members, out / f"{name}.png"))
         written.append(plot_diagnostics(members, out / f"{name}_diagnostics.png"))
+        disc = [r for (e, label), rs in groups.items() if e == env and label.startswith("DISC") for r in rs]
+        if len({label for (e, label) in groups if e == env and label.startswith("DISC")}) > 1:  # Fig. 6's panels
+            written.append(plot_runs(disc, out / f"{name}_ablations.png", title=f"{env}: DISC and its variants"))
     if scores:
         written.append(plot_profile(_profiles(scores), out / "profile.png"))
     return written
