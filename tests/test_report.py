@@ -83,7 +83,8 @@ def test_the_command_writes_every_file_with_the_aggregate_statistics(tmp_path: P
             points = [(100 * k, level + seed) for k in range(1, 21)]
             _run(tmp_path / "runs", f"{algo}_{seed}", algo, "Hopper-v5", seed, points)
     assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
-    for name in ("table1.md", "table1.csv", "aggregate.md", "profile.png"):
+    for name in ("table1.md", "table1.csv", "table1_paper_layout.md", "table2_paper_layout.md", "aggregate.md",
+                 "profile.png", "curves.png", "Hopper-v5.png", "Hopper-v5_diagnostics.png"):
         assert (tmp_path / "out" / name).stat().st_size > 0
     aggregate = (tmp_path / "out" / "aggregate.md").read_text()
     assert "P(DISC > PPO) over Hopper-v5: 1.000, 95% interval [1.000, 1.000]" in aggregate

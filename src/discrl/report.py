@@ -175,6 +175,7 @@ def write_report(runs: list[Path], out: Path) -> list[Path]:
     (out / "aggregate.md").write_text(text + "\n")
     written = [out / "table1.md", out / "table1.csv", out / "table1_paper_layout.md", out / "table2_paper_layout.md",
                out / "aggregate.md"]
+    written.append(plot_runs(runs, out / "curves.png"))  # Fig. 5: every task side by side
     for env in sorted({env for env, _ in groups}):
         members = [r for (e, _), rs in groups.items() if e == env for r in rs]
         name = re.sub(r"[^A-Za-z0-9_.-]+", "_", env).strip("_")  # a task label may carry env_kwargs as JSON
