@@ -13,7 +13,6 @@ steps per 2,048 trained) the evaluation is a larger part of the work.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 from pathlib import Path
 from typing import Any
@@ -21,7 +20,7 @@ from typing import Any
 import torch
 
 from bench.harness import command_line, fmt, machine_info, now, table
-from bench.sections.evaluation import seconds_per_iteration
+from bench.sections.evaluation import alternating
 from discrl import Trainer
 
 MODES = (("off", {"eval_interval": 0}), ("background", {"eval_async": True, "eval_interval": 1}))
@@ -29,11 +28,7 @@ MODES = (("off", {"eval_interval": 0}), ("background", {"eval_async": True, "eva
 
 def measure(path: Path, iterations: int, rounds: int) -> dict[str, Any]:
     """Seconds per iteration with evaluation off and in the background, alternating, and the share."""
-    walls: dict[str, list[float]] = {mode: [] for mode, _ in MODES}
-    for _ in range(rounds):
-        for mode, overrides in MODES:
-            walls[mode].append(seconds_per_iteration(path, iterations, overrides))
-    med = {m: statistics.median(v) for m, v in walls.items()}
+    walls, med = alternating(path, iterations, rounds, MODES)
     return {"s_per_iteration": walls, "median": med, "share": (med["background"] - med["off"]) / med["background"]}
 
 

@@ -62,13 +62,20 @@ def seconds_per_iteration(path: str | Path, iterations: int, overrides: dict[str
         model.close()
 
 
+def alternating(
+    path: str | Path, iterations: int, rounds: int, modes: tuple[tuple[str, dict[str, Any]], ...] = MODES
+) -> tuple[dict[str, list[float]], dict[str, float]]:
+    """Seconds per iteration of each mode, the modes alternating within each of ``rounds`` rounds; the medians."""
+    walls: dict[str, list[float]] = {mode: [] for mode, _ in modes}
+    for _ in range(rounds):
+        for mode, overrides in modes:
+            walls[mode].append(seconds_per_iteration(path, iterations, overrides))
+    return walls, {m: statistics.median(v) for m, v in walls.items()}
+
+
 def eval_shares(path: str, iterations: int, rounds: int) -> dict[str, Any]:
     """The three modes alternating within each of ``rounds`` rounds; the shares from the medians."""
-    walls: dict[str, list[float]] = {mode: [] for mode, _ in MODES}
-    for _ in range(rounds):
-        for mode, overrides in MODES:
-            walls[mode].append(seconds_per_iteration(path, iterations, overrides))
-    med = {m: statistics.median(v) for m, v in walls.items()}
+    walls, med = alternating(path, iterations, rounds)
     share = {m: (med[m] - med["off"]) / med[m] for m in ("foreground", "background")}
     per_round = {m: [(w - off) / w for w, off in zip(walls[m], walls["off"])] for m in share}
     return {"s_per_iteration": walls, "median": med, "eval_share": share, "share_per_round": per_round}
