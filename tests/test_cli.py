@@ -106,8 +106,9 @@ def test_train_eval_resume_plot_table(tmp_path: Path, capsys) -> None:
     capsys.readouterr()
     assert main(["table", str(out), str(out2)]) == 0
     table = capsys.readouterr().out
-    # one group (the tiny settings); the same seed twice counts once, the longer run kept
-    assert re.search(r"\| Pendulum-v1 \| DISC \([^|]*n_steps=64[^|]*\) \| 1 \| 320 \|", table), table
+    # a group per schedule (192 and 320 steps), each of one seed, with the tiny settings in its label
+    assert re.search(r"\| Pendulum-v1 \| DISC \([^|]*n_steps=64[^|]*schedule 320\) \| 1 \| 320 \|", table), table
+    assert re.search(r"\| Pendulum-v1 \| DISC \([^|]*schedule 192\) \| 1 \| 192 \|", table), table
 
 
 class Crash(Exception):
@@ -391,3 +392,16 @@ def test_a_second_signal_stops_at_once_unless_it_is_the_same_stop_delivered_twic
     with pytest.raises(Interrupted) as info:
         stop._handle(signal.SIGTERM, None)
     assert info.value.signum == signal.SIGTERM
+
+
+def test_numbers_out_of_range_and_options_a_resume_would_ignore_are_refused_in_one_line(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "run"
+    for argv in (["train", "--algo", "ppo", "--env", "Pendulum-v1", "--timesteps", "0", "--out", str(out)],
+                 ["train", "--algo", "ppo", "--env", "Pendulum-v1", "--stop-after", "-64", "--out", str(out)],
+                 ["eval", str(out), "--episodes", "-3"], ["plot", str(out), "--window", "0"],
+                 ["train", "--resume", str(out), "--set", "lr=1e-3"], ["train", "--resume", str(out), "--seed", "3"]):
+        capsys.readouterr()
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("discrl: error: "), (argv, err)
+    assert not out.exists()

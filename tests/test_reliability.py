@@ -179,6 +179,7 @@ def test_resume_falls_back_to_the_previous_checkpoint_and_refuses_when_none_read
     assert done.returncode == 0, done.stderr
     warnings = [line for line in done.stderr.splitlines() if "checksum" in line]
     assert len(warnings) == 1 and "resuming from" in warnings[0] and "previous.pt" in warnings[0]
+    assert (out / "checkpoints" / "latest.pt.damaged").is_file()  # so the next save cannot keep it as previous.pt
     _assert_same_run(out, uninterrupted, "resumed from previous.pt")
     for path in (latest, previous):
         path.write_bytes(path.read_bytes()[:1000])

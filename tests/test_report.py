@@ -73,15 +73,15 @@ def test_groups_split_by_settings_and_a_repeated_seed_counts_once(tmp_path: Path
     (runs[2] / "config.json").write_text(json.dumps(config))
     _run(tmp_path, "r3", "disc", "Pendulum-v1", 0, [(100 * k, k) for k in range(1, 12)])  # seed 0 again
     groups = group_by_settings(sorted(tmp_path.iterdir()))
-    assert {k: len(v) for k, v in groups.items()} == {("Pendulum-v1", "DISC"): 2,
-                                                      ("Pendulum-v1", "DISC (clip_eps=0.8)"): 1}
+    assert {k: len(v) for k, v in groups.items()} == {("Pendulum-v1", "DISC (schedule 1,100)"): 2,
+                                                      ("Pendulum-v1", "DISC (clip_eps=0.8; schedule 1,100)"): 1}
 
 
 def test_the_command_writes_every_file_with_the_aggregate_statistics(tmp_path: Path, capsys) -> None:
     for seed in range(3):
         for algo, level in (("disc", 3000.0), ("ppo", 1000.0)):
             points = [(100 * k, level + seed) for k in range(1, 21)]
-            _run(tmp_path / "runs", f"{algo}_{seed}", algo, "Hopper-v5", seed, points)
+            _run(tmp_path / "runs", f"{algo}_{seed}", algo, "Hopper-v5", seed, points, schedule=1_000_000)
     assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
     for name in ("table1.md", "table1.csv", "table1_paper_layout.md", "table2_paper_layout.md", "aggregate.md",
                  "profile.png", "curves.png", "Hopper-v5.png", "Hopper-v5_diagnostics.png"):
@@ -102,3 +102,28 @@ def test_the_paper_layout_fills_a_cell_only_for_the_paper_s_settings_at_its_budg
     rows = [summarize_group("Hopper-v5", label, [run]) for label, run in (("DISC", full), ("PPO", short))]
     table = paper_layout(rows, TABLE1_COLUMNS, PAPER_TABLE1)
     assert "| Hopper-v5 | 3000.0 (1) / 3570.40 ± 227.53 | no run / 3571.22 | no run / 3498.32 |" in table
+
+
+def test_schedules_batch_eps_and_empty_runs_do_not_mix_and_a_negative_reference_is_left_out(tmp_path: Path) -> None:
+    from discrl.report import aggregate_markdown
+    from discrl.runs import find_runs
+
+    steps = [(2048 * k, 100.0) for k in range(1, 30)]
+    a = _run(tmp_path, "a", "ppo", "Hopper-v5", 0, steps, schedule=1_000_000)
+    b = _run(tmp_path, "b", "ppo", "Hopper-v5", 1, steps, schedule=2_000_000)
+    c = _run(tmp_path, "c", "disc", "Hopper-v5", 0, steps, schedule=1_000_000)
+    config = json.loads((c / "config.json").read_text())
+    config["settings"]["batch_eps"] = 0.3
+    (c / "config.json").write_text(json.dumps(config))
+    empty = _run(tmp_path, "empty", "disc", "Hopper-v5", 2, steps)
+    (empty / "eval.csv").write_text("global_step,iteration,eval_return,episode_returns\n")
+    assert empty not in find_runs([tmp_path])  # no evaluation yet: nothing to report
+    groups = group_by_settings([a, b, c])
+    assert set(groups) == {("Hopper-v5", "PPO"), ("Hopper-v5", "PPO (schedule 2M)"),
+                           ("Hopper-v5", "DISC (batch_eps=0.3)")}
+    hard = [_run(tmp_path / "h", f"{algo}{s}", algo, "BipedalWalkerHardcore-v3", s,
+                 [(2048 * k, level + s) for k in range(1, 12)], schedule=3_000_000)
+            for algo, level in (("disc", 10.0), ("ppo", -60.0)) for s in (0, 1)]
+    text, scores = aggregate_markdown(group_by_settings(hard))
+    assert not scores and "left out of the IQM" in text  # -62.11 would turn the order of the scores round
+    assert "P(DISC > PPO) over BipedalWalkerHardcore-v3: 1.000" in text  # on the raw returns

@@ -56,16 +56,26 @@ def test_a_job_starts_resumes_or_is_done(tmp_path: Path) -> None:
         command(job, [], threads=1)
     (job.run_dir / "checkpoints").mkdir()
     latest = job.run_dir / "checkpoints" / "latest.pt"
-    write_checkpoint({"schedule_timesteps": 2_000_000, "target_timesteps": 2_000_000}, latest)
+    from discrl import PPOSettings
+
+    settings = PPOSettings(lr=1e-4).to_dict()
+    write_checkpoint({"schedule_timesteps": 2_000_000, "target_timesteps": 2_000_000, "num_timesteps": 4096,
+                      "settings": settings}, latest)
     with pytest.raises(SweepError, match="schedule of 2,000,000 steps, not 1,000,000"):
-        command(job, [], threads=1)  # resuming would anneal the learning rate on another schedule
-    write_checkpoint({"schedule_timesteps": 1_000_000, "target_timesteps": 500_000}, latest)
+        command(job, ["lr=1e-4"], threads=1)  # resuming would anneal the learning rate on another schedule
+    write_checkpoint({"schedule_timesteps": 1_000_000, "target_timesteps": 500_000, "num_timesteps": 4096,
+                      "settings": settings}, latest)
     (job.run_dir / "metrics.csv").write_text("iteration,global_step\n1,2048\n2,4096\n3,")  # a cut last row
     args = command(job, ["lr=1e-4"], threads=1)
     assert args is not None and args[-4:] == ["--resume", str(job.run_dir), "--stop-after", "500000"]
     assert "--set" not in args  # a resumed run keeps its own settings
+    with pytest.raises(SweepError, match=r"other settings \(lr\)"):
+        command(job, [], threads=1)  # the sweep now asks for the default lr: not the run it started
     (job.run_dir / "metrics.csv").write_text("iteration,global_step\n1,499712\n2,501760\n")
-    assert command(job, [], threads=1) is None
+    assert command(job, ["lr=1e-4"], threads=1) is not None  # the rows are there, the checkpoint is not: go on
+    write_checkpoint({"schedule_timesteps": 1_000_000, "target_timesteps": 500_000, "num_timesteps": 501_760,
+                      "settings": settings}, latest)
+    assert command(job, ["lr=1e-4"], threads=1) is None
 
 
 def test_a_sweep_runs_skips_and_resumes(tmp_path: Path, capsys) -> None:

@@ -77,8 +77,10 @@ def write_checkpoint(state: dict[str, Any], path: Path, previous: Path | None = 
             link.unlink(missing_ok=True)
             try:
                 os.link(path, link)
-            except OSError:
+            except OSError:  # no hard links here: a copy, on the disk before it takes the name
                 shutil.copyfile(path, link)
+                with link.open("rb+") as f:
+                    os.fsync(f.fileno())
             os.replace(link, previous)
         os.replace(tmp, path)
     except BaseException:  # a full disk, an interrupt: the old checkpoint stays, no half-written file beside it
@@ -118,6 +120,8 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
     if not isinstance(state, dict) or not isinstance(state.get("format_version"), int):
         raise CheckpointError(f"{path} is not a discrl checkpoint (no format version)")
     version = state["format_version"]
+    if version < 1:
+        raise CheckpointError(f"{path} has no valid checkpoint format ({version})")
     if version > FORMAT_VERSION:
         raise CheckpointError(f"{path} has checkpoint format {version}; this discrl reads up to {FORMAT_VERSION}: "
                               f"upgrade discrl")

@@ -84,6 +84,8 @@ def _default_out(algo: str, env_id: str, seed: int) -> Path:
 def _open_for_resume(run_dir: Path):  # noqa: ANN202 - a Trainer, imported lazily
     """The run's trainer from ``latest.pt``, or from ``previous.pt`` (with a warning) if that one is damaged."""
     from discrl.checkpoint import CheckpointError, first_good_checkpoint
+    from discrl.config import SettingsError
+    from discrl.envs import EnvError
     from discrl.trainer import Trainer
 
     paths = RunPaths(run_dir)
@@ -97,12 +99,17 @@ def _open_for_resume(run_dir: Path):  # noqa: ANN202 - a Trainer, imported lazil
         raise UsageError(str(exc)) from None
     for line in skipped:
         print(f"discrl: warning: {line}; resuming from {path}", file=sys.stderr)
+    if path != paths.latest and paths.latest.is_file():  # else the next save would keep it as previous.pt
+        os.replace(paths.latest, paths.latest.with_name(paths.latest.name + ".damaged"))
     if paths.config.is_file():
         config = json.loads(paths.config.read_text())
         ran, held = (config.get("algo"), config.get("env_id")), (state["algo"], state["env_id"])
         if ran != held:
             raise UsageError(f"{path} holds {held[0]} on {held[1]}, but {run_dir} is a run of {ran[0]} on {ran[1]}")
-    return Trainer.from_state_dict(state, run_dir=run_dir, source=path)
+    try:
+        return Trainer.from_state_dict(state, run_dir=run_dir, source=path)
+    except (SettingsError, EnvError, ValueError) as exc:  # e.g. a run trained on a GPU, resumed without one
+        raise UsageError(f"{path}: {exc}") from None
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -111,6 +118,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     from discrl.trainer import trainer_class
 
     if args.resume:
+        given = [flag for flag, value in (("--algo", args.algo), ("--env", args.env), ("--seed", args.seed),
+                                          ("--timesteps", args.timesteps), ("--set", args.set),
+                                          ("--threads", args.threads), ("--out", args.out)) if value]
+        if given:
+            raise UsageError(f"--resume keeps the run's own settings; it takes --stop-after and --no-progress only "
+                             f"(given: {' '.join(given)})")
         run_dir = Path(args.resume)
         model = _open_for_resume(run_dir)
         target = args.stop_after or model.target_timesteps  # --stop-after moves the target along the schedule
@@ -127,6 +140,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if args.algo is None or args.env is None:
         raise UsageError("train needs --algo and --env (or --resume RUN)")
+    args.seed = 0 if args.seed is None else args.seed
+    args.timesteps = args.timesteps or 1_000_000
     settings_cls = settings_class(args.algo)
     out = Path(args.out) if args.out else _default_out(args.algo, args.env, args.seed)
     if out.exists() and any(out.iterdir()):
@@ -156,27 +171,38 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _resolve_checkpoint(path: Path) -> Path:
-    if path.is_dir():
-        paths = RunPaths(path)
-        for candidate in (paths.final, paths.latest):
-            if candidate.is_file():
-                return candidate
-        raise UsageError(f"{path} holds no {paths.final.relative_to(path)} or {paths.latest.relative_to(path)}")
-    if not path.is_file():
+def _newest_checkpoint(path: Path) -> tuple[Path, dict]:
+    """A checkpoint file as it is; for a run folder the readable one of final, latest and previous that has
+    trained longest (a run resumed after its last final.pt has a newer latest.pt)."""
+    from discrl.checkpoint import CheckpointError, read_checkpoint
+
+    if not path.exists():
         raise UsageError(f"no run folder or checkpoint at {path}")
-    return path
+    paths = RunPaths(path)
+    candidates = [c for c in (paths.final, paths.latest, paths.previous) if c.is_file()] if path.is_dir() else [path]
+    if not candidates:
+        raise UsageError(f"{path} holds no {paths.final.relative_to(path)} or {paths.latest.relative_to(path)}")
+    read, errors = [], []
+    for candidate in candidates:
+        try:
+            read.append((candidate, read_checkpoint(candidate)))
+        except CheckpointError as exc:
+            errors.append(str(exc))
+    if not read:
+        raise UsageError("; ".join(errors))
+    return max(read, key=lambda item: item[1]["num_timesteps"])
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from discrl.checkpoint import CheckpointError
+    from discrl.config import SettingsError
+    from discrl.envs import EnvError
     from discrl.trainer import Trainer
 
-    ckpt = _resolve_checkpoint(Path(args.run))
+    ckpt, state = _newest_checkpoint(Path(args.run))
     try:
-        model = Trainer.load(ckpt)
-    except CheckpointError as exc:
-        raise UsageError(str(exc)) from None
+        model = Trainer.from_state_dict(state, source=ckpt)
+    except (SettingsError, EnvError, ValueError) as exc:
+        raise UsageError(f"{ckpt}: {exc}") from None
     mean, returns, steps = model.evaluate(args.episodes)
     model.close()
     print(f"{model.settings.algo} {model.env_id} step {model.num_timesteps}: "
@@ -186,11 +212,19 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _run_folders(paths: list[str]) -> list[Path]:
+    """The run folders named, those without an evaluation yet left out with a warning."""
+    from discrl.runs import read_eval
+
     runs = [Path(r) for r in paths]
     for r in runs:
         if not RunPaths(r).eval.is_file():
             raise UsageError(f"{r} has no eval.csv")
-    return runs
+    ready = [r for r in runs if len(read_eval(r)[0])]
+    for r in sorted(set(runs) - set(ready)):
+        print(f"discrl: warning: {r} has no evaluation yet; left out", file=sys.stderr)
+    if not ready:
+        raise UsageError("none of the runs has an evaluation yet")
+    return ready
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -256,6 +290,20 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return code
 
 
+def _positive(text: str) -> int:
+    value = int(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive whole number, not {text}")
+    return value
+
+
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, not {text}")
+    return value
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, with a mistake in the arguments said in one line (as every other refusal is)."""
 
@@ -273,15 +321,15 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train DISC, PPO or PPO-AMBER into a run folder")
     train.add_argument("--algo", choices=tuple(ALGORITHMS))
     train.add_argument("--env", help="Gymnasium id with a Box action space, e.g. Hopper-v5")
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--timesteps", type=int, default=1_000_000)
+    train.add_argument("--seed", type=int, default=None, help="(default 0)")
+    train.add_argument("--timesteps", type=_positive, default=None, help="the schedule (default 1,000,000)")
     train.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting (repeatable)")
     train.add_argument("--out", help="run folder (default runs/ALGO_ENV_sSEED_TIME)")
     train.add_argument("--resume", metavar="RUN",
                        help="continue a run folder from checkpoints/latest.pt, to its target or to --stop-after")
     train.add_argument("--threads", type=int, default=0,
                        help="torch threads, the torch_threads setting (0: automatic; give 1 when runs share cores)")
-    train.add_argument("--stop-after", type=int, default=0, metavar="STEPS",
+    train.add_argument("--stop-after", type=_non_negative, default=0, metavar="STEPS",
                        help="stop after STEPS, keeping the learning-rate schedule of --timesteps "
                             "(with --resume: the new total along the run's schedule)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -296,9 +344,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--algo", nargs="+", choices=tuple(ALGORITHMS), required=True)
     sweep.add_argument("--env", nargs="+", required=True, metavar="ENV")
     sweep.add_argument("--seeds", nargs="+", type=int, default=[0], metavar="SEED")
-    sweep.add_argument("--timesteps", type=int, default=None,
+    sweep.add_argument("--timesteps", type=_positive, default=None,
                        help="the schedule (default: the paper's budget for its tasks, 1M steps otherwise)")
-    sweep.add_argument("--stop-after", type=int, default=0, metavar="STEPS", help="as for train")
+    sweep.add_argument("--stop-after", type=_non_negative, default=0, metavar="STEPS", help="as for train")
     sweep.add_argument("--set", action="append", metavar="KEY=VALUE", help="a setting for every run (repeatable)")
     sweep.add_argument("--jobs", type=int, default=0, help="runs at a time (default: one per core)")
     sweep.add_argument("--threads", type=int, default=1, help="torch threads per run (default 1)")
@@ -313,13 +361,13 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     """``eval``, ``plot``, ``table`` and ``report``: commands that read run folders."""
     ev = sub.add_parser("eval", help="evaluate a run folder or checkpoint deterministically")
     ev.add_argument("run", metavar="RUN_OR_CHECKPOINT")
-    ev.add_argument("--episodes", type=int, default=10)
+    ev.add_argument("--episodes", type=_positive, default=10)
     ev.set_defaults(func=cmd_eval)
 
     plot = sub.add_parser("plot", help="learning curves of runs (seeds of one algorithm are averaged)")
     plot.add_argument("runs", nargs="+")
     plot.add_argument("--output", "-o", default="curve.png")
-    plot.add_argument("--window", type=int, default=10, help="moving-average window in evaluation points")
+    plot.add_argument("--window", type=_positive, default=10, help="moving-average window in evaluation points")
     plot.add_argument("--title", default=None)
     plot.set_defaults(func=cmd_plot)
 

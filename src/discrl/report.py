@@ -52,7 +52,8 @@ def summarize_group(env_id: str, label: str, runs: list[Path]) -> GroupSummary:
     steps = int(min(s[-1] for s, _ in data))
     budget = PAPER_TASKS.get(env_id.split(" ")[0])
     at_budget = budget is not None and steps >= budget - max(int(data[0][0][0]), 1)  # within one iteration
-    paper = next(iter({paper_figure(r) for r in runs}), None) if at_budget else None
+    figures = {paper_figure(r) for r in runs}
+    paper = figures.pop() if at_budget and len(figures) == 1 else None  # every seed the paper's, or no cell
     return GroupSummary(
         env=env_id, algorithm=label, seeds=len(runs), steps=steps,
         max_average_return=float(mean[best]), std=sample_std(matrix[:, best]), at_step=float(grid[best]),
@@ -83,25 +84,32 @@ def table1_markdown(rows: list[GroupSummary]) -> str:
 
 
 def aggregate_markdown(groups: dict[tuple[str, str], list[Path]]) -> tuple[str, dict[str, dict[str, np.ndarray]]]:
-    """IQM of normalised final returns per algorithm, and P(DISC > PPO), over the tasks with a reference."""
+    """IQM of normalised final returns per algorithm over the tasks with a positive reference, and
+    P(DISC > PPO) on the raw final returns (a probability needs no common scale) over the tasks both ran."""
     scores: dict[str, dict[str, np.ndarray]] = {}
+    raw: dict[str, dict[str, np.ndarray]] = {}
+    left_out: set[str] = set()
     for (env, label), runs in groups.items():
+        finals = np.array([np.mean(read_eval(r)[1][-WINDOW:]) for r in runs])
+        raw.setdefault(label, {})[env] = finals
         reference = paper_ppo(env)
-        if reference is None:
-            continue
-        finals = np.array([np.mean(read_eval(r)[1][-WINDOW:]) for r in runs]) / reference
-        scores.setdefault(label, {})[env] = finals
+        if reference is not None and reference > 0:
+            scores.setdefault(label, {})[env] = finals / reference
+        elif reference is not None:
+            left_out.add(env)  # dividing by a negative figure would reverse the order of the scores
     lines = ["Scores: each run's final return (mean of its last 10 evaluations) divided by the paper's PPO "
-             "figure for its task (Table 1). IQM: the mean of the middle 50% of all runs pooled over tasks; "
-             "interval: 95% stratified bootstrap (2,000 resamples, runs resampled within each task).", "",
+             "figure for its task (Table 1)" + (f"; left out of the IQM, for a PPO figure at or below 0: "
+                                                f"{', '.join(sorted(left_out))}" if left_out else "")
+             + ". IQM: the mean of the middle 50% of all runs pooled over tasks; interval: 95% stratified "
+             "bootstrap (2,000 resamples, runs resampled within each task).", "",
              "| algorithm | tasks | runs | IQM of normalised final return | 95% interval |", "|---|---|---|---|---|"]
     for label, by_task in sorted(scores.items()):
         value, low, high = iqm_with_ci(by_task)
         runs = sum(len(v) for v in by_task.values())
         lines.append(f"| {label} | {len(by_task)} | {runs} | {value:.3f} | [{low:.3f}, {high:.3f}] |")
-    if "DISC" in scores and "PPO" in scores and set(scores["DISC"]) & set(scores["PPO"]):
-        value, low, high = probability_of_improvement_with_ci(scores["DISC"], scores["PPO"])
-        tasks = sorted(set(scores["DISC"]) & set(scores["PPO"]))
+    if "DISC" in raw and "PPO" in raw and set(raw["DISC"]) & set(raw["PPO"]):
+        value, low, high = probability_of_improvement_with_ci(raw["DISC"], raw["PPO"])
+        tasks = sorted(set(raw["DISC"]) & set(raw["PPO"]))
         lines += ["", f"P(DISC > PPO) over {', '.join(tasks)}: {value:.3f}, 95% interval [{low:.3f}, {high:.3f}]"]
     return "\n".join(lines), scores
 

@@ -229,7 +229,9 @@ class RunLogger:
             self._tb = SummaryWriter(log_dir=str(self.paths.tensorboard), purge_step=purge)
 
     def write_config(self, config: dict[str, Any]) -> None:
-        self.paths.config.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+        tmp = self.paths.config.with_name("config.json.tmp")  # a kill during the write keeps the old file
+        tmp.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+        os.replace(tmp, self.paths.config)
 
     def log(self, row: dict[str, Any], episode_returns: list[float] | None = None) -> None:
         self._writer.writerow([_format(row.get(c)) for c in METRIC_COLUMNS])

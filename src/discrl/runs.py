@@ -43,10 +43,15 @@ PAPER_TABLE1: dict[str, dict[str, str]] = {
 _NEUTRAL = {"seed", "torch_threads", "device", "eval_async", "eval_yield_threads", "checkpoint_interval"}
 
 
+def _whole(row: dict[str, str | None], *columns: str) -> bool:
+    """A CSV row not cut short by a crash (every field there), with the columns given."""
+    return None not in row and all(row.get(c) not in (None, "") for c in columns)
+
+
 def read_eval(run: Path) -> tuple[np.ndarray, np.ndarray]:
-    """``(training steps, mean evaluation return)`` of one run folder."""
+    """``(training steps, mean evaluation return)`` of one run folder (a row cut short by a crash skipped)."""
     with RunPaths(run).eval.open() as f:
-        rows = [r for r in csv.DictReader(f) if r["eval_return"] != ""]
+        rows = [r for r in csv.DictReader(f) if _whole(r, "global_step", "eval_return")]
     steps = np.array([float(r["global_step"]) for r in rows])
     returns = np.array([float(r["eval_return"]) for r in rows])
     return steps, returns
@@ -55,7 +60,7 @@ def read_eval(run: Path) -> tuple[np.ndarray, np.ndarray]:
 def read_metrics(run: Path, column: str) -> tuple[np.ndarray, np.ndarray]:
     """``(training steps, column)`` from a run's metrics.csv, empty cells skipped."""
     with RunPaths(run).metrics.open() as f:
-        rows = [r for r in csv.DictReader(f) if r.get(column, "") != ""]
+        rows = [r for r in csv.DictReader(f) if _whole(r, "global_step", column)]
     return np.array([float(r["global_step"]) for r in rows]), np.array([float(r[column]) for r in rows])
 
 
@@ -80,7 +85,7 @@ def group_runs(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
 
 def wall_time(run: Path) -> float:
     with RunPaths(run).metrics.open() as f:
-        rows = list(csv.DictReader(f))
+        rows = [r for r in csv.DictReader(f) if _whole(r, "wall_time")]
     return float(rows[-1]["wall_time"]) if rows else float("nan")
 
 
@@ -115,18 +120,25 @@ def find_runs(paths: list[Path]) -> list[Path]:
     found: list[Path] = []
     for path in paths:
         found += [path] if RunPaths(path).eval.is_file() else sorted(p.parent for p in path.rglob("eval.csv"))
-    return [p for p in dict.fromkeys(found) if RunPaths(p).config.is_file()]
+    return [p for p in dict.fromkeys(found) if RunPaths(p).config.is_file() and len(read_eval(p)[0])]
+
+
+def _steps(n: int) -> str:
+    return f"{n / 1e6:g}M" if n % 100_000 == 0 else f"{n:,}"
 
 
 def _settings_note(run: Path) -> str:
-    """What a run changed from its algorithm's defaults (learning-neutral settings aside), and its schedule."""
+    """What a run changed from its algorithm's defaults (learning-neutral settings aside), and its
+    learning-rate schedule where that is not the paper's budget for the task (1M for other tasks)."""
     config = json.loads(RunPaths(run).config.read_text())
-    defaults = ALGORITHMS[config["algo"]]().to_dict() if config["algo"] in ALGORITHMS else {}
+    algo = config["algo"]
+    defaults = ALGORITHMS[algo]().to_dict() if algo in ALGORITHMS else {}
+    shown_elsewhere = {"env_kwargs"} | ({"batch_eps"} if algo == "ppo-amber" else set())  # in run_label
     changed = [f"{k}={v}" for k, v in sorted(config["settings"].items())
-               if k not in _NEUTRAL | {"env_kwargs", "batch_eps"} and defaults.get(k, v) != v]
-    schedule, reached = config.get("schedule_timesteps") or _schedule_from_lr(run, config), read_eval(run)[0]
-    if schedule and len(reached) and schedule > reached[-1] + config["settings"]["n_steps"]:
-        changed.append(f"part of a {round(schedule, -5) / 1e6:g}M schedule")  # the lr anneals over all of it
+               if k not in _NEUTRAL | {"eval_interval"} | shown_elsewhere and defaults.get(k, v) != v]
+    schedule = config.get("schedule_timesteps") or _schedule_from_lr(run, config)
+    if schedule and schedule != PAPER_TASKS.get(config["env_id"], 1_000_000):  # the lr anneals over all of it
+        changed.append(f"schedule {_steps(int(schedule))}")
     return "; ".join(changed)
 
 
@@ -135,8 +147,8 @@ def _schedule_from_lr(run: Path, config: dict) -> int | None:
     s = config["settings"]
     with RunPaths(run).metrics.open() as f:
         rows = [r for _, r in zip(range(2), csv.DictReader(f))]
-    if len(rows) < 2 or not rows[1]["lr"] or float(rows[1]["lr"]) >= s["lr"]:
-        return None
+    if len(rows) < 2 or not rows[1]["lr"] or not s.get("lr_min", 1e-4) < float(rows[1]["lr"]) < s["lr"]:
+        return None  # no second row, or its lr at the floor already: K cannot be read off it
     iterations = round(1.0 / (1.0 - float(rows[1]["lr"]) / s["lr"]))
     return iterations * s["n_steps"] * s["num_envs"]
 

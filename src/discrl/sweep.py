@@ -74,12 +74,27 @@ def steps_done(run_dir: Path) -> int:
     return int(rows[-1]["global_step"]) if rows else 0
 
 
-def _schedule(paths: RunPaths) -> int:
+def _checkpoint(paths: RunPaths) -> dict:
     try:
         _, state, _ = first_good_checkpoint([paths.latest, paths.previous])
     except CheckpointError as exc:
         raise SweepError(f"{paths.root.name}: {exc}") from None
-    return int(state.get("schedule_timesteps", state["target_timesteps"]))
+    return state
+
+
+# settings that a resumed run may differ in from the sweep's --set without changing what it learns
+_RESUME_NEUTRAL = {"seed", "torch_threads", "device", "eval_async", "eval_yield_threads", "checkpoint_interval"}
+
+
+def _settings_differ(job: Job, state: dict, overrides: Sequence[str]) -> list[str]:
+    """The settings in which the run's checkpoint differs from what this sweep would start it with."""
+    from discrl.algorithms import settings_class
+    from discrl.config import parse_overrides
+
+    cls = settings_class(job.algo)
+    wanted = cls(**parse_overrides(list(overrides), cls)).to_dict()
+    held = state["settings"]
+    return sorted(k for k, v in wanted.items() if k not in _RESUME_NEUTRAL and held.get(k, v) != v)
 
 
 def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | None:
@@ -91,11 +106,16 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
     paths = RunPaths(job.run_dir)
     latest = paths.latest
     if latest.is_file() or paths.previous.is_file():
-        schedule = _schedule(paths)
+        state = _checkpoint(paths)
+        schedule = int(state.get("schedule_timesteps", state["target_timesteps"]))
         if schedule != job.timesteps:
             raise SweepError(f"{job.name} runs on a schedule of {schedule:,} steps, not {job.timesteps:,}: "
                              f"give --timesteps {schedule} or another --out")
-        if steps_done(job.run_dir) >= job.target:
+        differ = _settings_differ(job, state, overrides)
+        if differ:
+            raise SweepError(f"{job.name} was started with other settings ({', '.join(differ)}): give the same "
+                             f"--set as when it started, or another --out")
+        if int(state["num_timesteps"]) >= job.target:  # the checkpoint, not metrics.csv: rows come before it
             return None
         return [*base, "--resume", str(job.run_dir), "--stop-after", str(job.target)]
     if job.run_dir.exists() and any(job.run_dir.iterdir()):

@@ -275,6 +275,7 @@ class Trainer:
             raise EnvFailure(f"starting the environments: {type(exc).__name__}: {exc}") from exc
         if state is None and len(self.store):  # the stored episodes end here: V bootstraps their last step
             self.store.cut_after_current()
+            self.reward_scaler.returns[:] = 0.0  # and the discounted returns start again with the new episodes
             warnings.warn(f"resuming at step {self.num_timesteps} with fresh episodes, because {self._rollout_note}: "
                           f"the run goes on, but not bit-identical to one never interrupted", RuntimeWarning,
                           stacklevel=3)
@@ -408,7 +409,12 @@ class Trainer:
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """The counterpart of ``state_dict``; a stored replay store ends with its environments' episodes cut."""
+        """The counterpart of ``state_dict``: the environments, if open, are closed, so that the next
+        ``learn`` starts them where the state says (or afresh, if it holds no store)."""
+        if self.rollout is not None:
+            self.rollout.env.close()
+            self.rollout = None
+        self._rollout_state, self.store = None, ReplayStore(self.settings.replay_batches)
         self.policy.load_state_dict(state["policy"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.obs_norm.load_state_dict(state["obs_norm"])
