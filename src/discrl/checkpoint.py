@@ -22,7 +22,10 @@ from typing import Any
 
 import torch
 
-__all__ = ["FORMAT_VERSION", "CheckpointError", "write_checkpoint", "read_checkpoint", "first_good_checkpoint"]
+__all__ = [
+    "FORMAT_VERSION", "CheckpointError", "write_checkpoint", "read_checkpoint", "first_good_checkpoint",
+    "newest_checkpoint",
+]
 
 FORMAT_VERSION = 2
 FOOTER = b"\ndiscrl-sha256:"  # then 64 hex digits and a newline
@@ -148,3 +151,19 @@ def first_good_checkpoint(candidates: Sequence[Path]) -> tuple[Path, dict[str, A
             skipped.append(str(exc))
     tried = ", ".join(str(p) for p in candidates)
     raise CheckpointError(f"no readable checkpoint among {tried}" + (f": {'; '.join(skipped)}" if skipped else ""))
+
+
+def newest_checkpoint(candidates: Sequence[Path]) -> tuple[Path, dict[str, Any]]:
+    """Of the readable ``candidates``, the one that has trained longest (``num_timesteps``), and its dictionary.
+
+    Raises ``CheckpointError`` with every reason when none reads.
+    """
+    read, errors = [], []
+    for path in candidates:
+        try:
+            read.append((path, read_checkpoint(path)))
+        except (CheckpointError, FileNotFoundError) as exc:
+            errors.append(str(exc))
+    if not read:
+        raise CheckpointError("; ".join(errors) or "no checkpoint given")
+    return max(read, key=lambda item: item[1]["num_timesteps"])

@@ -3,19 +3,17 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import shutil
 import signal
 import sys
 import time
-import traceback
 import warnings
 from pathlib import Path
 
 from discrl.algorithms import ALGORITHMS, settings_class
-from discrl.run_folder import RunPaths
+from discrl.run_folder import RunPaths, write_error
 from discrl.signals import GracefulStop, Interrupted, SignalScope
 
 __all__ = ["main", "GracefulStop", "Interrupted", "SignalScope"]
@@ -40,24 +38,19 @@ def _learn(model, steps: int, **kwargs) -> int | None:  # noqa: ANN001 - a Train
             model.learn(steps, **kwargs)
     except (TrainingDiverged, EnvFailure) as exc:
         what = "training diverged" if isinstance(exc, TrainingDiverged) else "the environment failed"
-        _write_error(model, exc)
+        _error_txt(model, exc)
         raise RunFailed(f"{what}: {exc}") from None
     except Exception as exc:
-        _write_error(model, exc)
+        _error_txt(model, exc)
         raise
     finally:
         model.close()
     return stop.signum if model.num_timesteps < model.target_timesteps else None  # a late signal changes nothing
 
 
-def _write_error(model, exc: BaseException) -> None:  # noqa: ANN001 - a Trainer
-    """``error.txt`` in the run folder: the step, the error and its traceback, for a run left unattended."""
-    if model.run_dir is None:
-        return
-    lines = traceback.format_exception(type(exc), exc, exc.__traceback__)
-    head = f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')} at step {model.num_timesteps} (iteration {model.iteration + 1}): "
-    with contextlib.suppress(OSError), RunPaths(model.run_dir).error.open("a") as f:
-        f.write(head + f"{type(exc).__name__}: {exc}\n" + "".join(lines) + "\n")
+def _error_txt(model, exc: BaseException) -> None:  # noqa: ANN001 - a Trainer
+    if model.run_dir is not None:
+        write_error(RunPaths(model.run_dir), model.num_timesteps, model.iteration + 1, exc)
 
 
 def _stopped(model, run_dir: Path, signum: int) -> int:  # noqa: ANN001 - a Trainer
@@ -174,7 +167,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 def _newest_checkpoint(path: Path) -> tuple[Path, dict]:
     """A checkpoint file as it is; for a run folder the readable one of final, latest and previous that has
     trained longest (a run resumed after its last final.pt has a newer latest.pt)."""
-    from discrl.checkpoint import CheckpointError, read_checkpoint
+    from discrl.checkpoint import CheckpointError, newest_checkpoint
 
     if not path.exists():
         raise UsageError(f"no run folder or checkpoint at {path}")
@@ -182,15 +175,10 @@ def _newest_checkpoint(path: Path) -> tuple[Path, dict]:
     candidates = [c for c in (paths.final, paths.latest, paths.previous) if c.is_file()] if path.is_dir() else [path]
     if not candidates:
         raise UsageError(f"{path} holds no {paths.final.relative_to(path)} or {paths.latest.relative_to(path)}")
-    read, errors = [], []
-    for candidate in candidates:
-        try:
-            read.append((candidate, read_checkpoint(candidate)))
-        except CheckpointError as exc:
-            errors.append(str(exc))
-    if not read:
-        raise UsageError("; ".join(errors))
-    return max(read, key=lambda item: item[1]["num_timesteps"])
+    try:
+        return newest_checkpoint(candidates)
+    except CheckpointError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def cmd_eval(args: argparse.Namespace) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -14,7 +15,10 @@ from typing import Any
 
 from discrl.version import __version__
 
-__all__ = ["RunPaths", "RunLogger", "METRIC_COLUMNS", "EVAL_COLUMNS", "TIMING_COLUMNS", "environment_versions"]
+__all__ = [
+    "write_error", "RunPaths", "RunLogger", "METRIC_COLUMNS",
+    "EVAL_COLUMNS", "TIMING_COLUMNS", "environment_versions",
+]
 
 
 @dataclass(frozen=True)
@@ -124,6 +128,17 @@ def _git_commit() -> str | None:
         return out.stdout.strip() or None
     except (OSError, subprocess.SubprocessError):
         return None
+
+
+def write_error(paths: RunPaths, step: int, iteration: int, exc: BaseException) -> None:
+    """Append to ``error.txt`` the time, step, error and traceback of a run that failed, for a run left unattended."""
+    import time
+    import traceback
+
+    lines = traceback.format_exception(type(exc), exc, exc.__traceback__)
+    head = f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')} at step {step} (iteration {iteration}): "
+    with contextlib.suppress(OSError), paths.error.open("a") as f:
+        f.write(head + f"{type(exc).__name__}: {exc}\n" + "".join(lines) + "\n")
 
 
 def environment_versions() -> dict[str, Any]:
