@@ -124,7 +124,8 @@ def find_runs(paths: list[Path]) -> list[Path]:
 
 
 def _steps(n: int) -> str:
-    return f"{n / 1e6:g}M" if n % 100_000 == 0 else f"{n:,}"
+    """``1M`` for a schedule of 1,000,000 steps or one read off the lr as 488 x 2,048 = 999,424; small ones exact."""
+    return f"{round(n / 1e5) / 10:g}M" if n >= 100_000 else f"{n:,}"
 
 
 def _settings_note(run: Path) -> str:
@@ -137,7 +138,9 @@ def _settings_note(run: Path) -> str:
     changed = [f"{k}={v}" for k, v in sorted(config["settings"].items())
                if k not in _NEUTRAL | {"eval_interval"} | shown_elsewhere and defaults.get(k, v) != v]
     schedule = config.get("schedule_timesteps") or _schedule_from_lr(run, config)
-    if schedule and schedule != PAPER_TASKS.get(config["env_id"], 1_000_000):  # the lr anneals over all of it
+    samples = config["settings"].get("n_steps", 2048) * config["settings"].get("num_envs", 1)
+    budget = PAPER_TASKS.get(config["env_id"], 1_000_000)
+    if schedule and schedule // samples != budget // samples:  # the lr anneals over K = schedule // samples
         changed.append(f"schedule {_steps(int(schedule))}")
     return "; ".join(changed)
 
