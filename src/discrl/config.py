@@ -12,7 +12,21 @@ import json
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
-__all__ = ["Settings", "SettingsError", "parse_overrides"]
+__all__ = ["Settings", "SettingsError", "parse_overrides", "LEARNING_NEUTRAL", "differing_settings"]
+
+# Settings that do not change what is learned: runs that differ only in these are the same experiment.
+# (Not matmul_precision or sampler: bfloat16 products and EnvPool's own MuJoCo change the numbers.)
+LEARNING_NEUTRAL = frozenset({"seed", "torch_threads", "device", "eval_async", "eval_yield_threads",
+                              "checkpoint_interval"})
+
+
+def differing_settings(
+    values: dict[str, Any], reference: dict[str, Any], ignore: frozenset[str] = frozenset()
+) -> list[str]:
+    """The settings (sorted) in which ``values`` differ from ``reference``, ``LEARNING_NEUTRAL`` and ``ignore``
+    aside; a setting that ``values`` lacks (a run from before it existed) counts as the reference's."""
+    skip = LEARNING_NEUTRAL | ignore
+    return sorted(k for k, v in reference.items() if k not in skip and values.get(k, v) != v)
 
 
 class SettingsError(ValueError):

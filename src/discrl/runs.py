@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from discrl.algorithms import ALGORITHMS
+from discrl.config import differing_settings
 from discrl.envs import PAPER_TASKS
 from discrl.run_folder import RunPaths
 
@@ -38,9 +39,6 @@ PAPER_TABLE1: dict[str, dict[str, str]] = {
         "Walker2d-v5": ("4769.96 ± 142.25", "4202.48", "4168.16", "4654.61"),
     }.items()
 }
-# Settings that do not change what is learned: a run that differs from the defaults only in these is the paper's.
-# (Not matmul_precision or sampler: bfloat16 products and EnvPool's own MuJoCo change the numbers.)
-_NEUTRAL = {"seed", "torch_threads", "device", "eval_async", "eval_yield_threads", "checkpoint_interval"}
 
 
 def _whole(row: dict[str, str | None], *columns: str) -> bool:
@@ -98,10 +96,11 @@ def paper_figure(run: Path) -> str | None:
 
     config = json.loads(RunPaths(run).config.read_text())
     env_id, algo, settings = config["env_id"], config["algo"], config["settings"]
-    defaults = ALGORITHMS[algo]().to_dict() if algo in ALGORITHMS else None
+    if algo not in ALGORITHMS:
+        return None
     # Table 1 has eps_b = 0.1 and 0.2; evaluating every k-th iteration samples the same curve more sparsely
-    neutral = _NEUTRAL | {"eval_interval"} | ({"batch_eps"} if algo == "ppo-amber" else set())
-    if defaults is None or any(settings.get(k, v) != v for k, v in defaults.items() if k not in neutral):
+    ignore = frozenset({"eval_interval"} | ({"batch_eps"} if algo == "ppo-amber" else set()))
+    if differing_settings(settings, ALGORITHMS[algo]().to_dict(), ignore):
         return None
     if env_id in PAPER_TASKS and config.get("schedule_timesteps", PAPER_TASKS[env_id]) != PAPER_TASKS[env_id]:
         return None
@@ -133,10 +132,11 @@ def _settings_note(run: Path) -> str:
     learning-rate schedule where that is not the paper's budget for the task (1M for other tasks)."""
     config = json.loads(RunPaths(run).config.read_text())
     algo = config["algo"]
-    defaults = ALGORITHMS[algo]().to_dict() if algo in ALGORITHMS else {}
+    settings = config["settings"]
+    defaults = ALGORITHMS[algo]().to_dict() if algo in ALGORITHMS else settings
     shown_elsewhere = {"env_kwargs"} | ({"batch_eps"} if algo == "ppo-amber" else set())  # in run_label
-    changed = [f"{k}={v}" for k, v in sorted(config["settings"].items())
-               if k not in _NEUTRAL | {"eval_interval"} | shown_elsewhere and defaults.get(k, v) != v]
+    changed = [f"{k}={settings[k]}" for k in differing_settings(settings, defaults,
+                                                               frozenset({"eval_interval"} | shown_elsewhere))]
     schedule = config.get("schedule_timesteps") or _schedule_from_lr(run, config)
     samples = config["settings"].get("n_steps", 2048) * config["settings"].get("num_envs", 1)
     budget = PAPER_TASKS.get(config["env_id"], 1_000_000)

@@ -82,19 +82,13 @@ def _checkpoint(paths: RunPaths) -> dict:
     return state
 
 
-# settings that a resumed run may differ in from the sweep's --set without changing what it learns
-_RESUME_NEUTRAL = {"seed", "torch_threads", "device", "eval_async", "eval_yield_threads", "checkpoint_interval"}
-
-
 def _settings_differ(job: Job, state: dict, overrides: Sequence[str]) -> list[str]:
     """The settings in which the run's checkpoint differs from what this sweep would start it with."""
     from discrl.algorithms import settings_class
-    from discrl.config import parse_overrides
+    from discrl.config import differing_settings, parse_overrides
 
     cls = settings_class(job.algo)
-    wanted = cls(**parse_overrides(list(overrides), cls)).to_dict()
-    held = state["settings"]
-    return sorted(k for k, v in wanted.items() if k not in _RESUME_NEUTRAL and held.get(k, v) != v)
+    return differing_settings(state["settings"], cls(**parse_overrides(list(overrides), cls)).to_dict())
 
 
 def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | None:
