@@ -26,7 +26,7 @@ import numpy as np
 from discrl.aggregate import iqm_with_ci, performance_profile, probability_of_improvement_with_ci, sample_std
 from discrl.envs import PAPER_TASKS
 from discrl.plotting import plot_diagnostics, plot_profile, plot_runs
-from discrl.runs import group_by_settings, paper_figure, paper_ppo, read_eval, wall_time
+from discrl.runs import PAPER_TABLE1, group_by_settings, paper_figure, paper_ppo, read_eval, wall_time
 from discrl.statistics import align_on_grid, full_window_average
 
 __all__ = ["GroupSummary", "summarize_group", "summarize_runs", "table1_markdown", "write_report"]
@@ -152,8 +152,16 @@ def paper_layout(rows: list[GroupSummary], columns: tuple[str, ...], paper: dict
 
 def summarize_runs(runs: list[Path]) -> str:
     """``discrl table``: Table 1 of the report for these runs, with each group's mean wall time."""
-    rows = [summarize_group(env, label, members) for (env, label), members in sorted(group_by_settings(runs).items())]
-    walls = [np.mean([wall_time(r) for r in members]) for _, members in sorted(group_by_settings(runs).items())]
+    groups = group_by_settings(runs)
+    return _table1_with_wall_times(groups, _rows(groups))
+
+
+def _rows(groups: dict[tuple[str, str], list[Path]]) -> list[GroupSummary]:
+    return [summarize_group(env, label, members) for (env, label), members in sorted(groups.items())]
+
+
+def _table1_with_wall_times(groups: dict[tuple[str, str], list[Path]], rows: list[GroupSummary]) -> str:
+    walls = [np.mean([wall_time(r) for r in members]) for _, members in sorted(groups.items())]
     table = table1_markdown(rows).split("\n")
     table[0] += " wall time |"
     table[1] += "---|"
@@ -165,14 +173,12 @@ def write_report(runs: list[Path], out: Path) -> list[Path]:
     diagnostics, and the performance profile into ``out``; the files written."""
     out.mkdir(parents=True, exist_ok=True)
     groups = group_by_settings(runs)
-    rows = [summarize_group(env, label, members) for (env, label), members in sorted(groups.items())]
-    (out / "table1.md").write_text(summarize_runs(runs) + "\n")
+    rows = _rows(groups)
+    (out / "table1.md").write_text(_table1_with_wall_times(groups, rows) + "\n")
     with (out / "table1.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    from discrl.runs import PAPER_TABLE1
-
     note = ("Max average return ± sample std (seeds) of ours / the paper's, for runs with the paper's settings "
             "that reached its budget (evaluation every k-th iteration allowed: a sparser grid of the same curve).\n\n")
     (out / "table1_paper_layout.md").write_text(note + paper_layout(rows, TABLE1_COLUMNS, PAPER_TABLE1) + "\n")

@@ -164,8 +164,12 @@ def group_by_settings(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
             note = _settings_note(run)
             groups.setdefault((env, f"{label} ({note})" if note else label), []).append(run)
     for key, members in groups.items():  # a seed run again (another commit, the same trajectory) counts once
-        by_seed: dict[int, Path] = {}
-        for run in sorted(members, key=lambda r: -read_eval(r)[0][-1] if len(read_eval(r)[0]) else 0):
-            by_seed.setdefault(json.loads(RunPaths(run).config.read_text())["settings"]["seed"], run)
-        groups[key] = sorted(by_seed.values())
+        by_seed: dict[int, tuple[float, Path]] = {}
+        for run in members:
+            steps = read_eval(run)[0]
+            reached = float(steps[-1]) if len(steps) else 0.0
+            seed = json.loads(RunPaths(run).config.read_text())["settings"]["seed"]
+            if seed not in by_seed or reached > by_seed[seed][0]:  # the longest run of the seed, the first on a tie
+                by_seed[seed] = (reached, run)
+        groups[key] = sorted(run for _, run in by_seed.values())
     return groups
