@@ -9,11 +9,13 @@ dashed line of the same colour, and a marker at the max-average-return point (SP
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from discrl.run_folder import RunPaths
 from discrl.runs import group_by_settings, paper_figure, read_eval, read_metrics, run_label
 from discrl.statistics import align_on_grid, full_window_average
 
@@ -96,14 +98,18 @@ def plot_runs(runs: list[Path], output: Path, window: int = 10, title: str | Non
     return output
 
 
+def _adapts_alpha(run: Path) -> bool:
+    """Whether the run has a penalty, the only case in which alpha_IS is adapted (eq. (3))."""
+    return json.loads(RunPaths(run).config.read_text())["settings"].get("penalty", "none") != "none"
+
+
 def _diagnostic(ax: Any, column: str, groups: dict[tuple[str, str], list[Path]], window: int) -> None:
     for n, ((env, label), members) in enumerate(sorted(groups.items())):
         color = f"C{n % 10}"
         for i, run in enumerate(members):
             steps, values = read_metrics(run, column)
-            if not len(steps) or (column == "alpha_is" and run_label(run)[1].startswith("PPO")
-                                  and np.all(values == values[0])):
-                continue  # alpha_IS of an algorithm without a penalty never moves: no line
+            if not len(steps) or (column == "alpha_is" and not _adapts_alpha(run)):
+                continue  # alpha_IS without a penalty never moves: no line
             name = f"{label} {env} ({len(members)} seed{'s' if len(members) > 1 else ''})" if i == 0 else None
             if column in RAW_WITH_OVERLAY:
                 ax.plot(steps, values, color=color, alpha=0.3, linewidth=0.6, label=name)
