@@ -82,12 +82,12 @@ def _open_for_resume(run_dir: Path):  # noqa: ANN202 - a Trainer, imported lazil
     from discrl.trainer import Trainer
 
     paths = RunPaths(run_dir)
-    if not (paths.latest.is_file() or paths.previous.is_file()):
+    if not paths.has_checkpoint():
         raise UsageError(f"{run_dir} has no {paths.latest.relative_to(run_dir)} to resume from")
     for partial in paths.checkpoints.glob("*.tmp"):  # a write that a kill cut short
         partial.unlink(missing_ok=True)
     try:
-        path, state, skipped = first_good_checkpoint([paths.latest, paths.previous])
+        path, state, skipped = first_good_checkpoint(paths.resumable)
     except CheckpointError as exc:
         raise UsageError(str(exc)) from None
     for line in skipped:

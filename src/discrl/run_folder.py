@@ -58,6 +58,14 @@ class RunPaths:
         return self.checkpoints / "previous.pt"
 
     @property
+    def resumable(self) -> tuple[Path, Path]:
+        """The checkpoints a resume may start from, in the order to try them."""
+        return self.latest, self.previous
+
+    def has_checkpoint(self) -> bool:
+        return any(p.is_file() for p in self.resumable)
+
+    @property
     def final(self) -> Path:
         """The checkpoint written when a ``learn`` call ends."""
         return self.checkpoints / "final.pt"

@@ -76,7 +76,7 @@ def steps_done(run_dir: Path) -> int:
 
 def _checkpoint(paths: RunPaths) -> dict:
     try:
-        _, state, _ = first_good_checkpoint([paths.latest, paths.previous])
+        _, state, _ = first_good_checkpoint(paths.resumable)
     except CheckpointError as exc:
         raise SweepError(f"{paths.root.name}: {exc}") from None
     return state
@@ -98,8 +98,7 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
     """
     base = [sys.executable, "-m", "discrl.cli", "train", "--no-progress"]
     paths = RunPaths(job.run_dir)
-    latest = paths.latest
-    if latest.is_file() or paths.previous.is_file():
+    if paths.has_checkpoint():
         state = _checkpoint(paths)
         schedule = int(state.get("schedule_timesteps", state["target_timesteps"]))
         if schedule != job.timesteps:
@@ -114,7 +113,7 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
         return [*base, "--resume", str(job.run_dir), "--stop-after", str(job.target)]
     if job.run_dir.exists() and any(job.run_dir.iterdir()):
         if steps_done(job.run_dir):
-            raise SweepError(f"{job.name} has rows but no {latest.relative_to(job.run_dir)} (ended before its first "
+            raise SweepError(f"{job.name} has rows but no {paths.latest.relative_to(job.run_dir)} (ended before its first "
                              f"checkpoint?): "
                              f"remove {job.run_dir} to start it over")
         raise SweepError(f"{job.run_dir} is not empty and holds no run: remove it to start the run")
