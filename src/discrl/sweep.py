@@ -113,8 +113,8 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
         return [*base, "--resume", str(job.run_dir), "--stop-after", str(job.target)]
     if job.run_dir.exists() and any(job.run_dir.iterdir()):
         if steps_done(job.run_dir):
-            raise SweepError(f"{job.name} has rows but no {paths.latest.relative_to(job.run_dir)} (ended before its first "
-                             f"checkpoint?): "
+            name = paths.latest.relative_to(job.run_dir)
+            raise SweepError(f"{job.name} has rows but no {name} (ended before its first checkpoint?): "
                              f"remove {job.run_dir} to start it over")
         raise SweepError(f"{job.run_dir} is not empty and holds no run: remove it to start the run")
     args = [*base, "--algo", job.algo, "--env", job.env_id, "--seed", str(job.seed), "--timesteps",
