@@ -18,11 +18,12 @@ MAX_MODULE_LINES, MAX_FUNCTION_LINES = 400, 60
 # The layers, lowest first: a module may import from its own layer or below, never above.
 LAYERS: list[set[str]] = [
     {"estimators", "objectives", "normalization", "policy", "replay", "config", "signals", "statistics", "threads",
-     "checkpoint", "version", "aggregate"},
-    {"algorithms", "envs", "evaluation", "run_folder", "callbacks"},
+     "checkpoint", "version", "aggregate", "locks"},
+    {"algorithms", "envs", "evaluation", "run_folder", "callbacks", "manifest"},
     {"rollout", "prepare", "update", "background", "observers", "runs"},
     {"trainer"},
     {"plotting", "sweep", "report"},
+    {"cluster"},
     {"cli"},
 ]
 LAYER = {name: i for i, layer in enumerate(LAYERS) for name in layer}

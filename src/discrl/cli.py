@@ -1,4 +1,8 @@
-"""The ``discrl`` command: train, resume, sweep, evaluate, plot and tabulate runs."""
+"""The ``discrl`` command: train, resume, sweep, evaluate, plot and tabulate runs.
+
+This module is over 400 lines because each subcommand's checks and refusals sit beside its
+arguments, where a reader of ``--help`` looks for them; the work itself is in the modules below.
+"""
 
 from __future__ import annotations
 
@@ -13,8 +17,9 @@ import warnings
 from pathlib import Path
 
 from discrl.algorithms import ALGORITHMS, settings_class
+from discrl.locks import EXIT_BUSY
 from discrl.run_folder import RunPaths, write_error
-from discrl.signals import GracefulStop, Interrupted, SignalScope
+from discrl.signals import GracefulStop, Interrupted, SignalScope, end_with_parent
 
 __all__ = ["main", "GracefulStop", "Interrupted", "SignalScope"]
 
@@ -105,10 +110,13 @@ def _open_for_resume(run_dir: Path):  # noqa: ANN202 - a Trainer, imported lazil
         raise UsageError(f"{path}: {exc}") from None
 
 
+class FolderInUse(Exception):
+    """The run folder's lock is held by another ``discrl train``: one line, exit status ``EXIT_BUSY``."""
+
+
 def cmd_train(args: argparse.Namespace) -> int:
-    from discrl.config import SettingsError, parse_overrides
-    from discrl.envs import EnvError
-    from discrl.trainer import trainer_class
+    """Train a new run or resume one, holding the run folder's lock all the while (one writer per folder)."""
+    from discrl.locks import FolderBusy, FolderLock
 
     if args.resume:
         given = [flag for flag, value in (("--algo", args.algo), ("--env", args.env), ("--seed", args.seed),
@@ -117,29 +125,52 @@ def cmd_train(args: argparse.Namespace) -> int:
         if given:
             raise UsageError(f"--resume keeps the run's own settings; it takes --stop-after and --no-progress only "
                              f"(given: {' '.join(given)})")
-        run_dir = Path(args.resume)
-        model = _open_for_resume(run_dir)
-        target = args.stop_after or model.target_timesteps  # --stop-after moves the target along the schedule
-        if target > model.schedule_timesteps:
-            raise UsageError(f"--stop-after {target} is past the run's schedule of {model.schedule_timesteps} steps")
-        remaining = target - model.num_timesteps
-        if remaining <= 0:
-            more = model.num_timesteps < model.schedule_timesteps
-            hint = f" (--stop-after up to {model.schedule_timesteps} goes on along its schedule)" if more else ""
-            raise UsageError(f"{run_dir} already reached {model.num_timesteps} steps{hint}")
-        print(f"resuming {run_dir} at step {model.num_timesteps} of {target}", file=sys.stderr)
-        signum = _learn(model, remaining, progress_bar=not args.no_progress, reset_num_timesteps=False)
-        return _stopped(model, run_dir, signum) if signum else 0
-
-    if args.algo is None or args.env is None:
+        if not Path(args.resume).is_dir():
+            raise UsageError(f"{args.resume} has no {RunPaths(Path('.')).latest} to resume from (no such folder)")
+    elif args.algo is None or args.env is None:
         raise UsageError("train needs --algo and --env (or --resume RUN)")
+    folder = Path(args.resume or args.out or _default_out(args.algo, args.env, args.seed or 0))
+    paths = RunPaths(folder)
+    if not args.resume and not paths.holds_nothing():
+        raise UsageError(f"output folder {folder} exists and is not empty (use --resume to continue a run)")
+    created = not folder.exists()
+    try:
+        lock = FolderLock(paths.lock).acquire()
+    except FolderBusy as exc:
+        raise FolderInUse(f"{exc} (another discrl train writes it): wait for it to end, or stop it") from None
+    try:
+        return _resume(args, folder) if args.resume else _train(args, folder, created)
+    finally:
+        lock.release()
+        if created and paths.holds_nothing():  # refused before it wrote anything: leave no folder behind
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def _resume(args: argparse.Namespace, run_dir: Path) -> int:
+    model = _open_for_resume(run_dir)
+    target = args.stop_after or model.target_timesteps  # --stop-after moves the target along the schedule
+    if target > model.schedule_timesteps:
+        raise UsageError(f"--stop-after {target} is past the run's schedule of {model.schedule_timesteps} steps")
+    remaining = target - model.num_timesteps
+    if remaining <= 0:
+        more = model.num_timesteps < model.schedule_timesteps
+        hint = f" (--stop-after up to {model.schedule_timesteps} goes on along its schedule)" if more else ""
+        raise UsageError(f"{run_dir} already reached {model.num_timesteps} steps{hint}")
+    print(f"resuming {run_dir} at step {model.num_timesteps} of {target}", file=sys.stderr)
+    signum = _learn(model, remaining, progress_bar=not args.no_progress, reset_num_timesteps=False)
+    return _stopped(model, run_dir, signum) if signum else 0
+
+
+def _train(args: argparse.Namespace, out: Path, created: bool) -> int:
+    from discrl.config import SettingsError, parse_overrides
+    from discrl.envs import EnvError
+    from discrl.trainer import trainer_class
+
+    if not RunPaths(out).holds_nothing():  # a run that held the lock before us wrote into it
+        raise UsageError(f"output folder {out} exists and is not empty (use --resume to continue a run)")
     args.seed = 0 if args.seed is None else args.seed
     args.timesteps = args.timesteps or 1_000_000
     settings_cls = settings_class(args.algo)
-    out = Path(args.out) if args.out else _default_out(args.algo, args.env, args.seed)
-    if out.exists() and any(out.iterdir()):
-        raise UsageError(f"output folder {out} exists and is not empty (use --resume to continue a run)")
-    created = not out.exists()
     try:
         overrides = parse_overrides(args.set or [], settings_cls)
         if "seed" in overrides:  # it would be overwritten by --seed (default 0) without a word
@@ -155,7 +186,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:
         signum = _learn(model, steps, progress_bar=not args.no_progress, schedule_timesteps=args.timesteps)
     except BaseException:
-        if created and not RunPaths(out).metrics.exists():
+        if created and not RunPaths(out).metrics.exists():  # it ended before its first row: nothing to resume
             shutil.rmtree(out, ignore_errors=True)
         raise
     if signum:
@@ -252,6 +283,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     if args.jobs < 0 or args.threads < 0:
         raise UsageError("--jobs and --threads must be >= 0 (0: one run per core; automatic threads)")
+    if args.backend == "local" and args.address:
+        raise UsageError("--address is for --backend ray")
     try:  # refuse bad input once, before any run starts
         for algo in args.algo:
             overrides = parse_overrides(args.set or [], settings_class(algo))
@@ -266,10 +299,21 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     jobs = plan(args.algo, args.env, args.seeds, Path(args.out), args.timesteps, args.stop_after or None)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     parallel = args.jobs or cores
-    print(f"sweep: {len(jobs)} runs, {parallel} at a time, {args.threads or 'automatic'} torch thread(s) each, "
-          f"into {args.out}", flush=True)
+    where = f"{parallel} at a time"
+    if args.backend == "ray":
+        cluster = args.address or os.environ.get("RAY_ADDRESS") or "a local instance"
+        where = f"as Ray tasks on {cluster}, {args.jobs or 'as many as fit'} at a time, {args.retries} retries"
+    print(f"sweep: {len(jobs)} runs, {where}, {args.threads or 'automatic'} torch thread(s) each, into {args.out}",
+          flush=True)
     try:
-        code = run_sweep(jobs, args.set or [], parallel=parallel, threads=args.threads, out=Path(args.out))
+        if args.backend == "ray":
+            from discrl.cluster import run_sweep_ray
+
+            code = run_sweep_ray(jobs, args.set or [], threads=args.threads, out=Path(args.out), address=args.address,
+                                 retries=args.retries, parallel=args.jobs, retry_failed=args.retry_failed)
+        else:
+            code = run_sweep(jobs, args.set or [], parallel=parallel, threads=args.threads, out=Path(args.out),
+                             retry_failed=args.retry_failed)
     except SweepError as exc:
         raise UsageError(str(exc)) from None
     finished = [job.run_dir for job in jobs if RunPaths(job.run_dir).eval.is_file() and len(read_eval(job.run_dir)[0])]
@@ -302,7 +346,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     from discrl import __version__
 
-    parser = _Parser(prog="discrl", description=__doc__)
+    parser = _Parser(prog="discrl", description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--version", action="version", version=f"discrl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -338,7 +382,16 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--set", action="append", metavar="KEY=VALUE", help="a setting for every run (repeatable)")
     sweep.add_argument("--jobs", type=int, default=0, help="runs at a time (default: one per core)")
     sweep.add_argument("--threads", type=int, default=1, help="torch threads per run (default 1)")
-    sweep.add_argument("--out", required=True, help="folder of the run folders (OUT/ALGO_ENV_sSEED) and their logs")
+    sweep.add_argument("--out", required=True, help="folder of the run folders (OUT/ALGO_ENV_sSEED), their logs and "
+                                                    "sweep.json (on a cluster: storage every node shares)")
+    sweep.add_argument("--backend", choices=("local", "ray"), default="local",
+                       help="local: a pool of processes on this machine (default); ray: one Ray task per run")
+    sweep.add_argument("--address", default=None,
+                       help="Ray cluster to join (host:port, or auto; default $RAY_ADDRESS, else a local instance)")
+    sweep.add_argument("--retries", type=_non_negative, default=3,
+                       help="Ray: times a run is retried after its worker or node died (default 3)")
+    sweep.add_argument("--retry-failed", action="store_true",
+                       help="run again the runs that sweep.json says failed by themselves (default: leave them)")
     sweep.set_defaults(func=cmd_sweep)
 
     _add_view_parsers(sub)
@@ -375,6 +428,7 @@ def _one_line_warning(message: Warning | str, category: type[Warning], *args: ob
 
 
 def main(argv: list[str] | None = None) -> int:
+    end_with_parent()  # a run a sweep started ends (gracefully) with the process that started it
     warnings.formatwarning = _one_line_warning  # type: ignore[assignment]  # a run's log reads one line each
     parser = build_parser()
     try:
@@ -385,6 +439,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args))
     except UsageError as exc:
         return _fail(str(exc))
+    except FolderInUse as exc:
+        print(f"discrl: error: {_one_line(str(exc))}", file=sys.stderr)
+        return EXIT_BUSY
     except RunFailed as exc:  # a run left unattended: one line, not a traceback
         print(f"discrl: {_one_line(str(exc))}", file=sys.stderr)
         return 1

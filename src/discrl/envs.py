@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Mapping
 from typing import Any
 
@@ -43,7 +44,17 @@ class EnvFailure(RuntimeError):
 
 
 def _registered(env_id: str) -> tuple[str, dict[str, Any]]:
-    """The registered id that builds ``env_id``, and the keyword arguments it needs."""
+    """The registered id that builds ``env_id``, and the keyword arguments it needs.
+
+    ``module:EnvId`` (Gymnasium's form) imports ``module`` first, which registers ``EnvId``.
+    """
+    if ":" in env_id:
+        module, env_id = env_id.split(":", 1)
+        try:
+            importlib.import_module(module)
+        except Exception as exc:
+            raise EnvError(f"cannot import {module!r} (which should register {env_id!r}): "
+                           f"{type(exc).__name__}: {exc}") from None
     return _ALIASES.get(env_id, (env_id, {}))
 
 

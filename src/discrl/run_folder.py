@@ -76,6 +76,15 @@ class RunPaths:
         return self.root / "error.txt"
 
     @property
+    def lock(self) -> Path:
+        """Held by the ``discrl train`` that writes the folder (``discrl.locks.FolderLock``)."""
+        return self.root / ".lock"
+
+    def holds_nothing(self) -> bool:
+        """The folder is missing, empty, or holds only the lock file of a run that never wrote a file."""
+        return not self.root.exists() or all(p == self.lock for p in self.root.iterdir())
+
+    @property
     def sweep_log(self) -> Path:
         """A sweep's log of this run's processes, beside the folder."""
         return self.root.with_name(self.root.name + ".log")

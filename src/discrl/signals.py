@@ -11,13 +11,17 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Iterator
 from types import FrameType
 from typing import Any
 
-__all__ = ["SignalScope", "GracefulStop", "Interrupted", "sigint_ignored"]
+__all__ = ["SignalScope", "GracefulStop", "Interrupted", "sigint_ignored", "end_with_parent", "END_WITH_PARENT"]
+
+# The environment variable that asks a process to be sent SIGTERM when its parent dies: the parent's pid.
+END_WITH_PARENT = "DISCRL_END_WITH_PARENT"
 
 
 class Interrupted(KeyboardInterrupt):
@@ -95,3 +99,24 @@ def sigint_ignored() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def end_with_parent() -> None:
+    """If ``$DISCRL_END_WITH_PARENT`` names our parent, have the kernel send us SIGTERM when it dies (Linux).
+
+    A sweep's ``discrl train`` runs in a session of its own, so nothing else would end it when the
+    process that started it (a Ray worker, the sweep) is killed: it would train on beside a retry.
+    SIGTERM is the graceful stop, so the run still ends with a checkpoint. A parent already gone
+    before we could ask means the same: we stop before we start.
+    """
+    parent = os.environ.pop(END_WITH_PARENT, None)
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
+    if str(os.getppid()) != parent:
+        os.write(2, b"discrl: the process that started this one is gone: not starting\n")
+        os._exit(128 + signal.SIGTERM)

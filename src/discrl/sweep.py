@@ -11,22 +11,28 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
+import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO, Any
 
 from discrl.checkpoint import CheckpointError, first_good_checkpoint
 from discrl.envs import PAPER_TASKS
+from discrl.locks import EXIT_BUSY, FolderBusy, FolderLock
+from discrl.manifest import Manifest
 from discrl.run_folder import RunPaths
-from discrl.signals import SignalScope
+from discrl.signals import END_WITH_PARENT, SignalScope
 
-__all__ = ["Job", "plan", "command", "run_sweep", "SweepError"]
+__all__ = ["Job", "Outcome", "Processes", "Report", "plan", "command", "attempt", "run_sweep", "SweepError"]
 
 DEFAULT_BUDGET = 1_000_000  # for a task that is not one of the paper's
 
@@ -60,7 +66,8 @@ def plan(
         target = min(stop_after, budget) if stop_after else budget
         for algo in dict.fromkeys(algos):
             for seed in dict.fromkeys(seeds):
-                jobs.append(Job(algo, env_id, seed, budget, target, out / f"{algo}_{env_id}_s{seed}"))
+                task = env_id.split(":")[-1]  # a task a module registers (module:EnvId) is named by its id
+                jobs.append(Job(algo, env_id, seed, budget, target, out / f"{algo}_{task}_s{seed}"))
     return jobs
 
 
@@ -111,7 +118,7 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
         if int(state["num_timesteps"]) >= job.target:  # the checkpoint, not metrics.csv: rows come before it
             return None
         return [*base, "--resume", str(job.run_dir), "--stop-after", str(job.target)]
-    if job.run_dir.exists() and any(job.run_dir.iterdir()):
+    if not paths.holds_nothing():
         if steps_done(job.run_dir):
             name = paths.latest.relative_to(job.run_dir)
             raise SweepError(f"{job.name} has rows but no {name} (ended before its first checkpoint?): "
@@ -126,103 +133,234 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
     return args
 
 
-class _Runs(SignalScope):
-    """The running ``discrl train`` processes, in sessions of their own: signals reach them through us only."""
+@dataclass(frozen=True)
+class Outcome:
+    """How one attempt at a job ended: ``done`` (at its target already), ``finished``, ``stopped``
+    (by a signal, with a checkpoint), ``failed`` (``error`` says why) or ``not started``."""
+
+    name: str
+    state: str
+    steps: int
+    minutes: float = 0.0
+    error: str | None = None
+
+
+class Processes:
+    """The ``discrl train`` processes an attempt starts: each in a session of its own, so that signals
+    reach them only through ``forward``, and each asked to end (SIGTERM) if the thread that started it dies."""
 
     def __init__(self) -> None:
         self.signum: int | None = None
         self._procs: set[subprocess.Popen] = set()
         self._lock = threading.Lock()
 
-    def _handle(self, signum: int, frame: object) -> None:
+    def forward(self, signum: int) -> bool:
+        """Pass ``signum`` on to every running process; whether it was the first signal."""
         first = self.signum is None
-        self.signum = signum
         with self._lock:
+            self.signum = signum
             for proc in self._procs:
                 with contextlib.suppress(ProcessLookupError):
                     proc.send_signal(signum)
-        what = "waiting for the runs to checkpoint" if first else "passed on: the runs stop at once"
-        sys.stdout.write(f"sweep: {signal.Signals(signum).name}: {what}\n")
-        sys.stdout.flush()
+        return first
 
     @contextlib.contextmanager
-    def start(self, args: list[str], log: object) -> Iterator[subprocess.Popen | None]:
+    def start(self, args: list[str], log: IO[str]) -> Iterator[subprocess.Popen | None]:
         """A started process (``None`` once a signal came), tracked while the block runs."""
         with self._lock:
             if self.signum is not None:
                 yield None
                 return
-            proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            env = {**os.environ, END_WITH_PARENT: str(os.getpid())}
+            proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
             self._procs.add(proc)
         try:
             yield proc
+        except BaseException:  # the waiting thread was interrupted: its run still stops with a checkpoint
+            with contextlib.suppress(ProcessLookupError):
+                proc.send_signal(signal.SIGTERM)
+            proc.wait()
+            raise
         finally:
             with self._lock:
                 self._procs.discard(proc)
 
 
-def _lock_folder(out: Path) -> object:
-    """Hold ``OUT/.sweep.lock`` (POSIX), so that two sweeps never write one run folder."""
-    out.mkdir(parents=True, exist_ok=True)
-    handle = (out / ".sweep.lock").open("w")
+BUSY_WAIT_S = 900.0  # how long an attempt waits for an earlier one's process to let go of the run folder
+BUSY_POLL_S = 2.0
+
+
+def _last_line(log: Path) -> str | None:
+    """The last ``discrl:`` line of a run's log: its one-line reason for stopping."""
+    with contextlib.suppress(OSError), log.open("rb") as f:
+        f.seek(max(0, f.seek(0, os.SEEK_END) - 8192))
+        lines = [ln.strip() for ln in f.read().decode(errors="replace").splitlines()]
+        said = [ln for ln in lines if ln.startswith("discrl:")]
+        return said[-1] if said else next((ln for ln in reversed(lines) if ln), None)
+    return None
+
+
+def attempt(job: Job, overrides: Sequence[str], threads: int, runs: Processes,
+            on_event: Callable[[str, str], None] = lambda kind, detail: None) -> Outcome:
+    """Bring ``job`` to its target with one ``discrl train`` (new or ``--resume``), wherever this runs.
+
+    ``on_event("start" | "resume" | "waiting", detail)`` is told as the process starts. A run folder
+    whose lock another process holds (an earlier attempt ending) is waited for, then looked at anew.
+    """
+    started = time.monotonic()
+    told = waited = False
+    while True:
+        try:
+            args = command(job, overrides, threads)
+        except SweepError as exc:
+            return Outcome(job.name, "failed", steps_done(job.run_dir), error=str(exc))
+        if args is None:
+            return Outcome(job.name, "done", steps_done(job.run_dir))
+        log_path = RunPaths(job.run_dir).sweep_log
+        with log_path.open("a") as log, runs.start(args, log) as proc:
+            if proc is None:
+                return Outcome(job.name, "not started", steps_done(job.run_dir))
+            if not told:
+                on_event("resume" if "--resume" in args else "start", "")
+                told = True
+            code = proc.wait()
+        minutes = (time.monotonic() - started) / 60
+        if code == EXIT_BUSY and runs.signum is None and minutes * 60 < BUSY_WAIT_S:
+            if not waited:
+                on_event("waiting", _last_line(log_path) or "")
+                waited = True
+            time.sleep(BUSY_POLL_S)
+            continue
+        if code == 0:
+            return Outcome(job.name, "finished", steps_done(job.run_dir), minutes)
+        if runs.signum is not None:  # also a run that the signal met while it was starting
+            return Outcome(job.name, "stopped", steps_done(job.run_dir), minutes)
+        reason = _last_line(log_path) or "no output"
+        return Outcome(job.name, "failed", steps_done(job.run_dir), minutes, f"exit {code}: {reason}")
+
+
+def lock_sweep_folder(out: Path) -> FolderLock:
+    """Hold ``OUT/.sweep.lock``, so that two sweeps never write one run folder."""
     try:
-        import fcntl
-    except ImportError:  # Windows: no lock
-        return handle
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        handle.close()
-        raise SweepError(f"another sweep is running in {out}") from None
-    return handle
+        return FolderLock(out / ".sweep.lock").acquire()
+    except FolderBusy as exc:
+        held = f" ({exc.holder})" if exc.holder else ""
+        raise SweepError(f"another sweep is running in {out}{held}") from None
 
 
-def run_sweep(jobs: Sequence[Job], overrides: Sequence[str], parallel: int, threads: int, out: Path) -> int:
-    """Run the jobs ``parallel`` at a time, each logging to ``RUN.log`` beside its folder; the exit status."""
-    lock = _lock_folder(out)
-    failed: list[str] = []
-    said = threading.Lock()
+class Report:
+    """The sweep's lines (one per start, end and refusal) and its manifest, the same for every backend."""
 
-    def say(message: str) -> None:
-        with said:
+    def __init__(self, out: Path, backend: str) -> None:
+        self.manifest = Manifest(out, backend)
+        self.show_node = backend != "local"
+        self.failed: list[str] = []
+        self._said = threading.Lock()
+
+    def say(self, message: str) -> None:
+        with self._said:
             print(message, flush=True)
 
-    with _Runs() as runs:
+    def to_run(self, jobs: Sequence[Job], retry_failed: bool) -> list[Job]:
+        """The jobs to attempt; those that failed in an earlier sweep are said and left, unless retried."""
+        todo = []
+        for job in jobs:
+            before = self.manifest.get(job.name)
+            self.manifest.add(job.name, algo=job.algo, env_id=job.env_id, seed=job.seed, target=job.target)
+            if before.get("state") == "failed" and not retry_failed:
+                self.say(f"FAILED   {job.name} (in an earlier sweep: {before.get('error')}; "
+                         f"--retry-failed runs it again)")
+                self.failed.append(job.name)
+            else:
+                todo.append(job)
+        return todo
+
+    def event(self, job: Job, kind: str, detail: str = "", node: str | None = None, **where: Any) -> None:
+        """An attempt started its process (``start``, ``resume``) or waits for an earlier one's (``waiting``);
+        ``where`` (the node's id, the worker's pid) goes to the manifest."""
+        if kind == "waiting":
+            self.manifest.update(job.name, state="running", node=node, **where)
+            self.say(f"waiting  {job.name}: {detail}")
+            return
+        self.manifest.update(job.name, state="running", node=node, attempt=True, error=None, **where)
+        attempts = self.manifest.get(job.name).get("attempts", 1)
+        node_said = f"on {node}" if node and self.show_node else ""
+        attempt_said = f"attempt {attempts}" if attempts > 1 else ""
+        where = ", ".join(x for x in (attempt_said, node_said) if x)
+        where = f" ({where})" if where else ""
+        self.say(f"{kind:<8} {job.name} -> {job.target:,} steps{where}")
+
+    def outcome(self, job: Job, outcome: Outcome) -> None:
+        state = {"finished": "done", "not started": "pending"}.get(outcome.state, outcome.state)
+        self.manifest.update(job.name, state=state, last_step=outcome.steps, error=outcome.error)
+        if outcome.state == "done":
+            self.say(f"done     {job.name} (at {outcome.steps:,} steps)")
+        elif outcome.state == "finished":
+            self.say(f"finished {job.name} in {outcome.minutes:.1f} min")
+        elif outcome.state == "stopped":
+            self.say(f"stopped  {job.name} after {outcome.minutes:.1f} min at {outcome.steps:,} steps")
+        elif outcome.state == "failed":
+            see = f"; see {job.name}.log" if (outcome.error or "").startswith("exit ") else ""
+            self.say(f"FAILED   {job.name} ({outcome.error}{see})")
+            self.failed.append(job.name)
+
+    def refresh_steps(self, jobs: Sequence[Job]) -> None:
+        """The last step of every running run, from its metrics.csv."""
+        for job in jobs:
+            if self.manifest.get(job.name).get("state") == "running":
+                self.manifest.update(job.name, last_step=steps_done(job.run_dir))
+
+    def exit_status(self, total: int, signum: int | None) -> int:
+        if self.failed:
+            print(f"sweep: {len(self.failed)} of {total} failed: {', '.join(self.failed)}")
+        if signum is not None:
+            print("sweep: stopped; the same command goes on from the checkpoints")
+            return 128 + signum
+        return 1 if self.failed else 0
+
+
+class _LocalRuns(Processes, SignalScope):
+    """The local pool's processes: SIGINT and SIGTERM to the sweep are passed on to them."""
+
+    def _handle(self, signum: int, frame: object) -> None:
+        first = self.forward(signum)
+        what = "waiting for the runs to checkpoint" if first else "passed on: the runs stop at once"
+        sys.stdout.write(f"sweep: {signal.Signals(signum).name}: {what}\n")
+        sys.stdout.flush()
+
+
+REFRESH_S = 10.0  # how often the manifest's last steps are brought up to date
+
+
+def run_sweep(jobs: Sequence[Job], overrides: Sequence[str], parallel: int, threads: int, out: Path,
+              retry_failed: bool = False) -> int:
+    """Run the jobs ``parallel`` at a time on this machine, each logging to ``RUN.log`` beside its folder;
+    the exit status (0, 1 if a run failed, 128 + the signal that stopped the sweep)."""
+    lock = lock_sweep_folder(out)
+    report = Report(out, "local")
+    todo = report.to_run(jobs, retry_failed)
+    host = socket.gethostname()
+    with _LocalRuns() as runs:
 
         def run(job: Job) -> None:
-            if runs.signum is not None:
-                return
-            try:
-                args = command(job, overrides, threads)
-            except SweepError as exc:
-                say(f"FAILED   {exc}")
-                failed.append(job.name)
-                return
-            if args is None:
-                say(f"done     {job.name} (at {steps_done(job.run_dir):,} steps)")
-                return
-            verb = "resume  " if "--resume" in args else "start   "
-            started = time.monotonic()
-            with RunPaths(job.run_dir).sweep_log.open("a") as log, runs.start(args, log) as proc:
-                if proc is None:
-                    return
-                say(f"{verb} {job.name} -> {job.target:,} steps")
-                code = proc.wait()
-            minutes = (time.monotonic() - started) / 60
-            if code == 0:
-                say(f"finished {job.name} in {minutes:.1f} min")
-            elif runs.signum is not None:  # also a run that the signal met while it was starting
-                say(f"stopped  {job.name} after {minutes:.1f} min at {steps_done(job.run_dir):,} steps")
-            else:
-                say(f"FAILED   {job.name} (exit {code}; see {job.name}.log)")
-                failed.append(job.name)
+            if runs.signum is None:
+                on_event = functools.partial(_local_event, report, job, host)
+                report.outcome(job, attempt(job, overrides, threads, runs, on_event))
 
+        stop = threading.Event()
+        ticker = threading.Thread(target=_tick, args=(stop, report, todo), daemon=True)
+        ticker.start()
         with ThreadPoolExecutor(max_workers=parallel) as pool:
-            list(pool.map(run, jobs))
-    lock.close()
-    if failed:
-        print(f"sweep: {len(failed)} of {len(jobs)} failed: {', '.join(failed)}")
-    if runs.signum is not None:
-        print("sweep: stopped; the same command goes on from the checkpoints")
-        return 128 + runs.signum
-    return 1 if failed else 0
+            list(pool.map(run, todo))
+        stop.set()
+    lock.release()
+    return report.exit_status(len(jobs), runs.signum)
+
+
+def _local_event(report: Report, job: Job, host: str, kind: str, detail: str) -> None:
+    report.event(job, kind, detail, node=host)
+
+
+def _tick(stop: threading.Event, report: Report, jobs: Sequence[Job]) -> None:
+    while not stop.wait(REFRESH_S):
+        report.refresh_steps(jobs)

@@ -1,0 +1,162 @@
+"""``discrl sweep --backend ray`` on a real Ray cluster of this machine (loopback only): retries after a
+lost node, results equal to the local pool's, runs that fail by themselves, and the run folder's lock."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from discrl.cli import main
+from discrl.locks import EXIT_BUSY, FolderLock
+from discrl.run_folder import RunPaths
+
+DATA = Path(__file__).parent / "data"
+SMALL = ["n_steps=256", "eval_episodes=2", "checkpoint_interval=1"]
+CLOCK = {"wall_time", "steps_per_second", "time_sample", "time_prepare", "time_update", "time_eval",
+         "time_eval_wait", "time_checkpoint", "time_total", "eval_wall_time"}
+
+
+def _sweep_args(out: Path, algos: list[str], envs: list[str], seeds: list[str], iterations: int) -> list[str]:
+    args = ["sweep", "--algo", *algos, "--env", *envs, "--seeds", *seeds, "--timesteps", str(256 * iterations),
+            "--out", str(out)]
+    for item in SMALL:
+        args += ["--set", item]
+    return args
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return [{k: v for k, v in r.items() if k not in CLOCK and not k.startswith("time_")} for r in csv.DictReader(f)]
+
+
+def _iterations(run: Path) -> list[int]:
+    return [int(r["iteration"]) for r in _rows(RunPaths(run).metrics)]
+
+
+def _manifest(out: Path) -> dict:
+    try:
+        return json.loads((out / "sweep.json").read_text())["runs"]
+    except (OSError, ValueError, KeyError):
+        return {}
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A head without CPUs (the driver and the sweep's actor live there) and two one-CPU worker nodes."""
+    ray = pytest.importorskip("ray")
+    from ray.cluster_utils import Cluster
+
+    saved = dict(os.environ)
+    os.environ.update(RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0",
+                      PYTHONPATH=os.pathsep.join(filter(None, [str(DATA), os.environ.get("PYTHONPATH")])))
+    os.environ.pop("RAY_ADDRESS", None)
+    cluster = Cluster(initialize_head=True, connect=False,
+                      head_node_args={"num_cpus": 0, "include_dashboard": False, "node_ip_address": "127.0.0.1"})
+    for _ in range(2):
+        cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1")
+    assert cluster.address.startswith("127.0.0.1:")
+    try:
+        yield cluster
+    finally:
+        cluster.shutdown()
+        os.environ.clear()
+        os.environ.update(saved)
+        del ray
+
+
+def _wait_for_a_running_run(out: Path, proc: subprocess.Popen, rows: int, timeout: float = 240) -> tuple[str, str]:
+    """``(run name, node id)`` of a run that has ``rows`` rows and more to go."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()[0]
+        for name, record in _manifest(out).items():
+            metrics = RunPaths(out / name).metrics
+            going = record.get("state") == "running" and record.get("node_id") and metrics.is_file()
+            if going and rows <= len(_iterations(out / name)) < rows + 3:
+                return name, record["node_id"]
+        time.sleep(0.05)
+    raise AssertionError("no run got going")
+
+
+def test_a_lost_node_is_retried_from_the_checkpoint_and_the_results_equal_the_local_pool(
+    cluster, tmp_path: Path, capsys
+) -> None:
+    iterations = 10
+    grid = (["disc", "ppo"], ["Hopper-v5"], ["0", "1"], iterations)
+    local, remote = tmp_path / "local", tmp_path / "ray"
+    sweep = subprocess.Popen(
+        [sys.executable, "-m", "discrl.cli", *_sweep_args(remote, *grid), "--backend", "ray",
+         "--address", cluster.address], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        name, node_id = _wait_for_a_running_run(remote, sweep, rows=2)
+        node = next(n for n in cluster.worker_nodes if n.node_id == node_id)
+        cluster.remove_node(node, allow_graceful=False)  # its raylet and workers die; the run's process is told
+        cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1")
+        text, _ = sweep.communicate(timeout=400)
+    finally:
+        sweep.kill()
+    assert sweep.returncode == 0, text
+    record = _manifest(remote)[name]
+    assert record["state"] == "done" and record["attempts"] >= 2, (record, text)
+    assert f"{name} -> {256 * iterations:,} steps (attempt 2" in text
+    log = RunPaths(remote / name).sweep_log.read_text()
+    assert "resuming " in log, log  # the retry went on from the checkpoint, not from the start
+    assert _iterations(remote / name) == list(range(1, iterations + 1))  # every iteration once
+
+    assert main([*_sweep_args(local, *grid), "--jobs", "2"]) == 0
+    capsys.readouterr()
+    for run in sorted(p for p in local.iterdir() if p.is_dir()):
+        for file in ("metrics.csv", "eval.csv"):
+            assert _rows(remote / run.name / file) == _rows(run / file), (run.name, file)
+
+
+def test_a_run_that_fails_by_itself_is_not_retried_and_a_rerun_skips_the_finished(cluster, tmp_path: Path) -> None:
+    out = tmp_path / "ray"
+    grid = _sweep_args(out, ["disc"], ["Hopper-v5", "faulty_env:FaultyHopper-v0"], ["0"], 2)
+    args = [sys.executable, "-m", "discrl.cli", *grid, "--backend", "ray", "--address", cluster.address]
+    first = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert first.returncode == 1, first.stdout + first.stderr
+    runs = _manifest(out)
+    faulty, hopper = runs["disc_FaultyHopper-v0_s0"], runs["disc_Hopper-v5_s0"]
+    assert faulty["state"] == "failed" and faulty["attempts"] == 1, faulty
+    assert "environment failed" in faulty["error"] and "a test's fault" in faulty["error"]
+    assert hopper["state"] == "done" and hopper["last_step"] == 512
+    assert "1 of 2 failed: disc_FaultyHopper-v0_s0" in first.stdout
+
+    started = time.monotonic()
+    again = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    took = time.monotonic() - started
+    assert again.returncode == 1 and "done     disc_Hopper-v5_s0 (at 512 steps)" in again.stdout, again.stdout
+    assert "FAILED   disc_FaultyHopper-v0_s0 (in an earlier sweep" in again.stdout
+    assert took < 30, took  # nothing to run: no task, no process started
+    assert _manifest(out)["disc_FaultyHopper-v0_s0"]["attempts"] == 1
+
+
+def test_without_ray_the_ray_backend_is_one_line_and_status_2(tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    assert main(_sweep_args(tmp_path / "out", ["disc"], ["Hopper-v5"], ["0"], 1) + ["--backend", "ray"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and 'pip install "discrl[ray]"' in err
+
+
+def test_a_run_folder_has_one_writer_and_the_sweep_waits_for_it(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "sweep"
+    assert main([*_sweep_args(out, ["ppo"], ["Hopper-v5"], ["0"], 2), "--stop-after", "256"]) == 0
+    run = out / "ppo_Hopper-v5_s0"
+    held = FolderLock(RunPaths(run).lock).acquire()  # another discrl train writes the folder
+    assert main(["train", "--resume", str(run), "--stop-after", "512", "--no-progress"]) == EXIT_BUSY
+    err = capsys.readouterr().err
+    assert f"{run} is in use by pid {os.getpid()}" in err and err.count("\n") == 1
+    threading.Timer(3.0, held.release).start()  # which ends a few seconds later
+    assert main(_sweep_args(out, ["ppo"], ["Hopper-v5"], ["0"], 2)) == 0
+    text = capsys.readouterr().out
+    assert "waiting  ppo_Hopper-v5_s0" in text and "finished ppo_Hopper-v5_s0" in text
+    assert _iterations(run) == [1, 2]
