@@ -160,3 +160,33 @@ def test_a_run_folder_has_one_writer_and_the_sweep_waits_for_it(tmp_path: Path, 
     text = capsys.readouterr().out
     assert "waiting  ppo_Hopper-v5_s0" in text and "finished ppo_Hopper-v5_s0" in text
     assert _iterations(run) == [1, 2]
+
+
+def test_sigterm_to_the_driver_stops_every_run_with_a_checkpoint_and_the_same_command_goes_on(
+    cluster, tmp_path: Path
+) -> None:
+    import signal
+
+    out = tmp_path / "ray"
+    args = [sys.executable, "-m", "discrl.cli", *_sweep_args(out, ["ppo"], ["Hopper-v5"], ["0", "1"], 400),
+            "--backend", "ray", "--address", cluster.address]
+    sweep = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    runs = [out / f"ppo_Hopper-v5_s{seed}" for seed in (0, 1)]
+    deadline = time.monotonic() + 240
+    while not all(RunPaths(r).metrics.is_file() and len(_iterations(r)) >= 2 for r in runs):
+        assert time.monotonic() < deadline and sweep.poll() is None
+        time.sleep(0.1)
+    sweep.send_signal(signal.SIGTERM)  # a batch system ending the job (Ray workers' children see no SIGINT)
+    text, _ = sweep.communicate(timeout=120)
+    assert sweep.returncode == 128 + signal.SIGTERM, text
+    assert text.count("stopped  ppo_Hopper-v5_s") == 2 and "FAILED" not in text, text
+    for run in runs:
+        import torch
+
+        assert torch.load(RunPaths(run).latest, weights_only=False)["iteration"] == len(_iterations(run))
+        assert _manifest(out)[run.name]["state"] == "stopped"
+    done = max(len(_iterations(r)) for r in runs)
+    again = subprocess.run([*args, "--stop-after", str(256 * (done + 1))], capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stdout
+    for run in runs:
+        assert _iterations(run) == list(range(1, done + 2))
