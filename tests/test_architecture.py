@@ -19,9 +19,9 @@ MAX_MODULE_LINES, MAX_FUNCTION_LINES = 400, 60
 LAYERS: list[set[str]] = [
     {"estimators", "objectives", "normalization", "policy", "replay", "config", "signals", "statistics", "threads",
      "checkpoint", "version", "aggregate", "locks"},
-    {"algorithms", "envs", "evaluation", "run_folder", "callbacks", "manifest"},
+    {"algorithms", "envs", "evaluation", "run_folder", "callbacks", "manifest", "peer_settings"},
     {"rollout", "prepare", "update", "background", "observers", "runs"},
-    {"trainer"},
+    {"trainer", "peers"},
     {"plotting", "sweep", "report"},
     {"cluster"},
     {"cli"},

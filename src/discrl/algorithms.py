@@ -33,6 +33,7 @@ from discrl.objectives import (
     kl_loss,
     ppo_policy_loss,
 )
+from discrl.peer_settings import PEERS
 
 __all__ = [
     "PPOSettings", "PPOAMBERSettings", "DISCSettings", "ALGORITHMS", "settings_class",
@@ -75,6 +76,7 @@ class DISCSettings(Settings):
 
 
 ALGORITHMS: dict[str, type[Settings]] = {cls.algo: cls for cls in (DISCSettings, PPOSettings, PPOAMBERSettings)}
+ALGORITHMS.update(PEERS)  # type: ignore[arg-type]  # Stable-Baselines3's, run under the same protocol (discrl.peers)
 
 
 def settings_class(algo: str) -> type[Settings]:

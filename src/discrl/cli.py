@@ -292,6 +292,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 if key in overrides:
                     raise SettingsError(f"{key}: give it as {flag}")
             settings = settings_class(algo)(**overrides)
+            if hasattr(settings, "sb3"):  # a peer: its package must be there before any run starts
+                settings.sb3()
             for env_id in args.env:
                 check_task(env_id, settings)  # as discrl train's trainer will
     except (SettingsError, EnvError) as exc:

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from discrl.callbacks import CallbackLike, as_callback
-from discrl.run_folder import RunLogger, RunPaths
+from discrl.run_folder import METRIC_COLUMNS, RunLogger, RunPaths
 
 if TYPE_CHECKING:
     from discrl.trainer import Trainer
@@ -54,7 +54,9 @@ class RunFolderRows(Observer):
 
     def on_start(self, model: Trainer) -> None:
         if self.logger is None:  # a new logger writes config.json and cuts rows past resume_at, once
-            self.logger = RunLogger(self.paths.root, model.run_config(), self.tensorboard, resume_at=self.resume_at)
+            columns = getattr(model, "metric_columns", METRIC_COLUMNS)  # a peer's are its own
+            self.logger = RunLogger(self.paths.root, model.run_config(), self.tensorboard, resume_at=self.resume_at,
+                                    columns=columns)
             self.resume_at = None
         else:  # a later learn() may have stretched the schedule
             self.logger.write_config(model.run_config())

@@ -229,9 +229,12 @@ class RunLogger:
         config: dict[str, Any],
         tensorboard: bool = True,
         resume_at: tuple[int, int] | None = None,
+        columns: tuple[str, ...] = METRIC_COLUMNS,
     ) -> None:
         """``resume_at=(iteration, global_step)`` of the checkpoint a run resumes from: the rows
-        logged after it (by the part of the run that the checkpoint does not hold) are removed."""
+        logged after it (by the part of the run that the checkpoint does not hold) are removed.
+        ``columns``: metrics.csv's (a peer's differ from DISC's)."""
+        self.columns = columns
         self.paths = RunPaths(Path(run_dir))
         self.dir = self.paths.root
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -240,13 +243,13 @@ class RunLogger:
         self._metrics_path = self.paths.metrics
         self._eval_path = self.paths.eval
         through = resume_at[0] if resume_at is not None else None
-        _rewrite(self._metrics_path, METRIC_COLUMNS, through)
+        _rewrite(self._metrics_path, columns, through)
         _rewrite(self._eval_path, EVAL_COLUMNS, through)
         new = not self._metrics_path.exists()
         self._metrics = self._metrics_path.open("a", newline="")
         self._writer = csv.writer(self._metrics)
         if new:
-            self._writer.writerow(METRIC_COLUMNS)
+            self._writer.writerow(columns)
         new_eval = not self._eval_path.exists()
         self._eval = self._eval_path.open("a", newline="")
         self._eval_writer = csv.writer(self._eval)
@@ -266,7 +269,7 @@ class RunLogger:
         os.replace(tmp, self.paths.config)
 
     def log(self, row: dict[str, Any], episode_returns: list[float] | None = None) -> None:
-        self._writer.writerow([_format(row.get(c)) for c in METRIC_COLUMNS])
+        self._writer.writerow([_format(row.get(c)) for c in self.columns])
         self._metrics.flush()
         if episode_returns is not None:
             self._eval_writer.writerow(

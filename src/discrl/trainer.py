@@ -30,6 +30,7 @@ from discrl.envs import EnvFailure, action_bounds, check_task, episode_limit, ma
 from discrl.evaluation import EvalResult, FrozenPolicy
 from discrl.normalization import ObservationNormalizer, RewardScaler
 from discrl.observers import Checkpoints, Observer, ProgressBar, RunFolderRows, UserCallback, run_folder_observers
+from discrl.peer_settings import PEERS
 from discrl.policy import ActorCritic
 from discrl.prepare import Prepared, prepare
 from discrl.replay import Batch, ReplayStore
@@ -498,4 +499,8 @@ def trainer_class(algo: str) -> type[Trainer]:
     """The class to train an algorithm of ``discrl.algorithms.ALGORITHMS`` with: its named subclass
     (``DISC``, ``PPO``, ``PPOAMBER``), or ``Trainer`` itself for a variant that has none."""
     settings_cls = settings_class(algo)
+    if algo in PEERS:
+        from discrl.peers import PeerTrainer
+
+        return PeerTrainer  # type: ignore[return-value]  # the same API around a Stable-Baselines3 model
     return next((cls for cls in Trainer.__subclasses__() if cls.settings_cls is settings_cls), Trainer)

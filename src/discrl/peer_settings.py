@@ -1,0 +1,150 @@
+"""The settings of the peers: Stable-Baselines3's SAC, TD3, DDPG and PPO, sb3-contrib's TRPO (Table 2).
+
+A peer's own hyperparameters are the keyword arguments of its SB3 class, taken from RL
+Baselines3 Zoo's tuned MuJoCo entries (rl_zoo3 2.9.2, ``rl_zoo3/hyperparams/{sac,td3,ddpg,ppo,trpo}.yml``;
+their ``-v4`` entries for our ``-v5`` tasks) and overridden with ``--set hyperparams='{...}'``. The
+rest is the paper's protocol, as for DISC: a metrics row and an evaluation of 10 deterministic
+episodes every ``n_steps`` = 2,048 environment steps, checkpoints every 50 rows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
+
+from discrl.config import SettingsError
+
+__all__ = ["PeerSettings", "PEERS", "INSTALL_PEERS", "zoo_hyperparams", "ZOO_KEYS"]
+
+INSTALL_PEERS = 'pip install "discrl[peers]"'
+
+# RL Baselines3 Zoo 2.9.2: "mujoco" is the entry its MuJoCo tasks share (&mujoco-defaults), a task's own
+# entry replaces it. SB3's defaults hold for every keyword argument not named.
+_OFF_POLICY_MUJOCO = {"learning_starts": 10000, "noise_type": "normal", "noise_std": 0.1, "train_freq": 1,
+                      "gradient_steps": 1, "learning_rate": 1e-3, "batch_size": 256,
+                      "policy_kwargs": {"net_arch": [400, 300]}}
+_PPO_TUNED = {"normalize": True, "n_envs": 1, "n_steps": 512, "n_epochs": 5,
+              "policy_kwargs": {"log_std_init": -2, "ortho_init": False, "activation_fn": "relu",
+                                "net_arch": {"pi": [256, 256], "vf": [256, 256]}}}
+ZOO: dict[str, dict[str, dict[str, Any]]] = {
+    "sb3-sac": {"mujoco": {"learning_starts": 10000}},
+    "sb3-td3": {"mujoco": _OFF_POLICY_MUJOCO},
+    "sb3-ddpg": {"mujoco": _OFF_POLICY_MUJOCO},
+    "sb3-ppo": {
+        "mujoco": {"normalize": True},
+        "Hopper-v5": {**_PPO_TUNED, "batch_size": 32, "gamma": 0.999, "learning_rate": 9.80828e-05,
+                      "ent_coef": 0.00229519, "clip_range": 0.2, "gae_lambda": 0.99, "max_grad_norm": 0.7,
+                      "vf_coef": 0.835671},
+        "Humanoid-v5": {**_PPO_TUNED, "batch_size": 256, "gamma": 0.95, "learning_rate": 3.56987e-05,
+                        "ent_coef": 0.00238306, "clip_range": 0.3, "gae_lambda": 0.9, "max_grad_norm": 2.0,
+                        "vf_coef": 0.431892},
+    },
+    "sb3-trpo": {"mujoco": {"normalize": True, "n_envs": 2, "batch_size": 128, "n_steps": 1024, "gamma": 0.99,
+                            "gae_lambda": 0.95, "sub_sampling_factor": 1, "cg_max_steps": 25, "cg_damping": 0.1,
+                            "n_critic_updates": 20, "learning_rate": 1e-3}},
+}
+# The zoo's keys that are not keyword arguments of the SB3 class: discrl applies them itself.
+ZOO_KEYS = ("normalize", "n_envs", "noise_type", "noise_std")
+
+
+def zoo_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
+    """The zoo's entry for ``env_id`` (its MuJoCo defaults for a task it has no entry of)."""
+    table = ZOO[algo]
+    return json.loads(json.dumps(table.get(env_id.split(":")[-1], table["mujoco"])))
+
+
+@dataclass
+class PeerSettings:
+    """A peer: its SB3 keyword arguments over the zoo's, and the paper's protocol."""
+
+    hyperparams: dict[str, Any] = field(default_factory=dict)  # over the zoo's for the task (JSON)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    n_steps: int = 2048  # environment steps per metrics row (and per evaluation, with eval_interval 1)
+    eval_interval: int = 1  # rows between evaluations; 0 turns evaluation off
+    eval_episodes: int = 10
+    eval_max_steps: int = 20480
+    eval_async: bool = True
+    checkpoint_interval: int = 50  # rows between checkpoints; 0: only at the end
+    device: str = "cpu"
+    torch_threads: int = 1
+    seed: int = 0
+
+    algo: ClassVar[str] = "peer"
+    label: ClassVar[str] = "peer"
+    sb3_module: ClassVar[str] = ""
+    sb3_class: ClassVar[str] = ""
+    off_policy: ClassVar[bool] = False
+    num_envs: ClassVar[int] = 1  # rows count environment steps over all of SB3's environments
+    sampler: ClassVar[str] = "gymnasium"
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            expected = {"int": int, "bool": bool, "str": str, "dict[str, Any]": dict}[str(f.type)]
+            if (expected is int and isinstance(value, bool)) or not isinstance(value, expected):
+                raise SettingsError(f"{f.name}: expected {expected.__name__}, got {value!r}")
+        for name in ("n_steps", "eval_episodes", "eval_max_steps"):
+            if getattr(self, name) < 1:
+                raise SettingsError(f"{name}: must be at least 1; got {getattr(self, name)}")
+        for name in ("eval_interval", "checkpoint_interval", "torch_threads"):
+            if getattr(self, name) < 0:
+                raise SettingsError(f"{name}: must be 0 or more; got {getattr(self, name)}")
+        if self.device != "cpu" and not self.device.startswith("cuda"):
+            raise SettingsError(f"device: must be 'cpu' or 'cuda[:N]'; got {self.device!r}")
+        accepted = set(inspect.signature(self.sb3().__init__).parameters) | set(ZOO_KEYS) if self.hyperparams else set()
+        unknown = sorted(set(self.hyperparams) - accepted - {"self", "env", "policy", "seed", "device"})
+        if unknown:
+            raise SettingsError(f"hyperparams: {unknown[0]!r} is not an argument of {self.sb3_class} "
+                                f"({self.sb3_module}) nor one of the zoo's {', '.join(ZOO_KEYS)}")
+        try:
+            self.hyperparams = json.loads(json.dumps(self.hyperparams, allow_nan=False))
+            self.env_kwargs = json.loads(json.dumps(self.env_kwargs, allow_nan=False))
+        except (TypeError, ValueError):
+            raise SettingsError("hyperparams, env_kwargs: must be JSON objects") from None
+
+    @classmethod
+    def sb3(cls) -> type:
+        """The SB3 class; ``SettingsError`` with the install command if its package is missing."""
+        import importlib
+
+        try:
+            return getattr(importlib.import_module(cls.sb3_module), cls.sb3_class)
+        except ImportError:
+            raise SettingsError(f"{cls.algo} needs {cls.sb3_module}, which is not installed: {INSTALL_PEERS}") from None
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes: Any) -> PeerSettings:
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise SettingsError(f"{sorted(unknown)[0]}: unknown setting for {self.algo}")
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> PeerSettings:
+        unknown = set(values) - {f.name for f in fields(cls)}
+        if unknown:
+            raise SettingsError(f"{sorted(unknown)[0]}: unknown setting for {cls.algo}")
+        return cls(**values)
+
+
+def _peer(algo: str, label: str, module: str, name: str, off_policy: bool) -> type[PeerSettings]:
+    attrs = {"algo": algo, "label": label, "sb3_module": module, "sb3_class": name, "off_policy": off_policy,
+             "__doc__": f"{label}: {module}.{name} with RL Baselines3 Zoo's hyperparameters, the paper's protocol."}
+    return dataclass(type(f"{name}PeerSettings", (PeerSettings,), {**attrs, "__annotations__": {}}))
+
+
+PEERS: dict[str, type[PeerSettings]] = {cls.algo: cls for cls in (
+    _peer("sb3-sac", "SAC (SB3)", "stable_baselines3", "SAC", True),
+    _peer("sb3-td3", "TD3 (SB3)", "stable_baselines3", "TD3", True),
+    _peer("sb3-ddpg", "DDPG (SB3)", "stable_baselines3", "DDPG", True),
+    _peer("sb3-ppo", "PPO (SB3)", "stable_baselines3", "PPO", False),
+    _peer("sb3-trpo", "TRPO (sb3-contrib)", "sb3_contrib", "TRPO", False),
+)}
