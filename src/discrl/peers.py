@@ -104,20 +104,32 @@ def _policy_kwargs(raw: dict[str, Any]) -> dict[str, Any]:
 
 
 class _Protocol:
-    """SB3's callback: a row at every ``n_steps`` environment steps; False (stop) when asked to stop."""
+    """SB3's callback: a row at every ``n_steps`` environment steps; False (stop) once a row asked to stop.
+
+    An off-policy peer's row comes at the end of its rollout, after SB3 stored the step's transition
+    (``on_step`` comes before that), so that a checkpoint's replay buffer holds every step it counts.
+    """
 
     def __new__(cls, trainer: PeerTrainer) -> Any:
         from stable_baselines3.common.callbacks import BaseCallback
 
+        off_policy = trainer.settings.off_policy
+
         class Protocol(BaseCallback):
+            go_on = True
+
             def _on_step(self) -> bool:
                 for info in self.locals.get("infos", ()):
                     if "episode" in info:
                         trainer._train_returns.append(float(info["episode"]["r"]))
                 trainer._losses.update({k.split("/", 1)[-1]: v for k, v in self.model.logger.name_to_value.items()})
-                if self.model.num_timesteps >= trainer._next_row:
-                    return trainer._row_due()
-                return True
+                if not off_policy and self.model.num_timesteps >= trainer._next_row:
+                    self.go_on = trainer._row_due()
+                return self.go_on
+
+            def _on_rollout_end(self) -> None:
+                if off_policy and self.model.num_timesteps >= trainer._next_row:
+                    self.go_on = trainer._row_due()
 
         return Protocol()
 

@@ -1,0 +1,125 @@
+"""The peers (issue 16): each SB3 algorithm through ``discrl train`` writes a complete run folder under
+the paper's protocol, resumes after SIGKILL (the off-policy replay buffer included), and sits in
+``discrl table`` beside a DISC run; a bad setting is one line and exit status 2."""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("sb3_contrib")
+
+from discrl.checkpoint import read_checkpoint  # noqa: E402
+from discrl.cli import main  # noqa: E402
+from discrl.peer_settings import PEERS, zoo_hyperparams  # noqa: E402
+from discrl.run_folder import RunPaths  # noqa: E402
+
+ROW = 256  # environment steps per row in these tests (the protocol's 2,048 in sb3-ppo's test below)
+OFF = {"learning_starts": 100, "buffer_size": 5000}
+FAST = {"sb3-sac": OFF, "sb3-td3": OFF, "sb3-ddpg": OFF, "sb3-ppo": {"n_steps": 128, "batch_size": 64},
+        "sb3-trpo": {"n_steps": 128, "batch_size": 64}}
+
+
+def _train_args(algo: str, out: Path, rows: int) -> list[str]:
+    return ["train", "--algo", algo, "--env", "Hopper-v5", "--timesteps", str(ROW * rows), "--out", str(out),
+            "--no-progress", "--set", f"n_steps={ROW}", "--set", "eval_episodes=3", "--set", "checkpoint_interval=1",
+            "--set", f"hyperparams={json.dumps(FAST[algo])}"]
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def disc_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    disc = tmp_path_factory.mktemp("disc") / "run"
+    assert main(["train", "--algo", "disc", "--env", "Hopper-v5", "--timesteps", "128", "--out", str(disc),
+                 "--no-progress", "--set", "n_steps=64", "--set", "eval_episodes=2"]) == 0
+    return disc
+
+
+def test_the_peers_defaults_are_the_zoo_s_and_the_paper_s_protocol() -> None:
+    for algo, cls in PEERS.items():
+        s = cls()
+        assert (s.n_steps, s.eval_interval, s.eval_episodes, s.eval_max_steps) == (2048, 1, 10, 20480), algo
+    assert zoo_hyperparams("sb3-td3", "Humanoid-v5")["policy_kwargs"] == {"net_arch": [400, 300]}
+    assert zoo_hyperparams("sb3-ppo", "Hopper-v5")["learning_rate"] == pytest.approx(9.80828e-05)
+    assert zoo_hyperparams("sb3-sac", "Ant-v5") == {"learning_starts": 10000}
+
+
+@pytest.mark.parametrize("algo", sorted(PEERS))
+def test_a_peer_writes_a_run_folder_resumes_after_sigkill_and_sits_beside_disc(algo: str, tmp_path: Path, capsys,
+                                                                              disc_run: Path) -> None:
+    out = tmp_path / algo
+    rows = 4 if PEERS[algo].off_policy else 12  # an on-policy peer is fast: long enough to be killed midway
+    proc = subprocess.Popen([sys.executable, "-m", "discrl.cli", *_train_args(algo, out, rows)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    latest = RunPaths(out).latest
+    deadline = time.monotonic() + 180
+    while not (latest.is_file() and read_checkpoint(latest)["iteration"] >= 1):
+        assert proc.poll() is None, proc.communicate()[1]
+        assert time.monotonic() < deadline
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)  # a lost node: no graceful stop
+    proc.wait()
+    killed_at = read_checkpoint(latest)["num_timesteps"]
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    capsys.readouterr()
+
+    config = json.loads(RunPaths(out).config.read_text())
+    assert config["algo"] == algo and config["versions"]["discrl"]
+    assert config["sb3_hyperparams"] == {**zoo_hyperparams(algo, "Hopper-v5"), **FAST[algo]}
+    metrics, evals = _rows(RunPaths(out).metrics), _rows(RunPaths(out).eval)
+    assert [int(r["iteration"]) for r in metrics] == list(range(1, rows + 1))  # every row once
+    assert [int(r["global_step"]) for r in evals] == [ROW * (i + 1) for i in range(rows)]
+    assert all(len(r["episode_returns"].split()) == 3 for r in evals)
+    assert all(r["steps_per_second"] and r["wall_time"] for r in metrics)
+    assert any(r.get("n_updates") for r in metrics)  # the peer's own logger reached the CSV
+    assert (RunPaths(out).tensorboard).is_dir() and RunPaths(out).final.is_file()
+    state = read_checkpoint(RunPaths(out).latest)
+    assert state["num_timesteps"] == rows * ROW and killed_at < rows * ROW
+    if PEERS[algo].off_policy:  # the buffer went on from the checkpoint's rows, not from empty
+        assert state["replay_buffer"]["pos"] == rows * ROW
+
+    assert main(["table", str(out), str(disc_run)]) == 0
+    table = capsys.readouterr().out
+    assert f"| Hopper-v5 | {PEERS[algo].label}" in table and "| Hopper-v5 | DISC" in table
+
+
+def test_sb3_ppo_evaluates_every_2048_steps_with_10_episodes(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "ppo"
+    assert main(["train", "--algo", "sb3-ppo", "--env", "Hopper-v5", "--timesteps", "4096", "--out", str(out),
+                 "--no-progress"]) == 0
+    evals = _rows(RunPaths(out).eval)
+    assert [int(r["global_step"]) for r in evals] == [2048, 4096]
+    assert all(len(r["episode_returns"].split()) == 10 for r in evals)
+    config = json.loads(RunPaths(out).config.read_text())
+    assert config["sb3_hyperparams"] == zoo_hyperparams("sb3-ppo", "Hopper-v5")
+
+
+@pytest.mark.parametrize("bad,said", [
+    ('hyperparams={"learning_rat": 0.1}', "'learning_rat' is not an argument of SAC"),
+    ("eval_episodes=0", "eval_episodes: must be at least 1"),
+    ('hyperparams={"policy_kwargs": {"activation_fn": "sigmoid"}}', "activation_fn must be one of"),
+])
+def test_a_peer_with_a_bad_setting_is_one_line_and_status_2(bad: str, said: str, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "bad"
+    assert main(["train", "--algo", "sb3-sac", "--env", "Hopper-v5", "--out", str(out), "--set", bad]) == 2
+    err = capsys.readouterr().err
+    assert said in err and err.count("\n") == 1 and not out.exists()
+
+
+def test_a_missing_peer_package_is_one_line_with_the_install_command(tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "sb3_contrib", None)
+    assert main(["train", "--algo", "sb3-trpo", "--env", "Hopper-v5", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert 'pip install "discrl[peers]"' in err and err.count("\n") == 1
