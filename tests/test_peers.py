@@ -123,3 +123,26 @@ def test_a_missing_peer_package_is_one_line_with_the_install_command(tmp_path: P
     assert main(["train", "--algo", "sb3-trpo", "--env", "Hopper-v5", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert 'pip install "discrl[peers]"' in err and err.count("\n") == 1
+
+
+def test_a_peer_at_the_paper_s_budget_fills_its_column_of_table_2(tmp_path: Path) -> None:
+    from discrl.report import write_report
+
+    run = tmp_path / "sb3-sac_Hopper-v5_s0"
+    run.mkdir()
+    settings = PEERS["sb3-sac"]().to_dict()
+    (run / "config.json").write_text(json.dumps({"algo": "sb3-sac", "env_id": "Hopper-v5", "settings": settings,
+                                                 "schedule_timesteps": 1_000_000}))
+    steps = range(2048, 1_001_473, 2048)
+    with (run / "eval.csv").open("w") as f:
+        f.write("global_step,iteration,eval_return,episode_returns\n")
+        f.writelines(f"{s},{i + 1},{1000 + i},{1000 + i}\n" for i, s in enumerate(steps))
+    with (run / "metrics.csv").open("w") as f:
+        f.write("iteration,global_step,wall_time\n")
+        f.writelines(f"{i + 1},{s},{i}\n" for i, s in enumerate(steps))
+    write_report([run], tmp_path / "report")
+    table2 = (tmp_path / "report" / "table2_paper_layout.md").read_text()
+    row = next(line for line in table2.splitlines() if line.startswith("| Hopper-v5"))
+    cells = [c.strip() for c in row.split("|")[2:-1]]
+    assert cells[7] == f"{1000 + len(steps) - 1:.1f} (1) / 3322.59"  # the SAC column: ours / the paper's
+    assert cells[0] == "no run / 3570.4"  # DISC's column has no run here

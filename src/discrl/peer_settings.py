@@ -77,6 +77,7 @@ class PeerSettings:
     sb3_module: ClassVar[str] = ""
     sb3_class: ClassVar[str] = ""
     off_policy: ClassVar[bool] = False
+    paper_column: ClassVar[str] = ""  # its column in the paper's Table 2 (none for SB3's PPO)
     num_envs: ClassVar[int] = 1  # rows count environment steps over all of SB3's environments
     sampler: ClassVar[str] = "gymnasium"
 
@@ -135,16 +136,17 @@ class PeerSettings:
         return cls(**values)
 
 
-def _peer(algo: str, label: str, module: str, name: str, off_policy: bool) -> type[PeerSettings]:
+def _peer(algo: str, label: str, module: str, name: str, off_policy: bool, column: str) -> type[PeerSettings]:
     attrs = {"algo": algo, "label": label, "sb3_module": module, "sb3_class": name, "off_policy": off_policy,
+             "paper_column": column,
              "__doc__": f"{label}: {module}.{name} with RL Baselines3 Zoo's hyperparameters, the paper's protocol."}
     return dataclass(type(f"{name}PeerSettings", (PeerSettings,), {**attrs, "__annotations__": {}}))
 
 
 PEERS: dict[str, type[PeerSettings]] = {cls.algo: cls for cls in (
-    _peer("sb3-sac", "SAC (SB3)", "stable_baselines3", "SAC", True),
-    _peer("sb3-td3", "TD3 (SB3)", "stable_baselines3", "TD3", True),
-    _peer("sb3-ddpg", "DDPG (SB3)", "stable_baselines3", "DDPG", True),
-    _peer("sb3-ppo", "PPO (SB3)", "stable_baselines3", "PPO", False),
-    _peer("sb3-trpo", "TRPO (sb3-contrib)", "sb3_contrib", "TRPO", False),
+    _peer("sb3-sac", "SAC (SB3)", "stable_baselines3", "SAC", True, "SAC"),
+    _peer("sb3-td3", "TD3 (SB3)", "stable_baselines3", "TD3", True, "TD3"),
+    _peer("sb3-ddpg", "DDPG (SB3)", "stable_baselines3", "DDPG", True, "DDPG"),
+    _peer("sb3-ppo", "PPO (SB3)", "stable_baselines3", "PPO", False, ""),
+    _peer("sb3-trpo", "TRPO (sb3-contrib)", "sb3_contrib", "TRPO", False, "TRPO"),
 )}

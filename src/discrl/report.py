@@ -26,7 +26,17 @@ import numpy as np
 from discrl.aggregate import iqm_with_ci, performance_profile, probability_of_improvement_with_ci, sample_std
 from discrl.envs import PAPER_TASKS
 from discrl.plotting import plot_diagnostics, plot_profile, plot_runs
-from discrl.runs import PAPER_TABLE1, group_by_settings, paper_figure, paper_ppo, read_eval, wall_time
+from discrl.runs import (
+    PAPER_TABLE1,
+    PAPER_TABLE2,
+    TABLE2_COLUMNS,
+    group_by_settings,
+    paper_column,
+    paper_figure,
+    paper_ppo,
+    read_eval,
+    wall_time,
+)
 from discrl.statistics import align_on_grid, full_window_average
 
 __all__ = ["GroupSummary", "summarize_group", "summarize_runs", "table1_markdown", "write_report"]
@@ -114,20 +124,6 @@ def aggregate_markdown(groups: dict[tuple[str, str], list[Path]]) -> tuple[str, 
     return "\n".join(lines), scores
 
 
-# The paper's Table 2 (max average return, v1 tasks), by today's id; ACKTR, Trust-PCL and SQL have no maintained
-# PyTorch implementation to run, so their columns can only ever hold the paper's figures.
-_TABLE2_COLUMNS = ("DISC", "DDPG", "TRPO", "ACKTR", "Trust-PCL", "SQL", "TD3", "SAC")
-PAPER_TABLE2: dict[str, dict[str, float]] = {
-    env: dict(zip(_TABLE2_COLUMNS, values, strict=True))
-    for env, values in {
-        "Ant-v5": (5469.04, -6.87, 1562.98, 3015.22, 5482.45, 2802.18, 5508.08, 5671.21),
-        "HalfCheetah-v5": (7413.89, 4020.33, 2394.03, 3678.57, 5597.58, 6673.42, 11244.30, 14817.63),
-        "Hopper-v5": (3570.40, 729.23, 2662.36, 3004.15, 3073.03, 2432.42, 2942.88, 3322.59),
-        "Humanoid-v5": (6705.12, 857.98, 1420.34, 4814.80, 138.46, 5010.72, 63.33, 6883.53),
-        "HumanoidStandup-v5": (246435.89, 142220.05, 147258.61, 109655.30, 79492.38, 138996.84, 58693.87, 139513.04),
-        "Walker2d-v5": (4769.96, 810.93, 2468.22, 2350.81, 2226.43, 2592.78, 4633.84, 3884.05),
-    }.items()
-}
 TABLE1_COLUMNS = ("DISC", "PPO", "PPO-AMBER (eps_b=0.1)", "PPO-AMBER (eps_b=0.2)")
 
 
@@ -141,7 +137,7 @@ def paper_layout(rows: list[GroupSummary], columns: tuple[str, ...], paper: dict
 
     Only groups run with the paper's settings (no settings note) and to its budget fill a cell.
     """
-    at_budget = {(r["env"], r["algorithm"]): r for r in rows if r["paper"]}
+    at_budget = {(r["env"], paper_column(r["algorithm"])): r for r in rows if r["paper"]}
     tasks = sorted({r["env"] for r in rows} & set(paper)) or sorted(paper)
     lines = ["| task | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
     for task in tasks:
@@ -182,7 +178,7 @@ def write_report(runs: list[Path], out: Path) -> list[Path]:
     note = ("Max average return ± sample std (seeds) of ours / the paper's, for runs with the paper's settings "
             "that reached its budget (evaluation every k-th iteration allowed: a sparser grid of the same curve).\n\n")
     (out / "table1_paper_layout.md").write_text(note + paper_layout(rows, TABLE1_COLUMNS, PAPER_TABLE1) + "\n")
-    table2 = paper_layout(rows, _TABLE2_COLUMNS, PAPER_TABLE2)
+    table2 = paper_layout(rows, TABLE2_COLUMNS, PAPER_TABLE2)
     (out / "table2_paper_layout.md").write_text(note + table2 + "\n\nACKTR, Trust-PCL and SQL: the paper's figures "
                                                 "only (no maintained PyTorch implementation to run).\n")
     text, scores = aggregate_markdown(groups)

@@ -20,7 +20,8 @@ from discrl.envs import PAPER_TASKS
 from discrl.run_folder import RunPaths
 
 __all__ = [
-    "PAPER_TABLE1", "read_eval", "read_metrics", "run_label", "group_runs", "group_by_settings", "find_runs",
+    "PAPER_TABLE1", "PAPER_TABLE2", "TABLE2_COLUMNS", "paper_column",
+    "read_eval", "read_metrics", "run_label", "group_runs", "group_by_settings", "find_runs",
     "paper_figure", "wall_time", "paper_ppo",
 ]
 
@@ -40,6 +41,21 @@ PAPER_TABLE1: dict[str, dict[str, str]] = {
     }.items()
 }
 
+
+# The paper's Table 2 (max average return, v1 tasks), by today's id; ACKTR, Trust-PCL and SQL have no maintained
+# PyTorch implementation to run, so their columns can only ever hold the paper's figures.
+TABLE2_COLUMNS = ("DISC", "DDPG", "TRPO", "ACKTR", "Trust-PCL", "SQL", "TD3", "SAC")
+PAPER_TABLE2: dict[str, dict[str, float]] = {
+    env: dict(zip(TABLE2_COLUMNS, values, strict=True))
+    for env, values in {
+        "Ant-v5": (5469.04, -6.87, 1562.98, 3015.22, 5482.45, 2802.18, 5508.08, 5671.21),
+        "HalfCheetah-v5": (7413.89, 4020.33, 2394.03, 3678.57, 5597.58, 6673.42, 11244.30, 14817.63),
+        "Hopper-v5": (3570.40, 729.23, 2662.36, 3004.15, 3073.03, 2432.42, 2942.88, 3322.59),
+        "Humanoid-v5": (6705.12, 857.98, 1420.34, 4814.80, 138.46, 5010.72, 63.33, 6883.53),
+        "HumanoidStandup-v5": (246435.89, 142220.05, 147258.61, 109655.30, 79492.38, 138996.84, 58693.87, 139513.04),
+        "Walker2d-v5": (4769.96, 810.93, 2468.22, 2350.81, 2226.43, 2592.78, 4633.84, 3884.05),
+    }.items()
+}
 
 def _whole(row: dict[str, str | None], *columns: str) -> bool:
     """A CSV row not cut short by a crash (every field there), with the columns given."""
@@ -104,8 +120,16 @@ def paper_figure(run: Path) -> str | None:
         return None
     if env_id in PAPER_TASKS and config.get("schedule_timesteps", PAPER_TASKS[env_id]) != PAPER_TASKS[env_id]:
         return None
-    value = PAPER_TABLE1.get(env_id, {}).get(run_label(run)[1])
+    label = run_label(run)[1]
+    table = PAPER_TABLE2 if label != paper_column(label) else PAPER_TABLE1  # a peer's figure is in Table 2
+    value = table.get(env_id, {}).get(paper_column(label))
     return f"{value} ({PAPER_TASKS[env_id] / 1e6:g}M)" if value else None
+
+
+def paper_column(label: str) -> str:
+    """The paper's column for an algorithm's label: a peer's is its algorithm's (``SAC (SB3)``: ``SAC``)."""
+    peers = {cls.label: cls.paper_column for cls in ALGORITHMS.values() if getattr(cls, "paper_column", "")}
+    return peers.get(label, label)
 
 
 def paper_ppo(env_id: str) -> float | None:
