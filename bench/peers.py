@@ -1,0 +1,80 @@
+"""Training speed of DISC, PPO and the SB3 peers under the paper's protocol, one run at a time.
+
+    python -m bench.peers [--envs Hopper-v5 Humanoid-v5] [--rows 3] [--out docs]
+
+Each algorithm trains through ``discrl train`` (one torch thread, evaluation in the background as in
+every run) past its warm-up (the zoo's 10,000 random steps for SAC, TD3 and DDPG, one row for the
+others), then ``--rows`` more rows of 2,048 steps; the rate is those rows' steps over their wall time
+in metrics.csv. Run it with nothing else on the machine: figures taken beside other runs are not
+the machine's. Writes OUT/peers_speed.md and .json, with the CPU-hours each budget of the paper costs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from bench.harness import command_line, fmt, git_commit, machine_info, machine_line, now, table, write_report
+from discrl.envs import PAPER_TASKS
+
+ALGOS = ("disc", "ppo", "sb3-ppo", "sb3-trpo", "sb3-sac", "sb3-td3", "sb3-ddpg")
+OFF_POLICY_WARMUP = 10_240  # the zoo's learning_starts (10,000), rounded up to whole rows
+ROW = 2048
+
+
+def measure(algo: str, env_id: str, rows: int) -> dict[str, Any]:
+    """Steps per second over ``rows`` rows after the warm-up, and the process's whole wall time."""
+    warmup = OFF_POLICY_WARMUP + ROW if algo in ("sb3-sac", "sb3-td3", "sb3-ddpg") else ROW
+    total = warmup + rows * ROW
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        started = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "discrl.cli", "train", "--algo", algo, "--env", env_id, "--timesteps",
+                        str(total), "--threads", "1", "--no-progress", "--out", str(out)], check=True,
+                       stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - started
+        with (out / "metrics.csv").open() as f:
+            metrics = {int(r["global_step"]): float(r["wall_time"]) for r in csv.DictReader(f)}
+    start, end = metrics[warmup], metrics[total]
+    return {"steps_per_second": (total - warmup) / (end - start), "process_seconds": wall, "steps": total}
+
+
+def cpu_hours(rate: float, env_id: str) -> float:
+    return PAPER_TASKS.get(env_id, 1_000_000) / rate / 3600
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", nargs="+", default=["Hopper-v5", "Humanoid-v5"])
+    parser.add_argument("--algos", nargs="+", default=list(ALGOS))
+    parser.add_argument("--rows", type=int, default=3)
+    parser.add_argument("--out", default="docs")
+    args = parser.parse_args(argv)
+    info, results = machine_info(), {}
+    for env_id in args.envs:
+        for algo in args.algos:
+            results[f"{algo} {env_id}"] = r = measure(algo, env_id, args.rows)
+            print(f"{algo:>9} {env_id}: {r['steps_per_second']:.0f} steps/s", flush=True)
+    rows = [[key.split()[0], key.split()[1], fmt(r["steps_per_second"]), fmt(1e6 / r["steps_per_second"] / 60, 1),
+             fmt(cpu_hours(r["steps_per_second"], key.split()[1]), 1)] for key, r in results.items()]
+    markdown = [
+        "# Training speed of DISC, PPO and the SB3 peers (the paper's protocol)", "",
+        f"{now()}; `{command_line('bench.peers', argv)}`; {machine_line(info)}; commit {git_commit()}.",
+        "One run at a time, one torch thread, evaluation of 10 episodes every 2,048 steps in the background;",
+        f"the rate over {args.rows} rows of 2,048 steps after the warm-up (SAC, TD3, DDPG: after the zoo's",
+        "10,000 random steps). CPU-hours: the paper's budget for the task (Hopper 1M, Humanoid 10M) at this rate,",
+        "which for the peers holds only while their episodes stay as short as early in training.", "",
+        *table(["algorithm", "task", "steps/s", "min per 1M steps", "CPU-hours at the paper's budget"], rows),
+    ]
+    md, js = write_report(Path(args.out), "peers_speed", markdown, {"machine": info, "results": results})
+    print(f"wrote {md} and {js}")
+
+
+if __name__ == "__main__":
+    main()
