@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Issue 16's runs: Hopper-v5 and Humanoid-v5, seed 0, 300k steps each, for DISC, PPO and the five SB3
+# peers, one run at a time (--jobs 1; beside the evidence campaign's two runs on a 2-core machine).
+# Each task is a `discrl sweep`, so running this script again skips what is done and resumes the rest.
+#
+#   PEERS_OUT=~/campaign/peers nohup bash experiments/peers.sh > ~/campaign/peers.log 2>&1 &
+#   kill -TERM PID      # the run stops after its row with a checkpoint; run the script again to go on
+set -u
+OUT=${PEERS_OUT:-$HOME/campaign/peers}
+DISCRL=${DISCRL:-discrl}
+export OMP_NUM_THREADS=1
+mkdir -p "$OUT"
+
+pid=
+trap '[ -n "$pid" ] && kill -TERM "$pid" 2>/dev/null; stopping=1' TERM INT
+stopping=0
+for env in Hopper-v5 Humanoid-v5; do
+  echo "$(date -u +%FT%TZ) sweep $env"
+  $DISCRL sweep --jobs 1 --threads 1 --algo disc ppo sb3-ppo sb3-trpo sb3-td3 sb3-ddpg sb3-sac --env "$env" \
+    --seeds 0 --timesteps 300000 --out "$OUT/$env" &
+  pid=$!
+  while kill -0 "$pid" 2>/dev/null; do wait "$pid"; done  # a trapped signal interrupts wait: wait again
+  if [ "$stopping" = 1 ]; then
+    echo "$(date -u +%FT%TZ) stopped; run it again to go on"
+    exit 143
+  fi
+done
+echo "$(date -u +%FT%TZ) peers' runs done"
