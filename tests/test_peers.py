@@ -146,3 +146,25 @@ def test_a_peer_at_the_paper_s_budget_fills_its_column_of_table_2(tmp_path: Path
     cells = [c.strip() for c in row.split("|")[2:-1]]
     assert cells[7] == f"{1000 + len(steps) - 1:.1f} (1) / 3322.59"  # the SAC column: ours / the paper's
     assert cells[0] == "no run / 3570.4"  # DISC's column has no run here
+
+
+def test_curves_against_the_wall_clock_use_each_run_s_own_minutes(tmp_path: Path) -> None:
+    import numpy as np
+
+    from discrl.plotting import _wall_minutes, plot_runs
+
+    runs = []
+    for seed, seconds_per_row in ((0, 60.0), (1, 120.0)):
+        run = tmp_path / f"sb3-ppo_Hopper-v5_s{seed}"
+        run.mkdir()
+        settings = {**PEERS["sb3-ppo"]().to_dict(), "seed": seed}
+        (run / "config.json").write_text(json.dumps({"algo": "sb3-ppo", "env_id": "Hopper-v5", "settings": settings}))
+        (run / "eval.csv").write_text("global_step,iteration,eval_return,episode_returns\n" + "".join(
+            f"{2048 * i},{i},{i},{i}\n" for i in range(1, 13)))
+        (run / "metrics.csv").write_text("iteration,global_step,wall_time\n" + "".join(
+            f"{i},{2048 * i},{seconds_per_row * i}\n" for i in range(1, 13)))
+        runs.append(run)
+    minutes = _wall_minutes(runs, np.array([2048.0, 4096.0]))
+    assert minutes.tolist() == [1.5, 3.0]  # the mean of 1 and 2 minutes per row
+    out = plot_runs(runs, tmp_path / "both.png", against=("steps", "wall"))
+    assert out.is_file() and out.stat().st_size > 10_000

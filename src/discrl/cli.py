@@ -249,7 +249,8 @@ def _run_folders(paths: list[str]) -> list[Path]:
 def cmd_plot(args: argparse.Namespace) -> int:
     from discrl.plotting import plot_runs
 
-    out = plot_runs(_run_folders(args.runs), Path(args.output), window=args.window, title=args.title)
+    out = plot_runs(_run_folders(args.runs), Path(args.output), window=args.window, title=args.title,
+                    against=tuple(dict.fromkeys(args.against)))
     print(f"figure: {out}")
     return 0
 
@@ -412,6 +413,8 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     plot.add_argument("--output", "-o", default="curve.png")
     plot.add_argument("--window", type=_positive, default=10, help="moving-average window in evaluation points")
     plot.add_argument("--title", default=None)
+    plot.add_argument("--against", nargs="+", choices=("steps", "wall"), default=["steps"],
+                      help="x-axes: training steps, wall-clock minutes, or both (a panel each)")
     plot.set_defaults(func=cmd_plot)
 
     table = sub.add_parser("table", help="max average return (Tables 1-2) of runs, grouped by algorithm")

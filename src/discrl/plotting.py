@@ -53,9 +53,19 @@ def _paper_value(members: list[Path]) -> float | None:
     return float(text.split(" ")[0]) if text else None
 
 
-def _curve(ax: Any, label: str, members: list[Path], env: str, window: int) -> None:
+def _wall_minutes(members: list[Path], grid: np.ndarray) -> np.ndarray:
+    """The seeds' mean wall time (minutes) at each step of ``grid``, from their metrics.csv."""
+    walls = []
+    for run in members:
+        steps, wall = read_metrics(run, "wall_time")
+        walls.append(np.interp(grid, steps, wall) / 60.0)
+    return np.mean(walls, axis=0)
+
+
+def _curve(ax: Any, label: str, members: list[Path], env: str, window: int, against: str = "steps") -> None:
     data = [read_eval(r) for r in members]
-    grid, matrix = align_on_grid(data)
+    steps, matrix = align_on_grid(data)
+    grid = steps if against == "steps" else _wall_minutes(members, steps)
     smooth = np.stack([full_window_average(row, window) for row in matrix]) if len(grid) >= window else None
     seeds = f"{len(members)} seed{'s' if len(members) > 1 else ''}"
     if smooth is None or not smooth.size:
@@ -75,18 +85,25 @@ def _curve(ax: Any, label: str, members: list[Path], env: str, window: int) -> N
         ax.axhline(paper, color=line.get_color(), linestyle="--", linewidth=1.0, alpha=0.8)
 
 
-def plot_runs(runs: list[Path], output: Path, window: int = 10, title: str | None = None) -> Path:
-    """One panel per task, one curve per group of seeds (see the module docstring for what they show)."""
+XLABELS = {"steps": "training steps", "wall": "wall-clock minutes (mean over seeds at each evaluation)"}
+
+
+def plot_runs(runs: list[Path], output: Path, window: int = 10, title: str | None = None,
+              against: tuple[str, ...] = ("steps",)) -> Path:
+    """One panel per task and x-axis (``against``: ``steps``, ``wall``), one curve per group of seeds
+    (see the module docstring for what they show); a task per column, or per row with two x-axes."""
     plt = _pyplot()
     groups = group_by_settings(runs)
     envs = sorted({env for env, _ in groups})
-    fig, axes = plt.subplots(1, len(envs), figsize=(6.5 * len(envs), 5.2), squeeze=False)
-    for ax, env in zip(axes[0], envs):
+    panels = [(env, x) for env in envs for x in against]
+    rows, cols = (1, len(envs)) if len(against) == 1 else (len(envs), len(against))
+    fig, axes = plt.subplots(rows, cols, figsize=(6.5 * cols, 5.2 * rows), squeeze=False)
+    for ax, (env, x) in zip(axes.flat, panels):
         for (group_env, label), members in sorted(groups.items()):
             if group_env == env:
-                _curve(ax, label, members, env, window)
+                _curve(ax, label, members, env, window, x)
         ax.set_title(title or env)
-        ax.set_xlabel("training steps")
+        ax.set_xlabel(XLABELS[x])
         ax.set_ylabel("evaluation return (deterministic, 10 episodes)")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), fontsize=8, ncol=1, frameon=False)

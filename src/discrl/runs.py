@@ -174,8 +174,10 @@ def _schedule_from_lr(run: Path, config: dict) -> int | None:
     s = config["settings"]
     with RunPaths(run).metrics.open() as f:
         rows = [r for _, r in zip(range(2), csv.DictReader(f))]
-    if len(rows) < 2 or not rows[1]["lr"] or not s.get("lr_min", 1e-4) < float(rows[1]["lr"]) < s["lr"]:
-        return None  # no second row, or its lr at the floor already: K cannot be read off it
+    if len(rows) < 2 or not rows[1].get("lr") or "lr" not in s:  # no second row, or not our lr schedule (a peer)
+        return None
+    if not s.get("lr_min", 1e-4) < float(rows[1]["lr"]) < s["lr"]:
+        return None  # its lr at the floor already: K cannot be read off it
     iterations = round(1.0 / (1.0 - float(rows[1]["lr"]) / s["lr"]))
     return iterations * s["n_steps"] * s["num_envs"]
 
