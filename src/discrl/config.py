@@ -12,7 +12,7 @@ import json
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
-__all__ = ["Settings", "SettingsError", "parse_overrides", "LEARNING_NEUTRAL", "differing_settings"]
+__all__ = ["Settings", "SettingsDict", "SettingsError", "parse_overrides", "LEARNING_NEUTRAL", "differing_settings"]
 
 # Settings that do not change what is learned: runs that differ only in these are the same experiment.
 # (Not matmul_precision or sampler: bfloat16 products and EnvPool's own MuJoCo change the numbers.)
@@ -86,8 +86,30 @@ def _describe_range(name: str) -> str:
     return f"{left}, {right}"
 
 
+class SettingsDict:
+    """``to_dict``, ``replace`` and ``from_dict`` of a settings dataclass, refusing unknown names."""
+
+    algo: ClassVar[str] = "base"
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)  # type: ignore[call-overload]
+
+    def replace(self, **changes: Any) -> Any:
+        unknown = set(changes) - {f.name for f in fields(self)}  # type: ignore[arg-type]
+        if unknown:
+            raise SettingsError(f"{sorted(unknown)[0]}: unknown setting for {self.algo}")
+        return dataclasses.replace(self, **changes)  # type: ignore[type-var]
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> Any:
+        unknown = set(values) - {f.name for f in fields(cls)}  # type: ignore[arg-type]
+        if unknown:
+            raise SettingsError(f"{sorted(unknown)[0]}: unknown setting for {cls.algo}")
+        return cls(**values)
+
+
 @dataclass
-class Settings:
+class Settings(SettingsDict):
     """Settings shared by all three algorithms (defaults of the paper's reference runs)."""
 
     # sampling
@@ -192,23 +214,6 @@ class Settings:
         if self.env_kwargs and self.sampler == "envpool":
             raise SettingsError("env_kwargs: sampler 'envpool' takes none (EnvPool's options differ from Gymnasium's)")
 
-    # -- conversions ---------------------------------------------------------------------------
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def replace(self, **changes: Any) -> Settings:
-        unknown = set(changes) - {f.name for f in fields(self)}
-        if unknown:
-            raise SettingsError(f"{sorted(unknown)[0]}: unknown setting for {self.algo}")
-        return dataclasses.replace(self, **changes)
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> Settings:
-        known = {f.name for f in fields(cls)}
-        unknown = set(values) - known
-        if unknown:
-            raise SettingsError(f"{sorted(unknown)[0]}: unknown setting for {cls.algo}")
-        return cls(**values)
 
 
 def _parse_value(raw: str) -> Any:

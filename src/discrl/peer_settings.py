@@ -9,13 +9,12 @@ episodes every ``n_steps`` = 2,048 environment steps, checkpoints every 50 rows.
 
 from __future__ import annotations
 
-import dataclasses
 import inspect
 import json
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
-from discrl.config import SettingsError
+from discrl.config import SettingsDict, SettingsError
 
 __all__ = ["PeerSettings", "PEERS", "INSTALL_PEERS", "zoo_hyperparams", "ZOO_KEYS"]
 
@@ -57,7 +56,7 @@ def zoo_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
 
 
 @dataclass
-class PeerSettings:
+class PeerSettings(SettingsDict):
     """A peer: its SB3 keyword arguments over the zoo's, and the paper's protocol."""
 
     hyperparams: dict[str, Any] = field(default_factory=dict)  # over the zoo's for the task (JSON)
@@ -118,22 +117,6 @@ class PeerSettings:
             return getattr(importlib.import_module(cls.sb3_module), cls.sb3_class)
         except ImportError:
             raise SettingsError(f"{cls.algo} needs {cls.sb3_module}, which is not installed: {INSTALL_PEERS}") from None
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def replace(self, **changes: Any) -> PeerSettings:
-        unknown = set(changes) - {f.name for f in fields(self)}
-        if unknown:
-            raise SettingsError(f"{sorted(unknown)[0]}: unknown setting for {self.algo}")
-        return dataclasses.replace(self, **changes)
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> PeerSettings:
-        unknown = set(values) - {f.name for f in fields(cls)}
-        if unknown:
-            raise SettingsError(f"{sorted(unknown)[0]}: unknown setting for {cls.algo}")
-        return cls(**values)
 
 
 def _peer(algo: str, label: str, module: str, name: str, off_policy: bool, column: str) -> type[PeerSettings]:
