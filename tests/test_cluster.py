@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -58,15 +59,20 @@ def cluster():
     os.environ.update(RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0",
                       PYTHONPATH=os.pathsep.join(filter(None, [str(DATA), os.environ.get("PYTHONPATH")])))
     os.environ.pop("RAY_ADDRESS", None)
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     cluster = Cluster(initialize_head=True, connect=False,
                       head_node_args={"num_cpus": 0, "include_dashboard": False, "node_ip_address": "127.0.0.1"})
     for _ in range(2):
         cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1")
+    for sig, handler in handlers.items():  # Ray's Node leaves a SIGTERM handler of its own in this process
+        signal.signal(sig, handler)
     assert cluster.address.startswith("127.0.0.1:")
     try:
         yield cluster
     finally:
         cluster.shutdown()
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
         os.environ.clear()
         os.environ.update(saved)
         del ray
@@ -165,8 +171,6 @@ def test_a_run_folder_has_one_writer_and_the_sweep_waits_for_it(tmp_path: Path, 
 def test_sigterm_to_the_driver_stops_every_run_with_a_checkpoint_and_the_same_command_goes_on(
     cluster, tmp_path: Path
 ) -> None:
-    import signal
-
     out = tmp_path / "ray"
     args = [sys.executable, "-m", "discrl.cli", *_sweep_args(out, ["ppo"], ["Hopper-v5"], ["0", "1"], 400),
             "--backend", "ray", "--address", cluster.address]
@@ -190,3 +194,20 @@ def test_sigterm_to_the_driver_stops_every_run_with_a_checkpoint_and_the_same_co
     assert again.returncode == 0, again.stdout
     for run in runs:
         assert _iterations(run) == list(range(1, done + 2))
+
+
+def test_the_memory_a_task_asks_for_follows_the_run_s_replay_store(tmp_path: Path) -> None:
+    from discrl.cluster import BASE_BYTES, memory_request
+    from discrl.sweep import Job
+
+    def job(algo: str, env_id: str, target: int = 300_000) -> Job:
+        return Job(algo, env_id, 0, target, target, tmp_path / algo)
+
+    # DISC: 64 batches of 2,048 steps, float32 observation, action, mean, log-std, reward and flags
+    assert memory_request(job("disc", "Humanoid-v5"), []) == BASE_BYTES + 3 * 64 * 2048 * 4 * (348 + 3 * 17 + 3)
+    assert memory_request(job("ppo", "Hopper-v5"), []) == BASE_BYTES + 3 * 2048 * 4 * (11 + 3 * 3 + 3)
+    # an off-policy peer: the rows its buffer fills by the target, float64 observations twice
+    assert memory_request(job("sb3-sac", "Humanoid-v5"), []) == BASE_BYTES + 3 * 300_000 * (16 * 348 + 4 * 17 + 12)
+    small = memory_request(job("sb3-td3", "Hopper-v5"), ['hyperparams={"buffer_size": 1000}'])
+    assert small == BASE_BYTES + 3 * 1000 * (16 * 11 + 4 * 3 + 12)
+    assert memory_request(job("sb3-ppo", "Humanoid-v5"), []) == BASE_BYTES

@@ -141,9 +141,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:
         return _resume(args, folder) if args.resume else _train(args, folder, created)
     finally:
-        lock.release()
         if created and paths.holds_nothing():  # refused before it wrote anything: leave no folder behind
             shutil.rmtree(folder, ignore_errors=True)
+        lock.release()
 
 
 def _resume(args: argparse.Namespace, run_dir: Path) -> int:
@@ -299,7 +299,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 check_task(env_id, settings)  # as discrl train's trainer will
     except (SettingsError, EnvError) as exc:
         raise UsageError(f"{algo}: {exc}") from None
-    jobs = plan(args.algo, args.env, args.seeds, Path(args.out), args.timesteps, args.stop_after or None)
+    out = Path(args.out).resolve() if args.backend == "ray" else Path(args.out)  # Ray's workers have other cwds
+    jobs = plan(args.algo, args.env, args.seeds, out, args.timesteps, args.stop_after or None)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     parallel = args.jobs or cores
     where = f"{parallel} at a time"
@@ -312,7 +313,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if args.backend == "ray":
             from discrl.cluster import run_sweep_ray
 
-            code = run_sweep_ray(jobs, args.set or [], threads=args.threads, out=Path(args.out), address=args.address,
+            code = run_sweep_ray(jobs, args.set or [], threads=args.threads, out=out, address=args.address,
                                  retries=args.retries, parallel=args.jobs, retry_failed=args.retry_failed)
         else:
             code = run_sweep(jobs, args.set or [], parallel=parallel, threads=args.threads, out=Path(args.out),

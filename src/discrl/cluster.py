@@ -58,7 +58,8 @@ POLL_S = 1.0
 
 def memory_request(job: Job, overrides: Sequence[str]) -> int:
     """The bytes a run needs: its processes plus three copies of its replay store (the store, the
-    recomputation's packed table, a checkpoint being written), float32 per stored sample."""
+    recomputation's packed table, a checkpoint being written), float32 per stored sample; for an
+    off-policy peer three copies of the rows its replay buffer fills by the run's target."""
     from discrl.algorithms import settings_class
     from discrl.config import parse_overrides
     from discrl.envs import check_env_id
@@ -66,6 +67,14 @@ def memory_request(job: Job, overrides: Sequence[str]) -> int:
     cls = settings_class(job.algo)
     settings = cls(**parse_overrides(list(overrides), cls))
     obs_dim, act_dim = check_env_id(job.env_id, settings.env_kwargs)
+    if hasattr(settings, "sb3"):  # a peer: SB3's replay buffer (float64 observations, twice), filled as it trains
+        from discrl.peer_settings import zoo_hyperparams
+
+        if not settings.off_policy:
+            return BASE_BYTES
+        rows = min(int({**zoo_hyperparams(job.algo, job.env_id), **settings.hyperparams}.get("buffer_size",
+                                                                                            1_000_000)), job.target)
+        return BASE_BYTES + 3 * rows * (16 * obs_dim + 4 * act_dim + 12)
     per_sample = 4 * (obs_dim + 3 * act_dim + 3)  # observation, action, behaviour mean and log-std, reward, flags
     samples = settings.replay_batches * settings.n_steps * settings.num_envs
     return BASE_BYTES + 3 * per_sample * samples
@@ -96,11 +105,13 @@ class _RemoteRuns(Processes):
 
     def poll(self) -> None:
         try:
-            sent = [int(line) for line in self.signals.read_text().split()]
+            text = self.signals.read_text()
+            sent = [int(line) for line in text[: text.rfind("\n") + 1].split()]  # whole lines only
         except (OSError, ValueError):
             return
         for signum in sent[self._seen:]:
-            self.forward(signum)
+            # SIGTERM is the same graceful stop, and the one signal a Ray worker's child surely sees
+            self.forward(signal.SIGTERM if signum == signal.SIGINT else signum)
         self._seen = len(sent)
 
     def _watch(self) -> None:
@@ -253,9 +264,10 @@ def run_sweep_ray(
     signum = None
     if todo:
         token = _write_token(out)
+        local = not (address or os.environ.get("RAY_ADDRESS"))
         ray = _start_ray(address)
         try:
-            signum = _drive(ray, todo, overrides, threads, token, retries, parallel or len(todo), report, out)
+            signum = _drive(ray, todo, overrides, threads, token, retries, parallel or len(todo), report, out, local)
         finally:
             ray.shutdown()
     lock.release()
@@ -277,8 +289,9 @@ class _Driver:
     """Submits the tasks (at most ``parallel`` at once), reports what they tell and how they end."""
 
     def __init__(self, ray: Any, overrides: Sequence[str], threads: int, token: str, retries: int,
-                 report: Report, out: Path) -> None:
+                 report: Report, out: Path, local: bool) -> None:
         self.ray, self.overrides, self.threads, self.token, self.retries = ray, overrides, threads, token, retries
+        self.local = local  # a local instance: no node will join it
         self.report, self.signals = report, out / SIGNALS
         self.events = ray.remote(num_cpus=0)(SweepEvents).options(resources={"node:__internal_head__": 0.001}).remote()
         self.task = ray.remote(remote_attempt)
@@ -289,10 +302,12 @@ class _Driver:
     def submit(self, job: Job) -> None:
         need = memory_request(job, self.overrides)
         if need > self.memory or self.threads > self.cpus:
-            self.report.outcome(job, Outcome(job.name, "failed", steps_done(job.run_dir), error=(
-                f"needs {self.threads} CPUs and {need / 2**30:.1f} GiB; the largest node has {self.cpus:g} and "
-                f"{self.memory / 2**30:.1f} GiB")))
-            return
+            what = (f"{job.name} needs {self.threads} CPUs and {need / 2**30:.1f} GiB; the largest node has "
+                    f"{self.cpus:g} and {self.memory / 2**30:.1f} GiB")
+            if self.local:  # nothing will come to run it
+                self.report.outcome(job, Outcome(job.name, "failed", steps_done(job.run_dir), error=what))
+                return
+            self.report.say(f"warning  {what}: it waits for a node that fits (an autoscaler's)")
         options = {"num_cpus": self.threads, "memory": need, "max_retries": self.retries,
                    "retry_exceptions": False, "name": job.name}
         ref = self.task.options(**options).remote(job, list(self.overrides), self.threads, self.events, self.token)
@@ -323,9 +338,9 @@ class _Driver:
 
 
 def _drive(ray: Any, todo: Sequence[Job], overrides: Sequence[str], threads: int, token: str, retries: int,
-           parallel: int, report: Report, out: Path) -> int | None:
+           parallel: int, report: Report, out: Path, local: bool) -> int | None:
     """Run the tasks until every one has ended; the signal that stopped the sweep."""
-    driver = _Driver(ray, overrides, threads, token, retries, report, out)
+    driver = _Driver(ray, overrides, threads, token, retries, report, out, local)
     queue = deque(todo)
     sent = 0
     refreshed = time.monotonic()

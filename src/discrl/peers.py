@@ -74,7 +74,7 @@ _BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "do
 def _replay_state(buffer: Any) -> dict[str, Any]:
     """An SB3 replay buffer's filled rows only (SB3's own save writes every preallocated row)."""
     rows = buffer.buffer_size if buffer.full else buffer.pos
-    arrays = {name: np.array(getattr(buffer, name)[:rows]) for name in _BUFFER_ARRAYS
+    arrays = {name: getattr(buffer, name)[:rows] for name in _BUFFER_ARRAYS  # views: pickled, only their rows
               if isinstance(getattr(buffer, name, None), np.ndarray)}
     return {"pos": int(buffer.pos), "full": bool(buffer.full), "buffer_size": int(buffer.buffer_size),
             "arrays": arrays}
@@ -119,6 +119,9 @@ class _Protocol:
             go_on = True
 
             def _on_step(self) -> bool:
+                if not self.go_on:  # a row at the rollout's end asked to stop: this step is not stored, nor counted
+                    self.model.num_timesteps -= self.training_env.num_envs
+                    return False
                 for info in self.locals.get("infos", ()):
                     if "episode" in info:
                         trainer._train_returns.append(float(info["episode"]["r"]))
@@ -167,12 +170,13 @@ class PeerTrainer:
         self.model = self._build()
 
     # ------------------------------------------------------------------ the SB3 model
-    def _venv(self) -> Any:
+    def _venv(self, steps: int = 0) -> Any:
+        """SB3's environments; seeded anew after ``steps`` (a resume), so that they do not replay the start."""
         from stable_baselines3.common.env_util import make_vec_env
 
         s = self.settings
         return make_vec_env(lambda: _make(self.env_id, s.env_kwargs), n_envs=int(self.hyperparams.get("n_envs", 1)),
-                            seed=s.seed)
+                            seed=s.seed + steps)
 
     def _build(self, venv: Any = None) -> Any:
         """The SB3 model with the zoo's hyperparameters (and VecNormalize if the zoo normalises)."""
@@ -269,7 +273,7 @@ class PeerTrainer:
             self._pending.add(row, evaluating)
         stop = self._publish()
         self._row_clock, self._row_step = time.perf_counter(), self.num_timesteps
-        return not (stop or self._stop_requested or self.num_timesteps >= self.target_timesteps)
+        return not (stop or self._stop_requested)  # at its target SB3 stops by itself, after training on the rollout
 
     def _publish(self) -> bool:
         block = any(o.settle(self) for o in self._observers) or len(self._pending) > MAX_WAITING_ROWS
@@ -332,7 +336,7 @@ class PeerTrainer:
                 "wall_time": self.wall_time}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        venv = self._venv()
+        venv = self._venv(int(state["num_timesteps"]))
         if state["vec_normalize"] is not None:
             norm = pickle.loads(state["vec_normalize"])
             norm.set_venv(venv)
@@ -340,6 +344,7 @@ class PeerTrainer:
         self.model.get_env().close()
         self.model = type(self.settings).sb3().load(io.BytesIO(state["sb3_model"]), env=venv,
                                                     device=self.settings.device)
+        self.model.set_random_seed(self.settings.seed + int(state["num_timesteps"]))  # load re-seeded from the start
         if state["replay_buffer"] is not None:
             _load_replay_state(self.model.replay_buffer, state["replay_buffer"])
         self.iteration, self.num_timesteps = int(state["iteration"]), int(state["num_timesteps"])

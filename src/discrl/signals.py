@@ -112,6 +112,7 @@ def end_with_parent() -> None:
     parent = os.environ.pop(END_WITH_PARENT, None)
     if not parent or not sys.platform.startswith("linux"):
         return
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})  # a Ray worker's mask is inherited
     import ctypes
 
     pr_set_pdeathsig = 1

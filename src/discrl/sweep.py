@@ -229,7 +229,7 @@ def attempt(job: Job, overrides: Sequence[str], threads: int, runs: Processes,
             if not waited:
                 on_event("waiting", _last_line(log_path) or "")
                 waited = True
-            time.sleep(BUSY_POLL_S)
+            _wait_for_lock(RunPaths(job.run_dir), started + BUSY_WAIT_S, runs)  # then look at the folder anew
             continue
         if code == 0:
             return Outcome(job.name, "finished", steps_done(job.run_dir), minutes)
@@ -237,6 +237,16 @@ def attempt(job: Job, overrides: Sequence[str], threads: int, runs: Processes,
             return Outcome(job.name, "stopped", steps_done(job.run_dir), minutes)
         reason = _last_line(log_path) or "no output"
         return Outcome(job.name, "failed", steps_done(job.run_dir), minutes, f"exit {code}: {reason}")
+
+
+def _wait_for_lock(paths: RunPaths, deadline: float, runs: Processes) -> None:
+    """Until the run folder's lock is free (tried, not kept), the deadline passes or a signal comes."""
+    while time.monotonic() < deadline and runs.signum is None:
+        try:
+            FolderLock(paths.lock).acquire().release()
+            return
+        except FolderBusy:
+            time.sleep(BUSY_POLL_S)
 
 
 def lock_sweep_folder(out: Path) -> FolderLock:
@@ -267,6 +277,8 @@ class Report:
         for job in jobs:
             before = self.manifest.get(job.name)
             self.manifest.add(job.name, algo=job.algo, env_id=job.env_id, seed=job.seed, target=job.target)
+            if before.get("state") == "running":  # the sweep that ran it ended without a word (a crash)
+                self.manifest.update(job.name, state="pending")
             if before.get("state") == "failed" and not retry_failed:
                 self.say(f"FAILED   {job.name} (in an earlier sweep: {before.get('error')}; "
                          f"--retry-failed runs it again)")
