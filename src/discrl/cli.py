@@ -281,6 +281,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from discrl.report import summarize_runs
     from discrl.runs import read_eval
     from discrl.sweep import SweepError, plan, run_sweep
+    from discrl.threads import usable_cores
 
     if args.jobs < 0 or args.threads < 0:
         raise UsageError("--jobs and --threads must be >= 0 (0: one run per core; automatic threads)")
@@ -301,8 +302,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UsageError(f"{algo}: {exc}") from None
     out = Path(args.out).resolve() if args.backend == "ray" else Path(args.out)  # Ray's workers have other cwds
     jobs = plan(args.algo, args.env, args.seeds, out, args.timesteps, args.stop_after or None)
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    parallel = args.jobs or cores
+    parallel = args.jobs or usable_cores()
     where = f"{parallel} at a time"
     if args.backend == "ray":
         cluster = args.address or os.environ.get("RAY_ADDRESS") or "a local instance"

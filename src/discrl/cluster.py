@@ -45,6 +45,7 @@ from discrl.sweep import (
     lock_sweep_folder,
     steps_done,
 )
+from discrl.threads import usable_cores
 
 __all__ = ["run_sweep_ray", "memory_request", "INSTALL_RAY"]
 
@@ -179,7 +180,7 @@ def remote_attempt(job: Job, overrides: Sequence[str], threads: int, events: Any
 
 
 class _DriverSignals(SignalScope):
-    """SIGINT and SIGTERM to the driver, noted here and sent on to the control actor by the driver's loop."""
+    """SIGINT and SIGTERM to the driver, noted here and written to ``OUT/.sweep-signals`` by the driver's loop."""
 
     def __init__(self) -> None:
         self.signals: list[int] = []
@@ -212,8 +213,7 @@ def _start_ray(address: str | None) -> Any:
     common = {"log_to_driver": False, "logging_level": "warning"}
     try:
         if address is None:
-            cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-            ray.init(num_cpus=cores, object_store_memory=OBJECT_STORE_BYTES, include_dashboard=False, **common)
+            ray.init(num_cpus=usable_cores(), object_store_memory=OBJECT_STORE_BYTES, include_dashboard=False, **common)
         else:
             ray.init(address=address, **common)
     except (ConnectionError, ValueError, RuntimeError) as exc:

@@ -298,9 +298,8 @@ class Report:
         attempts = self.manifest.get(job.name).get("attempts", 1)
         node_said = f"on {node}" if node and self.show_node else ""
         attempt_said = f"attempt {attempts}" if attempts > 1 else ""
-        where = ", ".join(x for x in (attempt_said, node_said) if x)
-        where = f" ({where})" if where else ""
-        self.say(f"{kind:<8} {job.name} -> {job.target:,} steps{where}")
+        said = ", ".join(x for x in (attempt_said, node_said) if x)
+        self.say(f"{kind:<8} {job.name} -> {job.target:,} steps" + (f" ({said})" if said else ""))
 
     def outcome(self, job: Job, outcome: Outcome) -> None:
         state = {"finished": "done", "not started": "pending"}.get(outcome.state, outcome.state)
@@ -356,7 +355,7 @@ def run_sweep(jobs: Sequence[Job], overrides: Sequence[str], parallel: int, thre
 
         def run(job: Job) -> None:
             if runs.signum is None:
-                on_event = functools.partial(_local_event, report, job, host)
+                on_event = functools.partial(report.event, job, node=host)
                 report.outcome(job, attempt(job, overrides, threads, runs, on_event))
 
         stop = threading.Event()
@@ -367,10 +366,6 @@ def run_sweep(jobs: Sequence[Job], overrides: Sequence[str], parallel: int, thre
         stop.set()
     lock.release()
     return report.exit_status(len(jobs), runs.signum)
-
-
-def _local_event(report: Report, job: Job, host: str, kind: str, detail: str) -> None:
-    report.event(job, kind, detail, node=host)
 
 
 def _tick(stop: threading.Event, report: Report, jobs: Sequence[Job]) -> None:

@@ -13,7 +13,9 @@ from contextlib import contextmanager
 
 import torch
 
-__all__ = ["available_threads", "update_thread_count", "set_threads", "matmul_precision", "AUTO_THREADS_MIN_SAMPLES"]
+__all__ = [
+    "usable_cores", "available_threads", "update_thread_count", "set_threads", "matmul_precision",
+    "AUTO_THREADS_MIN_SAMPLES"]
 
 AUTO_THREADS_MIN_SAMPLES = 1024  # minibatch size from which the update uses every torch thread
 
@@ -23,6 +25,11 @@ def available_threads() -> int:
     env = os.environ.get("OMP_NUM_THREADS", "")
     if env.isdigit() and int(env) > 0:
         return int(env)
+    return usable_cores()
+
+
+def usable_cores() -> int:
+    """The cores this process may use (its CPU affinity where the platform has one)."""
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
