@@ -7,16 +7,22 @@ user's callback) and between iterations (a checkpoint) lives here, not in the lo
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from discrl.background import Evaluations, PendingRows
 from discrl.callbacks import CallbackLike, as_callback
 from discrl.run_folder import METRIC_COLUMNS, RunLogger, RunPaths
 
 if TYPE_CHECKING:
     from discrl.trainer import Trainer
 
-__all__ = ["Observer", "RunFolderRows", "Checkpoints", "ProgressBar", "UserCallback", "run_folder_observers"]
+__all__ = ["Observer", "RunFolderRows", "Checkpoints", "ProgressBar", "UserCallback", "run_folder_observers",
+           "ObservedLoop", "MAX_WAITING_ROWS"]
+
+MAX_WAITING_ROWS = 2  # background evaluations may lag training by this many rows
 
 
 class Observer:
@@ -147,3 +153,94 @@ def run_folder_observers(run_dir: str | Path, tensorboard: bool) -> tuple[RunFol
     """The two observers that a trainer keeps while its run folder is open."""
     paths = RunPaths(Path(run_dir))
     return RunFolderRows(paths, tensorboard), Checkpoints(paths)
+
+
+class ObservedLoop:
+    """What ``Trainer`` and ``PeerTrainer`` share around their iterations: the run folder's observers
+    while it is open, the rows on their way to the observers (in order, each once its evaluation is
+    in), the wall clock over ``learn`` calls and resumes, and the graceful stop.
+
+    A subclass sets ``run_dir``, ``tensorboard`` and ``evaluations`` and calls ``_init_loop`` when built.
+    """
+
+    run_dir: Path | None
+    tensorboard: bool
+    evaluations: Evaluations
+
+    def _init_loop(self) -> None:
+        self._run_folder: RunFolderRows | None = None  # the open run folder's writer and checkpoint cadence
+        self._checkpoints: Checkpoints | None = None
+        self._resume_at: tuple[int, int] | None = None  # (iteration, step) of a checkpoint loaded into the folder
+        self._pending = PendingRows()  # rows whose evaluation is still running
+        self._wall_offset = 0.0  # wall time of earlier learn() calls (and of the run before a resume)
+        self._clock_start: float | None = None  # perf_counter() at which this learn()'s wall time is 0
+        self._stop_requested = False
+        self.last_metrics: dict[str, Any] = {}
+
+    def _open_run_folder(self) -> None:
+        """The run folder's observers, for ``self.run_dir`` as it is now (kept open until ``close``)."""
+        if self.run_dir is None or (self._run_folder is not None and self._run_folder.paths.root == self.run_dir):
+            return
+        if self._run_folder is not None:
+            self._run_folder.close()
+        self._run_folder, self._checkpoints = run_folder_observers(self.run_dir, self.tensorboard)
+        self._run_folder.resume_at, self._resume_at = self._resume_at, None
+
+    def _observers_for(self, progress_bar: bool, callback: CallbackLike) -> list[Observer]:
+        """Rows reach metrics.csv, then a due checkpoint is written, then the bar and the callback see them."""
+        return [o for o in (self._run_folder, self._checkpoints, ProgressBar() if progress_bar else None,
+                            UserCallback(callback)) if o is not None]
+
+    def _learn_observed(self, observers: list[Observer], train: Callable[[], None],
+                        keep_rows_on: tuple[type[BaseException], ...] = ()) -> None:
+        """``train()`` between the observers' ``on_start`` and ``on_end``, with the wall clock running.
+
+        The rows still waiting for evaluations go to the observers when ``train`` returns; when it
+        raises one of ``keep_rows_on``, to the run folder only (its good rows reach the CSV), then on.
+        """
+        self._clock_start = time.perf_counter() - self._wall_offset
+        try:
+            for o in observers:
+                o.on_start(self)
+            train()
+            self._publish_rest(observers)
+        except keep_rows_on:
+            self._publish_rest([self._run_folder] if self._run_folder else [])
+            raise
+        finally:
+            self._wall_offset, self._clock_start = self.wall_time, None
+            for o in observers:
+                o.on_exit(self)
+        for o in reversed(observers):  # the callback's on_training_end first, then the final checkpoints
+            o.on_end(self)
+
+    def _publish(self, observers: list[Observer]) -> bool:
+        """Hand the finished rows to the observers, waiting for evaluations when a checkpoint is due or
+        too many rows wait; whether an observer asked to stop."""
+        block = any(o.settle(self) for o in observers) or len(self._pending) > MAX_WAITING_ROWS
+        rows = self._pending.complete(self.evaluations.background, block)
+        self.last_metrics = rows[-1][0] if rows else self.last_metrics
+        stop = False
+        for o in observers:  # one observer at a time, so a checkpoint comes after the rows and before callbacks
+            stop |= any([o.on_row(self, done, returns) is False for done, returns in rows])
+            o.after_iteration(self)
+        return stop
+
+    def _publish_rest(self, observers: list[Observer]) -> None:
+        """Every row still waiting, once its evaluation is in."""
+        for done, returns in self._pending.complete(self.evaluations.background, block=True):
+            self.last_metrics = done
+            for o in observers:
+                o.on_row(self, done, returns)
+
+    def request_stop(self) -> None:
+        """Make ``learn`` return after the current iteration (safe from a signal handler or another thread).
+
+        The iteration is logged and, in a run folder, ``latest.pt`` is written as at the end of a run.
+        """
+        self._stop_requested = True
+
+    @property
+    def wall_time(self) -> float:
+        """Seconds of training so far, over every ``learn`` call (and the run before a resume)."""
+        return self._wall_offset if self._clock_start is None else time.perf_counter() - self._clock_start

@@ -22,12 +22,12 @@ from typing import Any, ClassVar
 import numpy as np
 
 from discrl.algorithms import settings_class
-from discrl.background import Evaluations, PendingRows
+from discrl.background import Evaluations
 from discrl.callbacks import CallbackLike
 from discrl.checkpoint import read_checkpoint, write_checkpoint
 from discrl.config import SettingsError
 from discrl.envs import _make, check_task
-from discrl.observers import Checkpoints, Observer, ProgressBar, RunFolderRows, UserCallback, run_folder_observers
+from discrl.observers import ObservedLoop, Observer
 from discrl.peer_settings import ZOO_KEYS, PeerSettings, zoo_hyperparams
 from discrl.run_folder import environment_versions
 
@@ -45,7 +45,6 @@ PEER_COLUMNS: dict[str, tuple[str, ...]] = {
     "sb3-trpo": ("policy_objective", "value_loss", "kl_divergence_loss", "explained_variance",
                  "is_line_search_success", "learning_rate", "n_updates", "std"),
 }
-MAX_WAITING_ROWS = 2
 
 
 class FrozenSB3Policy:
@@ -137,7 +136,7 @@ class _Protocol:
         return Protocol()
 
 
-class PeerTrainer:
+class PeerTrainer(ObservedLoop):
     """An SB3 peer as a discrl trainer: ``learn``, ``predict``, ``evaluate``, ``save``, ``load``."""
 
     settings_cls: ClassVar[type[PeerSettings]] = PeerSettings
@@ -156,13 +155,8 @@ class PeerTrainer:
         self.tensorboard = tensorboard
         self.num_timesteps = self.iteration = self.target_timesteps = self.schedule_timesteps = 0
         self.evaluations = Evaluations(env, lambda: self.settings)
-        self._pending = PendingRows()
-        self._run_folder: RunFolderRows | None = None
-        self._checkpoints: Checkpoints | None = None
-        self._resume_at: tuple[int, int] | None = None
-        self._observers: list[Observer] = []
-        self._wall_offset, self._clock_start = 0.0, None
-        self._stop_requested = False
+        self._init_loop()  # the run folder's observers, the rows waiting for evaluations, the clock, the stop
+        self._observers: list[Observer] = []  # those of the learn() call under way, for the rows SB3's callback makes
         self._train_returns: list[float] = []
         self._losses: dict[str, Any] = {}
         self._next_row = self._row_clock = self._row_step = 0
@@ -220,31 +214,17 @@ class PeerTrainer:
         self.schedule_timesteps = max(self.schedule_timesteps, int(schedule_timesteps or 0), self.target_timesteps)
         self._stop_requested = False
         self._open_run_folder()
-        self._observers = [o for o in (self._run_folder, self._checkpoints, ProgressBar() if progress_bar else None,
-                                       UserCallback(callback)) if o is not None]
-        self._clock_start = time.perf_counter() - self._wall_offset
+        self._observers = self._observers_for(progress_bar, callback)
         self._row_clock, self._row_step = time.perf_counter(), self.num_timesteps
         self._next_row = (self.num_timesteps // self.settings.n_steps + 1) * self.settings.n_steps
-        try:
-            for o in self._observers:
-                o.on_start(self)
+
+        def train() -> None:
             self.model.learn(self.target_timesteps - self.num_timesteps, callback=_Protocol(self),
                              reset_num_timesteps=False, progress_bar=False)
             self.num_timesteps = int(self.model.num_timesteps)
-            self._publish_rest()
-        finally:
-            self._wall_offset, self._clock_start = self.wall_time, None
-            for o in self._observers:
-                o.on_exit(self)
-        for o in reversed(self._observers):
-            o.on_end(self)
-        return self
 
-    def _open_run_folder(self) -> None:
-        if self.run_dir is None or self._run_folder is not None:
-            return
-        self._run_folder, self._checkpoints = run_folder_observers(self.run_dir, self.tensorboard)
-        self._run_folder.resume_at, self._resume_at = self._resume_at, None
+        self._learn_observed(self._observers, train)
+        return self
 
     def _row_due(self) -> bool:
         """One row: the protocol's columns, SB3's losses, an evaluation; whether SB3 should go on."""
@@ -271,33 +251,9 @@ class PeerTrainer:
                 self._pending.add(row, False, result[1])
         if evaluating or row["eval_return"] is None:
             self._pending.add(row, evaluating)
-        stop = self._publish()
+        stop = self._publish(self._observers)
         self._row_clock, self._row_step = time.perf_counter(), self.num_timesteps
         return not (stop or self._stop_requested)  # at its target SB3 stops by itself, after training on the rollout
-
-    def _publish(self) -> bool:
-        block = any(o.settle(self) for o in self._observers) or len(self._pending) > MAX_WAITING_ROWS
-        rows = self._pending.complete(self.evaluations.background, block)
-        self.last_metrics = rows[-1][0] if rows else self.last_metrics
-        stop = False
-        for o in self._observers:
-            stop |= any([o.on_row(self, done, returns) is False for done, returns in rows])
-            o.after_iteration(self)
-        return stop
-
-    def _publish_rest(self) -> None:
-        for done, returns in self._pending.complete(self.evaluations.background, block=True):
-            self.last_metrics = done
-            for o in self._observers:
-                o.on_row(self, done, returns)
-
-    def request_stop(self) -> None:
-        """``learn`` returns after the current row (safe from a signal handler)."""
-        self._stop_requested = True
-
-    @property
-    def wall_time(self) -> float:
-        return self._wall_offset if self._clock_start is None else time.perf_counter() - self._clock_start
 
     # ------------------------------------------------------------------ acting and evaluating
     def _frozen_policy(self) -> FrozenSB3Policy:

@@ -22,14 +22,14 @@ import numpy as np
 import torch
 
 from discrl.algorithms import DISCSettings, PPOAMBERSettings, PPOSettings, adapt_alpha, settings_class
-from discrl.background import Evaluations, PendingRows
+from discrl.background import Evaluations
 from discrl.callbacks import CallbackLike
 from discrl.checkpoint import read_checkpoint, write_checkpoint
 from discrl.config import Settings
 from discrl.envs import EnvFailure, action_bounds, check_task, episode_limit, make_sampler
 from discrl.evaluation import EvalResult, FrozenPolicy
 from discrl.normalization import ObservationNormalizer, RewardScaler
-from discrl.observers import Checkpoints, Observer, ProgressBar, RunFolderRows, UserCallback, run_folder_observers
+from discrl.observers import ObservedLoop
 from discrl.peer_settings import PEERS
 from discrl.policy import ActorCritic
 from discrl.prepare import Prepared, prepare
@@ -42,14 +42,13 @@ from discrl.update import adam, learning_rate, update
 __all__ = ["Trainer", "DISC", "PPO", "PPOAMBER", "TrainingDiverged", "trainer_class", "check_task"]
 
 PHASES = ("sample", "prepare", "update", "eval")
-MAX_WAITING_ROWS = 2  # background evaluations may lag training by this many iterations
 
 
 class TrainingDiverged(RuntimeError):
     """The update produced a non-finite loss or parameter; nothing of that iteration was saved."""
 
 
-class Trainer:
+class Trainer(ObservedLoop):
     """Shared trainer. Use ``DISC``, ``PPO`` or ``PPOAMBER``; keyword arguments are settings."""
 
     settings_cls: ClassVar[type[Settings]] = Settings
@@ -97,20 +96,13 @@ class Trainer:
         self.schedule_timesteps = 0  # the learning rate anneals over this many steps
         self.run_dir = Path(run_dir) if run_dir is not None else None  # read when learn() opens the folder
         self.tensorboard = tensorboard
-        self._run_folder: RunFolderRows | None = None  # the open run folder's writer and checkpoint cadence
-        self._checkpoints: Checkpoints | None = None
-        self._resume_at: tuple[int, int] | None = None  # (iteration, step) of a checkpoint loaded into the folder
         self.rollout: Rollout | None = None  # the training environments and where they stand
         self._rollout_state: dict[str, Any] | None = None  # where a loaded or closed run's episodes stood
         self._rollout_note = "its environments cannot be saved"  # why there is no such state, if none
         self.evaluations = Evaluations(env, lambda: self.settings)
-        self._pending = PendingRows()  # rows whose evaluation is still running
-        self._wall_offset = 0.0  # wall time of earlier learn() calls (and of the run before a resume)
-        self._clock_start: float | None = None  # perf_counter() at which this learn()'s wall time is 0
+        self._init_loop()  # the run folder's observers, the rows waiting for evaluations, the clock, the stop
         self._table_memory: torch.Tensor | None = None  # the recomputation's table, reused every iteration
         self._action_bounds: tuple[np.ndarray, np.ndarray] | None = None  # for predict, read on first use
-        self._stop_requested = False
-        self.last_metrics: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ the training loop
     def learn(
@@ -129,37 +121,17 @@ class Trainer:
         self._set_targets(int(total_timesteps), reset_num_timesteps, schedule_timesteps)
         self._start_envs()
         self._open_run_folder()
-        # rows reach metrics.csv, then a due checkpoint is written, then the bar and the callback see them
-        observers = [o for o in (self._run_folder, self._checkpoints, ProgressBar() if progress_bar else None,
-                                 UserCallback(callback)) if o is not None]
-        self._clock_start = time.perf_counter() - self._wall_offset
-        try:
-            for o in observers:
-                o.on_start(self)
+        observers = self._observers_for(progress_bar, callback)
+
+        def train() -> None:
             stop = False
             while self.num_timesteps < self.target_timesteps and not stop:
                 row, evaluating = self._iteration()  # collect, store, recompute, update, adapt, evaluate
-                stop = self._publish(observers, row, evaluating)
-            self._publish_rest(observers)  # evaluations still running in the background
-        except TrainingDiverged:
-            self._publish_rest([self._run_folder] if self._run_folder else [])  # the good rows reach the CSV only
-            raise
-        finally:
-            self._wall_offset, self._clock_start = self.wall_time, None
-            for o in observers:
-                o.on_exit(self)
-        for o in reversed(observers):  # the callback's on_training_end first, then the final checkpoints
-            o.on_end(self)
-        return self
+                self._pending.add(row, evaluating, row.pop("eval_episode_returns"))
+                stop = self._stop_requested | self._publish(observers)  # request_stop(): after this iteration
 
-    def _open_run_folder(self) -> None:
-        """The run folder's observers, for ``self.run_dir`` as it is now (kept open until ``close``)."""
-        if self.run_dir is None or (self._run_folder is not None and self._run_folder.paths.root == self.run_dir):
-            return
-        if self._run_folder is not None:
-            self._run_folder.close()
-        self._run_folder, self._checkpoints = run_folder_observers(self.run_dir, self.tensorboard)
-        self._run_folder.resume_at, self._resume_at = self._resume_at, None
+        self._learn_observed(observers, train, keep_rows_on=(TrainingDiverged,))  # a diverged run keeps its good rows
+        return self
 
     def _iteration(self) -> tuple[dict[str, Any], bool]:
         """One iteration (SPEC section 3); its row and whether its evaluation runs in the background."""
@@ -190,24 +162,6 @@ class Trainer:
         self.iteration += 1
         return self._row(lr, prepared, stats, train_returns, evaluation, clock), evaluation is True
 
-    def _publish(self, observers: list[Observer], row: dict[str, Any], evaluating: bool) -> bool:
-        """Queue the row, hand the finished rows to the observers; whether training should stop."""
-        self._pending.add(row, evaluating, row.pop("eval_episode_returns"))
-        stop = self._stop_requested  # request_stop(): after this iteration, whatever rows are done
-        block = any(o.settle(self) for o in observers) or len(self._pending) > MAX_WAITING_ROWS
-        rows = self._pending.complete(self.evaluations.background, block)
-        self.last_metrics = rows[-1][0] if rows else self.last_metrics
-        for o in observers:  # one observer at a time, so a checkpoint comes after the rows and before callbacks
-            stop |= any([o.on_row(self, done, returns) is False for done, returns in rows])
-            o.after_iteration(self)
-        return stop
-
-    def _publish_rest(self, observers: list[Observer]) -> None:
-        for done, returns in self._pending.complete(self.evaluations.background, block=True):
-            self.last_metrics = done
-            for o in observers:
-                o.on_row(self, done, returns)
-
     def _set_targets(self, steps: int, reset_num_timesteps: bool, schedule_timesteps: int | None) -> None:
         if reset_num_timesteps:
             self.num_timesteps, self.iteration = 0, 0
@@ -221,18 +175,6 @@ class Trainer:
         else:  # continuing: a resumed run keeps its schedule, a longer one stretches it
             self.schedule_timesteps = max(self.schedule_timesteps, self.target_timesteps)
         self._stop_requested = False
-
-    def request_stop(self) -> None:
-        """Make ``learn`` return after the current iteration (safe from a signal handler or another thread).
-
-        The iteration is logged and, in a run folder, ``latest.pt`` is written as at the end of a run.
-        """
-        self._stop_requested = True
-
-    @property
-    def wall_time(self) -> float:
-        """Seconds of training so far, over every ``learn`` call (and the run before a resume)."""
-        return self._wall_offset if self._clock_start is None else time.perf_counter() - self._clock_start
 
     def _row(
         self, lr: float, prepared: Prepared, stats: dict[str, float], train_returns: list[float],
