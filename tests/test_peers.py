@@ -168,3 +168,35 @@ def test_curves_against_the_wall_clock_use_each_run_s_own_minutes(tmp_path: Path
     assert minutes.tolist() == [1.5, 3.0]  # the mean of 1 and 2 minutes per row
     out = plot_runs(runs, tmp_path / "both.png", against=("steps", "wall"))
     assert out.is_file() and out.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("as_written_before", [False, True])
+def test_a_replay_buffer_goes_through_a_checkpoint_as_tensors_and_old_numpy_ones_still_load(
+        as_written_before: bool, tmp_path: Path) -> None:
+    import numpy as np
+    import torch
+
+    from discrl.checkpoint import write_checkpoint
+    from discrl.peers import _load_replay_state, _replay_state
+
+    class Buffer:  # what _replay_state reads of an SB3 ReplayBuffer
+        def __init__(self, size: int) -> None:
+            self.buffer_size, self.pos, self.full = size, 0, False
+            self.observations = np.zeros((size, 1, 3))
+            self.actions = np.zeros((size, 1, 2), dtype=np.float32)
+            self.rewards = np.zeros((size, 1), dtype=np.float32)
+
+    filled = Buffer(10)
+    filled.pos = 7
+    filled.observations[:7] = np.arange(21.0).reshape(7, 1, 3)
+    filled.rewards[:7, 0] = np.arange(7)
+    state = _replay_state(filled)
+    assert all(isinstance(a, torch.Tensor) and len(a) == 7 for a in state["arrays"].values())
+    assert np.shares_memory(state["arrays"]["observations"].numpy(), filled.observations)  # no copy until written
+    if as_written_before:  # discrl before streamed checkpoints pickled the NumPy views
+        state["arrays"] = {k: v.numpy() for k, v in state["arrays"].items()}
+    write_checkpoint({"replay_buffer": state}, tmp_path / "latest.pt")
+    loaded = Buffer(10)
+    _load_replay_state(loaded, read_checkpoint(tmp_path / "latest.pt")["replay_buffer"])
+    assert loaded.pos == 7 and not loaded.full
+    assert np.array_equal(loaded.observations, filled.observations) and np.array_equal(loaded.rewards, filled.rewards)

@@ -5,6 +5,8 @@ knows only the file. A write goes to a temporary file, is flushed to the disk (f
 checkpoint it replaces as ``previous`` (when asked), and is renamed into place, with the folder
 synced, so that a crash at any moment leaves the old or the new checkpoint whole. The file ends
 with the SHA-256 of its bytes, so a file cut short or with a flipped bit is caught on reading.
+Both ways the file is streamed, never held in memory whole: a replay buffer of gigabytes costs
+its own size once, not once per copy of the file's bytes.
 Format versions: 1 (no checksum, no environment state: discrl before this module's version 2) is
 migrated on reading.
 """
@@ -18,7 +20,7 @@ import os
 import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import torch
 
@@ -30,6 +32,7 @@ __all__ = [
 FORMAT_VERSION = 2
 FOOTER = b"\ndiscrl-sha256:"  # then 64 hex digits and a newline
 _FOOTER_LEN = len(FOOTER) + 64 + 1
+CHUNK = 1 << 22  # bytes read at a time for the checksum
 
 
 def _to_v2(state: dict[str, Any]) -> dict[str, Any]:
@@ -45,11 +48,60 @@ class CheckpointError(ValueError):
     """A file that is not a checkpoint this discrl can read; the message says which and why."""
 
 
-def _write_file(path: Path, data: bytes) -> None:
-    with path.open("wb") as f:
-        f.write(data)
+def _sha256(f: BinaryIO, length: int) -> str:
+    """The SHA-256 of ``f``'s first ``length`` bytes, read a chunk at a time."""
+    digest = hashlib.sha256()
+    f.seek(0)
+    while length > 0:
+        chunk = f.read(min(CHUNK, length))
+        if not chunk:
+            break
+        digest.update(chunk)
+        length -= len(chunk)
+    return digest.hexdigest()
+
+
+def _write_file(path: Path, state: dict[str, Any]) -> None:
+    """``torch.save`` straight into the file (tensors go from their memory to the disk), then the
+    checksum of what it wrote, read back a chunk at a time, and fsync."""
+    with path.open("wb+") as f:
+        torch.save(state, f)
+        f.flush()
+        length = f.tell()
+        digest = _sha256(f, length)
+        f.seek(length)
+        f.write(FOOTER + digest.encode() + b"\n")
         f.flush()
         os.fsync(f.fileno())
+
+
+class _Window(io.RawIOBase):
+    """The first ``length`` bytes of an open file, as a file of their own (the payload before the checksum)."""
+
+    def __init__(self, f: BinaryIO, length: int) -> None:
+        self.f, self.length, self.pos = f, length, 0
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def tell(self) -> int:
+        return self.pos
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        base = {io.SEEK_SET: 0, io.SEEK_CUR: self.pos, io.SEEK_END: self.length}[whence]
+        self.pos = max(0, base + offset)
+        return self.pos
+
+    def readinto(self, buffer: Any) -> int:
+        view = memoryview(buffer).cast("B")
+        n = max(0, min(len(view), self.length - self.pos))
+        self.f.seek(self.pos)
+        got = self.f.readinto(view[:n]) if n else 0
+        self.pos += got
+        return got
 
 
 def _sync_folder(folder: Path) -> None:
@@ -67,14 +119,10 @@ def write_checkpoint(state: dict[str, Any], path: Path, previous: Path | None = 
     At every moment ``path`` is the old checkpoint or the new one, whole (``previous`` is a hard link
     to the old one, or a copy where the file system has no links).
     """
-    buffer = io.BytesIO()
-    torch.save({**state, "format_version": FORMAT_VERSION}, buffer)
-    payload = buffer.getvalue()
-    data = payload + FOOTER + hashlib.sha256(payload).hexdigest().encode() + b"\n"
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     try:
-        _write_file(tmp, data)
+        _write_file(tmp, {**state, "format_version": FORMAT_VERSION})
         if previous is not None and path.is_file():
             link = previous.with_name(previous.name + ".tmp")
             link.unlink(missing_ok=True)
@@ -92,17 +140,19 @@ def write_checkpoint(state: dict[str, Any], path: Path, previous: Path | None = 
     _sync_folder(path.parent)
 
 
-def _payload(path: Path, data: bytes) -> tuple[bytes, bool]:
-    """The bytes before the checksum, and whether a checksum was there (and matched)."""
-    footer = data[-_FOOTER_LEN:]
-    if footer.startswith(FOOTER) and footer.endswith(b"\n"):
-        payload, digest = data[:-_FOOTER_LEN], footer[len(FOOTER) : -1]
-        if hashlib.sha256(payload).hexdigest().encode() != digest:
+def _payload_length(path: Path, f: BinaryIO) -> tuple[int, bool]:
+    """How many bytes come before the checksum, and whether a checksum was there (and matched)."""
+    size = f.seek(0, io.SEEK_END)
+    f.seek(max(0, size - _FOOTER_LEN))
+    footer = f.read()
+    if footer.startswith(FOOTER) and footer.endswith(b"\n") and size >= _FOOTER_LEN:
+        length, digest = size - _FOOTER_LEN, footer[len(FOOTER) : -1]
+        if _sha256(f, length).encode() != digest:
             raise CheckpointError(f"{path} is corrupt: its checksum does not match its contents")
-        return payload, True
-    if FOOTER in data[-_FOOTER_LEN:]:  # a checksum line cut short
+        return length, True
+    if FOOTER in footer:  # a checksum line cut short
         raise CheckpointError(f"{path} is corrupt: its checksum line is cut short")
-    return data, False  # format 1, or cut short: torch.load and the version check tell
+    return size, False  # format 1, or cut short: torch.load and the version check tell
 
 
 def read_checkpoint(path: Path) -> dict[str, Any]:
@@ -113,13 +163,14 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
     """
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
-    payload, checked = _payload(path, path.read_bytes())
-    try:
-        state = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=False)
-    except MemoryError:
-        raise
-    except Exception as exc:  # cut short, not a torch file, unpickling failed
-        raise CheckpointError(f"{path} cannot be read as a checkpoint ({type(exc).__name__}: {exc})") from None
+    with path.open("rb") as f:
+        length, checked = _payload_length(path, f)
+        try:
+            state = torch.load(io.BufferedReader(_Window(f, length), CHUNK), map_location="cpu", weights_only=False)
+        except MemoryError:
+            raise
+        except Exception as exc:  # cut short, not a torch file, unpickling failed
+            raise CheckpointError(f"{path} cannot be read as a checkpoint ({type(exc).__name__}: {exc})") from None
     if not isinstance(state, dict) or not isinstance(state.get("format_version"), int):
         raise CheckpointError(f"{path} is not a discrl checkpoint (no format version)")
     version = state["format_version"]

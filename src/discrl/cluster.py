@@ -59,8 +59,10 @@ POLL_S = 1.0
 
 def memory_request(job: Job, overrides: Sequence[str]) -> int:
     """The bytes a run needs: its processes plus three copies of its replay store (the store, the
-    recomputation's packed table, a checkpoint being written), float32 per stored sample; for an
-    off-policy peer three copies of the rows its replay buffer fills by the run's target."""
+    recomputation's packed table, a checkpoint read back on resume), float32 per stored sample; for
+    an off-policy peer three copies of the rows its replay buffer fills by the run's target (the
+    buffer, the rows read back on resume, a margin). Checkpoints are streamed to disk: writing one
+    costs no copy."""
     from discrl.algorithms import settings_class
     from discrl.config import parse_overrides
     from discrl.envs import check_env_id

@@ -71,9 +71,13 @@ _BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "do
 
 
 def _replay_state(buffer: Any) -> dict[str, Any]:
-    """An SB3 replay buffer's filled rows only (SB3's own save writes every preallocated row)."""
+    """An SB3 replay buffer's filled rows only (SB3's own save writes every preallocated row), as tensors
+    that share the buffer's memory: ``torch.save`` writes a tensor's bytes as they are, a NumPy array
+    through pickle, copied several times over and half again as large."""
+    import torch
+
     rows = buffer.buffer_size if buffer.full else buffer.pos
-    arrays = {name: getattr(buffer, name)[:rows] for name in _BUFFER_ARRAYS  # views: pickled, only their rows
+    arrays = {name: torch.from_numpy(getattr(buffer, name)[:rows]) for name in _BUFFER_ARRAYS
               if isinstance(getattr(buffer, name, None), np.ndarray)}
     return {"pos": int(buffer.pos), "full": bool(buffer.full), "buffer_size": int(buffer.buffer_size),
             "arrays": arrays}
@@ -83,8 +87,8 @@ def _load_replay_state(buffer: Any, state: dict[str, Any]) -> None:
     if int(state["buffer_size"]) != buffer.buffer_size:
         raise SettingsError(f"the checkpoint's replay buffer holds {state['buffer_size']} rows, the model's "
                             f"{buffer.buffer_size}")
-    for name, rows in state["arrays"].items():
-        getattr(buffer, name)[: len(rows)] = rows
+    for name, rows in state["arrays"].items():  # tensors, or NumPy arrays in checkpoints written before 2026-12-15
+        getattr(buffer, name)[: len(rows)] = np.asarray(rows)
     buffer.pos, buffer.full = int(state["pos"]), bool(state["full"])
 
 

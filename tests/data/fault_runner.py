@@ -65,15 +65,14 @@ def install(phase: str, count: int) -> None:
     elif phase == "checkpoint":
         original, calls = checkpoint._write_file, [0]
 
-        def half_then_kill(path, data: bytes) -> None:  # noqa: ANN001
+        def half_then_kill(path, state: dict) -> None:  # noqa: ANN001
             calls[0] += 1
+            original(path, state)
             if calls[0] == count:  # the disk holds half the file when the process dies
-                with open(path, "wb") as f:
-                    f.write(data[: len(data) // 2])
-                    f.flush()
+                with open(path, "rb+") as f:
+                    f.truncate(os.path.getsize(path) // 2)
                     os.fsync(f.fileno())
                 _kill()
-            original(path, data)
 
         checkpoint._write_file = half_then_kill
     else:
