@@ -37,7 +37,7 @@ def status(run: Path) -> dict | None:
     windows = np.convolve(evals, np.ones(10) / 10, mode="valid") if len(evals) >= 10 else np.array([np.nan])
 
     def mean(column: str) -> float:
-        return float(np.nanmean([float(r[column]) if r[column] else np.nan for r in rows]))
+        return float(np.nanmean([float(r[column]) if r.get(column) else np.nan for r in rows]))
 
     return {
         "run": f"{run.parent.name}/{run.name}", "algo": config["algo"], "env": config["env_id"],
@@ -45,7 +45,7 @@ def status(run: Path) -> dict | None:
         "s_per_iteration": per_iteration, "min_per_1M": busy / (len(steps_so_far) * samples) * 1e6 / 60,
         "best_eval": float(evals.max()) if len(evals) else np.nan, "best_ma10": float(np.nanmax(windows)),
         "last10": float(evals[-10:].mean()) if len(evals) else np.nan,
-        "batches_used": mean("batches_used"), "vanish_frac": mean("vanish_frac"), "alpha_is_last": rows[-1]["alpha_is"],
+        "batches_used": mean("batches_used"), "vanish_frac": mean("vanish_frac"), "alpha_is_last": rows[-1].get("alpha_is"),
     }
 
 

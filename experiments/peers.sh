@@ -14,15 +14,18 @@ mkdir -p "$OUT"
 pid=
 trap '[ -n "$pid" ] && kill -TERM "$pid" 2>/dev/null; stopping=1' TERM INT
 stopping=0
-for env in Hopper-v5 Humanoid-v5; do
-  echo "$(date -u +%FT%TZ) sweep $env"
-  $DISCRL sweep --jobs 1 --threads 1 --algo disc ppo sb3-ppo sb3-trpo sb3-td3 sb3-ddpg sb3-sac --env "$env" \
-    --seeds 0 --timesteps 300000 --out "$OUT/$env" &
-  pid=$!
-  while kill -0 "$pid" 2>/dev/null; do wait "$pid"; done  # a trapped signal interrupts wait: wait again
-  if [ "$stopping" = 1 ]; then
-    echo "$(date -u +%FT%TZ) stopped; run it again to go on"
-    exit 143
-  fi
+# the on-policy runs of both tasks first (minutes each), then the off-policy ones (hours each)
+for algos in "disc ppo sb3-ppo sb3-trpo" "sb3-td3 sb3-ddpg sb3-sac"; do
+  for env in Hopper-v5 Humanoid-v5; do
+    echo "$(date -u +%FT%TZ) sweep $algos on $env"
+    # shellcheck disable=SC2086  # $algos is a list of names
+    $DISCRL sweep --jobs 1 --threads 1 --algo $algos --env "$env" --seeds 0 --timesteps 300000 --out "$OUT/$env" &
+    pid=$!
+    while kill -0 "$pid" 2>/dev/null; do wait "$pid"; done  # a trapped signal interrupts wait: wait again
+    if [ "$stopping" = 1 ]; then
+      echo "$(date -u +%FT%TZ) stopped; run it again to go on"
+      exit 143
+    fi
+  done
 done
 echo "$(date -u +%FT%TZ) peers' runs done"
