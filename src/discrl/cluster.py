@@ -28,7 +28,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from discrl.locks import FolderBusy, FolderLock
+from discrl.locks import wait_for_lock
 from discrl.run_folder import RunPaths
 from discrl.signals import SignalScope
 from discrl.sweep import (
@@ -41,8 +41,8 @@ from discrl.sweep import (
     Report,
     SweepError,
     attempt,
-    command,
     lock_sweep_folder,
+    next_command,
     steps_done,
 )
 from discrl.threads import usable_cores
@@ -138,15 +138,9 @@ def _start_over_if_ours(job: Job, token: str) -> None:
     ours = log.is_file() and f"sweep {token}:" in log.read_text(errors="replace")
     if not ours or paths.has_checkpoint() or paths.holds_nothing():
         return
-    deadline = time.monotonic() + BUSY_WAIT_S
-    while True:
-        try:
-            lock = FolderLock(paths.lock).acquire()
-            break
-        except FolderBusy:  # the earlier attempt's process is still ending
-            if time.monotonic() > deadline:
-                return  # attempt() says the folder is in use
-            time.sleep(BUSY_POLL_S)
+    lock = wait_for_lock(paths.lock, time.monotonic() + BUSY_WAIT_S, BUSY_POLL_S)  # the earlier attempt ending
+    if lock is None:
+        return  # attempt() says the folder is in use
     try:
         if not paths.has_checkpoint():
             for item in job.run_dir.iterdir():
@@ -209,8 +203,7 @@ def _import_ray(local: bool) -> Any:
 
 
 def _start_ray(address: str | None) -> Any:
-    """Join the cluster at ``address`` (or ``$RAY_ADDRESS``), or start a local instance sized to this machine."""
-    address = address or os.environ.get("RAY_ADDRESS") or None
+    """Join the cluster at ``address``, or (``None``) start a local instance sized to this machine."""
     ray = _import_ray(local=address is None)
     common = {"log_to_driver": False, "logging_level": "warning"}
     try:
@@ -241,13 +234,9 @@ def _to_start(jobs: Sequence[Job], overrides: Sequence[str], threads: int, repor
     """The jobs that need a task: those at their target and those that cannot go on are said here."""
     todo = []
     for job in jobs:
-        try:
-            args = command(job, overrides, threads)
-        except SweepError as exc:
-            report.outcome(job, Outcome(job.name, "failed", steps_done(job.run_dir), error=str(exc)))
-            continue
-        if args is None:
-            report.outcome(job, Outcome(job.name, "done", steps_done(job.run_dir)))
+        args = next_command(job, overrides, threads)
+        if isinstance(args, Outcome):
+            report.outcome(job, args)
         else:
             todo.append(job)
     return todo
@@ -266,10 +255,11 @@ def run_sweep_ray(
     signum = None
     if todo:
         token = _write_token(out)
-        local = not (address or os.environ.get("RAY_ADDRESS"))
+        address = address or os.environ.get("RAY_ADDRESS") or None
         ray = _start_ray(address)
         try:
-            signum = _drive(ray, todo, overrides, threads, token, retries, parallel or len(todo), report, out, local)
+            signum = _drive(ray, todo, overrides, threads, token, retries, parallel or len(todo), report, out,
+                            local=address is None)
         finally:
             ray.shutdown()
     lock.release()

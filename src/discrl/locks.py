@@ -12,10 +12,11 @@ import contextlib
 import os
 import socket
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-__all__ = ["FolderLock", "FolderBusy", "EXIT_BUSY"]
+__all__ = ["FolderLock", "FolderBusy", "EXIT_BUSY", "wait_for_lock"]
 
 EXIT_BUSY = 75  # EX_TEMPFAIL: the folder is in use; trying again later may succeed
 
@@ -69,3 +70,16 @@ class FolderLock:
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def wait_for_lock(path: Path, deadline: float, poll_s: float, give_up: Callable[[], bool] = lambda: False,
+                  ) -> FolderLock | None:
+    """The lock ``path``, held, once its holder lets go; ``None`` if ``time.monotonic()`` passes ``deadline``
+    or ``give_up()`` says so first."""
+    while True:
+        try:
+            return FolderLock(path).acquire()
+        except FolderBusy:
+            if time.monotonic() >= deadline or give_up():
+                return None
+            time.sleep(poll_s)

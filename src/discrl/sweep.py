@@ -27,7 +27,7 @@ from typing import IO, Any
 
 from discrl.checkpoint import CheckpointError, first_good_checkpoint
 from discrl.envs import PAPER_TASKS
-from discrl.locks import EXIT_BUSY, FolderBusy, FolderLock
+from discrl.locks import EXIT_BUSY, FolderBusy, FolderLock, wait_for_lock
 from discrl.manifest import Manifest
 from discrl.run_folder import RunPaths
 from discrl.signals import END_WITH_PARENT, SignalScope
@@ -200,6 +200,15 @@ def _last_line(log: Path) -> str | None:
     return None
 
 
+def next_command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Outcome:
+    """``command(job)``, or the outcome when no process is needed (``done``) or possible (``failed``)."""
+    try:
+        args = command(job, overrides, threads)
+    except SweepError as exc:
+        return Outcome(job.name, "failed", steps_done(job.run_dir), error=str(exc))
+    return Outcome(job.name, "done", steps_done(job.run_dir)) if args is None else args
+
+
 def attempt(job: Job, overrides: Sequence[str], threads: int, runs: Processes,
             on_event: Callable[[str, str], None] = lambda kind, detail: None) -> Outcome:
     """Bring ``job`` to its target with one ``discrl train`` (new or ``--resume``), wherever this runs.
@@ -210,12 +219,9 @@ def attempt(job: Job, overrides: Sequence[str], threads: int, runs: Processes,
     started = time.monotonic()
     told = waited = False
     while True:
-        try:
-            args = command(job, overrides, threads)
-        except SweepError as exc:
-            return Outcome(job.name, "failed", steps_done(job.run_dir), error=str(exc))
-        if args is None:
-            return Outcome(job.name, "done", steps_done(job.run_dir))
+        args = next_command(job, overrides, threads)
+        if isinstance(args, Outcome):
+            return args
         log_path = RunPaths(job.run_dir).sweep_log
         with log_path.open("a") as log, runs.start(args, log) as proc:
             if proc is None:
@@ -241,12 +247,9 @@ def attempt(job: Job, overrides: Sequence[str], threads: int, runs: Processes,
 
 def _wait_for_lock(paths: RunPaths, deadline: float, runs: Processes) -> None:
     """Until the run folder's lock is free (tried, not kept), the deadline passes or a signal comes."""
-    while time.monotonic() < deadline and runs.signum is None:
-        try:
-            FolderLock(paths.lock).acquire().release()
-            return
-        except FolderBusy:
-            time.sleep(BUSY_POLL_S)
+    lock = wait_for_lock(paths.lock, deadline, BUSY_POLL_S, give_up=lambda: runs.signum is not None)
+    if lock is not None:
+        lock.release()
 
 
 def lock_sweep_folder(out: Path) -> FolderLock:
