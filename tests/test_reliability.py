@@ -164,6 +164,35 @@ def test_a_checkpoint_with_a_flipped_byte_is_caught(checkpoint_bytes: bytes, tmp
             pytest.fail(f"flipped byte {position} of {size} not caught (fault seed {SEED})")
 
 
+def test_a_disk_that_fails_while_reading_is_not_taken_for_a_damaged_checkpoint(
+        checkpoint_bytes: bytes, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import discrl.checkpoint as checkpoint
+
+    path = tmp_path / "latest.pt"
+    path.write_bytes(checkpoint_bytes)
+    class FailingDisk:  # the file under torch.load's reads: it fails after the checksum was read whole
+        def __init__(self, f) -> None:  # noqa: ANN001
+            self.f, self.reads = f, 0
+
+        def seek(self, *args: int) -> int:
+            return self.f.seek(*args)
+
+        def readinto(self, buffer) -> int:  # noqa: ANN001
+            self.reads += 1
+            if self.reads > 1:
+                raise OSError(5, "Input/output error")
+            return self.f.readinto(buffer)
+
+    window_init = checkpoint._Window.__init__
+    monkeypatch.setattr(checkpoint._Window, "__init__",
+                        lambda self, f, length: window_init(self, FailingDisk(f), length))
+    with pytest.raises(OSError, match="Input/output error") as raised:
+        read_checkpoint(path)
+    assert not isinstance(raised.value, CheckpointError)  # a resume does not skip a good latest.pt for it
+    monkeypatch.undo()
+    assert read_checkpoint(path)["num_timesteps"] == 64
+
+
 def test_resume_falls_back_to_the_previous_checkpoint_and_refuses_when_none_reads(
     uninterrupted: Path, tmp_path: Path
 ) -> None:

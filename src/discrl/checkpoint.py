@@ -33,6 +33,7 @@ FORMAT_VERSION = 2
 FOOTER = b"\ndiscrl-sha256:"  # then 64 hex digits and a newline
 _FOOTER_LEN = len(FOOTER) + 64 + 1
 CHUNK = 1 << 22  # bytes read at a time for the checksum
+READ_BUFFER = 1 << 18  # torch.load's reads of small records; large ones bypass the buffer
 
 
 def _to_v2(state: dict[str, Any]) -> dict[str, Any]:
@@ -80,6 +81,7 @@ class _Window(io.RawIOBase):
 
     def __init__(self, f: BinaryIO, length: int) -> None:
         self.f, self.length, self.pos = f, length, 0
+        self.error: OSError | None = None  # a failed read of the disk, which torch.load would report as something else
 
     def readable(self) -> bool:
         return True
@@ -91,15 +93,23 @@ class _Window(io.RawIOBase):
         return self.pos
 
     def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
-        base = {io.SEEK_SET: 0, io.SEEK_CUR: self.pos, io.SEEK_END: self.length}[whence]
-        self.pos = max(0, base + offset)
+        if whence not in (io.SEEK_SET, io.SEEK_CUR, io.SEEK_END):
+            raise ValueError(f"invalid whence ({whence})")
+        pos = {io.SEEK_SET: 0, io.SEEK_CUR: self.pos, io.SEEK_END: self.length}[whence] + offset
+        if pos < 0:
+            raise ValueError(f"negative seek position {pos}")
+        self.pos = pos
         return self.pos
 
     def readinto(self, buffer: Any) -> int:
         view = memoryview(buffer).cast("B")
         n = max(0, min(len(view), self.length - self.pos))
-        self.f.seek(self.pos)
-        got = self.f.readinto(view[:n]) if n else 0
+        try:
+            self.f.seek(self.pos)
+            got = self.f.readinto(view[:n]) if n else 0
+        except OSError as exc:
+            self.error = exc
+            raise
         self.pos += got
         return got
 
@@ -165,11 +175,14 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
         raise FileNotFoundError(f"no checkpoint at {path}")
     with path.open("rb") as f:
         length, checked = _payload_length(path, f)
+        window = _Window(f, length)
         try:
-            state = torch.load(io.BufferedReader(_Window(f, length), CHUNK), map_location="cpu", weights_only=False)
+            state = torch.load(io.BufferedReader(window, READ_BUFFER), map_location="cpu", weights_only=False)
         except MemoryError:
             raise
         except Exception as exc:  # cut short, not a torch file, unpickling failed
+            if window.error is not None:  # the disk failed, not the file
+                raise window.error from None
             raise CheckpointError(f"{path} cannot be read as a checkpoint ({type(exc).__name__}: {exc})") from None
     if not isinstance(state, dict) or not isinstance(state.get("format_version"), int):
         raise CheckpointError(f"{path} is not a discrl checkpoint (no format version)")

@@ -234,7 +234,8 @@ class ObservedLoop:
                 o.on_row(self, done, returns)
 
     def request_stop(self) -> None:
-        """Make ``learn`` return after the current iteration (safe from a signal handler or another thread).
+        """Make ``learn`` return after the current iteration, a peer's after its current row (safe from a
+        signal handler or another thread).
 
         The iteration is logged and, in a run folder, ``latest.pt`` is written as at the end of a run.
         """

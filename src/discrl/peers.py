@@ -164,7 +164,6 @@ class PeerTrainer(ObservedLoop):
         self._train_returns: list[float] = []
         self._losses: dict[str, Any] = {}
         self._next_row = self._row_clock = self._row_step = 0
-        self.last_metrics: dict[str, Any] = {}
         self.model = self._build()
 
     # ------------------------------------------------------------------ the SB3 model
