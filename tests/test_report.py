@@ -65,6 +65,19 @@ def test_the_step_that_first_reached_the_paper_s_ppo_figure(tmp_path: Path) -> N
     assert summarize_group("Hopper-v5", "DISC", [run])["reached_paper_ppo_at"] == 1400
 
 
+def test_the_step_at_which_disc_first_reached_ppo_s_best_beside_the_table(tmp_path: Path, capsys) -> None:
+    # PPO: r_k = 10 k, best 200 at k = 20. DISC: r_k = 30 k, its 10-point average ending at k is 30 (k - 4.5):
+    # 195 at k = 11, 225 at k = 12, so it first reaches 200 at step 1200, 60% of its 2,000 steps
+    ppo = _run(tmp_path, "ppo", "ppo", "Pendulum-v1", 0, [(100 * k, 10.0 * k) for k in range(1, 21)])
+    disc = _run(tmp_path, "disc", "disc", "Pendulum-v1", 0, [(100 * k, 30.0 * k) for k in range(1, 21)])
+    slow = _run(tmp_path, "slow", "disc", "Pendulum-v1", 1, [(100 * k, 1.0 * k) for k in range(1, 21)],
+                schedule=10_000)  # another schedule: "DISC (schedule ...)" has no PPO of its own to be put beside
+    assert main(["table", str(ppo), str(disc), str(slow)]) == 0
+    out = capsys.readouterr().out
+    assert "| Pendulum-v1 | DISC (schedule 2,000) | PPO (schedule 2,000) | 200.0 | 1,200 | 60% |" in out
+    assert "| DISC (schedule 10,000) | PPO" not in out
+
+
 def test_groups_split_by_settings_and_a_repeated_seed_counts_once(tmp_path: Path) -> None:
     runs = [_run(tmp_path, f"r{i}", "disc", "Pendulum-v1", seed, [(100 * k, k) for k in range(1, 12)])
             for i, seed in enumerate([0, 1, 1])]

@@ -8,7 +8,9 @@ Per group of runs (one task, algorithm and settings; the seeds):
 - the maximum of the 10-point trailing moving average over *full* windows only, flagged when it
   lies within the first 10 evaluations (an untrained policy scoring well, as Ant's standing still);
 - the final return: each seed's mean of its last 10 evaluations, averaged, with the sample std;
-- the first step at which the seeds' mean 10-point average reached the paper's PPO figure.
+- the first step at which the seeds' mean 10-point average reached the paper's PPO figure;
+- beside the table, for each task with DISC and PPO: the first step at which DISC's reached PPO's
+  max average return (issue 18's "steps at which DISC first passed PPO's best").
 Across tasks, per algorithm: the interquartile mean of each run's final return normalised by the
 paper's PPO figure for its task, with a 95% stratified bootstrap interval, and the probability
 that a DISC run improves on a PPO run with its interval (``discrl.aggregate``).
@@ -39,7 +41,8 @@ from discrl.runs import (
 )
 from discrl.statistics import align_on_grid, full_window_average
 
-__all__ = ["GroupSummary", "summarize_group", "summarize_runs", "table1_markdown", "write_report"]
+__all__ = ["GroupSummary", "summarize_group", "summarize_runs", "table1_markdown", "write_report",
+           "disc_against_ppo"]
 
 WINDOW = 10
 
@@ -54,11 +57,9 @@ def summarize_group(env_id: str, label: str, runs: list[Path]) -> GroupSummary:
     grid, matrix = align_on_grid(data)
     mean = matrix.mean(axis=0)
     best = int(np.argmax(mean))
-    smooth = [full_window_average(row, WINDOW) for row in matrix]
-    mean_smooth = np.mean(smooth, axis=0) if all(len(s) for s in smooth) else np.empty(0)
+    mean_smooth = _mean_smoothed(matrix)
     finals = [float(np.mean(r[-WINDOW:])) for _, r in data]
     reference = paper_ppo(env_id.split(" ")[0])
-    reached = np.flatnonzero(mean_smooth >= reference) if reference is not None and len(mean_smooth) else []
     steps = int(min(s[-1] for s, _ in data))
     budget = PAPER_TASKS.get(env_id.split(" ")[0])
     at_budget = budget is not None and steps >= budget - max(int(data[0][0][0]), 1)  # within one iteration
@@ -70,9 +71,54 @@ def summarize_group(env_id: str, label: str, runs: list[Path]) -> GroupSummary:
         max_ma10=float(mean_smooth.max()) if len(mean_smooth) else math.nan,
         ma10_at_first_evaluations=bool(len(mean_smooth)) and int(np.argmax(mean_smooth)) == 0,
         final=float(np.mean(finals)), final_std=sample_std(finals),
-        reached_paper_ppo_at=float(grid[reached[0] + WINDOW - 1]) if len(reached) else math.nan,
+        reached_paper_ppo_at=_first_at_or_above(grid, mean_smooth, reference),
         paper=paper or "",  # only where the runs used the paper's settings and reached its budget
     )
+
+
+def _mean_smoothed(matrix: np.ndarray) -> np.ndarray:
+    """The seeds' mean of their 10-point trailing averages over full windows (empty if a seed has too few points)."""
+    smooth = [full_window_average(row, WINDOW) for row in matrix]
+    return np.mean(smooth, axis=0) if all(len(s) for s in smooth) else np.empty(0)
+
+
+def _first_at_or_above(grid: np.ndarray, mean_smooth: np.ndarray, level: float | None) -> float:
+    """The step at which the smoothed curve first reached ``level`` (the end of that window); NaN if never."""
+    reached = np.flatnonzero(mean_smooth >= level) if level is not None and len(mean_smooth) else []
+    return float(grid[reached[0] + WINDOW - 1]) if len(reached) else math.nan
+
+
+def disc_against_ppo(groups: dict[tuple[str, str], list[Path]], rows: list[GroupSummary]) -> list[dict]:
+    """Per task, each DISC group beside the PPO group with the same settings note (``DISC (x)`` with
+    ``PPO (x)``): PPO's max average return, and the first step at which DISC's seeds' mean 10-point
+    average (full windows) reached it; a smoothed curve against PPO's best single grid point, so a
+    lucky evaluation of PPO's counts against DISC, never for it."""
+    best = {(r["env"], r["algorithm"]): r for r in rows}
+    found = []
+    for (env, label), runs in sorted(groups.items()):
+        if not (label == "DISC" or label.startswith("DISC (")):
+            continue
+        ppo = best.get((env, "PPO" + label[len("DISC"):]))
+        if ppo is None:
+            continue
+        grid, matrix = align_on_grid([read_eval(r) for r in runs])
+        passed = _first_at_or_above(grid, _mean_smoothed(matrix), ppo["max_average_return"])
+        found.append({"env": env, "disc": label, "ppo": ppo["algorithm"], "ppo_best": ppo["max_average_return"],
+                      "passed_at": passed, "steps": best[(env, label)]["steps"]})
+    return found
+
+
+def disc_against_ppo_markdown(pairs: list[dict]) -> str:
+    lines = ["DISC against PPO: the first step at which DISC's seeds' mean 10-point average (full windows) "
+             "reached PPO's max average return on the same task.", "",
+             "| task | DISC | PPO | PPO's max average return | DISC first reached it at | of DISC's steps |",
+             "|---|---|---|---|---|---|"]
+    for p in pairs:
+        never = math.isnan(p["passed_at"])
+        at = "never" if never else f"{p['passed_at']:,.0f}"
+        share = "—" if never else f"{p['passed_at'] / p['steps']:.0%}"
+        lines.append(f"| {p['env']} | {p['disc']} | {p['ppo']} | {p['ppo_best']:.1f} | {at} | {share} |")
+    return "\n".join(lines)
 
 
 def _pm(value: float, std: float) -> str:
@@ -161,7 +207,9 @@ def _table1_with_wall_times(groups: dict[tuple[str, str], list[Path]], rows: lis
     table = table1_markdown(rows).split("\n")
     table[0] += " wall time |"
     table[1] += "---|"
-    return "\n".join(table[:2] + [line + f" {w / 60:.1f} min |" for line, w in zip(table[2:], walls)])
+    text = "\n".join(table[:2] + [line + f" {w / 60:.1f} min |" for line, w in zip(table[2:], walls)])
+    pairs = disc_against_ppo(groups, rows)
+    return text + ("\n\n" + disc_against_ppo_markdown(pairs) if pairs else "")
 
 
 def write_report(runs: list[Path], out: Path) -> list[Path]:
