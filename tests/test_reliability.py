@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from discrl.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from discrl.run_folder import TIMING_COLUMNS
@@ -162,6 +164,28 @@ def test_a_checkpoint_with_a_flipped_byte_is_caught(checkpoint_bytes: bytes, tmp
         with pytest.raises(CheckpointError):
             read_checkpoint(path)
             pytest.fail(f"flipped byte {position} of {size} not caught (fault seed {SEED})")
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.binary(max_size=300), cut=st.integers(0, 300),
+       ops=st.lists(st.tuples(st.sampled_from([0, 1, 2]), st.integers(-40, 340), st.integers(-1, 64)), max_size=12))
+def test_the_window_that_torch_load_reads_through_is_the_bytes_before_the_checksum(
+        data: bytes, cut: int, ops: list[tuple[int, int, int]]) -> None:
+    """Seeks and reads through ``_Window`` (behind a small read buffer) are those of the payload's own bytes."""
+    import io
+
+    from discrl.checkpoint import _Window
+
+    length = min(cut, len(data))
+    window, payload = io.BufferedReader(_Window(io.BytesIO(data), length), 16), io.BytesIO(data[:length])
+    for whence, offset, size in ops:
+        if (0, payload.tell(), length)[whence] + offset < 0:  # a position before the start is refused
+            with pytest.raises(ValueError):
+                window.seek(offset, whence)
+            continue
+        assert window.seek(offset, whence) == payload.seek(offset, whence)
+        assert window.read(size) == payload.read(size)
+        assert window.tell() == payload.tell()
 
 
 def test_a_disk_that_fails_while_reading_is_not_taken_for_a_damaged_checkpoint(
