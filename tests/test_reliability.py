@@ -176,7 +176,7 @@ def test_the_window_that_torch_load_reads_through_is_the_bytes_before_the_checks
 
     from discrl.checkpoint import _Window
 
-    length = min(cut, len(data))
+    length = cut % (len(data) + 1)  # anywhere in the data, its end included
     window, payload = io.BufferedReader(_Window(io.BytesIO(data), length), 16), io.BytesIO(data[:length])
     for whence, offset, size in ops:
         if (0, payload.tell(), length)[whence] + offset < 0:  # a position before the start is refused
