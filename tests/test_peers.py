@@ -200,3 +200,27 @@ def test_a_replay_buffer_goes_through_a_checkpoint_as_tensors_and_old_numpy_ones
     _load_replay_state(loaded, read_checkpoint(tmp_path / "latest.pt")["replay_buffer"])
     assert loaded.pos == 7 and not loaded.full
     assert np.array_equal(loaded.observations, filled.observations) and np.array_equal(loaded.rewards, filled.rewards)
+
+
+def test_a_memory_optimised_replay_buffer_keeps_its_last_next_observation_through_a_checkpoint(tmp_path: Path) -> None:
+    import gymnasium
+    import numpy as np
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    from discrl.checkpoint import write_checkpoint
+    from discrl.peers import _load_replay_state, _replay_state
+
+    space = gymnasium.spaces.Box(-10, 10, (3,))
+
+    def buffer() -> ReplayBuffer:
+        return ReplayBuffer(10, space, space, optimize_memory_usage=True, handle_timeout_termination=False)
+
+    filled = buffer()
+    for t in range(7):
+        filled.add(np.full((1, 3), t), np.full((1, 3), t + 1), np.zeros((1, 3)), np.zeros(1), np.zeros(1), [{}])
+    write_checkpoint({"replay_buffer": _replay_state(filled)}, tmp_path / "latest.pt")
+    loaded = buffer()
+    _load_replay_state(loaded, read_checkpoint(tmp_path / "latest.pt")["replay_buffer"])
+    assert loaded.pos == 7
+    assert np.array_equal(loaded._get_samples(np.arange(7)).next_observations.numpy(),  # the last one included: 7
+                          np.repeat(np.arange(1.0, 8.0)[:, None], 3, axis=1))

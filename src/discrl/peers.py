@@ -77,7 +77,9 @@ def _replay_state(buffer: Any) -> dict[str, Any]:
     import torch
 
     rows = buffer.buffer_size if buffer.full else buffer.pos
-    arrays = {name: torch.from_numpy(getattr(buffer, name)[:rows]) for name in _BUFFER_ARRAYS
+    # with optimize_memory_usage, the last transition's next observation is the observation row after it
+    ahead = {"observations": 1} if getattr(buffer, "optimize_memory_usage", False) and not buffer.full else {}
+    arrays = {name: torch.from_numpy(getattr(buffer, name)[: rows + ahead.get(name, 0)]) for name in _BUFFER_ARRAYS
               if isinstance(getattr(buffer, name, None), np.ndarray)}
     return {"pos": int(buffer.pos), "full": bool(buffer.full), "buffer_size": int(buffer.buffer_size),
             "arrays": arrays}
