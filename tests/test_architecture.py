@@ -145,3 +145,14 @@ def test_the_readme_layout_names_every_module() -> None:
     layout = readme[readme.index("## Layout") : readme.index("## Results")]
     missing = [p.name for p in sorted(PACKAGE.glob("*.py")) if p.name != "__init__.py" and f" {p.name} " not in layout]
     assert not missing, f"README's Layout section does not name {missing}"
+
+
+def test_the_command_line_and_the_report_load_without_torch() -> None:
+    """``discrl --help``, ``table``, ``plot`` and ``report`` answer without the second that torch takes to import."""
+    import subprocess
+    import sys
+
+    code = ("import sys, discrl.cli, discrl.report, discrl.plotting; "
+            "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert loaded.strip() == "[]", loaded

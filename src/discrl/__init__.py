@@ -1,12 +1,30 @@
-"""discrl: DISC, PPO and PPO-AMBER for continuous control (Han & Sung, ICML 2019)."""
+"""discrl: DISC, PPO and PPO-AMBER for continuous control (Han & Sung, ICML 2019).
 
-from discrl.algorithms import DISCSettings, PPOAMBERSettings, PPOSettings  # noqa: E402
-from discrl.callbacks import Callback  # noqa: E402
-from discrl.checkpoint import CheckpointError  # noqa: E402
-from discrl.config import Settings, SettingsError  # noqa: E402
-from discrl.envs import EnvFailure  # noqa: E402
-from discrl.trainer import DISC, PPO, PPOAMBER, Trainer, TrainingDiverged  # noqa: E402
+The names below load on first use (PEP 562), so that the command line and ``import discrl.report``
+do not import torch until something trains.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from discrl.version import __version__
+
+if TYPE_CHECKING:
+    from discrl.algorithms import DISCSettings, PPOAMBERSettings, PPOSettings
+    from discrl.callbacks import Callback
+    from discrl.checkpoint import CheckpointError
+    from discrl.config import Settings, SettingsError
+    from discrl.envs import EnvFailure
+    from discrl.trainer import DISC, PPO, PPOAMBER, Trainer, TrainingDiverged
+
+_WHERE = {
+    "DISC": "trainer", "PPO": "trainer", "PPOAMBER": "trainer", "Trainer": "trainer", "TrainingDiverged": "trainer",
+    "Callback": "callbacks", "Settings": "config", "SettingsError": "config", "DISCSettings": "algorithms",
+    "PPOSettings": "algorithms", "PPOAMBERSettings": "algorithms", "EnvFailure": "envs",
+    "CheckpointError": "checkpoint",
+}
 
 __all__ = [
     "DISC",
@@ -24,3 +42,15 @@ __all__ = [
     "CheckpointError",
     "__version__",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        value = getattr(importlib.import_module(f"discrl.{_WHERE[name]}"), name)
+        globals()[name] = value  # later lookups do not come here
+        return value
+    raise AttributeError(f"module 'discrl' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -12,28 +12,20 @@ switches in those settings pick the math that differs:
 
 An ablation is a change of one switch (``--set estimator=gae``); a new variant is a settings
 class with other defaults and, if it needs new math, a new choice in one of the functions below
-(docs/architecture.md shows one).
+(docs/architecture.md shows one). Each switch imports its math where it is used, so that the
+registry (and with it ``discrl --help`` and ``discrl table``) loads without torch.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
-
-import torch
-from torch import Tensor
+from typing import TYPE_CHECKING, ClassVar
 
 from discrl.config import Settings
-from discrl.estimators import gae, gae_v
-from discrl.objectives import (
-    dim_inclusion_stat,
-    disc_policy_loss_from_log,
-    is_loss,
-    joint_inclusion_stat,
-    kl_loss,
-    ppo_policy_loss,
-)
 from discrl.peer_settings import PEERS
+
+if TYPE_CHECKING:
+    from torch import Tensor
 
 __all__ = [
     "PPOSettings", "PPOAMBERSettings", "DISCSettings", "ALGORITHMS", "settings_class",
@@ -91,6 +83,8 @@ def advantages(
     s: Settings, rewards: Tensor, values: Tensor, next_values: Tensor, ends: Tensor, rho: Tensor
 ) -> tuple[Tensor, Tensor]:
     """``(advantages, value targets)``: GAE-V corrects the old batches' traces by ``min(1, rho_t)``."""
+    from discrl.estimators import gae, gae_v
+
     if s.estimator == "gae_v":
         return gae_v(rewards, values, next_values, ends, rho, s.gamma, s.lam)
     return gae(rewards, values, next_values, ends, s.gamma, s.lam)
@@ -98,14 +92,18 @@ def advantages(
 
 def inclusion_stat(s: Settings, log_ratio_per_dim: Tensor) -> Tensor:
     """The statistic an old batch must keep within ``batch_eps``: eq. (5) per dimension, or eq. (4) joint."""
+    from discrl.objectives import dim_inclusion_stat, joint_inclusion_stat
+
     return dim_inclusion_stat(log_ratio_per_dim) if s.inclusion == "dim" else joint_inclusion_stat(log_ratio_per_dim)
 
 
 def policy_loss(s: Settings, log_ratio_per_dim: Tensor, adv: Tensor) -> Tensor:
     """Eq. (2), dimension-wise clipping (from log-ratios), or eq. (1) on the joint ratio."""
+    from discrl.objectives import disc_policy_loss_from_log, ppo_policy_loss
+
     if s.objective == "dim_clip":
         return disc_policy_loss_from_log(log_ratio_per_dim, adv, s.clip_eps, s.self_normalize)
-    return ppo_policy_loss(torch.exp(log_ratio_per_dim.sum(dim=-1)), adv, s.clip_eps)
+    return ppo_policy_loss(log_ratio_per_dim.sum(dim=-1).exp(), adv, s.clip_eps)
 
 
 def penalties(
@@ -117,7 +115,9 @@ def penalties(
     ``penalty`` is ``J_IS`` (DISC), ``J_KL`` (the ablation of Fig. 6c) or zero; whichever term is not
     needed stays a zero (``zero``, if given, saves making one per step), so a step pays only for what it uses.
     """
-    zero = torch.zeros((), device=on_log_ratio.device) if zero is None else zero
+    from discrl.objectives import is_loss, kl_loss
+
+    zero = on_log_ratio.new_zeros(()) if zero is None else zero
     j_is = is_loss(on_log_ratio) if s.penalty == "is" or diagnose else zero
     j_kl = kl_loss(on_mean, log_std.expand_as(on_mean), mu_mean, mu_log_std) if s.penalty == "kl" or diagnose else zero
     return {"is": j_is, "kl": j_kl, "none": zero}[s.penalty], j_is, j_kl
