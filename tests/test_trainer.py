@@ -147,7 +147,7 @@ def test_disc_reuses_batches_and_adapts_alpha(tiny) -> None:
 @pytest.mark.parametrize("cls,penalty", [(DISC, "is"), (DISC, "kl"), (PPO, "none")])
 def test_only_the_penalty_term_is_computed_in_every_step(cls, penalty, tiny, monkeypatch) -> None:
     """J_IS and J_KL: the penalty in all steps (its mean is what alpha adapts to), the other only in the last epoch."""
-    import discrl.algorithms as algorithms
+    import discrl.objectives as objectives  # algorithms.penalties imports them from here at each call
 
     calls = {"is": 0, "kl": 0}
 
@@ -158,8 +158,8 @@ def test_only_the_penalty_term_is_computed_in_every_step(cls, penalty, tiny, mon
 
         return wrapper
 
-    monkeypatch.setattr(algorithms, "is_loss", counted("is", algorithms.is_loss))
-    monkeypatch.setattr(algorithms, "kl_loss", counted("kl", algorithms.kl_loss))
+    monkeypatch.setattr(objectives, "is_loss", counted("is", objectives.is_loss))
+    monkeypatch.setattr(objectives, "kl_loss", counted("kl", objectives.kl_loss))
     model = cls("Pendulum-v1", seed=0, **{**tiny, "epochs": 3, "grad_steps": 4, "penalty": penalty})
     model._start_envs()
     model.store.append(model._collect()[0])
