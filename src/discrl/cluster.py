@@ -55,6 +55,7 @@ SIGNALS = ".sweep-signals"  # the signals the driver passes on to the runs, one 
 BASE_BYTES = 1 << 30  # a run's two processes (trainer and evaluator): Python, torch, the simulator, the networks
 OBJECT_STORE_BYTES = 256 << 20  # a local instance's object store: tasks pass only small records
 POLL_S = 1.0
+EVENTS_WAIT_S = 30.0  # how long an ending task waits for its events to reach the driver's actor
 
 
 def memory_request(job: Job, overrides: Sequence[str]) -> int:
@@ -165,14 +166,19 @@ def remote_attempt(job: Job, overrides: Sequence[str], threads: int, events: Any
         log.write(f"sweep {token}: attempt on node {node} ({node_id[:8]}), worker pid {os.getpid()}, "
                   f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')}\n")
 
-    def on_event(kind: str, detail: str) -> None:
-        events.event.remote(job.name, kind, detail, node, node_id, os.getpid())
+    told: list[Any] = []
+
+    def on_event(kind: str, detail: str) -> None:  # fire and forget: the task does not wait on Ray while it runs
+        told.append(events.event.remote(job.name, kind, detail, node, node_id, os.getpid()))
 
     with _RemoteRuns(out / SIGNALS) as runs:
         try:
             return attempt(job, overrides, threads, runs, on_event)
         except KeyboardInterrupt:  # SIGINT to the worker (a terminal's Ctrl-C): its run has stopped
             return Outcome(job.name, "stopped", steps_done(job.run_dir))
+        finally:  # the run is over: the events reach the actor before the driver can see the outcome
+            if told:
+                ray.wait(told, num_returns=len(told), timeout=EVENTS_WAIT_S)
 
 
 class _DriverSignals(SignalScope):
@@ -311,7 +317,7 @@ class _Driver:
 
     def watch(self) -> None:
         """Wait up to ``POLL_S`` for a task to end; say the events that came and the tasks that ended (a task's
-        events before its end; an event from a task that already ended, which the actor got late, is dropped)."""
+        events before its end: a task returns once its events reached the actor)."""
         ray = self.ray
         ready, _ = ray.wait(list(self.running), num_returns=1, timeout=POLL_S) if self.running else ([], [])
         new = ray.get(self.events.since.remote(self.seen))
