@@ -49,10 +49,10 @@ sweep --algo ppo-amber --env Ant-v5 --seeds 0 --jobs 1 --set batch_eps=0.1 --out
 sweep --algo ppo-amber --env Ant-v5 --seeds 0 --jobs 1 --set batch_eps=0.2 --out "$C/ant_amber_eb0.2"
 together
 
-# 2-3. Humanoid-v5 and HumanoidStandup-v5, the 10M schedule to the end: DISC and PPO, seed 0.
-sweep --algo disc ppo --env Humanoid-v5 --seeds 0 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
-together
-sweep --algo disc ppo --env HumanoidStandup-v5 --seeds 0 --jobs 2 "${TEN_M[@]}" --out "$C/standup10m"
+# 2-3. Humanoid-v5 and HumanoidStandup-v5, the 10M schedule to the end: DISC and PPO, seed 0. One sweep, so
+# that HumanoidStandup's runs start as Humanoid's free a core (PPO's 10M take a third of DISC's time); the
+# folder keeps the name it had when it held Humanoid's runs only.
+sweep --algo disc ppo --env Humanoid-v5 HumanoidStandup-v5 --seeds 0 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
 together
 
 # 4. BipedalWalker-v3 and BipedalWalkerHardcore-v3, 3M steps: DISC and PPO, seed 0.
