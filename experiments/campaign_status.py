@@ -45,7 +45,8 @@ def status(run: Path) -> dict | None:
         "s_per_iteration": per_iteration, "min_per_1M": busy / (len(steps_so_far) * samples) * 1e6 / 60,
         "best_eval": float(evals.max()) if len(evals) else np.nan, "best_ma10": float(np.nanmax(windows)),
         "last10": float(evals[-10:].mean()) if len(evals) else np.nan,
-        "batches_used": mean("batches_used"), "vanish_frac": mean("vanish_frac"), "alpha_is_last": rows[-1].get("alpha_is"),
+        "batches_used": mean("batches_used"), "vanish_frac": mean("vanish_frac"),
+        "alpha_is_last": rows[-1].get("alpha_is"),  # a peer's rows have none of these three
     }
 
 
