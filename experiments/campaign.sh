@@ -22,7 +22,8 @@ on_signal() {
 }
 trap on_signal TERM INT
 
-sweep() {  # a sweep in the background, joined by `together`
+sweep() {  # a sweep in the background, joined by `together`; none once a stop came
+  [ "$stopping" = 1 ] && return
   echo "$(date -u +%FT%TZ) sweep $*"
   $DISCRL sweep --threads 1 "$@" &
   pids+=($!)

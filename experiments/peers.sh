@@ -12,16 +12,19 @@ export OMP_NUM_THREADS=1
 mkdir -p "$OUT"
 
 pid=
-trap '[ -n "$pid" ] && kill -TERM "$pid" 2>/dev/null; stopping=1' TERM INT
 stopping=0
+trap '[ -n "$pid" ] && kill -TERM "$pid" 2>/dev/null; stopping=1' TERM INT
 # the on-policy runs of both tasks first (minutes each), then the off-policy ones (hours each)
 for algos in "disc ppo sb3-ppo sb3-trpo" "sb3-td3 sb3-ddpg sb3-sac"; do
   for env in Hopper-v5 Humanoid-v5; do
-    echo "$(date -u +%FT%TZ) sweep $algos on $env"
-    # shellcheck disable=SC2086  # $algos is a list of names
-    $DISCRL sweep --jobs 1 --threads 1 --algo $algos --env "$env" --seeds 0 --timesteps 300000 --out "$OUT/$env" &
-    pid=$!
-    while kill -0 "$pid" 2>/dev/null; do wait "$pid"; done  # a trapped signal interrupts wait: wait again
+    if [ "$stopping" = 0 ]; then  # no new sweep once a stop came
+      echo "$(date -u +%FT%TZ) sweep $algos on $env"
+      # shellcheck disable=SC2086  # $algos is a list of names
+      $DISCRL sweep --jobs 1 --threads 1 --algo $algos --env "$env" --seeds 0 --timesteps 300000 --out "$OUT/$env" &
+      pid=$!
+      while kill -0 "$pid" 2>/dev/null; do wait "$pid"; done  # a trapped signal interrupts wait: wait again
+      pid=
+    fi
     if [ "$stopping" = 1 ]; then
       echo "$(date -u +%FT%TZ) stopped; run it again to go on"
       exit 143

@@ -74,8 +74,13 @@ def test_the_step_at_which_disc_first_reached_ppo_s_best_beside_the_table(tmp_pa
                 schedule=10_000)  # another schedule: "DISC (schedule ...)" has no PPO of its own to be put beside
     assert main(["table", str(ppo), str(disc), str(slow)]) == 0
     out = capsys.readouterr().out
-    assert "| Pendulum-v1 | DISC (schedule 2,000) | PPO (schedule 2,000) | 200.0 | 1,200 | 60% |" in out
+    assert "| Pendulum-v1 | DISC (schedule 2,000) | PPO (schedule 2,000) | 200.0 | 2,000 | 2,000 | 1,200 | 60% |" in out
     assert "| DISC (schedule 10,000) | PPO" not in out
+    # a DISC run still short of PPO's steps that has not reached it yet is "not yet", not "never"
+    ppo_long = _run(tmp_path, "ppo_long", "ppo", "Hopper-v5", 0, [(100 * k, 10.0 * k) for k in range(1, 41)], 4000)
+    disc_short = _run(tmp_path, "disc_short", "disc", "Hopper-v5", 0, [(100 * k, 1.0) for k in range(1, 21)], 4000)
+    assert main(["table", str(ppo_long), str(disc_short)]) == 0
+    assert "| 400.0 | 4,000 | 2,000 | not yet | — |" in capsys.readouterr().out
 
 
 def test_groups_split_by_settings_and_a_repeated_seed_counts_once(tmp_path: Path) -> None:

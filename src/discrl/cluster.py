@@ -15,6 +15,7 @@ its own node.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -177,8 +178,16 @@ def remote_attempt(job: Job, overrides: Sequence[str], threads: int, events: Any
         except KeyboardInterrupt:  # SIGINT to the worker (a terminal's Ctrl-C): its run has stopped
             return Outcome(job.name, "stopped", steps_done(job.run_dir))
         finally:  # the run is over: the events reach the actor before the driver can see the outcome
-            if told:
-                ray.wait(told, num_returns=len(told), timeout=EVENTS_WAIT_S)
+            _settle_events(ray, told)
+
+
+def _settle_events(ray: Any, told: list[Any]) -> None:
+    """Wait until the task's events reached the actor; never raise (a second Ctrl-C, a worker shutting
+    down): the task's outcome matters more than the lines the events would have made."""
+    if not told:
+        return
+    with contextlib.suppress(Exception, KeyboardInterrupt):
+        ray.wait(told, num_returns=len(told), timeout=EVENTS_WAIT_S)
 
 
 class _DriverSignals(SignalScope):

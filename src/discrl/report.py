@@ -102,22 +102,31 @@ def disc_against_ppo(groups: dict[tuple[str, str], list[Path]], rows: list[Group
         if ppo is None:
             continue
         grid, matrix = align_on_grid([read_eval(r) for r in runs])
-        passed = _first_at_or_above(grid, _mean_smoothed(matrix), ppo["max_average_return"])
+        smooth = _mean_smoothed(matrix)
+        passed = _first_at_or_above(grid, smooth, ppo["max_average_return"])
         found.append({"env": env, "disc": label, "ppo": ppo["algorithm"], "ppo_best": ppo["max_average_return"],
-                      "passed_at": passed, "steps": best[(env, label)]["steps"]})
+                      "ppo_steps": ppo["steps"], "passed_at": passed, "steps": best[(env, label)]["steps"],
+                      "too_few": not len(smooth)})
     return found
+
+
+def _passed_cell(pair: dict) -> str:
+    """When DISC first reached PPO's best; why not, if it has not (so far, or with too few evaluations)."""
+    if not math.isnan(pair["passed_at"]):
+        return f"{pair['passed_at']:,.0f} | {pair['passed_at'] / pair['steps']:.0%}"
+    if pair["too_few"]:
+        return "too few evaluations | —"
+    return ("not yet" if pair["steps"] < pair["ppo_steps"] else "never") + " | —"  # DISC behind PPO's steps: going on
 
 
 def disc_against_ppo_markdown(pairs: list[dict]) -> str:
     lines = ["DISC against PPO: the first step at which DISC's seeds' mean 10-point average (full windows) "
              "reached PPO's max average return on the same task.", "",
-             "| task | DISC | PPO | PPO's max average return | DISC first reached it at | of DISC's steps |",
-             "|---|---|---|---|---|---|"]
+             "| task | DISC | PPO | PPO's max average return | PPO's steps | DISC's steps | DISC first reached it at "
+             "| of DISC's steps |", "|---|---|---|---|---|---|---|---|"]
     for p in pairs:
-        never = math.isnan(p["passed_at"])
-        at = "never" if never else f"{p['passed_at']:,.0f}"
-        share = "—" if never else f"{p['passed_at'] / p['steps']:.0%}"
-        lines.append(f"| {p['env']} | {p['disc']} | {p['ppo']} | {p['ppo_best']:.1f} | {at} | {share} |")
+        lines.append(f"| {p['env']} | {p['disc']} | {p['ppo']} | {p['ppo_best']:.1f} | {p['ppo_steps']:,} | "
+                     f"{p['steps']:,} | {_passed_cell(p)} |")
     return "\n".join(lines)
 
 
