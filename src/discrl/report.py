@@ -48,7 +48,10 @@ WINDOW = 10
 
 
 class GroupSummary(dict):
-    """One row of the report's Table 1 (a dict, so that it writes to CSV as it is)."""
+    """One row of the report's Table 1 (a dict, so that it writes to CSV as it is); ``curve`` keeps the
+    group's grid of steps and its seeds' mean 10-point average, outside the CSV's columns."""
+
+    curve: tuple[np.ndarray, np.ndarray]
 
 
 def summarize_group(env_id: str, label: str, runs: list[Path]) -> GroupSummary:
@@ -65,7 +68,7 @@ def summarize_group(env_id: str, label: str, runs: list[Path]) -> GroupSummary:
     at_budget = budget is not None and steps >= budget - max(int(data[0][0][0]), 1)  # within one iteration
     figures = {paper_figure(r) for r in runs}
     paper = figures.pop() if at_budget and len(figures) == 1 else None  # every seed the paper's, or no cell
-    return GroupSummary(
+    row = GroupSummary(
         env=env_id, algorithm=label, seeds=len(runs), steps=steps,
         max_average_return=float(mean[best]), std=sample_std(matrix[:, best]), at_step=float(grid[best]),
         max_ma10=float(mean_smooth.max()) if len(mean_smooth) else math.nan,
@@ -74,6 +77,8 @@ def summarize_group(env_id: str, label: str, runs: list[Path]) -> GroupSummary:
         reached_paper_ppo_at=_first_at_or_above(grid, mean_smooth, reference),
         paper=paper or "",  # only where the runs used the paper's settings and reached its budget
     )
+    row.curve = (grid, mean_smooth)
+    return row
 
 
 def _mean_smoothed(matrix: np.ndarray) -> np.ndarray:
@@ -88,24 +93,23 @@ def _first_at_or_above(grid: np.ndarray, mean_smooth: np.ndarray, level: float |
     return float(grid[reached[0] + WINDOW - 1]) if len(reached) else math.nan
 
 
-def disc_against_ppo(groups: dict[tuple[str, str], list[Path]], rows: list[GroupSummary]) -> list[dict]:
+def disc_against_ppo(rows: list[GroupSummary]) -> list[dict]:
     """Per task, each DISC group beside the PPO group with the same settings note (``DISC (x)`` with
     ``PPO (x)``): PPO's max average return, and the first step at which DISC's seeds' mean 10-point
     average (full windows) reached it; a smoothed curve against PPO's best single grid point, so a
     lucky evaluation of PPO's counts against DISC, never for it."""
-    best = {(r["env"], r["algorithm"]): r for r in rows}
+    by_group = {(r["env"], r["algorithm"]): r for r in rows}
     found = []
-    for (env, label), runs in sorted(groups.items()):
+    for (env, label), disc in sorted(by_group.items()):
         if not (label == "DISC" or label.startswith("DISC (")):
             continue
-        ppo = best.get((env, "PPO" + label[len("DISC"):]))
+        ppo = by_group.get((env, "PPO" + label[len("DISC"):]))
         if ppo is None:
             continue
-        grid, matrix = align_on_grid([read_eval(r) for r in runs])
-        smooth = _mean_smoothed(matrix)
+        grid, smooth = disc.curve
         passed = _first_at_or_above(grid, smooth, ppo["max_average_return"])
         found.append({"env": env, "disc": label, "ppo": ppo["algorithm"], "ppo_best": ppo["max_average_return"],
-                      "ppo_steps": ppo["steps"], "passed_at": passed, "steps": best[(env, label)]["steps"],
+                      "ppo_steps": ppo["steps"], "passed_at": passed, "steps": disc["steps"],
                       "too_few": not len(smooth)})
     return found
 
@@ -217,7 +221,7 @@ def _table1_with_wall_times(groups: dict[tuple[str, str], list[Path]], rows: lis
     table[0] += " wall time |"
     table[1] += "---|"
     text = "\n".join(table[:2] + [line + f" {w / 60:.1f} min |" for line, w in zip(table[2:], walls)])
-    pairs = disc_against_ppo(groups, rows)
+    pairs = disc_against_ppo(rows)
     return text + ("\n\n" + disc_against_ppo_markdown(pairs) if pairs else "")
 
 
