@@ -7,11 +7,14 @@
 #   kill -TERM PID      # every run stops after its iteration with a checkpoint; run the script again to go on
 #
 # CAMPAIGN (default ~/campaign) holds the run folders, outside the work tree so that they survive a
-# fresh checkout; DISCRL (default `discrl`) is the command, e.g. a venv of its own pinned to one commit.
+# fresh checkout; DISCRL (default `discrl`) is the command, e.g. a venv of its own pinned to one commit;
+# STAGES (default "1 2 4 5") the items to run, in that order: e.g. STAGES="4 2 5" on a new machine once
+# item 1's CSVs are committed, the runs that fit in one sitting first (items 2 and 3 are one stage, "2").
 set -u
 C=${CAMPAIGN:-$HOME/campaign}
 DISCRL=${DISCRL:-discrl}
 export OMP_NUM_THREADS=1
+STAGES=${STAGES:-1 2 4 5}
 mkdir -p "$C"
 
 pids=()
@@ -44,31 +47,43 @@ together() {  # wait for this stage's sweeps; stop the script if a signal came
 TEN_M=(--timesteps 10000000 --set eval_interval=5)  # the paper's 10M schedule; evaluation every 5th iteration
 
 # 1. Ant-v5, 3M steps: DISC and PPO, seeds 0 and 1; PPO-AMBER with eps_b = 0.1 and 0.2, seed 0.
-sweep --algo disc ppo --env Ant-v5 --seeds 0 1 --jobs 2 --out "$C/ant"
-together
-sweep --algo ppo-amber --env Ant-v5 --seeds 0 --jobs 1 --set batch_eps=0.1 --out "$C/ant_amber_eb0.1"
-sweep --algo ppo-amber --env Ant-v5 --seeds 0 --jobs 1 --set batch_eps=0.2 --out "$C/ant_amber_eb0.2"
-together
+item1() {
+  sweep --algo disc ppo --env Ant-v5 --seeds 0 1 --jobs 2 --out "$C/ant"
+  together
+  sweep --algo ppo-amber --env Ant-v5 --seeds 0 --jobs 1 --set batch_eps=0.1 --out "$C/ant_amber_eb0.1"
+  sweep --algo ppo-amber --env Ant-v5 --seeds 0 --jobs 1 --set batch_eps=0.2 --out "$C/ant_amber_eb0.2"
+  together
+}
 
 # 2-3. Humanoid-v5 and HumanoidStandup-v5, the 10M schedule to the end: DISC and PPO, seed 0. One sweep, so
 # that HumanoidStandup's runs start as Humanoid's free a core (PPO's 10M take a third of DISC's time); the
 # folder keeps the name it had when it held Humanoid's runs only.
-sweep --algo disc ppo --env Humanoid-v5 HumanoidStandup-v5 --seeds 0 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
-together
+item2() {
+  sweep --algo disc ppo --env Humanoid-v5 HumanoidStandup-v5 --seeds 0 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
+  together
+}
 
 # 4. BipedalWalker-v3 and BipedalWalkerHardcore-v3, 3M steps: DISC and PPO, seed 0.
-sweep --algo disc ppo --env BipedalWalker-v3 BipedalWalkerHardcore-v3 --seeds 0 --jobs 2 --out "$C/bipedal"
-together
+item4() {
+  sweep --algo disc ppo --env BipedalWalker-v3 BipedalWalkerHardcore-v3 --seeds 0 --jobs 2 --out "$C/bipedal"
+  together
+}
 
 # 5. Humanoid-v5 ablations (Fig. 6): the first 2M steps of the 10M schedule, beside item 2's DISC run.
 ablation() {  # name, --set value
   sweep --algo disc --env Humanoid-v5 --seeds 0 --jobs 1 "${TEN_M[@]}" --stop-after 2000000 --set "$2" \
     --out "$C/ablation_$1"
 }
-ablation gae estimator=gae
-ablation kl penalty=kl
-together
-ablation eb0 batch_eps=0
-ablation rawactions clip_actions=false
-together
+item5() {
+  ablation gae estimator=gae
+  ablation kl penalty=kl
+  together
+  ablation eb0 batch_eps=0
+  ablation rawactions clip_actions=false
+  together
+}
+for item in $STAGES; do
+  declare -F "item$item" > /dev/null || { echo "STAGES: $item is not one of 1 2 4 5" >&2; exit 2; }
+done
+for item in $STAGES; do "item$item"; done
 echo "$(date -u +%FT%TZ) campaign complete"

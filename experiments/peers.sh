@@ -5,6 +5,9 @@
 #
 #   PEERS_OUT=~/campaign/peers nohup bash experiments/peers.sh > ~/campaign/peers.log 2>&1 &
 #   kill -TERM PID      # the run stops after its row with a checkpoint; run the script again to go on
+#
+# PEERS_GROUPS (default "on off") the algorithm groups to run: "off" alone on a new machine once the
+# on-policy runs' CSVs are committed.
 set -u
 OUT=${PEERS_OUT:-$HOME/campaign/peers}
 DISCRL=${DISCRL:-discrl}
@@ -15,7 +18,9 @@ pid=
 stopping=0
 trap '[ -n "$pid" ] && kill -TERM "$pid" 2>/dev/null; stopping=1' TERM INT
 # the on-policy runs of both tasks first (minutes each), then the off-policy ones (hours each)
-for algos in "disc ppo sb3-ppo sb3-trpo" "sb3-td3 sb3-ddpg sb3-sac"; do
+declare -A GROUP=([on]="disc ppo sb3-ppo sb3-trpo" [off]="sb3-td3 sb3-ddpg sb3-sac")
+for group in ${PEERS_GROUPS:-on off}; do
+  algos=${GROUP[$group]:?"PEERS_GROUPS: 'on' or 'off', not '$group'"}
   for env in Hopper-v5 Humanoid-v5; do
     if [ "$stopping" = 0 ]; then  # no new sweep once a stop came
       echo "$(date -u +%FT%TZ) sweep $algos on $env"
