@@ -156,3 +156,13 @@ def test_the_command_line_and_the_report_load_without_torch() -> None:
             "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))")
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert loaded.strip() == "[]", loaded
+
+
+def test_the_package_lists_its_public_names_and_loads_them_on_first_use() -> None:
+    import discrl
+
+    public = [name for name in dir(discrl) if not name.startswith("_")]
+    assert public == sorted(set(discrl.__all__) - {"__version__"})  # no importlib, Any, TYPE_CHECKING
+    assert all(getattr(discrl, name) is not None for name in public)
+    with pytest.raises(AttributeError, match="no attribute 'Trainers'"):
+        discrl.Trainers  # noqa: B018
