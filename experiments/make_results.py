@@ -16,14 +16,12 @@ from discrl.plotting import plot_diagnostics, plot_runs
 from discrl.report import summarize_runs
 from discrl.runs import group_runs
 
+RUN_FILES = ("config.json", "metrics.csv", "eval.csv")  # a run's small files: enough to re-plot it
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("runs_dirs", type=Path, nargs="+")
-    parser.add_argument("--out", type=Path, default=Path("docs/results"))
-    args = parser.parse_args()
-    runs = sorted(p for d in args.runs_dirs for p in d.iterdir() if (p / "eval.csv").is_file())
-    out = args.out
+
+def draw(runs: list[Path], out: Path) -> str:
+    """Each task's curves and diagnostics as ``out/TASK.png`` and ``out/TASK_diagnostics.png``, and
+    ``out/table.md``; returns the table."""
     out.mkdir(parents=True, exist_ok=True)
     envs = sorted({env for env, _ in group_runs(runs)})
     for env in envs:
@@ -31,14 +29,24 @@ def main() -> None:
         name = re.sub(r"[^A-Za-z0-9_.-]+", "_", env).strip("_")  # an env label may carry its env_kwargs as JSON
         plot_runs(members, out / f"{name}.png")
         plot_diagnostics(members, out / f"{name}_diagnostics.png")
-    for run in runs:  # the small files of each run, for re-plotting without re-training
-        dest = out / "runs" / run.name
-        dest.mkdir(parents=True, exist_ok=True)
-        for name in ("config.json", "metrics.csv", "eval.csv"):
-            shutil.copy(run / name, dest / name)
     table = summarize_runs(runs)
     (out / "table.md").write_text(table + "\n")
-    print(table)
+    return table
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("runs_dirs", type=Path, nargs="+")
+    parser.add_argument("--out", type=Path, default=Path("docs/results"))
+    args = parser.parse_args()
+    runs = sorted(p for d in args.runs_dirs for p in d.iterdir() if (p / "eval.csv").is_file())
+    for run in runs:  # the small files of each run, for re-plotting without re-training
+        dest = args.out / "runs" / run.name
+        if dest.resolve() != run.resolve():
+            dest.mkdir(parents=True, exist_ok=True)
+            for name in RUN_FILES:
+                shutil.copy(run / name, dest / name)
+    print(draw(runs, args.out))
 
 
 if __name__ == "__main__":

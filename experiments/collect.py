@@ -1,0 +1,107 @@
+"""Bring the campaign's and the peers' runs into docs/results/ and redraw their figures, tables and the report.
+
+Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/results]
+
+- ``CAMPAIGN/NAME/RUN`` goes to ``DOCS/campaign/NAME/runs/RUN``; ``CAMPAIGN/peers/TASK/RUN`` to
+  ``DOCS/peers/runs/RUN`` (``CAMPAIGN/code`` is the pinned checkout, not runs).
+- A live run's config.json, metrics.csv and eval.csv replace the committed copy only when the live run
+  has got at least as far. A run restarted from nothing on a new machine so keeps its committed, longer
+  copy until it passes it (training is deterministic: the rerun repeats the committed rows).
+- Every figure and table is drawn from the committed copies, so the runs whose folders are gone stay in:
+  each folder's curves, diagnostics and table.md; ``TASK_all.png`` for a task whose runs sit in more than
+  one campaign folder (Ant-v5 with PPO-AMBER, Humanoid-v5 with the ablations); each peers' task against
+  steps and wall-clock time; and ``discrl report`` over all of DOCS into ``DOCS/report``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import re
+import shutil
+from pathlib import Path
+
+from make_results import RUN_FILES, draw
+
+from discrl.plotting import plot_runs
+from discrl.report import write_report
+from discrl.runs import find_runs, group_runs
+
+PEERS_TITLE = "{env}, 300k steps, seed 0: DISC, PPO and the SB3 peers"
+
+
+def last_step(run: Path) -> int:
+    """The environment steps of a run folder's last metrics row (0 without one)."""
+    try:
+        with open(run / "metrics.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+    except FileNotFoundError:
+        return 0
+    return int(float(rows[-1]["global_step"])) if rows else 0
+
+
+def sync(live: list[Path], runs_dir: Path) -> list[str]:
+    """Copy each live run's small files into ``runs_dir/RUN`` unless the committed copy is further along."""
+    lines = []
+    for run in live:
+        dest = runs_dir / run.name
+        mine, kept = last_step(run), last_step(dest)
+        if kept > mine:
+            lines.append(f"kept    {dest} ({kept:,} steps; the live run has {mine:,})")
+            continue
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in RUN_FILES:
+            shutil.copy(run / name, dest / name)
+        lines.append(f"copied  {run} -> {dest} ({mine:,} steps; was {kept:,})")
+    return lines
+
+
+def task_of(run: Path) -> str:
+    return group_runs([run]).popitem()[0][0]
+
+
+def file_name(task: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", task).strip("_")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--campaign", type=Path, default=Path.home() / "campaign")
+    parser.add_argument("--docs", type=Path, default=Path("docs/results"))
+    args = parser.parse_args()
+    campaign, peers = args.docs / "campaign", args.docs / "peers"
+
+    live = sorted(d for d in args.campaign.iterdir() if d.is_dir()) if args.campaign.is_dir() else []
+    for folder in live:
+        if folder.name == "code":
+            continue
+        if folder.name == "peers":
+            for task in sorted(p for p in folder.iterdir() if p.is_dir()):
+                print("\n".join(sync(find_runs([task]), peers / "runs")))
+        else:
+            print("\n".join(sync(find_runs([folder]), campaign / folder.name / "runs")))
+
+    by_task: dict[str, list[list[Path]]] = {}
+    for folder in sorted(p for p in campaign.iterdir() if (p / "runs").is_dir()):
+        runs = find_runs([folder / "runs"])
+        draw(runs, folder)
+        for task in sorted({task_of(r) for r in runs}):
+            by_task.setdefault(task, []).append([r for r in runs if task_of(r) == task])
+    for task, folders in by_task.items():
+        if len(folders) > 1:
+            plot_runs([r for runs in folders for r in runs], campaign / f"{file_name(task)}_all.png",
+                      title=f"{task}: every campaign run")
+
+    if (peers / "runs").is_dir():
+        runs = find_runs([peers / "runs"])
+        draw(runs, peers)
+        for task in sorted({task_of(r) for r in runs}):
+            plot_runs([r for r in runs if task_of(r) == task], peers / f"{file_name(task)}_steps_and_wall.png",
+                      title=PEERS_TITLE.format(env=task), against=("steps", "wall"))
+
+    for path in write_report(find_runs([args.docs]), args.docs / "report"):
+        print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

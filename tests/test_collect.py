@@ -1,0 +1,45 @@
+"""experiments/collect.py: a live run replaces its committed copy only once it has got as far."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from pathlib import Path
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+
+
+def _collect():
+    sys.path.insert(0, str(EXPERIMENTS))
+    try:
+        return importlib.import_module("collect")
+    finally:
+        sys.path.remove(str(EXPERIMENTS))
+
+
+def _run(folder: Path, steps: int, tag: str) -> Path:
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(f'{{"tag": "{tag}"}}')
+    rows = "".join(f"{k},{2048 * k}\n" for k in range(1, steps // 2048 + 1))
+    (folder / "metrics.csv").write_text("iteration,global_step\n" + rows)
+    (folder / "eval.csv").write_text("global_step,eval_return\n")
+    return folder
+
+
+def test_a_restarted_run_keeps_the_longer_committed_copy_until_it_passes_it(tmp_path: Path) -> None:
+    collect = _collect()
+    committed = tmp_path / "docs" / "runs"
+    _run(committed / "disc_Humanoid-v5_s0", 20480, "old machine")
+    live = _run(tmp_path / "live" / "disc_Humanoid-v5_s0", 4096, "rerun")
+    new = _run(tmp_path / "live" / "ppo_Humanoid-v5_s0", 2048, "new")
+
+    lines = collect.sync([live, new], committed)
+    assert lines[0].startswith("kept") and "20,480 steps; the live run has 4,096" in lines[0]
+    assert (committed / "disc_Humanoid-v5_s0" / "config.json").read_text() == '{"tag": "old machine"}'
+    assert lines[1].startswith("copied") and collect.last_step(committed / "ppo_Humanoid-v5_s0") == 2048
+
+    live_on = tmp_path / "later" / "disc_Humanoid-v5_s0"
+    _run(live_on, 22528, "rerun, further")
+    assert collect.sync([live_on], committed)[0].startswith("copied")
+    assert collect.last_step(committed / "disc_Humanoid-v5_s0") == 22528
+    assert collect.last_step(tmp_path / "nowhere") == 0
