@@ -107,6 +107,7 @@ def test_the_command_writes_every_file_with_the_aggregate_statistics(tmp_path: P
     aggregate = (tmp_path / "out" / "aggregate.md").read_text()
     assert "P(DISC > PPO) over Hopper-v5: 1.000, 95% interval [1.000, 1.000]" in aggregate
     assert "| DISC | 1 | 3 | 0.840 |" in aggregate  # IQM of (3000, 3001, 3002) / 3571.22
+    assert "| Hopper-v5 | 6 | 2,000 | 1,000,000 (not every run reached it) |" in aggregate  # where the finals are
     assert main(["report", str(tmp_path / "nothing-here")]) == 2
 
 
@@ -145,3 +146,13 @@ def test_schedules_batch_eps_and_empty_runs_do_not_mix_and_a_negative_reference_
     text, scores = aggregate_markdown(group_by_settings(hard))
     assert not scores and "left out of the IQM" in text  # -62.11 would turn the order of the scores round
     assert "P(DISC > PPO) over BipedalWalkerHardcore-v3: 1.000" in text  # on the raw returns
+
+
+def test_the_aggregate_says_where_each_task_s_runs_stopped() -> None:
+    from discrl.report import _steps_markdown
+
+    lines = _steps_markdown({"Hopper-v5": [1_001_472, 1_001_472], "Ant-v5": [3_000_320, 55_296],
+                             "Pendulum-v1": [100, 200]})
+    assert "| Hopper-v5 | 2 | 1,001,472 | 1,000,000 |" in lines  # at the budget: no mark
+    assert "| Ant-v5 | 2 | 55,296 to 3,000,320 | 3,000,000 (not every run reached it) |" in lines
+    assert "| Pendulum-v1 | 2 | 100 to 200 | — |" in lines  # not one of the paper's tasks

@@ -13,7 +13,8 @@ Per group of runs (one task, algorithm and settings; the seeds):
   max average return (issue 18's "steps at which DISC first passed PPO's best").
 Across tasks, per algorithm: the interquartile mean of each run's final return normalised by the
 paper's PPO figure for its task, with a 95% stratified bootstrap interval, and the probability
-that a DISC run improves on a PPO run with its interval (``discrl.aggregate``).
+that a DISC run improves on a PPO run with its interval (``discrl.aggregate``), and per task the steps
+at which its runs stopped, since a run still going enters with the final return it has so far.
 """
 
 from __future__ import annotations
@@ -158,8 +159,11 @@ def aggregate_markdown(groups: dict[tuple[str, str], list[Path]]) -> tuple[str, 
     scores: dict[str, dict[str, np.ndarray]] = {}
     raw: dict[str, dict[str, np.ndarray]] = {}
     left_out: set[str] = set()
+    steps: dict[str, list[float]] = {}
     for (env, label), runs in groups.items():
-        finals = np.array([np.mean(read_eval(r)[1][-WINDOW:]) for r in runs])
+        evals = [read_eval(r) for r in runs]
+        finals = np.array([np.mean(returns[-WINDOW:]) for _, returns in evals])
+        steps.setdefault(env, []).extend(float(s[-1]) for s, _ in evals)
         raw.setdefault(label, {})[env] = finals
         reference = paper_ppo(env)
         if reference is not None and reference > 0:
@@ -180,7 +184,22 @@ def aggregate_markdown(groups: dict[tuple[str, str], list[Path]]) -> tuple[str, 
         value, low, high = probability_of_improvement_with_ci(raw["DISC"], raw["PPO"])
         tasks = sorted(set(raw["DISC"]) & set(raw["PPO"]))
         lines += ["", f"P(DISC > PPO) over {', '.join(tasks)}: {value:.3f}, 95% interval [{low:.3f}, {high:.3f}]"]
-    return "\n".join(lines), scores
+    return "\n".join(lines + ["", *_steps_markdown(steps)]), scores
+
+
+def _steps_markdown(steps: dict[str, list[float]]) -> list[str]:
+    """Where each task's runs stopped: a final return is a run's last evaluations, whatever its steps,
+    so runs still going (or cut short) enter the scores at the steps they reached."""
+    lines = ["The runs' steps per task (their final returns are taken there):", "",
+             "| task | runs | steps of the runs | the paper's budget |", "|---|---|---|---|"]
+    for env, values in sorted(steps.items()):
+        budget = PAPER_TASKS.get(env.split(" ")[0])
+        low, high = min(values), max(values)
+        span = f"{low:,.0f}" if low == high else f"{low:,.0f} to {high:,.0f}"
+        short = budget is not None and low < budget - 2048  # more than an iteration short
+        mark = f"{budget:,}" + (" (not every run reached it)" if short else "") if budget else "—"
+        lines.append(f"| {env} | {len(values)} | {span} | {mark} |")
+    return lines
 
 
 TABLE1_COLUMNS = ("DISC", "PPO", "PPO-AMBER (eps_b=0.1)", "PPO-AMBER (eps_b=0.2)")
