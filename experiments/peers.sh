@@ -18,7 +18,8 @@ pid=
 stopping=0
 trap '[ -n "$pid" ] && kill -TERM "$pid" 2>/dev/null; stopping=1' TERM INT
 # the on-policy runs of both tasks first (minutes each), then the off-policy ones (hours each)
-declare -A GROUP=([on]="disc ppo sb3-ppo sb3-trpo" [off]="sb3-td3 sb3-ddpg sb3-sac")
+# off-policy: SAC first, TD3 last (its Hopper run had a committed 250k-step copy when a new machine lost it)
+declare -A GROUP=([on]="disc ppo sb3-ppo sb3-trpo" [off]="sb3-sac sb3-ddpg sb3-td3")
 for group in ${PEERS_GROUPS:-on off}; do
   algos=${GROUP[$group]:?"PEERS_GROUPS: 'on' or 'off', not '$group'"}
   for env in Hopper-v5 Humanoid-v5; do
