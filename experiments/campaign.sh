@@ -56,10 +56,11 @@ item1() {
 }
 
 # 2-3. Humanoid-v5 and HumanoidStandup-v5, the 10M schedule to the end: DISC and PPO, seed 0. One sweep, so
-# that HumanoidStandup's runs start as Humanoid's free a core (PPO's 10M take a third of DISC's time); the
-# folder keeps the name it had when it held Humanoid's runs only.
+# that one task's runs start as the other's free a core (PPO's 10M take a third of DISC's time); the folder
+# keeps the name it had when it held Humanoid's runs only. HumanoidStandup first: Humanoid's first 2M steps
+# are committed (from a machine since lost), and a rerun repeats them exactly.
 item2() {
-  sweep --algo disc ppo --env Humanoid-v5 HumanoidStandup-v5 --seeds 0 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
+  sweep --algo disc ppo --env HumanoidStandup-v5 Humanoid-v5 --seeds 0 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
   together
 }
 
