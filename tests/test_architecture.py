@@ -22,7 +22,7 @@ LAYERS: list[set[str]] = [
     {"algorithms", "envs", "evaluation", "run_folder", "callbacks", "manifest", "peer_settings"},
     {"rollout", "prepare", "update", "background", "observers", "runs"},
     {"trainer", "peers"},
-    {"plotting", "sweep", "report"},
+    {"plotting", "sweep", "report", "status"},
     {"cluster"},
     {"cli"},
 ]
@@ -152,7 +152,7 @@ def test_the_command_line_and_the_report_load_without_torch() -> None:
     import subprocess
     import sys
 
-    code = ("import sys, discrl.cli, discrl.report, discrl.plotting; "
+    code = ("import sys, discrl.cli, discrl.report, discrl.plotting, discrl.status; "
             "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))")
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert loaded.strip() == "[]", loaded

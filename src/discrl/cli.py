@@ -275,6 +275,16 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_status(args: argparse.Namespace) -> int:
+    from discrl.status import find_run_folders, run_status, status_markdown
+
+    runs = find_run_folders([Path(p) for p in args.runs])
+    if not runs:
+        raise UsageError(f"no run folders (with config.json and metrics.csv) in {' '.join(args.runs)}")
+    print(status_markdown([run_status(r) for r in runs]))
+    return 0
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from discrl.config import SettingsError, parse_overrides
     from discrl.envs import EnvError, check_task
@@ -427,6 +437,14 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     report.add_argument("runs", nargs="+")
     report.add_argument("--out", default="report", help="folder for table1.md/.csv, aggregate.md, profile.png")
     report.set_defaults(func=cmd_report)
+
+    status = sub.add_parser("status", help="where runs stand: running, done or stopped, steps, speed, time to go",
+                            description="Each run folder in RUNS (or below them): running (its lock names a live "
+                                        "process on this host), done, stopped (a checkpoint to resume from) or "
+                                        "failed; its steps against its target, its speed over the last rows and, "
+                                        "while it runs, the time to its target; its last and best evaluations.")
+    status.add_argument("runs", nargs="+")
+    status.set_defaults(func=cmd_status)
 
 
 def _one_line_warning(message: Warning | str, category: type[Warning], *args: object, **kwargs: object) -> str:

@@ -1,0 +1,153 @@
+"""``discrl status``: where each run folder stands, for runs left to themselves for hours.
+
+Per run: whether it is running (its lock names a live process on this host), done, stopped with a
+checkpoint to resume from, or failed; its steps against its target; its recent speed and, while it
+runs, when it should reach the target at that speed; its last and best evaluations; and how long ago
+it wrote its last row. Read from the folder's files alone (no torch, no checkpoint opened), so it
+answers at once beside the runs, and it never takes a lock (a probe could refuse a starting run).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from discrl.run_folder import RunPaths
+
+__all__ = ["RunStatus", "run_status", "find_run_folders", "status_markdown"]
+
+RECENT_ROWS = 20  # the speed is measured over the last rows, so a resumed run's earlier pace does not count
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    run: Path
+    algo: str
+    env_id: str
+    state: str  # running, done, stopped, failed, not started, or "held on HOST" (another machine's lock)
+    steps: int
+    target: int | None
+    steps_per_second: float | None  # over the last RECENT_ROWS rows, by the run's own clock
+    last_eval: float | None
+    best_eval: float | None
+    last_row_age_s: float | None
+
+    @property
+    def eta_s(self) -> float | None:
+        """Seconds to the target at the recent speed, while the run is running."""
+        if self.state != "running" or not self.steps_per_second or self.target is None:
+            return None
+        return max(self.target - self.steps, 0) / self.steps_per_second
+
+
+def find_run_folders(paths: list[Path]) -> list[Path]:
+    """Each path that is a run folder (it has a config.json), else every run folder below it."""
+    found: list[Path] = []
+    for path in paths:
+        if RunPaths(path).config.is_file():
+            found.append(path)
+        elif path.is_dir():
+            found += sorted(p.parent for p in path.rglob("config.json") if (p.parent / "metrics.csv").exists())
+    return list(dict.fromkeys(found))
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    try:
+        with path.open(newline="") as f:
+            return [r for r in csv.DictReader(f) if r.get("global_step")]
+    except FileNotFoundError:
+        return []
+
+
+def _holder(lock: Path) -> tuple[int, str] | None:
+    """(pid, host) from a lock file's ``pid N on HOST since ...`` line, None without one."""
+    try:
+        words = lock.read_text().split()
+    except OSError:
+        return None
+    if len(words) >= 4 and words[0] == "pid" and words[1].isdigit() and words[2] == "on":
+        return int(words[1]), words[3]
+    return None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: it exists
+        return True
+    return True
+
+
+def _sweep_target(run: Path) -> int | None:
+    """The target the sweep that made the run gave it (``--stop-after`` included), if a sweep did."""
+    try:
+        entry = json.loads((run.parent / "sweep.json").read_text())["runs"][run.name]
+        return int(entry["target"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def run_status(run: Path, now: float | None = None) -> RunStatus:
+    paths = RunPaths(run)
+    config = json.loads(paths.config.read_text())
+    rows = _rows(paths.metrics)
+    evals = [float(r["eval_return"]) for r in _rows(paths.eval) if r.get("eval_return")]
+    steps = int(float(rows[-1]["global_step"])) if rows else 0
+    target = _sweep_target(run) or config.get("schedule_timesteps")
+
+    holder = _holder(paths.lock)
+    if holder is not None and holder[1] != socket.gethostname():
+        state = f"held on {holder[1]}"  # the lock's holder cannot be asked from here; the row's age tells
+    elif holder is not None and _alive(holder[0]):
+        state = "running"
+    elif paths.error.is_file():
+        state = "failed"
+    elif (target is not None and steps >= target) or (target is None and paths.final.is_file()):
+        state = "done"
+    elif paths.has_checkpoint() or paths.final.is_file():
+        state = "stopped"
+    else:
+        state = "not started" if not rows else "stopped (no checkpoint)"
+
+    speed = None
+    recent = rows[-RECENT_ROWS - 1:]
+    if len(recent) >= 2:
+        seconds = float(recent[-1]["wall_time"]) - float(recent[0]["wall_time"])
+        done = float(recent[-1]["global_step"]) - float(recent[0]["global_step"])
+        speed = done / seconds if seconds > 0 else None
+    age = (now if now is not None else time.time()) - paths.metrics.stat().st_mtime if rows else None
+    return RunStatus(run, config.get("algo", "?"), config.get("env_id", "?"), state, steps,
+                     int(target) if target else None, speed, evals[-1] if evals else None,
+                     max(evals) if evals else None, age)
+
+
+def _duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "—"
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 90 * 60:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def _number(value: float | None, fmt: str) -> str:
+    return "—" if value is None else format(value, fmt)
+
+
+def status_markdown(statuses: list[RunStatus]) -> str:
+    lines = ["| run | state | steps | steps/s (recent) | to the target | last evaluation | best evaluation | "
+             "last row |", "|---|---|---|---|---|---|---|---|"]
+    for s in statuses:
+        of = f" of {s.target:,} ({s.steps / s.target:.0%})" if s.target else ""
+        lines.append(f"| {s.run} | {s.state} | {s.steps:,}{of} | {_number(s.steps_per_second, ',.0f')} | "
+                     f"{_duration(s.eta_s)} | {_number(s.last_eval, '.1f')} | {_number(s.best_eval, '.1f')} | "
+                     f"{_duration(s.last_row_age_s)}{' ago' if s.last_row_age_s is not None else ''} |")
+    return "\n".join(lines)

@@ -1,0 +1,73 @@
+"""discrl status on hand-made run folders: the state, the target, the speed and the time to go."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from discrl.cli import main
+from discrl.locks import FolderLock
+from discrl.run_folder import RunPaths
+from discrl.status import find_run_folders, run_status
+
+
+def _run(folder: Path, steps: list[int], wall: list[float], schedule: int = 20480) -> RunPaths:
+    paths = RunPaths(folder)
+    paths.checkpoints.mkdir(parents=True)
+    paths.config.write_text(json.dumps({"algo": "disc", "env_id": "Hopper-v5", "schedule_timesteps": schedule}))
+    paths.metrics.write_text("iteration,global_step,wall_time\n"
+                             + "".join(f"{i},{s},{w}\n" for i, (s, w) in enumerate(zip(steps, wall), 1)))
+    paths.eval.write_text("global_step,iteration,eval_return,episode_returns\n"
+                          + "".join(f"{s},{i},{100.0 * i},x\n" for i, s in enumerate(steps, 1)))
+    return paths
+
+
+def test_a_running_run_its_speed_over_the_last_rows_and_the_time_to_its_target(tmp_path: Path) -> None:
+    steps = [2048 * k for k in range(1, 31)]
+    wall = [100.0 * k for k in range(1, 11)] + [1000.0 + 10.0 * k for k in range(1, 21)]  # a slow start
+    paths = _run(tmp_path / "r", steps, wall, schedule=100_000)
+    with FolderLock(paths.lock):  # held by this (live) process, as a discrl train holds it
+        s = run_status(paths.root)
+    assert s.state == "running" and s.steps == 61_440 and s.target == 100_000
+    assert s.steps_per_second == pytest.approx(2048 / 10.0)  # the last 20 intervals, not the slow start
+    assert s.eta_s == pytest.approx((100_000 - 61_440) / 204.8)
+    assert (s.last_eval, s.best_eval) == (3000.0, 3000.0)
+
+
+def test_done_stopped_failed_and_a_lock_left_by_a_process_that_ended(tmp_path: Path) -> None:
+    done = _run(tmp_path / "done", [10240, 20480], [1.0, 2.0])
+    stopped = _run(tmp_path / "stopped", [10240], [1.0])
+    stopped.latest.write_bytes(b"x")
+    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stopped.lock.write_text(f"pid {ended.stdout.strip()} on {socket.gethostname()} since then\n")
+    failed = _run(tmp_path / "failed", [10240], [1.0])
+    failed.error.write_text("Traceback ...")
+    bare = _run(tmp_path / "bare", [10240], [1.0])
+    states = {p.root.name: run_status(p.root).state for p in (done, stopped, failed, bare)}
+    assert states == {"done": "done", "stopped": "stopped", "failed": "failed", "bare": "stopped (no checkpoint)"}
+    assert run_status(stopped.root).eta_s is None  # no time to go for a run that is not running
+
+
+def test_a_sweep_s_target_and_another_host_s_lock(tmp_path: Path) -> None:
+    run = _run(tmp_path / "sweep" / "disc_Hopper-v5_s0", [10240], [1.0], schedule=10_000_000)
+    (tmp_path / "sweep" / "sweep.json").write_text(json.dumps({"runs": {run.root.name: {"target": 2_000_000}}}))
+    run.lock.write_text("pid 1 on node-7 since 2026-12-18T00:00:00+0000\n")
+    s = run_status(run.root)
+    assert s.target == 2_000_000 and s.state == "held on node-7"  # --stop-after's target, not the schedule's
+
+
+def test_the_command_finds_the_runs_below_a_folder_and_refuses_an_empty_one(tmp_path: Path, capsys) -> None:
+    _run(tmp_path / "a" / "disc_Hopper-v5_s0", [2048, 4096], [1.0, 3.0], schedule=8192)
+    _run(tmp_path / "a" / "ppo_Hopper-v5_s0", [2048, 4096, 6144, 8192], [1.0, 2.0, 3.0, 4.0], schedule=8192)
+    assert len(find_run_folders([tmp_path / "a"])) == 2
+    assert main(["status", str(tmp_path / "a")]) == 0
+    out = capsys.readouterr().out
+    assert "disc_Hopper-v5_s0 | stopped (no checkpoint) | 4,096 of 8,192 (50%) | 1,024 |" in out
+    assert "ppo_Hopper-v5_s0 | done | 8,192 of 8,192 (100%) | 2,048 |" in out
+    (tmp_path / "empty").mkdir()
+    assert main(["status", str(tmp_path / "empty")]) == 2
