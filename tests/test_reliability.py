@@ -217,6 +217,46 @@ def test_a_disk_that_fails_while_reading_is_not_taken_for_a_damaged_checkpoint(
     assert read_checkpoint(path)["num_timesteps"] == 64
 
 
+def test_a_good_checkpoint_that_torch_cannot_load_is_not_skipped_for_an_older_one(
+        checkpoint_bytes: bytes, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import discrl.checkpoint as checkpoint
+    from discrl.checkpoint import first_good_checkpoint
+
+    latest, previous = tmp_path / "latest.pt", tmp_path / "previous.pt"
+    latest.write_bytes(checkpoint_bytes)
+    previous.write_bytes(checkpoint_bytes)
+
+    def out_of_memory(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("DefaultCPUAllocator: can't allocate memory")
+
+    monkeypatch.setattr(checkpoint.torch, "load", out_of_memory)
+    with pytest.raises(RuntimeError, match="can't allocate memory"):  # its checksum matched: not damage
+        first_good_checkpoint([latest, previous])
+    monkeypatch.undo()
+    assert first_good_checkpoint([latest, previous])[0] == latest
+
+
+def test_a_sweep_whose_checkpoint_read_fails_marks_that_run_failed(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    import discrl.sweep as sweep
+    from discrl.run_folder import RunPaths
+
+    def failing_disk(candidates: object) -> None:
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(sweep, "first_good_checkpoint", failing_disk)
+    with pytest.raises(sweep.SweepError, match="could not be read .OSError.*Input/output error"):
+        sweep._checkpoint(RunPaths(tmp_path / "run"))  # next_command turns this into a failed outcome
+
+
+def test_a_write_over_a_previous_that_is_the_same_file_leaves_no_temporary_link(tmp_path: Path) -> None:
+    latest, previous = tmp_path / "latest.pt", tmp_path / "previous.pt"
+    write_checkpoint({"num_timesteps": 1}, latest)
+    os.link(latest, previous)  # as a crash between write_checkpoint's two renames leaves them
+    write_checkpoint({"num_timesteps": 2}, latest, previous)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["latest.pt", "previous.pt"]
+    assert read_checkpoint(previous)["num_timesteps"] == 1 and read_checkpoint(latest)["num_timesteps"] == 2
+
+
 def test_resume_falls_back_to_the_previous_checkpoint_and_refuses_when_none_reads(
     uninterrupted: Path, tmp_path: Path
 ) -> None:

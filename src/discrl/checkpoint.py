@@ -143,9 +143,12 @@ def write_checkpoint(state: dict[str, Any], path: Path, previous: Path | None = 
                 with link.open("rb+") as f:
                     os.fsync(f.fileno())
             os.replace(link, previous)
+            link.unlink(missing_ok=True)  # left when previous already was this very file (a rename to itself)
         os.replace(tmp, path)
     except BaseException:  # a full disk, an interrupt: the old checkpoint stays, no half-written file beside it
         tmp.unlink(missing_ok=True)
+        if previous is not None:
+            previous.with_name(previous.name + ".tmp").unlink(missing_ok=True)
         raise
     _sync_folder(path.parent)
 
@@ -169,7 +172,9 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
     """The dictionary of ``path``, migrated to ``FORMAT_VERSION``.
 
     Raises ``FileNotFoundError`` for a missing file and ``CheckpointError`` for one that is cut
-    short, damaged, not a checkpoint, or of a newer format.
+    short, damaged, not a checkpoint, or of a newer format. A file whose checksum matches is not
+    damaged: what ``torch.load`` raises on it (a failed allocation, a class it cannot find) goes
+    up as it is, so that no caller falls back from a good checkpoint to an older one.
     """
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
@@ -183,6 +188,8 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
         except Exception as exc:  # cut short, not a torch file, unpickling failed
             if window.error is not None:  # the disk failed, not the file
                 raise window.error from None
+            if checked:  # the bytes are those written: memory ran short, or this code cannot unpickle them
+                raise
             raise CheckpointError(f"{path} cannot be read as a checkpoint ({type(exc).__name__}: {exc})") from None
     if not isinstance(state, dict) or not isinstance(state.get("format_version"), int):
         raise CheckpointError(f"{path} is not a discrl checkpoint (no format version)")
@@ -222,12 +229,17 @@ def newest_checkpoint(candidates: Sequence[Path]) -> tuple[Path, dict[str, Any]]
 
     Raises ``CheckpointError`` with every reason when none reads.
     """
-    read, errors = [], []
+    best: tuple[Path, dict[str, Any]] | None = None
+    errors = []
     for path in candidates:
         try:
-            read.append((path, read_checkpoint(path)))
+            state = read_checkpoint(path)
         except (CheckpointError, FileNotFoundError) as exc:
             errors.append(str(exc))
-    if not read:
+            continue
+        if best is None or state["num_timesteps"] > best[1]["num_timesteps"]:
+            best = (path, state)  # one state in memory at a time besides the one being read
+        del state
+    if best is None:
         raise CheckpointError("; ".join(errors) or "no checkpoint given")
-    return max(read, key=lambda item: item[1]["num_timesteps"])
+    return best
