@@ -257,6 +257,30 @@ def test_a_write_over_a_previous_that_is_the_same_file_leaves_no_temporary_link(
     assert read_checkpoint(previous)["num_timesteps"] == 1 and read_checkpoint(latest)["num_timesteps"] == 2
 
 
+def test_on_windows_a_rename_refused_while_a_reader_has_the_file_open_is_tried_again(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import discrl.checkpoint as checkpoint
+
+    refusals, real_replace = [], os.replace
+
+    def busy_twice(src: Path, dst: Path) -> None:
+        if len(refusals) < 2:
+            refusals.append(dst)
+            raise PermissionError(13, "The process cannot access the file because it is being used")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(checkpoint.os, "replace", busy_twice)
+    monkeypatch.setattr(checkpoint.os, "name", "nt")
+    (tmp_path / "a").write_text("x")
+    checkpoint._replace(tmp_path / "a", tmp_path / "b", wait_s=0)
+    assert (tmp_path / "b").read_text() == "x" and len(refusals) == 2
+    monkeypatch.setattr(checkpoint.os, "name", "posix")  # elsewhere a refusal is not waited out
+    refusals.clear()
+    (tmp_path / "a").write_text("y")
+    with pytest.raises(PermissionError):
+        checkpoint._replace(tmp_path / "a", tmp_path / "b", wait_s=0)
+
+
 def test_resume_falls_back_to_the_previous_checkpoint_and_refuses_when_none_reads(
     uninterrupted: Path, tmp_path: Path
 ) -> None:

@@ -18,6 +18,7 @@ import hashlib
 import io
 import os
 import shutil
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -123,6 +124,19 @@ def _sync_folder(folder: Path) -> None:
             os.close(fd)
 
 
+def _replace(src: Path, dst: Path, attempts: int = 20, wait_s: float = 0.25) -> None:
+    """``os.replace``; on Windows, where a reader's open handle refuses the rename for a moment
+    (``discrl eval`` or a sweep reading latest.pt while the run writes it), tried again for a few seconds."""
+    for attempt in range(attempts):
+        try:
+            os.replace(src, dst)
+            return
+        except PermissionError:
+            if os.name != "nt" or attempt == attempts - 1:
+                raise
+            time.sleep(wait_s)
+
+
 def write_checkpoint(state: dict[str, Any], path: Path, previous: Path | None = None) -> None:
     """Write ``state`` with the format version and a checksum, atomically; the old file becomes ``previous``.
 
@@ -142,9 +156,9 @@ def write_checkpoint(state: dict[str, Any], path: Path, previous: Path | None = 
                 shutil.copyfile(path, link)
                 with link.open("rb+") as f:
                     os.fsync(f.fileno())
-            os.replace(link, previous)
+            _replace(link, previous)
             link.unlink(missing_ok=True)  # left when previous already was this very file (a rename to itself)
-        os.replace(tmp, path)
+        _replace(tmp, path)
     except BaseException:  # a full disk, an interrupt: the old checkpoint stays, no half-written file beside it
         tmp.unlink(missing_ok=True)
         if previous is not None:
