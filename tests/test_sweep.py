@@ -11,9 +11,8 @@ import time
 from pathlib import Path
 
 import pytest
-import torch
 
-from discrl.checkpoint import write_checkpoint
+from discrl.checkpoint import read_checkpoint, write_checkpoint
 from discrl.cli import main
 from discrl.sweep import Job, SweepError, command, plan
 
@@ -145,7 +144,7 @@ def test_a_signal_to_the_sweep_stops_every_run_with_a_checkpoint_and_the_same_co
     stdout, _ = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signum and stdout.count("stopped ") == 2 and "FAILED" not in stdout
     for run in runs:
-        assert torch.load(run / "checkpoints" / "latest.pt", weights_only=False)["iteration"] == len(_iterations(run))
+        assert read_checkpoint(run / "checkpoints" / "latest.pt")["iteration"] == len(_iterations(run))
     done = max(len(_iterations(r)) for r in runs)
     assert main([*args[:-2], "--stop-after", str(64 * (done + 1))]) == 0  # the same sweep, a nearer stop
     for run in runs:
