@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -71,3 +72,52 @@ def test_the_command_finds_the_runs_below_a_folder_and_refuses_an_empty_one(tmp_
     assert "ppo_Hopper-v5_s0 | done | 8,192 of 8,192 (100%) | 2,048 |" in out
     (tmp_path / "empty").mkdir()
     assert main(["status", str(tmp_path / "empty")]) == 2
+
+
+def test_what_a_lock_file_s_text_alone_does_not_make_running(tmp_path: Path) -> None:
+    """A live pid in the text (a sweep that once took the lock and still runs) is not a holder."""
+    paths = _run(tmp_path / "r", [2048], [1.0], schedule=20480)
+    paths.latest.write_bytes(b"x")
+    paths.lock.write_text(f"pid {os.getpid()} on {socket.gethostname()} since then\n")  # alive, holds nothing
+    if Path("/proc/locks").is_file():
+        assert run_status(paths.root).state == "stopped"
+
+
+def test_a_resumed_run_s_old_error_a_peer_at_its_target_and_odd_folders(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    resumed = _run(tmp_path / "resumed", [2048, 4096], [1.0, 2.0])
+    resumed.latest.write_bytes(b"x")
+    resumed.error.write_text("an old failure")
+    os.utime(resumed.error, (1.0, 1.0))  # older than the rows logged since
+    assert run_status(resumed.root).state == "stopped"
+
+    peer = _run(tmp_path / "peer", [2048 * k for k in range(1, 147)], [float(k) for k in range(1, 147)],
+                schedule=300_000)  # SB3 stops at 300,000, a row every 2,048 steps: the last at 299,008
+    config = json.loads(peer.config.read_text())
+    peer.config.write_text(json.dumps({**config, "algo": "sb3-sac"}))
+    assert run_status(peer.root).state == "done"
+    ours = _run(tmp_path / "ours", [2048 * k for k in range(1, 147)], [float(k) for k in range(1, 147)],
+                schedule=300_000)
+    ours.latest.write_bytes(b"x")
+    assert run_status(ours.root).state == "stopped"  # ours end past the target: one iteration short is not done
+
+    with ours.metrics.open("a") as f:
+        f.write("147,3010")  # a row being written: no wall_time yet
+    assert run_status(ours.root).steps == 2048 * 146
+
+    monkeypatch.chdir(ours.root)
+    assert run_status(Path(".")).run == ours.root.resolve()
+    broken = _run(tmp_path / "broken", [2048], [1.0])
+    broken.config.write_text("{not json")
+    assert run_status(broken.root).state.startswith("unreadable")
+
+
+def test_copies_of_a_run_s_csvs_below_a_folder_are_not_runs(tmp_path: Path) -> None:
+    _run(tmp_path / "campaign" / "ant" / "disc_Ant-v5_s0", [2048], [1.0])
+    copy = tmp_path / "campaign" / "code" / "docs" / "runs" / "disc_Ant-v5_s0"
+    copy.mkdir(parents=True)
+    for name in ("config.json", "metrics.csv", "eval.csv"):
+        (copy / name).write_bytes((tmp_path / "campaign" / "ant" / "disc_Ant-v5_s0" / name).read_bytes())
+    hidden = _run(tmp_path / "campaign" / ".venv" / "x" / "disc_Ant-v5_s0", [2048], [1.0])
+    found = find_run_folders([tmp_path / "campaign"])
+    assert found == [tmp_path / "campaign" / "ant" / "disc_Ant-v5_s0"]
+    assert find_run_folders([copy, hidden.root]) == [copy, hidden.root]  # named: taken as they are

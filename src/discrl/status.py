@@ -1,6 +1,6 @@
 """``discrl status``: where each run folder stands, for runs left to themselves for hours.
 
-Per run: whether it is running (its lock names a live process on this host), done, stopped with a
+Per run: whether it is running (a process on this machine holds its lock), done, stopped with a
 checkpoint to resume from, or failed; its steps against its target; its recent speed and, while it
 runs, when it should reach the target at that speed; its last and best evaluations; and how long ago
 it wrote its last row. Read from the folder's files alone (no torch, no checkpoint opened), so it
@@ -46,22 +46,37 @@ class RunStatus:
 
 
 def find_run_folders(paths: list[Path]) -> list[Path]:
-    """Each path that is a run folder (it has a config.json), else every run folder below it."""
+    """Each path that is a run folder (it has a config.json), else every run folder below it: one that
+    ``discrl train`` made (it has ``checkpoints/``, which copies of a run's CSVs lack), outside hidden
+    folders and virtual environments."""
     found: list[Path] = []
     for path in paths:
         if RunPaths(path).config.is_file():
             found.append(path)
         elif path.is_dir():
-            found += sorted(p.parent for p in path.rglob("config.json") if (p.parent / "metrics.csv").exists())
+            found += sorted(p.parent for p in path.rglob("metrics.csv")
+                            if RunPaths(p.parent).config.is_file() and RunPaths(p.parent).checkpoints.is_dir()
+                            and not any(part.startswith(".") for part in p.relative_to(path).parts))
     return list(dict.fromkeys(found))
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
+    """The CSV's rows with a whole ``global_step`` and ``wall_time``, a row cut short (being written, or by a
+    crash) left out."""
     try:
         with path.open(newline="") as f:
-            return [r for r in csv.DictReader(f) if r.get("global_step")]
+            rows = list(csv.DictReader(f))
     except FileNotFoundError:
         return []
+    whole = []
+    for r in rows:
+        try:
+            if None not in r and None not in r.values():  # no field missing, none extra
+                float(r["global_step"]), float(r.get("wall_time") or 0.0)
+                whole.append(r)
+        except (KeyError, TypeError, ValueError):
+            continue
+    return whole
 
 
 def _holder(lock: Path) -> tuple[int, str] | None:
@@ -73,6 +88,17 @@ def _holder(lock: Path) -> tuple[int, str] | None:
     if len(words) >= 4 and words[0] == "pid" and words[1].isdigit() and words[2] == "on":
         return int(words[1]), words[3]
     return None
+
+
+def _held(lock: Path) -> bool | None:
+    """Whether a process on this machine holds ``lock`` (Linux's /proc/locks, read without taking a lock);
+    None where that cannot be told."""
+    try:
+        stat, table = lock.stat(), Path("/proc/locks").read_text()
+    except OSError:
+        return None
+    inode = f"{os.major(stat.st_dev):02x}:{os.minor(stat.st_dev):02x}:{stat.st_ino}"
+    return any(f" {inode} " in line and "FLOCK" in line for line in table.splitlines())
 
 
 def _alive(pid: int) -> bool:
@@ -95,22 +121,34 @@ def _sweep_target(run: Path) -> int | None:
 
 
 def run_status(run: Path, now: float | None = None) -> RunStatus:
+    """The status of one run folder; a folder whose config.json cannot be read is "unreadable"."""
+    run = run.resolve()  # its name, for sweep.json, also when given as "."
     paths = RunPaths(run)
-    config = json.loads(paths.config.read_text())
+    try:
+        config = json.loads(paths.config.read_text())
+    except (OSError, ValueError) as exc:
+        return RunStatus(run, "?", "?", f"unreadable ({type(exc).__name__})", 0, None, None, None, None, None)
     rows = _rows(paths.metrics)
     evals = [float(r["eval_return"]) for r in _rows(paths.eval) if r.get("eval_return")]
     steps = int(float(rows[-1]["global_step"])) if rows else 0
     target = _sweep_target(run) or config.get("schedule_timesteps")
-
+    # a peer (SB3's learn) stops at its target exactly, between two rows; ours overshoot to a whole iteration
+    spacing = int(float(rows[0]["global_step"])) if rows and str(config.get("algo", "")).startswith("sb3-") else 0
     holder = _holder(paths.lock)
-    if holder is not None and holder[1] != socket.gethostname():
-        state = f"held on {holder[1]}"  # the lock's holder cannot be asked from here; the row's age tells
-    elif holder is not None and _alive(holder[0]):
+    held = _held(paths.lock) if paths.lock.is_file() else False
+    if held is None:  # no /proc/locks: the pid the lock names, if it is of this machine
+        held = holder is not None and holder[1] == socket.gethostname() and _alive(holder[0])
+    error_after_rows = paths.error.is_file() and (
+        not paths.metrics.is_file() or paths.error.stat().st_mtime >= paths.metrics.stat().st_mtime)
+
+    if held:
         state = "running"
-    elif paths.error.is_file():
+    elif error_after_rows:  # an error.txt older than the last row is from before a resume
         state = "failed"
-    elif (target is not None and steps >= target) or (target is None and paths.final.is_file()):
+    elif target and steps >= target - spacing or target is None and paths.final.is_file():
         state = "done"
+    elif holder is not None and holder[1] != socket.gethostname():
+        state = f"held on {holder[1]}"  # its lock cannot be asked from here; the row's age tells
     elif paths.has_checkpoint() or paths.final.is_file():
         state = "stopped"
     else:
@@ -146,7 +184,7 @@ def status_markdown(statuses: list[RunStatus]) -> str:
     lines = ["| run | state | steps | steps/s (recent) | to the target | last evaluation | best evaluation | "
              "last row |", "|---|---|---|---|---|---|---|---|"]
     for s in statuses:
-        of = f" of {s.target:,} ({s.steps / s.target:.0%})" if s.target else ""
+        of = f" of {s.target:,} ({min(100 * s.steps // s.target, 100)}%)" if s.target else ""
         lines.append(f"| {s.run} | {s.state} | {s.steps:,}{of} | {_number(s.steps_per_second, ',.0f')} | "
                      f"{_duration(s.eta_s)} | {_number(s.last_eval, '.1f')} | {_number(s.best_eval, '.1f')} | "
                      f"{_duration(s.last_row_age_s)}{' ago' if s.last_row_age_s is not None else ''} |")
