@@ -5,8 +5,9 @@ Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/result
 - ``CAMPAIGN/NAME/RUN`` goes to ``DOCS/campaign/NAME/runs/RUN``; ``CAMPAIGN/peers/TASK/RUN`` to
   ``DOCS/peers/runs/RUN`` (``CAMPAIGN/code`` is the pinned checkout, not runs).
 - A live run's config.json, metrics.csv and eval.csv replace the committed copy only when the live run
-  has got at least as far. A run restarted from nothing on a new machine so keeps its committed, longer
-  copy until it passes it (training is deterministic: the rerun repeats the committed rows).
+  is the same run (algorithm, task, schedule, the settings that change learning) and has got at least
+  as far. A run restarted from nothing on a new machine so keeps its committed, longer copy until it
+  passes it (training is deterministic: the rerun repeats the committed rows).
 - Every figure and table is drawn from the committed copies, so the runs whose folders are gone stay in:
   each folder's curves, diagnostics and table.md; ``TASK_all.png`` for a task whose runs sit in more than
   one campaign folder (Ant-v5 with PPO-AMBER, Humanoid-v5 with the ablations); each peers' task against
@@ -16,13 +17,16 @@ Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/result
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import json
 import re
 import shutil
 from pathlib import Path
 
 from make_results import RUN_FILES, draw
 
+from discrl.config import differing_settings
 from discrl.plotting import plot_runs
 from discrl.report import write_report
 from discrl.runs import find_runs, group_runs
@@ -31,21 +35,39 @@ PEERS_TITLE = "{env}, 300k steps, seed 0: DISC, PPO and the SB3 peers"
 
 
 def last_step(run: Path) -> int:
-    """The environment steps of a run folder's last metrics row (0 without one)."""
+    """The environment steps of a run folder's last whole metrics row (0 without one)."""
     try:
         with open(run / "metrics.csv", newline="") as f:
-            rows = list(csv.DictReader(f))
+            rows = [r for r in csv.DictReader(f) if None not in r and None not in r.values()]
     except FileNotFoundError:
         return 0
-    return int(float(rows[-1]["global_step"])) if rows else 0
+    for row in reversed(rows):  # a row cut short by a crash is skipped
+        with contextlib.suppress(ValueError):
+            return int(float(row["global_step"]))
+    return 0
+
+
+def differences(live: Path, committed: Path) -> list[str]:
+    """What makes ``live`` another run than ``committed``: its algorithm, task, schedule or a setting that
+    changes learning (versions, threads and the like aside)."""
+    if not (committed / "config.json").is_file():
+        return []
+    a, b = (json.loads((p / "config.json").read_text()) for p in (live, committed))
+    keys = [k for k in ("algo", "env_id", "schedule_timesteps") if a.get(k) != b.get(k)]
+    return keys + differing_settings(a.get("settings", {}), b.get("settings", {}))
 
 
 def sync(live: list[Path], runs_dir: Path) -> list[str]:
-    """Copy each live run's small files into ``runs_dir/RUN`` unless the committed copy is further along."""
+    """Copy each live run's small files into ``runs_dir/RUN`` unless the committed copy is further along
+    or another run (other settings) under the same name."""
     lines = []
     for run in live:
         dest = runs_dir / run.name
         mine, kept = last_step(run), last_step(dest)
+        differ = differences(run, dest)
+        if differ:
+            lines.append(f"refused {run}: its {', '.join(differ)} differ from {dest}'s; move one of them")
+            continue
         if kept > mine:
             lines.append(f"kept    {dest} ({kept:,} steps; the live run has {mine:,})")
             continue
@@ -67,7 +89,7 @@ def file_name(task: str) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--campaign", type=Path, default=Path.home() / "campaign")
-    parser.add_argument("--docs", type=Path, default=Path("docs/results"))
+    parser.add_argument("--docs", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "results")
     args = parser.parse_args()
     campaign, peers = args.docs / "campaign", args.docs / "peers"
 
@@ -82,7 +104,7 @@ def main() -> None:
             print("\n".join(sync(find_runs([folder]), campaign / folder.name / "runs")))
 
     by_task: dict[str, list[list[Path]]] = {}
-    for folder in sorted(p for p in campaign.iterdir() if (p / "runs").is_dir()):
+    for folder in sorted(p for p in campaign.iterdir() if (p / "runs").is_dir()) if campaign.is_dir() else []:
         runs = find_runs([folder / "runs"])
         draw(runs, folder)
         for task in sorted({task_of(r) for r in runs}):

@@ -43,3 +43,25 @@ def test_a_restarted_run_keeps_the_longer_committed_copy_until_it_passes_it(tmp_
     assert collect.sync([live_on], committed)[0].startswith("copied")
     assert collect.last_step(committed / "disc_Humanoid-v5_s0") == 22528
     assert collect.last_step(tmp_path / "nowhere") == 0
+
+
+def test_a_live_run_with_other_settings_or_a_cut_row_does_not_replace_the_committed_copy(tmp_path: Path) -> None:
+    import json
+
+    collect = _collect()
+    committed = tmp_path / "docs" / "runs"
+    kept = _run(committed / "disc_Hopper-v5_s0", 4096, "committed")
+    (kept / "config.json").write_text(json.dumps({"algo": "disc", "env_id": "Hopper-v5",
+                                                  "settings": {"lr": 3e-4, "torch_threads": 1}}))
+    live = _run(tmp_path / "live" / "disc_Hopper-v5_s0", 8192, "live")
+    (live / "config.json").write_text(json.dumps({"algo": "disc", "env_id": "Hopper-v5",
+                                                  "settings": {"lr": 1e-3, "torch_threads": 1}}))
+    line = collect.sync([live], committed)[0]
+    assert line.startswith("refused") and "lr" in line
+    assert collect.last_step(kept) == 4096
+    (live / "config.json").write_text(json.dumps({"algo": "disc", "env_id": "Hopper-v5",
+                                                  "settings": {"lr": 3e-4, "torch_threads": 2}}))
+    assert collect.sync([live], committed)[0].startswith("copied")  # threads do not change learning
+    with (kept / "metrics.csv").open("a") as f:
+        f.write("5")  # a row cut short, before its global_step: the last whole row counts
+    assert collect.last_step(kept) == 8192

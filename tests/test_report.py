@@ -151,8 +151,11 @@ def test_schedules_batch_eps_and_empty_runs_do_not_mix_and_a_negative_reference_
 def test_the_aggregate_says_where_each_task_s_runs_stopped() -> None:
     from discrl.report import _steps_markdown
 
-    lines = _steps_markdown({"Hopper-v5": [1_001_472, 1_001_472], "Ant-v5": [3_000_320, 55_296],
-                             "Pendulum-v1": [100, 200]})
+    lines = _steps_markdown({"Hopper-v5": [(1_001_472, 2048), (1_001_472, 2048)],
+                             "Ant-v5": [(3_000_320, 2048), (55_296, 2048)],
+                             "Humanoid-v5": [(9_994_240, 10_240)],  # evaluated every 5th iteration, at its end
+                             "Pendulum-v1": [(100, 50), (200, 50)]})
     assert "| Hopper-v5 | 2 | 1,001,472 | 1,000,000 |" in lines  # at the budget: no mark
     assert "| Ant-v5 | 2 | 55,296 to 3,000,320 | 3,000,000 (not every run reached it) |" in lines
+    assert "| Humanoid-v5 | 1 | 9,994,240 | 10,000,000 |" in lines  # within its grid's spacing, as Table 1 counts
     assert "| Pendulum-v1 | 2 | 100 to 200 | — |" in lines  # not one of the paper's tasks

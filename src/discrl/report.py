@@ -159,11 +159,11 @@ def aggregate_markdown(groups: dict[tuple[str, str], list[Path]]) -> tuple[str, 
     scores: dict[str, dict[str, np.ndarray]] = {}
     raw: dict[str, dict[str, np.ndarray]] = {}
     left_out: set[str] = set()
-    steps: dict[str, list[float]] = {}
+    steps: dict[str, list[tuple[float, float]]] = {}  # (last evaluation's step, first's: the grid's spacing)
     for (env, label), runs in groups.items():
         evals = [read_eval(r) for r in runs]
         finals = np.array([np.mean(returns[-WINDOW:]) for _, returns in evals])
-        steps.setdefault(env, []).extend(float(s[-1]) for s, _ in evals)
+        steps.setdefault(env, []).extend((float(s[-1]), float(s[0])) for s, _ in evals)
         raw.setdefault(label, {})[env] = finals
         reference = paper_ppo(env)
         if reference is not None and reference > 0:
@@ -187,16 +187,19 @@ def aggregate_markdown(groups: dict[tuple[str, str], list[Path]]) -> tuple[str, 
     return "\n".join(lines + ["", *_steps_markdown(steps)]), scores
 
 
-def _steps_markdown(steps: dict[str, list[float]]) -> list[str]:
+def _steps_markdown(steps: dict[str, list[tuple[float, float]]]) -> list[str]:
     """Where each task's runs stopped: a final return is a run's last evaluations, whatever its steps,
-    so runs still going (or cut short) enter the scores at the steps they reached."""
+    so runs still going (or cut short) enter the scores at the steps they reached. ``steps``: per task,
+    each run's (last, first) evaluation step; a run within its grid's spacing of the budget reached it,
+    as in Table 1."""
     lines = ["The runs' steps per task (their final returns are taken there):", "",
              "| task | runs | steps of the runs | the paper's budget |", "|---|---|---|---|"]
-    for env, values in sorted(steps.items()):
+    for env, pairs in sorted(steps.items()):
         budget = PAPER_TASKS.get(env.split(" ")[0])
+        values = [last for last, _ in pairs]
         low, high = min(values), max(values)
         span = f"{low:,.0f}" if low == high else f"{low:,.0f} to {high:,.0f}"
-        short = budget is not None and low < budget - 2048  # more than an iteration short
+        short = budget is not None and any(last < budget - max(first, 1) for last, first in pairs)
         mark = f"{budget:,}" + (" (not every run reached it)" if short else "") if budget else "—"
         lines.append(f"| {env} | {len(values)} | {span} | {mark} |")
     return lines
