@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import signal
+import subprocess
+from collections.abc import Iterator
+
 import pytest
 import torch
 
@@ -23,3 +27,29 @@ TINY = dict(
 @pytest.fixture
 def tiny() -> dict:
     return dict(TINY)
+
+
+@pytest.fixture
+def start_with_ctrl_c() -> Iterator[None]:
+    """Children started in the test get SIGINT's default, as from a terminal, also when the suite itself runs
+    with SIGINT ignored (``make test &`` in a script, nohup): an ignored signal is inherited through exec,
+    and discrl leaves an ignored SIGINT ignored (signals.SignalScope)."""
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        yield
+        return
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # a handler is reset to the default by exec
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@pytest.fixture
+def processes() -> Iterator[list[subprocess.Popen]]:
+    """Popen objects the test appends: killed at its end if still running, so a failed test leaves none behind."""
+    started: list[subprocess.Popen] = []
+    yield started
+    for proc in started:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)

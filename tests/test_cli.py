@@ -285,7 +285,8 @@ def test_ctrl_c_exits_130_and_removes_a_folder_with_no_rows_yet(tmp_path: Path, 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals and process groups")
 @pytest.mark.parametrize("signum,to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)])
-def test_a_signal_stops_after_the_iteration_with_a_checkpoint_to_resume_from(signum, to_group, tmp_path: Path) -> None:
+def test_a_signal_stops_after_the_iteration_with_a_checkpoint_to_resume_from(
+        signum, to_group, tmp_path: Path, start_with_ctrl_c, processes) -> None:  # noqa: ANN001
     """SIGTERM (a cluster's warning before SIGKILL) or a terminal's Ctrl-C, which reaches the evaluator child too."""
     import os
     import time
@@ -296,6 +297,7 @@ def test_a_signal_stops_after_the_iteration_with_a_checkpoint_to_resume_from(sig
     args = [*_train_args(out, steps=64 * 100_000), "--set", "checkpoint_interval=100000"]  # none on the way
     proc = subprocess.Popen([sys.executable, "-m", "discrl.cli", *args], stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
+    processes.append(proc)
     deadline = time.monotonic() + 120
     while len(_rows(out / "metrics.csv") if (out / "metrics.csv").exists() else []) < 3:
         assert time.monotonic() < deadline and proc.poll() is None

@@ -126,13 +126,14 @@ def test_two_sweeps_never_share_a_folder(tmp_path: Path, capsys) -> None:
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals and process groups")
 @pytest.mark.parametrize("signum,to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)])
 def test_a_signal_to_the_sweep_stops_every_run_with_a_checkpoint_and_the_same_command_goes_on(
-    signum, to_group, tmp_path: Path
+    signum, to_group, tmp_path: Path, start_with_ctrl_c, processes  # noqa: ANN001
 ) -> None:
     """``kill PID`` of the sweep alone, or a terminal's Ctrl-C: the sweep passes it on once to each run."""
     out = tmp_path / "sweep"
     args = _sweep_args(out, "--timesteps", str(64 * 100_000), "--set", "checkpoint_interval=100000")
     proc = subprocess.Popen([sys.executable, "-m", "discrl.cli", *args], stdout=subprocess.PIPE, text=True,
                             start_new_session=True)
+    processes.append(proc)
     runs = [out / f"disc_Pendulum-v1_s{seed}" for seed in (0, 1)]
     deadline = time.monotonic() + 120
     while not all((r / "metrics.csv").is_file() and len(_iterations(r)) >= 2 for r in runs):
