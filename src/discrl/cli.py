@@ -439,8 +439,8 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     report.set_defaults(func=cmd_report)
 
     status = sub.add_parser("status", help="where runs stand: running, done or stopped, steps, speed, time to go",
-                            description="Each run folder in RUNS (or below them): running (its lock names a live "
-                                        "process on this host), done, stopped (a checkpoint to resume from) or "
+                            description="Each run folder in RUNS (or below them): running (a process on this machine "
+                                        "holds its lock), done, stopped (a checkpoint to resume from) or "
                                         "failed; its steps against its target, its speed over the last rows and, "
                                         "while it runs, the time to its target; its last and best evaluations.")
     status.add_argument("runs", nargs="+")
