@@ -17,8 +17,6 @@ Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/result
 from __future__ import annotations
 
 import argparse
-import contextlib
-import csv
 import json
 import re
 import shutil
@@ -29,22 +27,10 @@ from make_results import RUN_FILES, draw
 from discrl.config import differing_settings
 from discrl.plotting import plot_runs
 from discrl.report import write_report
+from discrl.run_folder import RunPaths, last_step
 from discrl.runs import find_runs, group_runs
 
 PEERS_TITLE = "{env}, 300k steps, seed 0: DISC, PPO and the SB3 peers"
-
-
-def last_step(run: Path) -> int:
-    """The environment steps of a run folder's last whole metrics row (0 without one)."""
-    try:
-        with open(run / "metrics.csv", newline="") as f:
-            rows = [r for r in csv.DictReader(f) if None not in r and None not in r.values()]
-    except FileNotFoundError:
-        return 0
-    for row in reversed(rows):  # a row cut short by a crash is skipped
-        with contextlib.suppress(ValueError):
-            return int(float(row["global_step"]))
-    return 0
 
 
 def differences(live: Path, committed: Path) -> list[str]:
@@ -63,7 +49,7 @@ def sync(live: list[Path], runs_dir: Path) -> list[str]:
     lines = []
     for run in live:
         dest = runs_dir / run.name
-        mine, kept = last_step(run), last_step(dest)
+        mine, kept = last_step(RunPaths(run).metrics), last_step(RunPaths(dest).metrics)
         differ = differences(run, dest)
         if differ:
             lines.append(f"refused {run}: its {', '.join(differ)} differ from {dest}'s; move one of them")

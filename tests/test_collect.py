@@ -6,6 +6,8 @@ import importlib
 import sys
 from pathlib import Path
 
+from discrl.run_folder import RunPaths, last_step
+
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
 
@@ -36,13 +38,13 @@ def test_a_restarted_run_keeps_the_longer_committed_copy_until_it_passes_it(tmp_
     lines = collect.sync([live, new], committed)
     assert lines[0].startswith("kept") and "20,480 steps; the live run has 4,096" in lines[0]
     assert (committed / "disc_Humanoid-v5_s0" / "config.json").read_text() == '{"tag": "old machine"}'
-    assert lines[1].startswith("copied") and collect.last_step(committed / "ppo_Humanoid-v5_s0") == 2048
+    assert lines[1].startswith("copied") and last_step(RunPaths(committed / "ppo_Humanoid-v5_s0").metrics) == 2048
 
     live_on = tmp_path / "later" / "disc_Humanoid-v5_s0"
     _run(live_on, 22528, "rerun, further")
     assert collect.sync([live_on], committed)[0].startswith("copied")
-    assert collect.last_step(committed / "disc_Humanoid-v5_s0") == 22528
-    assert collect.last_step(tmp_path / "nowhere") == 0
+    assert last_step(RunPaths(committed / "disc_Humanoid-v5_s0").metrics) == 22528
+    assert last_step(RunPaths(tmp_path / "nowhere").metrics) == 0
 
 
 def test_a_live_run_with_other_settings_or_a_cut_row_does_not_replace_the_committed_copy(tmp_path: Path) -> None:
@@ -58,10 +60,10 @@ def test_a_live_run_with_other_settings_or_a_cut_row_does_not_replace_the_commit
                                                   "settings": {"lr": 1e-3, "torch_threads": 1}}))
     line = collect.sync([live], committed)[0]
     assert line.startswith("refused") and "lr" in line
-    assert collect.last_step(kept) == 4096
+    assert last_step(RunPaths(kept).metrics) == 4096
     (live / "config.json").write_text(json.dumps({"algo": "disc", "env_id": "Hopper-v5",
                                                   "settings": {"lr": 3e-4, "torch_threads": 2}}))
     assert collect.sync([live], committed)[0].startswith("copied")  # threads do not change learning
     with (kept / "metrics.csv").open("a") as f:
         f.write("5")  # a row cut short, before its global_step: the last whole row counts
-    assert collect.last_step(kept) == 8192
+    assert last_step(RunPaths(kept).metrics) == 8192

@@ -152,6 +152,35 @@ def test_a_checkpoint_cut_short_anywhere_is_caught(checkpoint_bytes: bytes, tmp_
             pytest.fail(f"cut at {length} of {size} bytes not caught (fault seed {SEED})")
 
 
+
+def test_a_csv_cut_at_any_byte_gives_every_reader_the_whole_rows_before_the_cut(tmp_path: Path) -> None:
+    """A run's CSV read while its writer is mid-row, or after a crash there: each reader (plots, tables,
+    status, sweep, collect) takes exactly the rows whose line ended before the cut, never a number cut short."""
+    from discrl.run_folder import RunPaths, last_step, read_rows
+    from discrl.runs import read_eval
+    from discrl.sweep import steps_done
+
+    lines = ["global_step,iteration,eval_return,episode_returns"] + [
+        f"{2048 * i},{i},{-1.5 + 1000.25 * i},{' '.join(f'{r:.3f}' for r in (3.0 * i, 4.0 * i))}" for i in range(1, 5)]
+    text = "\n".join(lines) + "\n"
+    run = tmp_path / "run"
+    run.mkdir()
+    paths = RunPaths(run)
+    for cut in range(len(text) + 1):
+        for path in (paths.eval, paths.metrics):
+            path.write_text(text[:cut])
+        whole = sum(1 for k in range(1, len(lines)) if len("\n".join(lines[:k + 1])) + 1 <= cut)
+        want = [2048 * i for i in range(1, whole + 1)]
+        rows = read_rows(paths.eval, ("global_step", "eval_return"))
+        assert [int(r["global_step"]) for r in rows] == want, cut
+        assert read_eval(run)[0].tolist() == want and read_eval(run)[1].tolist() == [-1.5 + 1000.25 * i for i in
+                                                                                    range(1, whole + 1)], cut
+        assert last_step(paths.metrics) == steps_done(run) == (want[-1] if want else 0), cut
+    assert read_rows(tmp_path / "missing.csv") == [] and last_step(tmp_path / "missing.csv") == 0
+    paths.eval.write_text(lines[0] + "\n4096,2,,\n6144,3,nan,\n8192,4,12.5,x\n")
+    assert [r["global_step"] for r in read_rows(paths.eval, ("eval_return",))] == ["8192"]  # empty and NaN left out
+
+
 def test_a_checkpoint_with_a_flipped_byte_is_caught(checkpoint_bytes: bytes, tmp_path: Path) -> None:
     rng = random.Random(f"{SEED}-flip")
     size = len(checkpoint_bytes)

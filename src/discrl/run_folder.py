@@ -1,4 +1,5 @@
-"""The run folder: where its files are (``RunPaths``); writing config.json, metrics.csv, eval.csv, TensorBoard."""
+"""The run folder: where its files are (``RunPaths``); writing config.json, metrics.csv, eval.csv, TensorBoard;
+reading the CSVs' whole rows back (``read_rows``)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from typing import Any
 from discrl.version import __version__
 
 __all__ = [
-    "write_error", "RunPaths", "RunLogger", "METRIC_COLUMNS",
+    "write_error", "RunPaths", "RunLogger", "METRIC_COLUMNS", "read_rows", "last_step",
     "EVAL_COLUMNS", "TIMING_COLUMNS", "environment_versions",
 ]
 
@@ -188,35 +189,64 @@ def _format(value: Any) -> str:
     return str(value)
 
 
+def _parse(text: str) -> tuple[list[str] | None, list[dict[str, str]], bool]:
+    """A CSV file's header and its whole rows, and whether any row was dropped: a row written in part
+    (the last line without its newline: a crash, or a writer not done with it) or with a field
+    missing or extra."""
+    lines = text.splitlines()
+    cut = bool(lines) and not text.endswith("\n")
+    reader = csv.DictReader(lines[:-1] if cut else lines)
+    rows = list(reader)
+    whole = [r for r in rows if None not in r and None not in r.values()]
+    return reader.fieldnames, whole, cut or len(whole) < len(rows)
+
+
+def _number(text: str | None) -> bool:
+    try:
+        return math.isfinite(float(text)) if text else False
+    except ValueError:
+        return False
+
+
+def read_rows(path: Path, numbers: tuple[str, ...] = ()) -> list[dict[str, str]]:
+    """The whole rows of a run folder's CSV (metrics.csv, eval.csv), in order; a row written in part
+    is left out, and so is one whose ``numbers`` columns are empty or not finite numbers. A missing
+    file has no rows. The one rule by which every reader of a run, running or crashed, takes its rows."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return []
+    return [r for r in _parse(text)[1] if all(_number(r.get(c)) for c in numbers)]
+
+
+def last_step(path: Path) -> int:
+    """The ``global_step`` of a CSV's last whole row (0 without one): how far a run has got."""
+    rows = read_rows(path, ("global_step",))
+    return int(float(rows[-1]["global_step"])) if rows else 0
+
+
 def _rewrite(path: Path, columns: tuple[str, ...] | list[str], through_iteration: int | None) -> None:
     """Give an existing CSV today's ``columns`` (new ones empty) and, with ``through_iteration``,
     only the rows of iterations up to it. A row cut short by a crash (no final newline, missing
     fields, no iteration number) is dropped."""
     if not path.exists():
         return
-    text = path.read_text()
-    lines = text.splitlines()
-    if not lines:
+    header, rows, dropped = _parse(path.read_text())
+    if header is None:
         return
-    if not text.endswith("\n"):
-        lines = lines[:-1]  # written in part
-    reader = csv.DictReader(lines)
-    header, rows = reader.fieldnames, list(reader)
 
-    def whole(row: dict[str, str | None]) -> bool:
-        if None in row or any(v is None for v in row.values()):  # too many or too few fields
-            return False
+    def kept(row: dict[str, str]) -> bool:
         number = row.get("iteration") or ""
         return number.isdigit() and (through_iteration is None or int(number) <= through_iteration)
 
-    kept = [r for r in rows if whole(r)]
-    if header == list(columns) and len(kept) == len(rows) and text.endswith("\n"):
+    keep = [r for r in rows if kept(r)]
+    if header == list(columns) and len(keep) == len(rows) and not dropped:
         return
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(columns), restval="", extrasaction="ignore")
         writer.writeheader()
-        writer.writerows(kept)
+        writer.writerows(keep)
     os.replace(tmp, path)
 
 

@@ -7,7 +7,6 @@ evaluator's process, the checkpoint cadence) do not split groups.
 
 from __future__ import annotations
 
-import csv
 import json
 from collections import defaultdict
 from pathlib import Path
@@ -17,7 +16,7 @@ import numpy as np
 from discrl.algorithms import ALGORITHMS
 from discrl.config import differing_settings
 from discrl.envs import PAPER_TASKS
-from discrl.run_folder import RunPaths
+from discrl.run_folder import RunPaths, read_rows
 
 __all__ = [
     "PAPER_TABLE1", "PAPER_TABLE2", "TABLE2_COLUMNS", "paper_column",
@@ -57,15 +56,9 @@ PAPER_TABLE2: dict[str, dict[str, float]] = {
     }.items()
 }
 
-def _whole(row: dict[str, str | None], *columns: str) -> bool:
-    """A CSV row not cut short by a crash (every field there), with the columns given."""
-    return None not in row and all(row.get(c) not in (None, "") for c in columns)
-
-
 def read_eval(run: Path) -> tuple[np.ndarray, np.ndarray]:
     """``(training steps, mean evaluation return)`` of one run folder (a row cut short by a crash skipped)."""
-    with RunPaths(run).eval.open() as f:
-        rows = [r for r in csv.DictReader(f) if _whole(r, "global_step", "eval_return")]
+    rows = read_rows(RunPaths(run).eval, ("global_step", "eval_return"))
     steps = np.array([float(r["global_step"]) for r in rows])
     returns = np.array([float(r["eval_return"]) for r in rows])
     return steps, returns
@@ -73,8 +66,7 @@ def read_eval(run: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def read_metrics(run: Path, column: str) -> tuple[np.ndarray, np.ndarray]:
     """``(training steps, column)`` from a run's metrics.csv, empty cells skipped."""
-    with RunPaths(run).metrics.open() as f:
-        rows = [r for r in csv.DictReader(f) if _whole(r, "global_step", column)]
+    rows = read_rows(RunPaths(run).metrics, ("global_step", column))
     return np.array([float(r["global_step"]) for r in rows]), np.array([float(r[column]) for r in rows])
 
 
@@ -98,8 +90,7 @@ def group_runs(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
 
 
 def wall_time(run: Path) -> float:
-    with RunPaths(run).metrics.open() as f:
-        rows = [r for r in csv.DictReader(f) if _whole(r, "wall_time")]
+    rows = read_rows(RunPaths(run).metrics, ("wall_time",))
     return float(rows[-1]["wall_time"]) if rows else float("nan")
 
 
@@ -172,8 +163,7 @@ def _settings_note(run: Path) -> str:
 def _schedule_from_lr(run: Path, config: dict) -> int | None:
     """The schedule of a run folder from before config.json recorded it: ``lr_1 = lr (1 - 1/K)`` gives K."""
     s = config["settings"]
-    with RunPaths(run).metrics.open() as f:
-        rows = [r for _, r in zip(range(2), csv.DictReader(f))]
+    rows = read_rows(RunPaths(run).metrics)[:2]
     if len(rows) < 2 or not rows[1].get("lr") or "lr" not in s:  # no second row, or not our lr schedule (a peer)
         return None
     if not s.get("lr_min", 1e-4) < float(rows[1]["lr"]) < s["lr"]:

@@ -9,7 +9,6 @@ answers at once beside the runs, and it never takes a lock (a probe could refuse
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import socket
@@ -17,7 +16,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from discrl.run_folder import RunPaths
+from discrl.run_folder import RunPaths, read_rows
 
 __all__ = ["RunStatus", "run_status", "find_run_folders", "status_markdown"]
 
@@ -58,25 +57,6 @@ def find_run_folders(paths: list[Path]) -> list[Path]:
                             if RunPaths(p.parent).config.is_file() and RunPaths(p.parent).checkpoints.is_dir()
                             and not any(part.startswith(".") for part in p.relative_to(path).parts))
     return list(dict.fromkeys(found))
-
-
-def _rows(path: Path) -> list[dict[str, str]]:
-    """The CSV's rows with a whole ``global_step`` and ``wall_time``, a row cut short (being written, or by a
-    crash) left out."""
-    try:
-        with path.open(newline="") as f:
-            rows = list(csv.DictReader(f))
-    except FileNotFoundError:
-        return []
-    whole = []
-    for r in rows:
-        try:
-            if None not in r and None not in r.values():  # no field missing, none extra
-                float(r["global_step"]), float(r.get("wall_time") or 0.0)
-                whole.append(r)
-        except (KeyError, TypeError, ValueError):
-            continue
-    return whole
 
 
 def _holder(lock: Path) -> tuple[int, str] | None:
@@ -128,8 +108,8 @@ def run_status(run: Path, now: float | None = None) -> RunStatus:
         config = json.loads(paths.config.read_text())
     except (OSError, ValueError) as exc:
         return RunStatus(run, "?", "?", f"unreadable ({type(exc).__name__})", 0, None, None, None, None, None)
-    rows = _rows(paths.metrics)
-    evals = [float(r["eval_return"]) for r in _rows(paths.eval) if r.get("eval_return")]
+    rows = read_rows(paths.metrics, ("global_step", "wall_time"))
+    evals = [float(r["eval_return"]) for r in read_rows(paths.eval, ("global_step", "eval_return"))]
     steps = int(float(rows[-1]["global_step"])) if rows else 0
     target = _sweep_target(run) or config.get("schedule_timesteps")
     # a peer (SB3's learn) stops at its target exactly, between two rows; ours overshoot to a whole iteration

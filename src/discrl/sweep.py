@@ -10,7 +10,6 @@ or 143. A second signal is passed on too: the runs stop at once.
 from __future__ import annotations
 
 import contextlib
-import csv
 import functools
 import os
 import signal
@@ -29,7 +28,7 @@ from discrl.checkpoint import CheckpointError, first_good_checkpoint
 from discrl.envs import PAPER_TASKS
 from discrl.locks import EXIT_BUSY, FolderBusy, FolderLock, wait_for_lock
 from discrl.manifest import Manifest
-from discrl.run_folder import RunPaths
+from discrl.run_folder import RunPaths, last_step
 from discrl.signals import END_WITH_PARENT, SignalScope
 
 __all__ = ["Job", "Outcome", "Processes", "Report", "plan", "command", "attempt", "run_sweep", "SweepError"]
@@ -73,12 +72,7 @@ def plan(
 
 def steps_done(run_dir: Path) -> int:
     """The global step of the last whole row in ``metrics.csv`` (0 if none)."""
-    path = RunPaths(run_dir).metrics
-    if not path.is_file():
-        return 0
-    with path.open() as f:
-        rows = [r for r in csv.DictReader(f) if (r.get("global_step") or "").isdigit()]
-    return int(rows[-1]["global_step"]) if rows else 0
+    return last_step(RunPaths(run_dir).metrics)
 
 
 def _checkpoint(paths: RunPaths) -> dict:
