@@ -159,3 +159,33 @@ def test_the_aggregate_says_where_each_task_s_runs_stopped() -> None:
     assert "| Ant-v5 | 2 | 55,296 to 3,000,320 | 3,000,000 (not every run reached it) |" in lines
     assert "| Humanoid-v5 | 1 | 9,994,240 | 10,000,000 |" in lines  # within its grid's spacing, as Table 1 counts
     assert "| Pendulum-v1 | 2 | 100 to 200 | — |" in lines  # not one of the paper's tasks
+
+
+def test_runs_stopped_at_different_steps_also_compare_at_the_common_steps_and_at_any_steps(
+        tmp_path: Path, capsys) -> None:
+    # PPO stopped at 2,000 steps, flat at 1000; DISC went on to 4,000 and only jumped from 500 to 5000 after 2,000
+    ppo = _run(tmp_path / "runs", "ppo", "ppo", "Hopper-v5", 0, [(100 * k, 1000.0) for k in range(1, 21)], 1_000_000)
+    disc = _run(tmp_path / "runs", "disc", "disc", "Hopper-v5", 0,
+                [(100 * k, 500.0 if k <= 20 else 5000.0) for k in range(1, 41)], 1_000_000)
+    assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
+    aggregate = (tmp_path / "out" / "aggregate.md").read_text()
+    whole, common = aggregate.split("At each task's common steps")
+    assert "P(DISC > PPO) over Hopper-v5: 1.000" in whole and "| DISC | 1 | 1 | 1.400 |" in whole  # 5000 / 3571.22
+    assert "P(DISC > PPO) over Hopper-v5: 0.000" in common and "| DISC | 1 | 1 | 0.140 |" in common  # 500 / 3571.22
+    assert "| PPO | 1 | 1 | 0.280 |" in common
+
+    capsys.readouterr()
+    assert main(["table", str(ppo), str(disc), "--at-steps", "common"]) == 0
+    out = capsys.readouterr().out
+    assert "| Hopper-v5 | DISC | 1 | 2,000 | 500.0 |" in out and "| Hopper-v5 | PPO | 1 | 2,000 | 1000.0 |" in out
+    assert main(["table", str(ppo), str(disc), "--at-steps", "1.5k"]) == 0
+    out = capsys.readouterr().out
+    assert "| Hopper-v5 | DISC | 1 | 1,500 | 500.0 |" in out and out.count(" 0.2 min |") == 2  # wall time at row 15
+    assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "cut"), "--at-steps", "common"]) == 0
+    assert "At each task's common steps" not in (tmp_path / "cut" / "aggregate.md").read_text()  # nothing to cut
+    for bad in ("50", "soon", "0"):
+        assert main(["table", str(ppo), str(disc), "--at-steps", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 or "usage" in err[0], err
+    assert main(["table", str(ppo), "--at-steps", "50"]) == 2
+    assert "no evaluation at or before 50 steps" in capsys.readouterr().err

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import signal
@@ -256,20 +257,27 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_table(args: argparse.Namespace) -> int:
-    from discrl.report import summarize_runs
+    from discrl.report import ReportError, summarize_runs
 
-    print(summarize_runs(_run_folders(args.runs)))
+    try:
+        print(summarize_runs(_run_folders(args.runs), at_steps=args.at_steps))
+    except ReportError as exc:
+        raise UsageError(str(exc)) from None
     return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from discrl.report import write_report
+    from discrl.report import ReportError, write_report
     from discrl.runs import find_runs
 
     runs = find_runs([Path(p) for p in args.runs])
     if not runs:
         raise UsageError(f"no run folders (with eval.csv and config.json) in {' '.join(args.runs)}")
-    for path in write_report(runs, Path(args.out)):
+    try:
+        written = write_report(runs, Path(args.out), at_steps=args.at_steps)
+    except ReportError as exc:
+        raise UsageError(str(exc)) from None
+    for path in written:
         print(f"wrote {path}")
     print((Path(args.out) / "table1.md").read_text(), end="")
     return 0
@@ -412,6 +420,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+AT_STEPS_HELP = ("cut every run at N environment steps (1000000, 1e6, 1M, 300k) or, with 'common', each task's "
+                 "runs at the fewest steps any of them reached, so runs still going compare on one budget")
+
+
+def _at_steps(text: str) -> int | str:
+    """``--at-steps``: 'common', or a positive number of steps (a k or M suffix allowed)."""
+    if text == "common":
+        return text
+    scale = {"k": 1_000, "m": 1_000_000}.get(text[-1:].lower(), 1)
+    try:
+        steps = float(text[:-1] if scale > 1 else text) * scale
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of steps or 'common': {text!r}") from None
+    if not (steps >= 1 and math.isfinite(steps)):
+        raise argparse.ArgumentTypeError(f"must be at least 1 step: {text!r}")
+    return int(steps)
+
+
 def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     """``eval``, ``plot``, ``table`` and ``report``: commands that read run folders."""
     ev = sub.add_parser("eval", help="evaluate a run folder or checkpoint deterministically")
@@ -430,12 +456,15 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
 
     table = sub.add_parser("table", help="max average return (Tables 1-2) of runs, grouped by algorithm")
     table.add_argument("runs", nargs="+")
+    table.add_argument("--at-steps", type=_at_steps, default=None, metavar="N|common", help=AT_STEPS_HELP)
     table.set_defaults(func=cmd_table)
 
     report = sub.add_parser("report", help="Table 1 (sample std, full-window averages) and IQM / P(improvement) "
                                            "across tasks, as Markdown, CSV and a performance profile")
     report.add_argument("runs", nargs="+")
     report.add_argument("--out", default="report", help="folder for table1.md/.csv, aggregate.md, profile.png")
+    report.add_argument("--at-steps", type=_at_steps, default=None, metavar="N|common",
+                        help=AT_STEPS_HELP + "; the figures show the whole runs")
     report.set_defaults(func=cmd_report)
 
     status = sub.add_parser("status", help="where runs stand: running, done or stopped, steps, speed, time to go",

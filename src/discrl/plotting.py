@@ -181,7 +181,7 @@ def _plot_batch_ages(ax: Any, runs: list[Path], window: int) -> None:
     ax.set_xlabel("training steps")
     ax.set_ylabel("mean |rho_t,d - 1| + 1")
     ax.grid(alpha=0.3)
-    if disc:
+    if ax.get_legend_handles_labels()[0]:  # a DISC run from before these columns has no lines
         ax.legend(fontsize=8)
 
 

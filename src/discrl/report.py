@@ -14,7 +14,12 @@ Per group of runs (one task, algorithm and settings; the seeds):
 Across tasks, per algorithm: the interquartile mean of each run's final return normalised by the
 paper's PPO figure for its task, with a 95% stratified bootstrap interval, and the probability
 that a DISC run improves on a PPO run with its interval (``discrl.aggregate``), and per task the steps
-at which its runs stopped, since a run still going enters with the final return it has so far.
+at which its runs stopped, since a run still going enters with the final return it has so far. Where a
+task's runs stopped at different steps, the same statistics again with every run of each task cut at
+the fewest steps any of them reached, so that a run further along gains nothing from it.
+
+``at_steps`` (``discrl table/report --at-steps``) cuts every run first: at one number of steps, or
+``"common"``, at each task's fewest. The figures always show the whole runs.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from __future__ import annotations
 import csv
 import math
 import re
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -43,9 +49,46 @@ from discrl.runs import (
 from discrl.statistics import align_on_grid, full_window_average
 
 __all__ = ["GroupSummary", "summarize_group", "summarize_runs", "table1_markdown", "write_report",
-           "disc_against_ppo"]
+           "disc_against_ppo", "common_steps", "ReportError"]
 
 WINDOW = 10
+AtSteps = int | float | str | None  # a number of steps, "common" (each task's fewest), or None (the whole runs)
+
+
+class ReportError(ValueError):
+    """Runs that cannot be reported as asked (no evaluation at or before the steps to cut at)."""
+
+
+def _evaluations(runs: list[Path], at_steps: float | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each run's ``(steps, evaluation returns)``, only those at or before ``at_steps`` when it is given."""
+    data = [read_eval(r) for r in runs]
+    if at_steps is None:
+        return data
+    cut = [(s[s <= at_steps], r[s <= at_steps]) for s, r in data]
+    empty = [str(run) for run, (s, _) in zip(runs, cut) if not len(s)]
+    if empty:
+        raise ReportError(f"no evaluation at or before {at_steps:,.0f} steps in {', '.join(empty)}")
+    return cut
+
+
+def common_steps(groups: Mapping[tuple[str, str], list[Path]]) -> dict[str, float]:
+    """Per task (a group's env label), the fewest steps any of its runs' evaluations reached."""
+    common: dict[str, float] = {}
+    for (env, _), runs in groups.items():
+        last = min(float(s[-1]) for s, _ in _evaluations(runs))
+        common[env] = min(common.get(env, last), last)
+    return common
+
+
+def _cuts(groups: Mapping[tuple[str, str], list[Path]], at_steps: AtSteps) -> dict[str, float] | None:
+    """``at_steps`` as the steps to cut each task's runs at (None: not cut)."""
+    if at_steps is None:
+        return None
+    if at_steps == "common":
+        return common_steps(groups)
+    if isinstance(at_steps, str) or not at_steps > 0:
+        raise ReportError(f"--at-steps takes a positive number of steps or 'common', not {at_steps!r}")
+    return {env: float(at_steps) for env, _ in groups}
 
 
 class GroupSummary(dict):
@@ -55,9 +98,10 @@ class GroupSummary(dict):
     curve: tuple[np.ndarray, np.ndarray]
 
 
-def summarize_group(env_id: str, label: str, runs: list[Path]) -> GroupSummary:
-    """The Table 1 row of one group of seeds (see the module docstring for each entry)."""
-    data = [read_eval(r) for r in runs]
+def summarize_group(env_id: str, label: str, runs: list[Path], at_steps: float | None = None) -> GroupSummary:
+    """The Table 1 row of one group of seeds (see the module docstring for each entry), from their
+    evaluations at or before ``at_steps`` when it is given."""
+    data = _evaluations(runs, at_steps)
     grid, matrix = align_on_grid(data)
     mean = matrix.mean(axis=0)
     best = int(np.argmax(mean))
@@ -153,17 +197,37 @@ def table1_markdown(rows: list[GroupSummary]) -> str:
     return "\n".join(lines)
 
 
-def aggregate_markdown(groups: dict[tuple[str, str], list[Path]]) -> tuple[str, dict[str, dict[str, np.ndarray]]]:
+def aggregate_markdown(groups: dict[tuple[str, str], list[Path]], cut: Mapping[str, float] | None = None,
+                       ) -> tuple[str, dict[str, dict[str, np.ndarray]]]:
     """IQM of normalised final returns per algorithm over the tasks with a positive reference, and
-    P(DISC > PPO) on the raw final returns (a probability needs no common scale) over the tasks both ran."""
+    P(DISC > PPO) on the raw final returns (a probability needs no common scale) over the tasks both ran;
+    then, where a task's runs stopped at different steps, the same at each task's common steps.
+    ``cut``: per task, the steps its runs were cut at first (``--at-steps``). The scores are the first's."""
+    evals = {key: _evaluations(runs, cut[key[0]] if cut else None) for key, runs in groups.items()}
+    steps: dict[str, list[tuple[float, float]]] = {}  # (last evaluation's step, first's: the grid's spacing)
+    for (env, _), data in evals.items():
+        steps.setdefault(env, []).extend((float(s[-1]), float(s[0])) for s, _ in data)
+    lines, scores = _scores_markdown(evals)
+    lines += ["", *_steps_markdown(steps)]
+    common = {env: min(last for last, _ in pairs) for env, pairs in steps.items()}
+    if any(last > common[env] for env, pairs in steps.items() for last, _ in pairs):
+        at_common = {key: kept for key, data in evals.items()
+                     if (kept := [(s[s <= common[key[0]]], r[s <= common[key[0]]]) for s, r in data
+                                  if s[0] <= common[key[0]]])}  # a sparser grid may have no point there
+        lines += ["", "At each task's common steps (every run of a task cut at the fewest steps any of them reached, "
+                  "in the table above), so that a run further along gains nothing from its extra steps:", "",
+                  *_scores_markdown(at_common)[0]]
+    return "\n".join(lines), scores
+
+
+def _scores_markdown(evals: Mapping[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]],
+                     ) -> tuple[list[str], dict[str, dict[str, np.ndarray]]]:
+    """The IQM table and the P(DISC > PPO) line of runs' evaluations, grouped as ``groups``; the scores."""
     scores: dict[str, dict[str, np.ndarray]] = {}
     raw: dict[str, dict[str, np.ndarray]] = {}
     left_out: set[str] = set()
-    steps: dict[str, list[tuple[float, float]]] = {}  # (last evaluation's step, first's: the grid's spacing)
-    for (env, label), runs in groups.items():
-        evals = [read_eval(r) for r in runs]
-        finals = np.array([np.mean(returns[-WINDOW:]) for _, returns in evals])
-        steps.setdefault(env, []).extend((float(s[-1]), float(s[0])) for s, _ in evals)
+    for (env, label), data in evals.items():
+        finals = np.array([np.mean(returns[-WINDOW:]) for _, returns in data])
         raw.setdefault(label, {})[env] = finals
         reference = paper_ppo(env)
         if reference is not None and reference > 0:
@@ -184,7 +248,7 @@ def aggregate_markdown(groups: dict[tuple[str, str], list[Path]]) -> tuple[str, 
         value, low, high = probability_of_improvement_with_ci(raw["DISC"], raw["PPO"])
         tasks = sorted(set(raw["DISC"]) & set(raw["PPO"]))
         lines += ["", f"P(DISC > PPO) over {', '.join(tasks)}: {value:.3f}, 95% interval [{low:.3f}, {high:.3f}]"]
-    return "\n".join(lines + ["", *_steps_markdown(steps)]), scores
+    return lines, scores
 
 
 def _steps_markdown(steps: dict[str, list[tuple[float, float]]]) -> list[str]:
@@ -227,18 +291,22 @@ def paper_layout(rows: list[GroupSummary], columns: tuple[str, ...], paper: dict
     return "\n".join(lines)
 
 
-def summarize_runs(runs: list[Path]) -> str:
+def summarize_runs(runs: list[Path], at_steps: AtSteps = None) -> str:
     """``discrl table``: Table 1 of the report for these runs, with each group's mean wall time."""
     groups = group_by_settings(runs)
-    return _table1_with_wall_times(groups, _rows(groups))
+    cut = _cuts(groups, at_steps)
+    return _table1_with_wall_times(groups, _rows(groups, cut), cut)
 
 
-def _rows(groups: dict[tuple[str, str], list[Path]]) -> list[GroupSummary]:
-    return [summarize_group(env, label, members) for (env, label), members in sorted(groups.items())]
+def _rows(groups: dict[tuple[str, str], list[Path]], cut: Mapping[str, float] | None) -> list[GroupSummary]:
+    return [summarize_group(env, label, members, cut[env] if cut else None)
+            for (env, label), members in sorted(groups.items())]
 
 
-def _table1_with_wall_times(groups: dict[tuple[str, str], list[Path]], rows: list[GroupSummary]) -> str:
-    walls = [np.mean([wall_time(r) for r in members]) for _, members in sorted(groups.items())]
+def _table1_with_wall_times(groups: dict[tuple[str, str], list[Path]], rows: list[GroupSummary],
+                            cut: Mapping[str, float] | None) -> str:
+    walls = [np.mean([wall_time(r, cut[env] if cut else None) for r in members])
+             for (env, _), members in sorted(groups.items())]
     table = table1_markdown(rows).split("\n")
     table[0] += " wall time |"
     table[1] += "---|"
@@ -247,13 +315,15 @@ def _table1_with_wall_times(groups: dict[tuple[str, str], list[Path]], rows: lis
     return text + ("\n\n" + disc_against_ppo_markdown(pairs) if pairs else "")
 
 
-def write_report(runs: list[Path], out: Path) -> list[Path]:
+def write_report(runs: list[Path], out: Path, at_steps: AtSteps = None) -> list[Path]:
     """Write Table 1 (Markdown, CSV), the aggregate statistics, the curves of every task with their
-    diagnostics, and the performance profile into ``out``; the files written."""
-    out.mkdir(parents=True, exist_ok=True)
+    diagnostics, and the performance profile into ``out``; the files written. ``at_steps``: the runs
+    cut first (the tables and statistics; the figures show the whole runs)."""
     groups = group_by_settings(runs)
-    rows = _rows(groups)
-    (out / "table1.md").write_text(_table1_with_wall_times(groups, rows) + "\n")
+    cut = _cuts(groups, at_steps)
+    rows = _rows(groups, cut)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table1.md").write_text(_table1_with_wall_times(groups, rows, cut) + "\n")
     with (out / "table1.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
@@ -264,7 +334,7 @@ def write_report(runs: list[Path], out: Path) -> list[Path]:
     table2 = paper_layout(rows, TABLE2_COLUMNS, PAPER_TABLE2)
     (out / "table2_paper_layout.md").write_text(note + table2 + "\n\nACKTR, Trust-PCL and SQL: the paper's figures "
                                                 "only (no maintained PyTorch implementation to run).\n")
-    text, scores = aggregate_markdown(groups)
+    text, scores = aggregate_markdown(groups, cut)
     (out / "aggregate.md").write_text(text + "\n")
     written = [out / "table1.md", out / "table1.csv", out / "table1_paper_layout.md", out / "table2_paper_layout.md",
                out / "aggregate.md"]

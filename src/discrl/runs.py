@@ -89,9 +89,11 @@ def group_runs(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
     return dict(groups)
 
 
-def wall_time(run: Path) -> float:
-    rows = read_rows(RunPaths(run).metrics, ("wall_time",))
-    return float(rows[-1]["wall_time"]) if rows else float("nan")
+def wall_time(run: Path, at_steps: float | None = None) -> float:
+    """A run's wall-clock seconds at its last metrics row (at or before ``at_steps``); NaN without one."""
+    steps, seconds = read_metrics(run, "wall_time")
+    seconds = seconds[steps <= at_steps] if at_steps is not None else seconds
+    return float(seconds[-1]) if len(seconds) else float("nan")
 
 
 def paper_figure(run: Path) -> str | None:
