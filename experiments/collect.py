@@ -28,7 +28,7 @@ from discrl.config import differing_settings
 from discrl.plotting import plot_runs
 from discrl.report import write_report
 from discrl.run_folder import RunPaths, last_step
-from discrl.runs import find_runs, group_runs
+from discrl.runs import find_runs, run_label
 
 PEERS_TITLE = "{env}, 300k steps, seed 0: DISC, PPO and the SB3 peers"
 
@@ -64,8 +64,12 @@ def sync(live: list[Path], runs_dir: Path) -> list[str]:
     return lines
 
 
-def task_of(run: Path) -> str:
-    return group_runs([run]).popitem()[0][0]
+def by_task(runs: list[Path]) -> dict[str, list[Path]]:
+    """Runs by their task (its env_kwargs included), each config.json read once."""
+    tasks: dict[str, list[Path]] = {}
+    for run in runs:
+        tasks.setdefault(run_label(run)[0], []).append(run)
+    return dict(sorted(tasks.items()))
 
 
 def file_name(task: str) -> str:
@@ -89,13 +93,13 @@ def main() -> None:
         else:
             print("\n".join(sync(find_runs([folder]), campaign / folder.name / "runs")))
 
-    by_task: dict[str, list[list[Path]]] = {}
+    folders_of: dict[str, list[list[Path]]] = {}  # a task's runs in each campaign folder
     for folder in sorted(p for p in campaign.iterdir() if (p / "runs").is_dir()) if campaign.is_dir() else []:
         runs = find_runs([folder / "runs"])
         draw(runs, folder)
-        for task in sorted({task_of(r) for r in runs}):
-            by_task.setdefault(task, []).append([r for r in runs if task_of(r) == task])
-    for task, folders in by_task.items():
+        for task, members in by_task(runs).items():
+            folders_of.setdefault(task, []).append(members)
+    for task, folders in folders_of.items():
         if len(folders) > 1:
             plot_runs([r for runs in folders for r in runs], campaign / f"{file_name(task)}_all.png",
                       title=f"{task}: every campaign run")
@@ -103,8 +107,8 @@ def main() -> None:
     if (peers / "runs").is_dir():
         runs = find_runs([peers / "runs"])
         draw(runs, peers)
-        for task in sorted({task_of(r) for r in runs}):
-            plot_runs([r for r in runs if task_of(r) == task], peers / f"{file_name(task)}_steps_and_wall.png",
+        for task, members in by_task(runs).items():
+            plot_runs(members, peers / f"{file_name(task)}_steps_and_wall.png",
                       title=PEERS_TITLE.format(env=task), against=("steps", "wall"))
 
     for path in write_report(find_runs([args.docs]), args.docs / "report"):

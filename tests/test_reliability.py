@@ -179,6 +179,20 @@ def test_a_csv_cut_at_any_byte_gives_every_reader_the_whole_rows_before_the_cut(
     assert read_rows(tmp_path / "missing.csv") == [] and last_step(tmp_path / "missing.csv") == 0
     paths.eval.write_text(lines[0] + "\n4096,2,,\n6144,3,nan,\n8192,4,12.5,x\n")
     assert [r["global_step"] for r in read_rows(paths.eval, ("eval_return",))] == ["8192"]  # empty and NaN left out
+    paths.eval.write_text("\ufeff" + text)  # saved again by a spreadsheet
+    assert last_step(paths.eval) == 8192
+
+
+@pytest.mark.parametrize("content", ["", "iteration,global_st", "iteration,global_step,wall"])
+def test_a_resume_over_an_empty_csv_or_a_header_cut_short_writes_the_header(content: str, tmp_path: Path) -> None:
+    from discrl.run_folder import METRIC_COLUMNS, RunLogger, read_rows
+
+    (tmp_path / "metrics.csv").write_text(content)
+    logger = RunLogger(tmp_path, {"algo": "disc"}, tensorboard=False, resume_at=(0, 0))
+    logger.log({"iteration": 1, "global_step": 2048, "wall_time": 1.5})
+    logger.close()
+    assert (tmp_path / "metrics.csv").read_text().startswith(",".join(METRIC_COLUMNS) + "\n")
+    assert [r["global_step"] for r in read_rows(tmp_path / "metrics.csv", ("global_step",))] == ["2048"]
 
 
 def test_a_checkpoint_with_a_flipped_byte_is_caught(checkpoint_bytes: bytes, tmp_path: Path) -> None:

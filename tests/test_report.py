@@ -178,6 +178,8 @@ def test_runs_stopped_at_different_steps_also_compare_at_the_common_steps_and_at
     assert main(["table", str(ppo), str(disc), "--at-steps", "common"]) == 0
     out = capsys.readouterr().out
     assert "| Hopper-v5 | DISC | 1 | 2,000 | 500.0 |" in out and "| Hopper-v5 | PPO | 1 | 2,000 | 1000.0 |" in out
+    assert out.startswith("Every run cut first at 2,000 steps (--at-steps).")
+    assert "| 2,000 | 2,000 | not by 2,000 | — |" in out  # not "never": DISC passed PPO's best after the cut
     assert main(["table", str(ppo), str(disc), "--at-steps", "1.5k"]) == 0
     out = capsys.readouterr().out
     assert "| Hopper-v5 | DISC | 1 | 1,500 | 500.0 |" in out and out.count(" 0.2 min |") == 2  # wall time at row 15
@@ -189,3 +191,46 @@ def test_runs_stopped_at_different_steps_also_compare_at_the_common_steps_and_at
         assert len(err) == 1 or "usage" in err[0], err
     assert main(["table", str(ppo), "--at-steps", "50"]) == 2
     assert "no evaluation at or before 50 steps" in capsys.readouterr().err
+
+
+def test_the_common_steps_respect_sparser_grids(tmp_path: Path, capsys) -> None:
+    from discrl.report import aggregate_markdown
+
+    # every run at the budget, PPO evaluated every 5th iteration: its last point 8,192 steps before DISC's
+    disc = _run(tmp_path, "disc", "disc", "Hopper-v5", 0, [(2048 * k, 3000.0) for k in range(1, 490)], 1_000_000)
+    ppo = _run(tmp_path, "ppo", "ppo", "Hopper-v5", 0, [(10240 * k, 1000.0) for k in range(1, 98)], 1_000_000)
+    assert "At each task's common steps" not in aggregate_markdown(group_by_settings([disc, ppo]))[0]
+    # a peer on a grid of 5,000 against 2,048, both stopped before the budget: cut once, it needs no second cut
+    peer = _run(tmp_path, "peer", "ppo", "Pendulum-v1", 0, [(5000 * k, 10.0) for k in range(1, 21)], 100_000)
+    ours = _run(tmp_path, "ours", "disc", "Pendulum-v1", 0, [(2048 * k, 20.0) for k in range(1, 61)], 100_000)
+    capsys.readouterr()
+    assert main(["report", str(peer), str(ours), "--out", str(tmp_path / "out"), "--at-steps", "common"]) == 0
+    aggregate = (tmp_path / "out" / "aggregate.md").read_text()
+    assert "| Pendulum-v1 | 2 | 98,304 to 100,000 | — |" in aggregate and "At each task's common steps" not in aggregate
+    # DISC stopped at 8,192 steps, before PPO's first evaluation (every 5th iteration): no common point
+    short = _run(tmp_path, "short", "disc", "Walker2d-v5", 0, [(2048 * k, 5.0) for k in range(1, 5)], 1_000_000)
+    sparse = _run(tmp_path, "sparse", "ppo", "Walker2d-v5", 0, [(10240 * k, 7.0) for k in range(1, 30)], 1_000_000)
+    text = aggregate_markdown(group_by_settings([short, sparse, disc, ppo]))[0]
+    common = text.split("At each task's common steps")[1]
+    assert "left out, with no evaluation by then (a sparser grid): PPO on Walker2d-v5" in common
+    assert "| PPO | 1 | 1 |" in common and "| DISC | 2 | 2 |" in common  # Hopper's PPO stays; Walker2d's is left out
+    assert main(["table", str(short), str(sparse), "--at-steps", "common"]) == 2
+    assert "first evaluation, at 10,240 steps, comes after 8,192" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("text", "steps"), [("1M", 1_000_000), ("300k", 300_000), ("1e6", 1_000_000),
+                                             ("1.005k", 1005), (" Common ", "common"), ("2048", 2048)])
+def test_at_steps_reads_suffixes_and_rounds(text: str, steps: int | str) -> None:
+    from discrl.cli import _at_steps
+
+    assert _at_steps(text) == steps
+
+
+@pytest.mark.parametrize("text", ["0", "-5", "0.4", "inf", "nan", "k", "soon", "1e400"])
+def test_at_steps_refuses_what_is_not_a_number_of_steps(text: str) -> None:
+    import argparse
+
+    from discrl.cli import _at_steps
+
+    with pytest.raises(argparse.ArgumentTypeError):
+        _at_steps(text)

@@ -426,16 +426,19 @@ AT_STEPS_HELP = ("cut every run at N environment steps (1000000, 1e6, 1M, 300k) 
 
 def _at_steps(text: str) -> int | str:
     """``--at-steps``: 'common', or a positive number of steps (a k or M suffix allowed)."""
+    text = text.strip().lower()
     if text == "common":
         return text
-    scale = {"k": 1_000, "m": 1_000_000}.get(text[-1:].lower(), 1)
+    scale = {"k": 1_000, "m": 1_000_000}.get(text[-1:], 1)
     try:
         steps = float(text[:-1] if scale > 1 else text) * scale
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number of steps or 'common': {text!r}") from None
-    if not (steps >= 1 and math.isfinite(steps)):
+    if not math.isfinite(steps):
+        raise argparse.ArgumentTypeError(f"not a finite number of steps: {text!r}")
+    if round(steps) < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1 step: {text!r}")
-    return int(steps)
+    return round(steps)
 
 
 def _add_view_parsers(sub: argparse._SubParsersAction) -> None:

@@ -64,31 +64,60 @@ def _evaluations(runs: list[Path], at_steps: float | None = None) -> list[tuple[
     data = [read_eval(r) for r in runs]
     if at_steps is None:
         return data
-    cut = [(s[s <= at_steps], r[s <= at_steps]) for s, r in data]
+    cut = _cut(data, at_steps)
     empty = [str(run) for run, (s, _) in zip(runs, cut) if not len(s)]
     if empty:
         raise ReportError(f"no evaluation at or before {at_steps:,.0f} steps in {', '.join(empty)}")
     return cut
 
 
+Evaluations = list[tuple[np.ndarray, np.ndarray]]  # a group's runs' (steps, returns)
+
+
+def _common(evals: Mapping[tuple[str, str], Evaluations]) -> tuple[dict[str, float], set[str]]:
+    """Per task (a group's env label): the fewest steps any of its runs reached, and the tasks where a
+    run stopped short of the furthest by more than the grid's spacing (a run evaluated every k-th
+    iteration may end up to k - 1 iterations before the others without having stopped short)."""
+    ends: dict[str, list[tuple[float, float]]] = {}
+    for (env, _), data in evals.items():
+        ends.setdefault(env, []).extend((float(s[-1]), float(s[0])) for s, _ in data)
+    common = {env: min(last for last, _ in pairs) for env, pairs in ends.items()}
+    short = {env for env, pairs in ends.items()
+             if max(last for last, _ in pairs) - common[env] > max(first for _, first in pairs)}
+    return common, short
+
+
+def _cut(data: Evaluations, at_steps: float) -> Evaluations:
+    return [(s[s <= at_steps], r[s <= at_steps]) for s, r in data]
+
+
+def _cut_note(cut: Mapping[str, float]) -> str:
+    if len(set(cut.values())) == 1:
+        return f"Every run cut first at {next(iter(cut.values())):,.0f} steps (--at-steps)."
+    at = "; ".join(f"{env}: {steps:,.0f}" for env, steps in sorted(cut.items()))
+    return f"Every run cut first (--at-steps) at {at} steps."
+
+
 def common_steps(groups: Mapping[tuple[str, str], list[Path]]) -> dict[str, float]:
     """Per task (a group's env label), the fewest steps any of its runs' evaluations reached."""
-    common: dict[str, float] = {}
-    for (env, _), runs in groups.items():
-        last = min(float(s[-1]) for s, _ in _evaluations(runs))
-        common[env] = min(common.get(env, last), last)
-    return common
+    return _common({key: _evaluations(runs) for key, runs in groups.items()})[0]
 
 
 def _cuts(groups: Mapping[tuple[str, str], list[Path]], at_steps: AtSteps) -> dict[str, float] | None:
     """``at_steps`` as the steps to cut each task's runs at (None: not cut)."""
     if at_steps is None:
         return None
-    if at_steps == "common":
-        return common_steps(groups)
-    if isinstance(at_steps, str) or not at_steps > 0:
-        raise ReportError(f"--at-steps takes a positive number of steps or 'common', not {at_steps!r}")
-    return {env: float(at_steps) for env, _ in groups}
+    if at_steps != "common":
+        if isinstance(at_steps, str) or not at_steps > 0:
+            raise ReportError(f"--at-steps takes a positive number of steps or 'common', not {at_steps!r}")
+        return {env: float(at_steps) for env, _ in groups}
+    common = common_steps(groups)
+    for (env, _), runs in groups.items():
+        for run, (steps, _) in zip(runs, _evaluations(runs)):
+            if steps[0] > common[env]:
+                raise ReportError(f"--at-steps common: {run}'s first evaluation, at {steps[0]:,.0f} steps, comes "
+                                  f"after {common[env]:,.0f}, where {env}'s shortest run stopped")
+    return common
 
 
 class GroupSummary(dict):
@@ -159,23 +188,26 @@ def disc_against_ppo(rows: list[GroupSummary]) -> list[dict]:
     return found
 
 
-def _passed_cell(pair: dict) -> str:
-    """When DISC first reached PPO's best; why not, if it has not (so far, or with too few evaluations)."""
+def _passed_cell(pair: dict, cut: bool = False) -> str:
+    """When DISC first reached PPO's best; why not, if it has not (so far, by the cut, or with too few
+    evaluations)."""
     if not math.isnan(pair["passed_at"]):
         return f"{pair['passed_at']:,.0f} | {pair['passed_at'] / pair['steps']:.0%}"
     if pair["too_few"]:
         return "too few evaluations | —"
+    if cut:
+        return f"not by {pair['steps']:,} | —"  # what came after the cut is not looked at
     return ("not yet" if pair["steps"] < pair["ppo_steps"] else "never") + " | —"  # DISC behind PPO's steps: going on
 
 
-def disc_against_ppo_markdown(pairs: list[dict]) -> str:
+def disc_against_ppo_markdown(pairs: list[dict], cut: bool = False) -> str:
     lines = ["DISC against PPO: the first step at which DISC's seeds' mean 10-point average (full windows) "
              "reached PPO's max average return on the same task.", "",
              "| task | DISC | PPO | PPO's max average return | PPO's steps | DISC's steps | DISC first reached it at "
              "| of DISC's steps |", "|---|---|---|---|---|---|---|---|"]
     for p in pairs:
         lines.append(f"| {p['env']} | {p['disc']} | {p['ppo']} | {p['ppo_best']:.1f} | {p['ppo_steps']:,} | "
-                     f"{p['steps']:,} | {_passed_cell(p)} |")
+                     f"{p['steps']:,} | {_passed_cell(p, cut)} |")
     return "\n".join(lines)
 
 
@@ -208,21 +240,29 @@ def aggregate_markdown(groups: dict[tuple[str, str], list[Path]], cut: Mapping[s
     for (env, _), data in evals.items():
         steps.setdefault(env, []).extend((float(s[-1]), float(s[0])) for s, _ in data)
     lines, scores = _scores_markdown(evals)
-    lines += ["", *_steps_markdown(steps)]
-    common = {env: min(last for last, _ in pairs) for env, pairs in steps.items()}
-    if any(last > common[env] for env, pairs in steps.items() for last, _ in pairs):
-        at_common = {key: kept for key, data in evals.items()
-                     if (kept := [(s[s <= common[key[0]]], r[s <= common[key[0]]]) for s, r in data
-                                  if s[0] <= common[key[0]]])}  # a sparser grid may have no point there
-        lines += ["", "At each task's common steps (every run of a task cut at the fewest steps any of them reached, "
-                  "in the table above), so that a run further along gains nothing from its extra steps:", "",
+    head = [_cut_note(cut), ""] if cut else []
+    lines = head + lines + ["", *_steps_markdown(steps, cut is not None)]
+    common, short = _common(evals)
+    if short:
+        at_common: dict[tuple[str, str], Evaluations] = {}
+        missing = []
+        for (env, label), data in evals.items():
+            kept = [(s, r) for s, r in _cut(data, common[env]) if len(s)] if env in short else data
+            if len(kept) < len(data):
+                missing.append(f"{label} on {env}")
+            if kept:
+                at_common[(env, label)] = kept
+        lines += ["", f"At each task's common steps (every run of {', '.join(sorted(short))} cut at the fewest steps "
+                  "any of that task's runs reached, in the table above), so that a run further along gains nothing "
+                  "from its extra steps" + (f"; left out, with no evaluation by then (a sparser grid): "
+                                           f"{', '.join(sorted(missing))}" if missing else "") + ":", "",
                   *_scores_markdown(at_common)[0]]
     return "\n".join(lines), scores
 
 
 def _scores_markdown(evals: Mapping[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]],
                      ) -> tuple[list[str], dict[str, dict[str, np.ndarray]]]:
-    """The IQM table and the P(DISC > PPO) line of runs' evaluations, grouped as ``groups``; the scores."""
+    """The IQM table and the P(DISC > PPO) line of each group's runs' evaluations; the scores."""
     scores: dict[str, dict[str, np.ndarray]] = {}
     raw: dict[str, dict[str, np.ndarray]] = {}
     left_out: set[str] = set()
@@ -251,11 +291,11 @@ def _scores_markdown(evals: Mapping[tuple[str, str], list[tuple[np.ndarray, np.n
     return lines, scores
 
 
-def _steps_markdown(steps: dict[str, list[tuple[float, float]]]) -> list[str]:
+def _steps_markdown(steps: dict[str, list[tuple[float, float]]], cut: bool = False) -> list[str]:
     """Where each task's runs stopped: a final return is a run's last evaluations, whatever its steps,
     so runs still going (or cut short) enter the scores at the steps they reached. ``steps``: per task,
     each run's (last, first) evaluation step; a run within its grid's spacing of the budget reached it,
-    as in Table 1."""
+    as in Table 1. ``cut``: the runs were cut first (``--at-steps``), so short of the budget by choice."""
     lines = ["The runs' steps per task (their final returns are taken there):", "",
              "| task | runs | steps of the runs | the paper's budget |", "|---|---|---|---|"]
     for env, pairs in sorted(steps.items()):
@@ -264,7 +304,8 @@ def _steps_markdown(steps: dict[str, list[tuple[float, float]]]) -> list[str]:
         low, high = min(values), max(values)
         span = f"{low:,.0f}" if low == high else f"{low:,.0f} to {high:,.0f}"
         short = budget is not None and any(last < budget - max(first, 1) for last, first in pairs)
-        mark = f"{budget:,}" + (" (not every run reached it)" if short else "") if budget else "—"
+        note = " (the runs cut before it)" if cut else " (not every run reached it)"
+        mark = f"{budget:,}" + (note if short else "") if budget else "—"
         lines.append(f"| {env} | {len(values)} | {span} | {mark} |")
     return lines
 
@@ -311,8 +352,10 @@ def _table1_with_wall_times(groups: dict[tuple[str, str], list[Path]], rows: lis
     table[0] += " wall time |"
     table[1] += "---|"
     text = "\n".join(table[:2] + [line + f" {w / 60:.1f} min |" for line, w in zip(table[2:], walls)])
+    if cut:
+        text = _cut_note(cut) + "\n\n" + text
     pairs = disc_against_ppo(rows)
-    return text + ("\n\n" + disc_against_ppo_markdown(pairs) if pairs else "")
+    return text + ("\n\n" + disc_against_ppo_markdown(pairs, cut is not None) if pairs else "")
 
 
 def write_report(runs: list[Path], out: Path, at_steps: AtSteps = None) -> list[Path]:

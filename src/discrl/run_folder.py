@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import json
 import math
 import os
@@ -191,14 +192,12 @@ def _format(value: Any) -> str:
 
 def _parse(text: str) -> tuple[list[str] | None, list[dict[str, str]], bool]:
     """A CSV file's header and its whole rows, and whether any row was dropped: a row written in part
-    (the last line without its newline: a crash, or a writer not done with it) or with a field
-    missing or extra."""
-    lines = text.splitlines()
-    cut = bool(lines) and not text.endswith("\n")
-    reader = csv.DictReader(lines[:-1] if cut else lines)
+    (after the last newline: a crash, or a writer not done with it) or with a field missing or extra."""
+    ended = text[: text.rfind("\n") + 1]
+    reader = csv.DictReader(io.StringIO(ended, newline=""))
     rows = list(reader)
     whole = [r for r in rows if None not in r and None not in r.values()]
-    return reader.fieldnames, whole, cut or len(whole) < len(rows)
+    return reader.fieldnames, whole, len(ended) < len(text) or len(whole) < len(rows)
 
 
 def _number(text: str | None) -> bool:
@@ -213,7 +212,7 @@ def read_rows(path: Path, numbers: tuple[str, ...] = ()) -> list[dict[str, str]]
     is left out, and so is one whose ``numbers`` columns are empty or not finite numbers. A missing
     file has no rows. The one rule by which every reader of a run, running or crashed, takes its rows."""
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # a file saved again by a spreadsheet may start with a BOM
     except FileNotFoundError:
         return []
     return [r for r in _parse(text)[1] if all(_number(r.get(c)) for c in numbers)]
@@ -228,12 +227,10 @@ def last_step(path: Path) -> int:
 def _rewrite(path: Path, columns: tuple[str, ...] | list[str], through_iteration: int | None) -> None:
     """Give an existing CSV today's ``columns`` (new ones empty) and, with ``through_iteration``,
     only the rows of iterations up to it. A row cut short by a crash (no final newline, missing
-    fields, no iteration number) is dropped."""
+    fields, no iteration number) is dropped; an empty file, or a header cut short, gets the header."""
     if not path.exists():
         return
-    header, rows, dropped = _parse(path.read_text())
-    if header is None:
-        return
+    header, rows, dropped = _parse(path.read_text(encoding="utf-8-sig"))
 
     def kept(row: dict[str, str]) -> bool:
         number = row.get("iteration") or ""
