@@ -291,6 +291,28 @@ def test_a_sweep_whose_checkpoint_read_fails_marks_that_run_failed(tmp_path: Pat
         sweep._checkpoint(RunPaths(tmp_path / "run"))  # next_command turns this into a failed outcome
 
 
+@pytest.mark.parametrize("refused", [False, True])
+def test_on_macos_a_checkpoint_reaches_the_disk_with_f_fullfsync(refused: bool, tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    """macOS's fsync leaves data in the drive's cache: F_FULLFSYNC there, fsync where a file system refuses it."""
+    import types
+
+    import discrl.checkpoint as checkpoint
+
+    calls: list[str] = []
+
+    def fake_fcntl(fd: int, command: int) -> int:
+        calls.append("F_FULLFSYNC")
+        if refused:
+            raise OSError("not supported")
+        return 0
+
+    monkeypatch.setattr(checkpoint, "fcntl", types.SimpleNamespace(F_FULLFSYNC=51, fcntl=fake_fcntl))
+    monkeypatch.setattr(checkpoint.os, "fsync", lambda fd: calls.append("fsync"))
+    write_checkpoint({"x": 1}, tmp_path / "latest.pt")
+    assert calls[0] == "F_FULLFSYNC" and ("fsync" in calls) == refused
+    assert read_checkpoint(tmp_path / "latest.pt")["x"] == 1
+
+
 def test_a_write_over_a_previous_that_is_the_same_file_leaves_no_temporary_link(tmp_path: Path) -> None:
     latest, previous = tmp_path / "latest.pt", tmp_path / "previous.pt"
     write_checkpoint({"num_timesteps": 1}, latest)

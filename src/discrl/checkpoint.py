@@ -25,6 +25,11 @@ from typing import Any, BinaryIO
 
 import torch
 
+try:
+    import fcntl
+except ImportError:  # Windows
+    fcntl = None  # type: ignore[assignment]
+
 __all__ = [
     "FORMAT_VERSION", "CheckpointError", "write_checkpoint", "read_checkpoint", "first_good_checkpoint",
     "newest_checkpoint",
@@ -74,7 +79,7 @@ def _write_file(path: Path, state: dict[str, Any]) -> None:
         f.seek(length)
         f.write(FOOTER + digest.encode() + b"\n")
         f.flush()
-        os.fsync(f.fileno())
+        _sync(f.fileno())
 
 
 class _Window(io.RawIOBase):
@@ -115,11 +120,24 @@ class _Window(io.RawIOBase):
         return got
 
 
+def _sync(fd: int) -> None:
+    """Flush a file to the disk itself: on macOS ``F_FULLFSYNC``, since its fsync leaves the data in the
+    drive's cache (a power cut could still lose it); fsync elsewhere, or where the file system refuses it."""
+    full = getattr(fcntl, "F_FULLFSYNC", None) if fcntl is not None else None
+    if full is not None:
+        try:
+            fcntl.fcntl(fd, full)
+            return
+        except OSError:
+            pass
+    os.fsync(fd)
+
+
 def _sync_folder(folder: Path) -> None:
     with contextlib.suppress(OSError):  # not every platform or file system syncs a folder
         fd = os.open(folder, os.O_RDONLY)
         try:
-            os.fsync(fd)
+            _sync(fd)
         finally:
             os.close(fd)
 
@@ -155,7 +173,7 @@ def write_checkpoint(state: dict[str, Any], path: Path, previous: Path | None = 
             except OSError:  # no hard links here: a copy, on the disk before it takes the name
                 shutil.copyfile(path, link)
                 with link.open("rb+") as f:
-                    os.fsync(f.fileno())
+                    _sync(f.fileno())
             _replace(link, previous)
             link.unlink(missing_ok=True)  # left when previous already was this very file (a rename to itself)
         _replace(tmp, path)
