@@ -53,13 +53,14 @@ __all__ = ["GroupSummary", "summarize_group", "summarize_runs", "table1_markdown
 
 WINDOW = 10
 AtSteps = int | float | str | None  # a number of steps, "common" (each task's fewest), or None (the whole runs)
+Evaluations = list[tuple[np.ndarray, np.ndarray]]  # a group's runs' (steps, returns)
 
 
 class ReportError(ValueError):
     """Runs that cannot be reported as asked (no evaluation at or before the steps to cut at)."""
 
 
-def _evaluations(runs: list[Path], at_steps: float | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+def _evaluations(runs: list[Path], at_steps: float | None = None) -> Evaluations:
     """Each run's ``(steps, evaluation returns)``, only those at or before ``at_steps`` when it is given."""
     data = [read_eval(r) for r in runs]
     if at_steps is None:
@@ -69,9 +70,6 @@ def _evaluations(runs: list[Path], at_steps: float | None = None) -> list[tuple[
     if empty:
         raise ReportError(f"no evaluation at or before {at_steps:,.0f} steps in {', '.join(empty)}")
     return cut
-
-
-Evaluations = list[tuple[np.ndarray, np.ndarray]]  # a group's runs' (steps, returns)
 
 
 def _common(evals: Mapping[tuple[str, str], Evaluations]) -> tuple[dict[str, float], set[str]]:
@@ -260,8 +258,10 @@ def aggregate_markdown(groups: dict[tuple[str, str], list[Path]], cut: Mapping[s
     return "\n".join(lines), scores
 
 
-def _scores_markdown(evals: Mapping[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]],
-                     ) -> tuple[list[str], dict[str, dict[str, np.ndarray]]]:
+Scores = dict[str, dict[str, np.ndarray]]  # per algorithm, per task: each run's normalised final return
+
+
+def _scores_markdown(evals: Mapping[tuple[str, str], Evaluations]) -> tuple[list[str], Scores]:
     """The IQM table and the P(DISC > PPO) line of each group's runs' evaluations; the scores."""
     scores: dict[str, dict[str, np.ndarray]] = {}
     raw: dict[str, dict[str, np.ndarray]] = {}
