@@ -72,13 +72,19 @@ def _evaluations(runs: list[Path], at_steps: float | None = None) -> Evaluations
     return cut
 
 
-def _common(evals: Mapping[tuple[str, str], Evaluations]) -> tuple[dict[str, float], set[str]]:
-    """Per task (a group's env label): the fewest steps any of its runs reached, and the tasks where a
-    run stopped short of the furthest by more than the grid's spacing (a run evaluated every k-th
-    iteration may end up to k - 1 iterations before the others without having stopped short)."""
+def _ends(evals: Mapping[tuple[str, str], Evaluations]) -> dict[str, list[tuple[float, float]]]:
+    """Per task (a group's env label), each run's last and first evaluation step (the grid's spacing)."""
     ends: dict[str, list[tuple[float, float]]] = {}
     for (env, _), data in evals.items():
         ends.setdefault(env, []).extend((float(s[-1]), float(s[0])) for s, _ in data)
+    return ends
+
+
+def _common(evals: Mapping[tuple[str, str], Evaluations]) -> tuple[dict[str, float], set[str]]:
+    """Per task: the fewest steps any of its runs reached, and the tasks where a run stopped short of
+    the furthest by more than the grid's spacing (a run evaluated every k-th iteration may end up to
+    k - 1 iterations before the others without having stopped short)."""
+    ends = _ends(evals)
     common = {env: min(last for last, _ in pairs) for env, pairs in ends.items()}
     short = {env for env, pairs in ends.items()
              if max(last for last, _ in pairs) - common[env] > max(first for _, first in pairs)}
@@ -234,12 +240,9 @@ def aggregate_markdown(groups: dict[tuple[str, str], list[Path]], cut: Mapping[s
     then, where a task's runs stopped at different steps, the same at each task's common steps.
     ``cut``: per task, the steps its runs were cut at first (``--at-steps``). The scores are the first's."""
     evals = {key: _evaluations(runs, cut[key[0]] if cut else None) for key, runs in groups.items()}
-    steps: dict[str, list[tuple[float, float]]] = {}  # (last evaluation's step, first's: the grid's spacing)
-    for (env, _), data in evals.items():
-        steps.setdefault(env, []).extend((float(s[-1]), float(s[0])) for s, _ in data)
     lines, scores = _scores_markdown(evals)
     head = [_cut_note(cut), ""] if cut else []
-    lines = head + lines + ["", *_steps_markdown(steps, cut is not None)]
+    lines = head + lines + ["", *_steps_markdown(_ends(evals), cut is not None)]
     common, short = _common(evals)
     if short:
         at_common: dict[tuple[str, str], Evaluations] = {}
