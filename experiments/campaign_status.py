@@ -10,7 +10,6 @@ the last 10 evaluations.
 
 from __future__ import annotations
 
-import csv
 import json
 import statistics
 import sys
@@ -18,12 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from discrl.run_folder import read_rows
+
 
 def status(run: Path) -> dict | None:
-    if not (run / "metrics.csv").is_file():
-        return None
-    with (run / "metrics.csv").open() as f:
-        rows = list(csv.DictReader(f))
+    rows = read_rows(run / "metrics.csv", ("global_step", "wall_time"))  # a row being written left out
     if len(rows) < 2:
         return None
     config = json.loads((run / "config.json").read_text())
