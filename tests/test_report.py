@@ -169,7 +169,7 @@ def test_runs_stopped_at_different_steps_also_compare_at_the_common_steps_and_at
                 [(100 * k, 500.0 if k <= 20 else 5000.0) for k in range(1, 41)], 1_000_000)
     assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
     aggregate = (tmp_path / "out" / "aggregate.md").read_text()
-    whole, common = aggregate.split("At each task's common steps")
+    whole, common = aggregate.split("At common steps:")
     assert "P(DISC > PPO) over Hopper-v5: 1.000" in whole and "| DISC | 1 | 1 | 1.400 |" in whole  # 5000 / 3571.22
     assert "P(DISC > PPO) over Hopper-v5: 0.000" in common and "| DISC | 1 | 1 | 0.140 |" in common  # 500 / 3571.22
     assert "| PPO | 1 | 1 | 0.280 |" in common
@@ -178,13 +178,15 @@ def test_runs_stopped_at_different_steps_also_compare_at_the_common_steps_and_at
     assert main(["table", str(ppo), str(disc), "--at-steps", "common"]) == 0
     out = capsys.readouterr().out
     assert "| Hopper-v5 | DISC | 1 | 2,000 | 500.0 |" in out and "| Hopper-v5 | PPO | 1 | 2,000 | 1000.0 |" in out
-    assert out.startswith("Every run cut first at 2,000 steps (--at-steps).")
+    assert out.startswith("Every run cut first at the fewest steps of its task and schedule (--at-steps common): "
+                          "Hopper-v5 (1M schedule): 2,000.")
     assert "| 2,000 | 2,000 | not by 2,000 | — |" in out  # not "never": DISC passed PPO's best after the cut
     assert main(["table", str(ppo), str(disc), "--at-steps", "1.5k"]) == 0
     out = capsys.readouterr().out
+    assert out.startswith("Every run cut first at 1,500 steps (--at-steps).")
     assert "| Hopper-v5 | DISC | 1 | 1,500 | 500.0 |" in out and out.count(" 0.2 min |") == 2  # wall time at row 15
     assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "cut"), "--at-steps", "common"]) == 0
-    assert "At each task's common steps" not in (tmp_path / "cut" / "aggregate.md").read_text()  # nothing to cut
+    assert "At common steps:" not in (tmp_path / "cut" / "aggregate.md").read_text()  # nothing to cut
     for bad in ("50", "soon", "0"):
         assert main(["table", str(ppo), str(disc), "--at-steps", bad]) == 2
         err = capsys.readouterr().err.strip().splitlines()
@@ -199,19 +201,24 @@ def test_the_common_steps_respect_sparser_grids(tmp_path: Path, capsys) -> None:
     # every run at the budget, PPO evaluated every 5th iteration: its last point 8,192 steps before DISC's
     disc = _run(tmp_path, "disc", "disc", "Hopper-v5", 0, [(2048 * k, 3000.0) for k in range(1, 490)], 1_000_000)
     ppo = _run(tmp_path, "ppo", "ppo", "Hopper-v5", 0, [(10240 * k, 1000.0) for k in range(1, 98)], 1_000_000)
-    assert "At each task's common steps" not in aggregate_markdown(group_by_settings([disc, ppo]))[0]
+    assert "At common steps:" not in aggregate_markdown(group_by_settings([disc, ppo]))[0]
+    # a peer's run on its own 300k schedule, stopped at 20k: compared with nothing on the paper's schedule
+    peer_short = _run(tmp_path, "sac", "ppo", "Hopper-v5", 1, [(2048 * k, 300.0) for k in range(1, 11)], 300_000)
+    peer_done = _run(tmp_path, "trpo", "ppo", "Hopper-v5", 2, [(2048 * k, 900.0) for k in range(1, 148)], 300_000)
+    text = aggregate_markdown(group_by_settings([disc, ppo, peer_short, peer_done]))[0]
+    assert "At common steps: every run of Hopper-v5 (0.3M schedule) cut" in text and "(1M schedule)" not in text
     # a peer on a grid of 5,000 against 2,048, both stopped before the budget: cut once, it needs no second cut
     peer = _run(tmp_path, "peer", "ppo", "Pendulum-v1", 0, [(5000 * k, 10.0) for k in range(1, 21)], 100_000)
     ours = _run(tmp_path, "ours", "disc", "Pendulum-v1", 0, [(2048 * k, 20.0) for k in range(1, 61)], 100_000)
     capsys.readouterr()
     assert main(["report", str(peer), str(ours), "--out", str(tmp_path / "out"), "--at-steps", "common"]) == 0
     aggregate = (tmp_path / "out" / "aggregate.md").read_text()
-    assert "| Pendulum-v1 | 2 | 98,304 to 100,000 | — |" in aggregate and "At each task's common steps" not in aggregate
+    assert "| Pendulum-v1 | 2 | 98,304 to 100,000 | — |" in aggregate and "At common steps:" not in aggregate
     # DISC stopped at 8,192 steps, before PPO's first evaluation (every 5th iteration): no common point
     short = _run(tmp_path, "short", "disc", "Walker2d-v5", 0, [(2048 * k, 5.0) for k in range(1, 5)], 1_000_000)
     sparse = _run(tmp_path, "sparse", "ppo", "Walker2d-v5", 0, [(10240 * k, 7.0) for k in range(1, 30)], 1_000_000)
     text = aggregate_markdown(group_by_settings([short, sparse, disc, ppo]))[0]
-    common = text.split("At each task's common steps")[1]
+    common = text.split("At common steps:")[1]
     assert "left out, with no evaluation by then (a sparser grid): PPO on Walker2d-v5" in common
     assert "| PPO | 1 | 1 |" in common and "| DISC | 2 | 2 |" in common  # Hopper's PPO stays; Walker2d's is left out
     assert main(["table", str(short), str(sparse), "--at-steps", "common"]) == 2

@@ -27,7 +27,7 @@ from __future__ import annotations
 import csv
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Hashable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +44,7 @@ from discrl.runs import (
     paper_figure,
     paper_ppo,
     read_eval,
+    schedule_label,
     wall_time,
 )
 from discrl.statistics import align_on_grid, full_window_average
@@ -54,6 +55,8 @@ __all__ = ["GroupSummary", "summarize_group", "summarize_runs", "table1_markdown
 WINDOW = 10
 AtSteps = int | float | str | None  # a number of steps, "common" (each task's fewest), or None (the whole runs)
 Evaluations = list[tuple[np.ndarray, np.ndarray]]  # a group's runs' (steps, returns)
+Scores = dict[str, dict[str, np.ndarray]]  # per algorithm, per task: each run's normalised final return
+Key = tuple[str, str]  # a group: its task (with env_kwargs) and its algorithm's label (with its settings note)
 
 
 class ReportError(ValueError):
@@ -72,22 +75,29 @@ def _evaluations(runs: list[Path], at_steps: float | None = None) -> Evaluations
     return cut
 
 
-def _ends(evals: Mapping[tuple[str, str], Evaluations]) -> dict[str, list[tuple[float, float]]]:
-    """Per task (a group's env label), each run's last and first evaluation step (the grid's spacing)."""
-    ends: dict[str, list[tuple[float, float]]] = {}
-    for (env, _), data in evals.items():
-        ends.setdefault(env, []).extend((float(s[-1]), float(s[0])) for s, _ in data)
+def _ends(evals: Mapping[Key, Evaluations], sets: Mapping[Key, Hashable] | None = None,
+          ) -> dict[Hashable, list[tuple[float, float]]]:
+    """Each run's last and first evaluation step (the grid's spacing), per task or per ``sets[group]``."""
+    ends: dict[Hashable, list[tuple[float, float]]] = {}
+    for key, data in evals.items():
+        ends.setdefault(sets[key] if sets else key[0], []).extend((float(s[-1]), float(s[0])) for s, _ in data)
     return ends
 
 
-def _common(evals: Mapping[tuple[str, str], Evaluations]) -> tuple[dict[str, float], set[str]]:
-    """Per task: the fewest steps any of its runs reached, and the tasks where a run stopped short of
-    the furthest by more than the grid's spacing (a run evaluated every k-th iteration may end up to
-    k - 1 iterations before the others without having stopped short)."""
-    ends = _ends(evals)
-    common = {env: min(last for last, _ in pairs) for env, pairs in ends.items()}
-    short = {env for env, pairs in ends.items()
-             if max(last for last, _ in pairs) - common[env] > max(first for _, first in pairs)}
+def _comparisons(groups: Mapping[Key, list[Path]]) -> dict[Key, tuple[str, str]]:
+    """Each group's comparison: its task and learning-rate schedule, the runs meant to be compared at equal
+    steps (a peer's 300k-step run is not cut a 10M-step run short, nor the other way round)."""
+    return {key: (key[0], schedule_label(runs[0])) for key, runs in groups.items()}
+
+
+def _common(evals: Mapping[Key, Evaluations], sets: Mapping[Key, tuple[str, str]],
+            ) -> tuple[dict[tuple[str, str], float], set[tuple[str, str]]]:
+    """Per comparison: the fewest steps any of its runs reached, and the comparisons where a run stopped
+    short of the furthest by more than the grid's spacing (a run evaluated every k-th iteration may end
+    up to k - 1 iterations before the others without having stopped short)."""
+    ends = _ends(evals, sets)
+    common = {c: min(last for last, _ in pairs) for c, pairs in ends.items()}
+    short = {c for c, pairs in ends.items() if max(last for last, _ in pairs) - common[c] > max(f for _, f in pairs)}
     return common, short
 
 
@@ -95,33 +105,34 @@ def _cut(data: Evaluations, at_steps: float) -> Evaluations:
     return [(s[s <= at_steps], r[s <= at_steps]) for s, r in data]
 
 
-def _cut_note(cut: Mapping[str, float]) -> str:
-    if len(set(cut.values())) == 1:
-        return f"Every run cut first at {next(iter(cut.values())):,.0f} steps (--at-steps)."
-    at = "; ".join(f"{env}: {steps:,.0f}" for env, steps in sorted(cut.items()))
-    return f"Every run cut first (--at-steps) at {at} steps."
+def _named(comparisons: set[tuple[str, str]] | list[tuple[str, str]]) -> str:
+    return ", ".join(f"{task} ({schedule} schedule)" for task, schedule in sorted(comparisons))
 
 
-def common_steps(groups: Mapping[tuple[str, str], list[Path]]) -> dict[str, float]:
-    """Per task (a group's env label), the fewest steps any of its runs' evaluations reached."""
-    return _common({key: _evaluations(runs) for key, runs in groups.items()})[0]
+def common_steps(groups: Mapping[Key, list[Path]]) -> dict[Key, float]:
+    """Per group: the fewest steps any run of its task and learning-rate schedule reached."""
+    sets = _comparisons(groups)
+    common, _ = _common({key: _evaluations(runs) for key, runs in groups.items()}, sets)
+    return {key: common[sets[key]] for key in groups}
 
 
-def _cuts(groups: Mapping[tuple[str, str], list[Path]], at_steps: AtSteps) -> dict[str, float] | None:
-    """``at_steps`` as the steps to cut each task's runs at (None: not cut)."""
+def _cuts(groups: Mapping[Key, list[Path]], at_steps: AtSteps) -> tuple[dict[Key, float] | None, str]:
+    """``at_steps`` as the steps to cut each group's runs at (None: not cut), and a line that says so."""
     if at_steps is None:
-        return None
+        return None, ""
     if at_steps != "common":
         if isinstance(at_steps, str) or not at_steps > 0:
             raise ReportError(f"--at-steps takes a positive number of steps or 'common', not {at_steps!r}")
-        return {env: float(at_steps) for env, _ in groups}
-    common = common_steps(groups)
-    for (env, _), runs in groups.items():
+        return {key: float(at_steps) for key in groups}, f"Every run cut first at {at_steps:,.0f} steps (--at-steps)."
+    cut = common_steps(groups)
+    for key, runs in groups.items():
         for run, (steps, _) in zip(runs, _evaluations(runs)):
-            if steps[0] > common[env]:
+            if steps[0] > cut[key]:
                 raise ReportError(f"--at-steps common: {run}'s first evaluation, at {steps[0]:,.0f} steps, comes "
-                                  f"after {common[env]:,.0f}, where {env}'s shortest run stopped")
-    return common
+                                  f"after {cut[key]:,.0f}, where the shortest run of its task and schedule stopped")
+    sets = _comparisons(groups)
+    at = "; ".join(f"{_named([c])}: {steps:,.0f}" for c, steps in sorted({sets[k]: v for k, v in cut.items()}.items()))
+    return cut, f"Every run cut first at the fewest steps of its task and schedule (--at-steps common): {at}."
 
 
 class GroupSummary(dict):
@@ -233,38 +244,37 @@ def table1_markdown(rows: list[GroupSummary]) -> str:
     return "\n".join(lines)
 
 
-def aggregate_markdown(groups: dict[tuple[str, str], list[Path]], cut: Mapping[str, float] | None = None,
-                       ) -> tuple[str, dict[str, dict[str, np.ndarray]]]:
+def aggregate_markdown(groups: dict[Key, list[Path]], cut: Mapping[Key, float] | None = None, note: str = "",
+                       ) -> tuple[str, Scores]:
     """IQM of normalised final returns per algorithm over the tasks with a positive reference, and
     P(DISC > PPO) on the raw final returns (a probability needs no common scale) over the tasks both ran;
-    then, where a task's runs stopped at different steps, the same at each task's common steps.
-    ``cut``: per task, the steps its runs were cut at first (``--at-steps``). The scores are the first's."""
-    evals = {key: _evaluations(runs, cut[key[0]] if cut else None) for key, runs in groups.items()}
+    then, where the runs of a task and learning-rate schedule stopped at different steps, the same with
+    them cut at the fewest. ``cut``: per group, the steps its runs were cut at first (``--at-steps``,
+    said by ``note``). The scores are the first's."""
+    evals = {key: _evaluations(runs, cut[key] if cut else None) for key, runs in groups.items()}
     lines, scores = _scores_markdown(evals)
-    head = [_cut_note(cut), ""] if cut else []
-    lines = head + lines + ["", *_steps_markdown(_ends(evals), cut is not None)]
-    common, short = _common(evals)
+    lines = ([note, ""] if note else []) + lines + ["", *_steps_markdown(_ends(evals), cut is not None)]
+    sets = _comparisons(groups)
+    common, short = _common(evals, sets)
     if short:
-        at_common: dict[tuple[str, str], Evaluations] = {}
+        at_common: dict[Key, Evaluations] = {}
         missing = []
         for (env, label), data in evals.items():
-            kept = [(s, r) for s, r in _cut(data, common[env]) if len(s)] if env in short else data
+            c = sets[(env, label)]
+            kept = [(s, r) for s, r in _cut(data, common[c]) if len(s)] if c in short else data
             if len(kept) < len(data):
                 missing.append(f"{label} on {env}")
             if kept:
                 at_common[(env, label)] = kept
-        lines += ["", f"At each task's common steps (every run of {', '.join(sorted(short))} cut at the fewest steps "
-                  "any of that task's runs reached, in the table above), so that a run further along gains nothing "
-                  "from its extra steps" + (f"; left out, with no evaluation by then (a sparser grid): "
-                                           f"{', '.join(sorted(missing))}" if missing else "") + ":", "",
+        lines += ["", f"At common steps: every run of {_named(short)} cut at the fewest steps any run of its task "
+                  "and learning-rate schedule reached (the steps table above), so that a run further along gains "
+                  "nothing from its extra steps" + (f"; left out, with no evaluation by then (a sparser grid): "
+                                                   f"{', '.join(sorted(missing))}" if missing else "") + ".", "",
                   *_scores_markdown(at_common)[0]]
     return "\n".join(lines), scores
 
 
-Scores = dict[str, dict[str, np.ndarray]]  # per algorithm, per task: each run's normalised final return
-
-
-def _scores_markdown(evals: Mapping[tuple[str, str], Evaluations]) -> tuple[list[str], Scores]:
+def _scores_markdown(evals: Mapping[Key, Evaluations]) -> tuple[list[str], Scores]:
     """The IQM table and the P(DISC > PPO) line of each group's runs' evaluations; the scores."""
     scores: dict[str, dict[str, np.ndarray]] = {}
     raw: dict[str, dict[str, np.ndarray]] = {}
@@ -338,25 +348,25 @@ def paper_layout(rows: list[GroupSummary], columns: tuple[str, ...], paper: dict
 def summarize_runs(runs: list[Path], at_steps: AtSteps = None) -> str:
     """``discrl table``: Table 1 of the report for these runs, with each group's mean wall time."""
     groups = group_by_settings(runs)
-    cut = _cuts(groups, at_steps)
-    return _table1_with_wall_times(groups, _rows(groups, cut), cut)
+    cut, note = _cuts(groups, at_steps)
+    return _table1_with_wall_times(groups, _rows(groups, cut), cut, note)
 
 
-def _rows(groups: dict[tuple[str, str], list[Path]], cut: Mapping[str, float] | None) -> list[GroupSummary]:
-    return [summarize_group(env, label, members, cut[env] if cut else None)
+def _rows(groups: dict[Key, list[Path]], cut: Mapping[Key, float] | None) -> list[GroupSummary]:
+    return [summarize_group(env, label, members, cut[(env, label)] if cut else None)
             for (env, label), members in sorted(groups.items())]
 
 
-def _table1_with_wall_times(groups: dict[tuple[str, str], list[Path]], rows: list[GroupSummary],
-                            cut: Mapping[str, float] | None) -> str:
-    walls = [np.mean([wall_time(r, cut[env] if cut else None) for r in members])
-             for (env, _), members in sorted(groups.items())]
+def _table1_with_wall_times(groups: dict[Key, list[Path]], rows: list[GroupSummary],
+                            cut: Mapping[Key, float] | None, note: str = "") -> str:
+    walls = [np.mean([wall_time(r, cut[key] if cut else None) for r in members])
+             for key, members in sorted(groups.items())]
     table = table1_markdown(rows).split("\n")
     table[0] += " wall time |"
     table[1] += "---|"
     text = "\n".join(table[:2] + [line + f" {w / 60:.1f} min |" for line, w in zip(table[2:], walls)])
-    if cut:
-        text = _cut_note(cut) + "\n\n" + text
+    if note:
+        text = note + "\n\n" + text
     pairs = disc_against_ppo(rows)
     return text + ("\n\n" + disc_against_ppo_markdown(pairs, cut is not None) if pairs else "")
 
@@ -366,10 +376,10 @@ def write_report(runs: list[Path], out: Path, at_steps: AtSteps = None) -> list[
     diagnostics, and the performance profile into ``out``; the files written. ``at_steps``: the runs
     cut first (the tables and statistics; the figures show the whole runs)."""
     groups = group_by_settings(runs)
-    cut = _cuts(groups, at_steps)
+    cut, note = _cuts(groups, at_steps)
     rows = _rows(groups, cut)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "table1.md").write_text(_table1_with_wall_times(groups, rows, cut) + "\n")
+    (out / "table1.md").write_text(_table1_with_wall_times(groups, rows, cut, note) + "\n")
     with (out / "table1.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
@@ -380,7 +390,7 @@ def write_report(runs: list[Path], out: Path, at_steps: AtSteps = None) -> list[
     table2 = paper_layout(rows, TABLE2_COLUMNS, PAPER_TABLE2)
     (out / "table2_paper_layout.md").write_text(note + table2 + "\n\nACKTR, Trust-PCL and SQL: the paper's figures "
                                                 "only (no maintained PyTorch implementation to run).\n")
-    text, scores = aggregate_markdown(groups, cut)
+    text, scores = aggregate_markdown(groups, cut, note)
     (out / "aggregate.md").write_text(text + "\n")
     written = [out / "table1.md", out / "table1.csv", out / "table1_paper_layout.md", out / "table2_paper_layout.md",
                out / "aggregate.md"]

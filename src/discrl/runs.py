@@ -21,7 +21,7 @@ from discrl.run_folder import RunPaths, read_rows
 __all__ = [
     "PAPER_TABLE1", "PAPER_TABLE2", "TABLE2_COLUMNS", "paper_column",
     "read_eval", "read_metrics", "run_label", "group_runs", "group_by_settings", "find_runs",
-    "paper_figure", "wall_time", "paper_ppo",
+    "paper_figure", "wall_time", "paper_ppo", "schedule_label",
 ]
 
 # The paper's Table 1 (max average return, v1 tasks, 5 seeds, the budgets of envs.PAPER_TASKS), by today's id.
@@ -155,11 +155,25 @@ def _settings_note(run: Path) -> str:
     changed = [f"{k}={settings[k]}" for k in differing_settings(settings, defaults,
                                                                frozenset({"eval_interval"} | shown_elsewhere))]
     schedule = config.get("schedule_timesteps") or _schedule_from_lr(run, config)
-    samples = config["settings"].get("n_steps", 2048) * config["settings"].get("num_envs", 1)
-    budget = PAPER_TASKS.get(config["env_id"], 1_000_000)
-    if schedule and schedule // samples != budget // samples:  # the lr anneals over K = schedule // samples
+    if schedule and not _is_budget(int(schedule), config):
         changed.append(f"schedule {_steps(int(schedule))}")
     return "; ".join(changed)
+
+
+def _is_budget(schedule: int, config: dict) -> bool:
+    """Whether a schedule anneals as the task's budget does (the paper's; 1M for other tasks): the same
+    number of iterations, K = schedule // samples."""
+    samples = config["settings"].get("n_steps", 2048) * config["settings"].get("num_envs", 1)
+    return schedule // samples == PAPER_TASKS.get(config["env_id"], 1_000_000) // samples
+
+
+def schedule_label(run: Path) -> str:
+    """The learning-rate schedule a run anneals over, spelt as in its settings note ("10M", "0.3M"); the
+    task's budget for a run that recorded none or anneals as the budget does."""
+    config = json.loads(RunPaths(run).config.read_text())
+    schedule = config.get("schedule_timesteps") or _schedule_from_lr(run, config)
+    budget = PAPER_TASKS.get(config["env_id"], 1_000_000)
+    return _steps(int(schedule) if schedule and not _is_budget(int(schedule), config) else budget)
 
 
 def _schedule_from_lr(run: Path, config: dict) -> int | None:
