@@ -22,7 +22,7 @@ LAYERS: list[set[str]] = [
     {"algorithms", "envs", "evaluation", "run_folder", "callbacks", "manifest", "peer_settings"},
     {"rollout", "prepare", "update", "background", "observers", "runs"},
     {"trainer", "peers"},
-    {"plotting", "sweep", "report", "status"},
+    {"plotting", "sweep", "report", "status", "equal_steps"},
     {"cluster"},
     {"cli"},
 ]

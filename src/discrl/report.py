@@ -27,13 +27,15 @@ from __future__ import annotations
 import csv
 import math
 import re
-from collections.abc import Hashable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
+import discrl.equal_steps as equal_steps
 from discrl.aggregate import iqm_with_ci, performance_profile, probability_of_improvement_with_ci, sample_std
 from discrl.envs import PAPER_TASKS
+from discrl.equal_steps import AtSteps, Evaluations, Key, ReportError, common_steps
 from discrl.plotting import plot_diagnostics, plot_profile, plot_runs
 from discrl.runs import (
     PAPER_TABLE1,
@@ -43,8 +45,6 @@ from discrl.runs import (
     paper_column,
     paper_figure,
     paper_ppo,
-    read_eval,
-    schedule_label,
     wall_time,
 )
 from discrl.statistics import align_on_grid, full_window_average
@@ -53,86 +53,7 @@ __all__ = ["GroupSummary", "summarize_group", "summarize_runs", "table1_markdown
            "disc_against_ppo", "common_steps", "ReportError"]
 
 WINDOW = 10
-AtSteps = int | float | str | None  # a number of steps, "common" (each task's fewest), or None (the whole runs)
-Evaluations = list[tuple[np.ndarray, np.ndarray]]  # a group's runs' (steps, returns)
 Scores = dict[str, dict[str, np.ndarray]]  # per algorithm, per task: each run's normalised final return
-Key = tuple[str, str]  # a group: its task (with env_kwargs) and its algorithm's label (with its settings note)
-
-
-class ReportError(ValueError):
-    """Runs that cannot be reported as asked (no evaluation at or before the steps to cut at)."""
-
-
-def _evaluations(runs: list[Path], at_steps: float | None = None) -> Evaluations:
-    """Each run's ``(steps, evaluation returns)``, only those at or before ``at_steps`` when it is given."""
-    data = [read_eval(r) for r in runs]
-    if at_steps is None:
-        return data
-    cut = _cut(data, at_steps)
-    empty = [str(run) for run, (s, _) in zip(runs, cut) if not len(s)]
-    if empty:
-        raise ReportError(f"no evaluation at or before {at_steps:,.0f} steps in {', '.join(empty)}")
-    return cut
-
-
-def _ends(evals: Mapping[Key, Evaluations], sets: Mapping[Key, Hashable] | None = None,
-          ) -> dict[Hashable, list[tuple[float, float]]]:
-    """Each run's last and first evaluation step (the grid's spacing), per task or per ``sets[group]``."""
-    ends: dict[Hashable, list[tuple[float, float]]] = {}
-    for key, data in evals.items():
-        ends.setdefault(sets[key] if sets else key[0], []).extend((float(s[-1]), float(s[0])) for s, _ in data)
-    return ends
-
-
-def _comparisons(groups: Mapping[Key, list[Path]]) -> dict[Key, tuple[str, str]]:
-    """Each group's comparison: its task and learning-rate schedule, the runs meant to be compared at equal
-    steps (a peer's 300k-step run is not cut a 10M-step run short, nor the other way round)."""
-    return {key: (key[0], schedule_label(runs[0])) for key, runs in groups.items()}
-
-
-def _common(evals: Mapping[Key, Evaluations], sets: Mapping[Key, tuple[str, str]],
-            ) -> tuple[dict[tuple[str, str], float], set[tuple[str, str]]]:
-    """Per comparison: the fewest steps any of its runs reached, and the comparisons where a run stopped
-    short of the furthest by more than the grid's spacing (a run evaluated every k-th iteration may end
-    up to k - 1 iterations before the others without having stopped short)."""
-    ends = _ends(evals, sets)
-    common = {c: min(last for last, _ in pairs) for c, pairs in ends.items()}
-    short = {c for c, pairs in ends.items() if max(last for last, _ in pairs) - common[c] > max(f for _, f in pairs)}
-    return common, short
-
-
-def _cut(data: Evaluations, at_steps: float) -> Evaluations:
-    return [(s[s <= at_steps], r[s <= at_steps]) for s, r in data]
-
-
-def _named(comparisons: set[tuple[str, str]] | list[tuple[str, str]]) -> str:
-    return ", ".join(f"{task} ({schedule} schedule)" for task, schedule in sorted(comparisons))
-
-
-def common_steps(groups: Mapping[Key, list[Path]]) -> dict[Key, float]:
-    """Per group: the fewest steps any run of its task and learning-rate schedule reached."""
-    sets = _comparisons(groups)
-    common, _ = _common({key: _evaluations(runs) for key, runs in groups.items()}, sets)
-    return {key: common[sets[key]] for key in groups}
-
-
-def _cuts(groups: Mapping[Key, list[Path]], at_steps: AtSteps) -> tuple[dict[Key, float] | None, str]:
-    """``at_steps`` as the steps to cut each group's runs at (None: not cut), and a line that says so."""
-    if at_steps is None:
-        return None, ""
-    if at_steps != "common":
-        if isinstance(at_steps, str) or not at_steps > 0:
-            raise ReportError(f"--at-steps takes a positive number of steps or 'common', not {at_steps!r}")
-        return {key: float(at_steps) for key in groups}, f"Every run cut first at {at_steps:,.0f} steps (--at-steps)."
-    cut = common_steps(groups)
-    for key, runs in groups.items():
-        for run, (steps, _) in zip(runs, _evaluations(runs)):
-            if steps[0] > cut[key]:
-                raise ReportError(f"--at-steps common: {run}'s first evaluation, at {steps[0]:,.0f} steps, comes "
-                                  f"after {cut[key]:,.0f}, where the shortest run of its task and schedule stopped")
-    sets = _comparisons(groups)
-    at = "; ".join(f"{_named([c])}: {steps:,.0f}" for c, steps in sorted({sets[k]: v for k, v in cut.items()}.items()))
-    return cut, f"Every run cut first at the fewest steps of its task and schedule (--at-steps common): {at}."
 
 
 class GroupSummary(dict):
@@ -145,7 +66,7 @@ class GroupSummary(dict):
 def summarize_group(env_id: str, label: str, runs: list[Path], at_steps: float | None = None) -> GroupSummary:
     """The Table 1 row of one group of seeds (see the module docstring for each entry), from their
     evaluations at or before ``at_steps`` when it is given."""
-    data = _evaluations(runs, at_steps)
+    data = equal_steps.evaluations(runs, at_steps)
     grid, matrix = align_on_grid(data)
     mean = matrix.mean(axis=0)
     best = int(np.argmax(mean))
@@ -251,25 +172,25 @@ def aggregate_markdown(groups: dict[Key, list[Path]], cut: Mapping[Key, float] |
     then, where the runs of a task and learning-rate schedule stopped at different steps, the same with
     them cut at the fewest. ``cut``: per group, the steps its runs were cut at first (``--at-steps``,
     said by ``note``). The scores are the first's."""
-    evals = {key: _evaluations(runs, cut[key] if cut else None) for key, runs in groups.items()}
+    evals = {key: equal_steps.evaluations(runs, cut[key] if cut else None) for key, runs in groups.items()}
     lines, scores = _scores_markdown(evals)
-    lines = ([note, ""] if note else []) + lines + ["", *_steps_markdown(_ends(evals), cut is not None)]
-    sets = _comparisons(groups)
-    common, short = _common(evals, sets)
+    lines = ([note, ""] if note else []) + lines + ["", *_steps_markdown(equal_steps.ends(evals), cut is not None)]
+    sets = equal_steps.comparisons(groups)
+    common, short = equal_steps.common(evals, sets)
     if short:
         at_common: dict[Key, Evaluations] = {}
         missing = []
         for (env, label), data in evals.items():
             c = sets[(env, label)]
-            kept = [(s, r) for s, r in _cut(data, common[c]) if len(s)] if c in short else data
+            kept = [(s, r) for s, r in equal_steps.cut(data, common[c]) if len(s)] if c in short else data
             if len(kept) < len(data):
                 missing.append(f"{label} on {env}")
             if kept:
                 at_common[(env, label)] = kept
-        lines += ["", f"At common steps: every run of {_named(short)} cut at the fewest steps any run of its task "
-                  "and learning-rate schedule reached (the steps table above), so that a run further along gains "
-                  "nothing from its extra steps" + (f"; left out, with no evaluation by then (a sparser grid): "
-                                                   f"{', '.join(sorted(missing))}" if missing else "") + ".", "",
+        left_out = f"; left out, with no evaluation by then (a sparser grid): {', '.join(sorted(missing))}"
+        lines += ["", f"At common steps: every run of {equal_steps.named(short)} cut at the fewest steps any run "
+                  "of its task and learning-rate schedule reached (the steps table above), so that a run further "
+                  "along gains nothing from its extra steps" + (left_out if missing else "") + ".", "",
                   *_scores_markdown(at_common)[0]]
     return "\n".join(lines), scores
 
@@ -348,7 +269,7 @@ def paper_layout(rows: list[GroupSummary], columns: tuple[str, ...], paper: dict
 def summarize_runs(runs: list[Path], at_steps: AtSteps = None) -> str:
     """``discrl table``: Table 1 of the report for these runs, with each group's mean wall time."""
     groups = group_by_settings(runs)
-    cut, note = _cuts(groups, at_steps)
+    cut, note = equal_steps.resolve(groups, at_steps)
     return _table1_with_wall_times(groups, _rows(groups, cut), cut, note)
 
 
@@ -376,7 +297,7 @@ def write_report(runs: list[Path], out: Path, at_steps: AtSteps = None) -> list[
     diagnostics, and the performance profile into ``out``; the files written. ``at_steps``: the runs
     cut first (the tables and statistics; the figures show the whole runs)."""
     groups = group_by_settings(runs)
-    cut, note = _cuts(groups, at_steps)
+    cut, note = equal_steps.resolve(groups, at_steps)
     rows = _rows(groups, cut)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table1.md").write_text(_table1_with_wall_times(groups, rows, cut, note) + "\n")
