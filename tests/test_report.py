@@ -172,7 +172,7 @@ def test_runs_stopped_at_different_steps_also_compare_at_the_common_steps_and_at
     whole, common = aggregate.split("At common steps:")
     assert "P(DISC > PPO) over Hopper-v5: 1.000" in whole and "| DISC | 1 | 1 | 1.400 |" in whole  # 5000 / 3571.22
     assert "P(DISC > PPO) over Hopper-v5: 0.000" in common and "| DISC | 1 | 1 | 0.140 |" in common  # 500 / 3571.22
-    assert "| PPO | 1 | 1 | 0.280 |" in common
+    assert "| PPO | 1 | 1 | 0.280 |" in common and "(Hopper-v5 (1M schedule) at 2,000 steps)" in common
 
     capsys.readouterr()
     assert main(["table", str(ppo), str(disc), "--at-steps", "common"]) == 0
@@ -186,6 +186,8 @@ def test_runs_stopped_at_different_steps_also_compare_at_the_common_steps_and_at
     assert out.startswith("Every run cut first at 1,500 steps (--at-steps).")
     assert "| Hopper-v5 | DISC | 1 | 1,500 | 500.0 |" in out and out.count(" 0.2 min |") == 2  # wall time at row 15
     assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "cut"), "--at-steps", "common"]) == 0
+    assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "cut15"), "--at-steps", "1.5k"]) == 0
+    assert (tmp_path / "cut15" / "aggregate.md").read_text().startswith("Every run cut first at 1,500 steps")
     assert "At common steps:" not in (tmp_path / "cut" / "aggregate.md").read_text()  # nothing to cut
     for bad in ("50", "soon", "0"):
         assert main(["table", str(ppo), str(disc), "--at-steps", bad]) == 2
@@ -206,7 +208,16 @@ def test_the_common_steps_respect_sparser_grids(tmp_path: Path, capsys) -> None:
     peer_short = _run(tmp_path, "sac", "ppo", "Hopper-v5", 1, [(2048 * k, 300.0) for k in range(1, 11)], 300_000)
     peer_done = _run(tmp_path, "trpo", "ppo", "Hopper-v5", 2, [(2048 * k, 900.0) for k in range(1, 148)], 300_000)
     text = aggregate_markdown(group_by_settings([disc, ppo, peer_short, peer_done]))[0]
-    assert "At common steps: every run of Hopper-v5 (0.3M schedule) cut" in text and "(1M schedule)" not in text
+    assert "(Hopper-v5 (0.3M schedule) at 20,480 steps)" in text and "(1M schedule)" not in text
+    # a run on every iteration's grid that stopped short, beside one evaluated every 50th: short by its own grid
+    dense = _run(tmp_path, "dense", "disc", "Ant-v5", 0, [(2048 * k, 1.0) for k in range(1, 60)], 3_000_000)
+    sparse_ant = _run(tmp_path, "sparse_ant", "ppo", "Ant-v5", 0, [(102_400 * k, 1.0) for k in range(1, 3)], 3_000_000)
+    assert "(Ant-v5 (3M schedule) at 120,832 steps)" in aggregate_markdown(group_by_settings([dense, sparse_ant]))[0]
+    # 200k and 250k schedules are two settings, not seeds of one (a schedule to two significant digits)
+    a = _run(tmp_path, "s200", "disc", "Hopper-v5", 0, [(2048 * k, 1.0) for k in range(1, 11)], 200_000)
+    b = _run(tmp_path, "s250", "disc", "Hopper-v5", 1, [(2048 * k, 1.0) for k in range(1, 11)], 250_000)
+    assert set(group_by_settings([a, b])) == {("Hopper-v5", "DISC (schedule 0.2M)"),
+                                              ("Hopper-v5", "DISC (schedule 0.25M)")}
     # a peer on a grid of 5,000 against 2,048, both stopped before the budget: cut once, it needs no second cut
     peer = _run(tmp_path, "peer", "ppo", "Pendulum-v1", 0, [(5000 * k, 10.0) for k in range(1, 21)], 100_000)
     ours = _run(tmp_path, "ours", "disc", "Pendulum-v1", 0, [(2048 * k, 20.0) for k in range(1, 61)], 100_000)

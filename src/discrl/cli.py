@@ -420,8 +420,9 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-AT_STEPS_HELP = ("cut every run at N environment steps (1000000, 1e6, 1M, 300k) or, with 'common', each task's "
-                 "runs at the fewest steps any of them reached, so runs still going compare on one budget")
+AT_STEPS_HELP = ("cut every run at N environment steps (1000000, 1e6, 1M, 300k) or, with 'common', at the fewest "
+                 "steps any run of its task and learning-rate schedule reached, so runs still going compare on one "
+                 "budget")
 
 
 def _at_steps(text: str) -> int | str:

@@ -8,7 +8,7 @@ and schedule: a peer's 300k-step run is another experiment than a 10M-step run o
 
 from __future__ import annotations
 
-from collections.abc import Hashable, Mapping
+from collections.abc import Hashable, Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +18,7 @@ from discrl.runs import read_eval, schedule_label
 __all__ = ["AtSteps", "Evaluations", "Key", "ReportError", "evaluations", "ends", "comparisons", "common", "cut",
            "named", "common_steps", "resolve"]
 
-AtSteps = int | float | str | None  # a number of steps, "common" (each task's fewest), or None (the whole runs)
+AtSteps = int | float | str | None  # steps, "common" (the fewest of a task and schedule), or None (whole runs)
 Evaluations = list[tuple[np.ndarray, np.ndarray]]  # a group's runs' (steps, returns)
 Key = tuple[str, str]  # a group: its task (with env_kwargs) and its algorithm's label (with its settings note)
 
@@ -55,13 +55,14 @@ def comparisons(groups: Mapping[Key, list[Path]]) -> dict[Key, tuple[str, str]]:
 
 
 def common(evals: Mapping[Key, Evaluations], sets: Mapping[Key, tuple[str, str]],
-            ) -> tuple[dict[tuple[str, str], float], set[tuple[str, str]]]:
+           ) -> tuple[dict[tuple[str, str], float], set[tuple[str, str]]]:
     """Per comparison: the fewest steps any of its runs reached, and the comparisons where a run stopped
-    short of the furthest by more than the grid's spacing (a run evaluated every k-th iteration may end
-    up to k - 1 iterations before the others without having stopped short)."""
+    short of the furthest by more than its own grid's spacing (a run evaluated every k-th iteration may
+    end up to k - 1 iterations before the others without having stopped short)."""
     spans = ends(evals, sets)
     fewest = {c: min(last for last, _ in pairs) for c, pairs in spans.items()}
-    short = {c for c, pairs in spans.items() if max(last for last, _ in pairs) - fewest[c] > max(f for _, f in pairs)}
+    furthest = {c: max(last for last, _ in pairs) for c, pairs in spans.items()}
+    short = {c for c, pairs in spans.items() if any(furthest[c] - last > first for last, first in pairs)}
     return fewest, short
 
 
@@ -69,8 +70,10 @@ def cut(data: Evaluations, at_steps: float) -> Evaluations:
     return [(s[s <= at_steps], r[s <= at_steps]) for s, r in data]
 
 
-def named(comparisons: set[tuple[str, str]] | list[tuple[str, str]]) -> str:
-    return ", ".join(f"{task} ({schedule} schedule)" for task, schedule in sorted(comparisons))
+def named(comparisons: Iterable[tuple[str, str]], at: Mapping[tuple[str, str], float] | None = None) -> str:
+    """"Humanoid-v5 (10M schedule)", with " at 800,768" where ``at`` gives the steps of its cut."""
+    return ", ".join(f"{task} ({schedule} schedule)" + (f" at {at[(task, schedule)]:,.0f}" if at else "")
+                     for task, schedule in sorted(comparisons))
 
 
 def common_steps(groups: Mapping[Key, list[Path]]) -> dict[Key, float]:

@@ -14,12 +14,13 @@ Per group of runs (one task, algorithm and settings; the seeds):
 Across tasks, per algorithm: the interquartile mean of each run's final return normalised by the
 paper's PPO figure for its task, with a 95% stratified bootstrap interval, and the probability
 that a DISC run improves on a PPO run with its interval (``discrl.aggregate``), and per task the steps
-at which its runs stopped, since a run still going enters with the final return it has so far. Where a
-task's runs stopped at different steps, the same statistics again with every run of each task cut at
-the fewest steps any of them reached, so that a run further along gains nothing from it.
+at which its runs stopped, since a run still going enters with the final return it has so far. Where the
+runs of a task and learning-rate schedule stopped at different steps, the same statistics again with
+each of them cut at the fewest steps any of them reached (``discrl.equal_steps``), so that a run
+further along gains nothing from it.
 
 ``at_steps`` (``discrl table/report --at-steps``) cuts every run first: at one number of steps, or
-``"common"``, at each task's fewest. The figures always show the whole runs.
+``"common"``, at the fewest of its task and schedule. The figures always show the whole runs.
 """
 
 from __future__ import annotations
@@ -188,9 +189,9 @@ def aggregate_markdown(groups: dict[Key, list[Path]], cut: Mapping[Key, float] |
             if kept:
                 at_common[(env, label)] = kept
         left_out = f"; left out, with no evaluation by then (a sparser grid): {', '.join(sorted(missing))}"
-        lines += ["", f"At common steps: every run of {equal_steps.named(short)} cut at the fewest steps any run "
-                  "of its task and learning-rate schedule reached (the steps table above), so that a run further "
-                  "along gains nothing from its extra steps" + (left_out if missing else "") + ".", "",
+        lines += ["", "At common steps: every run cut at the fewest steps that any run of its task and learning-rate "
+                  f"schedule reached ({equal_steps.named(short, common)} steps), so that a run further along gains "
+                  "nothing from its extra steps" + (left_out if missing else "") + ".", "",
                   *_scores_markdown(at_common)[0]]
     return "\n".join(lines), scores
 
@@ -305,11 +306,12 @@ def write_report(runs: list[Path], out: Path, at_steps: AtSteps = None) -> list[
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    note = ("Max average return ± sample std (seeds) of ours / the paper's, for runs with the paper's settings "
-            "that reached its budget (evaluation every k-th iteration allowed: a sparser grid of the same curve).\n\n")
-    (out / "table1_paper_layout.md").write_text(note + paper_layout(rows, TABLE1_COLUMNS, PAPER_TABLE1) + "\n")
+    layout = ("Max average return ± sample std (seeds) of ours / the paper's, for runs with the paper's settings "
+              "that reached its budget (evaluation every k-th iteration allowed: a sparser grid of the same "
+              "curve).\n\n")
+    (out / "table1_paper_layout.md").write_text(layout + paper_layout(rows, TABLE1_COLUMNS, PAPER_TABLE1) + "\n")
     table2 = paper_layout(rows, TABLE2_COLUMNS, PAPER_TABLE2)
-    (out / "table2_paper_layout.md").write_text(note + table2 + "\n\nACKTR, Trust-PCL and SQL: the paper's figures "
+    (out / "table2_paper_layout.md").write_text(layout + table2 + "\n\nACKTR, Trust-PCL and SQL: the paper's figures "
                                                 "only (no maintained PyTorch implementation to run).\n")
     text, scores = aggregate_markdown(groups, cut, note)
     (out / "aggregate.md").write_text(text + "\n")

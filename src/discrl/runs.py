@@ -21,7 +21,7 @@ from discrl.run_folder import RunPaths, read_rows
 __all__ = [
     "PAPER_TABLE1", "PAPER_TABLE2", "TABLE2_COLUMNS", "paper_column",
     "read_eval", "read_metrics", "run_label", "group_runs", "group_by_settings", "find_runs",
-    "paper_figure", "wall_time", "paper_ppo", "schedule_label",
+    "paper_figure", "wall_time", "paper_ppo", "schedule_of", "schedule_label",
 ]
 
 # The paper's Table 1 (max average return, v1 tasks, 5 seeds, the budgets of envs.PAPER_TASKS), by today's id.
@@ -140,8 +140,9 @@ def find_runs(paths: list[Path]) -> list[Path]:
 
 
 def _steps(n: int) -> str:
-    """``1M`` for a schedule of 1,000,000 steps or one read off the lr as 488 x 2,048 = 999,424; small ones exact."""
-    return f"{round(n / 1e5) / 10:g}M" if n >= 100_000 else f"{n:,}"
+    """A schedule to two significant digits: ``1M`` for 1,000,000 steps or one read off the lr as 488 x 2,048 =
+    999,424, ``0.25M``, ``0.15M`` for 150,000 recorded or 73 x 2,048 read off the lr; small ones exact."""
+    return f"{n / 1e6:.2g}M" if n >= 100_000 else f"{n:,}"
 
 
 def _settings_note(run: Path) -> str:
@@ -167,13 +168,18 @@ def _is_budget(schedule: int, config: dict) -> bool:
     return schedule // samples == PAPER_TASKS.get(config["env_id"], 1_000_000) // samples
 
 
-def schedule_label(run: Path) -> str:
-    """The learning-rate schedule a run anneals over, spelt as in its settings note ("10M", "0.3M"); the
-    task's budget for a run that recorded none or anneals as the budget does."""
+def schedule_of(run: Path) -> int:
+    """The steps a run's learning rate anneals over: recorded, read off its lr, or the task's budget (for a
+    run that recorded none, or whose schedule anneals as the budget does)."""
     config = json.loads(RunPaths(run).config.read_text())
     schedule = config.get("schedule_timesteps") or _schedule_from_lr(run, config)
     budget = PAPER_TASKS.get(config["env_id"], 1_000_000)
-    return _steps(int(schedule) if schedule and not _is_budget(int(schedule), config) else budget)
+    return int(schedule) if schedule and not _is_budget(int(schedule), config) else budget
+
+
+def schedule_label(run: Path) -> str:
+    """A run's schedule spelt as in its settings note: "10M", "0.3M"."""
+    return _steps(schedule_of(run))
 
 
 def _schedule_from_lr(run: Path, config: dict) -> int | None:
