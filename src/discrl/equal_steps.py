@@ -78,8 +78,12 @@ def named(comparisons: Iterable[tuple[str, str]], at: Mapping[tuple[str, str], f
 
 def common_steps(groups: Mapping[Key, list[Path]]) -> dict[Key, float]:
     """Per group: the fewest steps any run of its task and learning-rate schedule reached."""
-    sets = comparisons(groups)
-    fewest, _ = common({key: evaluations(runs) for key, runs in groups.items()}, sets)
+    return _common_steps(groups, {key: evaluations(runs) for key, runs in groups.items()}, comparisons(groups))
+
+
+def _common_steps(groups: Mapping[Key, list[Path]], evals: Mapping[Key, Evaluations],
+                  sets: Mapping[Key, tuple[str, str]]) -> dict[Key, float]:
+    fewest, _ = common(evals, sets)
     return {key: fewest[sets[key]] for key in groups}
 
 
@@ -91,14 +95,14 @@ def resolve(groups: Mapping[Key, list[Path]], at_steps: AtSteps) -> tuple[dict[K
         if isinstance(at_steps, str) or not at_steps > 0:
             raise ReportError(f"--at-steps takes a positive number of steps or 'common', not {at_steps!r}")
         return {key: float(at_steps) for key in groups}, f"Every run cut first at {at_steps:,.0f} steps (--at-steps)."
-    fewest = common_steps(groups)
+    evals, sets = {key: evaluations(runs) for key, runs in groups.items()}, comparisons(groups)
+    fewest = _common_steps(groups, evals, sets)
     for key, runs in groups.items():
-        for run, (steps, _) in zip(runs, evaluations(runs)):
+        for run, (steps, _) in zip(runs, evals[key]):
             if steps[0] > fewest[key]:
                 raise ReportError(f"--at-steps common: {run}'s first evaluation, at {steps[0]:,.0f} steps, comes "
                                   f"after {fewest[key]:,.0f}, where the shortest run of its task and schedule "
                                   "stopped")
-    sets = comparisons(groups)
     per_comparison = sorted({sets[k]: v for k, v in fewest.items()}.items())
     at = "; ".join(f"{named([c])}: {steps:,.0f}" for c, steps in per_comparison)
     return fewest, f"Every run cut first at the fewest steps of its task and schedule (--at-steps common): {at}."

@@ -155,9 +155,9 @@ def _settings_note(run: Path) -> str:
     shown_elsewhere = {"env_kwargs"} | ({"batch_eps"} if algo == "ppo-amber" else set())  # in run_label
     changed = [f"{k}={settings[k]}" for k in differing_settings(settings, defaults,
                                                                frozenset({"eval_interval"} | shown_elsewhere))]
-    schedule = config.get("schedule_timesteps") or _schedule_from_lr(run, config)
-    if schedule and not _is_budget(int(schedule), config):
-        changed.append(f"schedule {_steps(int(schedule))}")
+    schedule = _schedule(run, config)
+    if schedule != PAPER_TASKS.get(config["env_id"], 1_000_000):
+        changed.append(f"schedule {_steps(schedule)}")
     return "; ".join(changed)
 
 
@@ -171,7 +171,10 @@ def _is_budget(schedule: int, config: dict) -> bool:
 def schedule_of(run: Path) -> int:
     """The steps a run's learning rate anneals over: recorded, read off its lr, or the task's budget (for a
     run that recorded none, or whose schedule anneals as the budget does)."""
-    config = json.loads(RunPaths(run).config.read_text())
+    return _schedule(run, json.loads(RunPaths(run).config.read_text()))
+
+
+def _schedule(run: Path, config: dict) -> int:
     schedule = config.get("schedule_timesteps") or _schedule_from_lr(run, config)
     budget = PAPER_TASKS.get(config["env_id"], 1_000_000)
     return int(schedule) if schedule and not _is_budget(int(schedule), config) else budget
