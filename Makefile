@@ -1,4 +1,4 @@
-# discrl: `make demo` trains DISC on Hopper-v5 briefly; `make test` runs the test suite.
+# discrl: `make demo` trains DISC on Hopper-v5 briefly; `make test` runs the test suite (`make test-all` with the slow tests).
 # Both create .venv and install everything on first use.
 
 PYTHON ?= python3
@@ -9,7 +9,7 @@ TORCH_SPEC ?= torch==2.13.0
 DEMO_STEPS ?= 100000
 DEMO_DIR ?= runs/demo
 
-.PHONY: install demo test lint bench clean
+.PHONY: install demo test test-all lint bench clean
 
 $(BIN)/.installed: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -27,8 +27,16 @@ demo: install
 	$(BIN)/discrl table $(DEMO_DIR)
 	@echo "demo run folder: $(DEMO_DIR) (metrics.csv, eval.csv, tb/, checkpoints/); curve: $(DEMO_DIR)/curve.png"
 
+# two pytest-xdist workers; the Ray cluster's tests share one (loadgroup). `make test` leaves out the tests
+# marked slow (minutes each: learning, a Ray node lost, every peer); `make test-all` runs them too.
+TEST_WORKERS ?= 2
+PYTEST := OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
+
 test: install
-	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q
+	$(PYTEST) -m "not slow"
+
+test-all: install
+	$(PYTEST)
 
 lint: install
 	$(BIN)/ruff check src tests bench experiments

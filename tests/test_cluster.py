@@ -19,6 +19,8 @@ from discrl.cli import main
 from discrl.locks import EXIT_BUSY, FolderLock
 from discrl.run_folder import RunPaths
 
+pytestmark = pytest.mark.xdist_group("ray")  # under pytest-xdist, one worker holds the module's one cluster
+
 DATA = Path(__file__).parent / "data"
 SMALL = ["n_steps=256", "eval_episodes=2", "checkpoint_interval=1"]
 CLOCK = {"wall_time", "steps_per_second", "time_sample", "time_prepare", "time_update", "time_eval",
@@ -92,6 +94,7 @@ def _wait_for_a_running_run(out: Path, proc: subprocess.Popen, rows: int, timeou
     raise AssertionError("no run got going")
 
 
+@pytest.mark.slow
 def test_a_lost_node_is_retried_from_the_checkpoint_and_the_results_equal_the_local_pool(
     cluster, tmp_path: Path, capsys
 ) -> None:
@@ -168,6 +171,7 @@ def test_a_run_folder_has_one_writer_and_the_sweep_waits_for_it(tmp_path: Path, 
     assert _iterations(run) == [1, 2]
 
 
+@pytest.mark.slow
 def test_sigterm_to_the_driver_stops_every_run_with_a_checkpoint_and_the_same_command_goes_on(
     cluster, tmp_path: Path
 ) -> None:

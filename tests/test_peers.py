@@ -23,9 +23,10 @@ from discrl.peer_settings import PEERS, zoo_hyperparams  # noqa: E402
 from discrl.run_folder import RunPaths  # noqa: E402
 
 ROW = 256  # environment steps per row in these tests (the protocol's 2,048 in sb3-ppo's test below)
-OFF = {"learning_starts": 100, "buffer_size": 5000}
-FAST = {"sb3-sac": OFF, "sb3-td3": OFF, "sb3-ddpg": OFF, "sb3-ppo": {"n_steps": 128, "batch_size": 64},
-        "sb3-trpo": {"n_steps": 128, "batch_size": 64}}
+# small networks and batches: these tests check the run folder, the protocol and the resume, not learning
+OFF = {"learning_starts": 100, "buffer_size": 5000, "batch_size": 32, "policy_kwargs": {"net_arch": [32, 32]}}
+ON = {"n_steps": 128, "batch_size": 64, "policy_kwargs": {"net_arch": [32, 32]}}
+FAST = {"sb3-sac": OFF, "sb3-td3": OFF, "sb3-ddpg": OFF, "sb3-ppo": ON, "sb3-trpo": ON}
 
 
 def _train_args(algo: str, out: Path, rows: int) -> list[str]:
@@ -56,7 +57,12 @@ def test_the_peers_defaults_are_the_zoo_s_and_the_paper_s_protocol() -> None:
     assert zoo_hyperparams("sb3-sac", "Ant-v5") == {"learning_starts": 10000}
 
 
-@pytest.mark.parametrize("algo", sorted(PEERS))
+# SAC and SB3's PPO stand for the off- and on-policy wrappers in `make test`; the other three share their code
+IN_MAKE_TEST = {"sb3-sac", "sb3-ppo"}
+
+
+@pytest.mark.parametrize("algo", [a if a in IN_MAKE_TEST else pytest.param(a, marks=pytest.mark.slow)
+                                  for a in sorted(PEERS)])
 def test_a_peer_writes_a_run_folder_resumes_after_sigkill_and_sits_beside_disc(algo: str, tmp_path: Path, capsys,
                                                                               disc_run: Path) -> None:
     out = tmp_path / algo
