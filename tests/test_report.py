@@ -107,7 +107,7 @@ def test_the_command_writes_every_file_with_the_aggregate_statistics(tmp_path: P
     aggregate = (tmp_path / "out" / "aggregate.md").read_text()
     assert "P(DISC > PPO) over Hopper-v5: 1.000, 95% interval [1.000, 1.000]" in aggregate
     assert "| DISC | 1 | 3 | 0.840 |" in aggregate  # IQM of (3000, 3001, 3002) / 3571.22
-    assert "| Hopper-v5 | 6 | 2,000 | 1,000,000 (not every run reached it) |" in aggregate  # where the finals are
+    assert "| Hopper-v5 | 1M (not every run reached it) | 6 | 2,000 | 1,000,000 |" in aggregate  # where the finals are
     assert main(["report", str(tmp_path / "nothing-here")]) == 2
 
 
@@ -148,17 +148,21 @@ def test_schedules_batch_eps_and_empty_runs_do_not_mix_and_a_negative_reference_
     assert "P(DISC > PPO) over BipedalWalkerHardcore-v3: 1.000" in text  # on the raw returns
 
 
-def test_the_aggregate_says_where_each_task_s_runs_stopped() -> None:
+def test_the_aggregate_says_where_the_runs_of_each_task_and_schedule_stopped() -> None:
     from discrl.report import _steps_markdown
 
-    lines = _steps_markdown({"Hopper-v5": [(1_001_472, 2048), (1_001_472, 2048)],
-                             "Ant-v5": [(3_000_320, 2048), (55_296, 2048)],
-                             "Humanoid-v5": [(9_994_240, 10_240)],  # evaluated every 5th iteration, at its end
-                             "Pendulum-v1": [(100, 50), (200, 50)]})
-    assert "| Hopper-v5 | 2 | 1,001,472 | 1,000,000 |" in lines  # at the budget: no mark
-    assert "| Ant-v5 | 2 | 55,296 to 3,000,320 | 3,000,000 (not every run reached it) |" in lines
-    assert "| Humanoid-v5 | 1 | 9,994,240 | 10,000,000 |" in lines  # within its grid's spacing, as Table 1 counts
-    assert "| Pendulum-v1 | 2 | 100 to 200 | — |" in lines  # not one of the paper's tasks
+    lines = _steps_markdown({("Hopper-v5", "1M", 999_424): [(1_001_472, 2048), (1_001_472, 2048)],
+                             ("Hopper-v5", "0.3M", 300_000): [(301_056, 2048)],  # a peer's schedule, reached
+                             ("Ant-v5", "3M", 3_000_000): [(3_000_320, 2048), (55_296, 2048)],
+                             ("Humanoid-v5", "10M", 10_000_000): [(9_994_240, 10_240)],  # every 5th iteration
+                             ("Pendulum-v1", "1M", 1_000_000): [(100, 50), (200, 50)]})
+    assert "| Hopper-v5 | 1M | 2 | 1,001,472 | 1,000,000 |" in lines  # at the budget: no mark
+    assert "| Hopper-v5 | 0.3M | 1 | 301,056 | 1,000,000 |" in lines  # at its own schedule: no mark
+    assert "| Ant-v5 | 3M (not every run reached it) | 2 | 55,296 to 3,000,320 | 3,000,000 |" in lines
+    assert "| Humanoid-v5 | 10M | 1 | 9,994,240 | 10,000,000 |" in lines  # within its grid's spacing, as Table 1
+    assert "| Pendulum-v1 | 1M (not every run reached it) | 2 | 100 to 200 | — |" in lines  # not a paper task
+    cut = _steps_markdown({("Ant-v5", "3M", 3_000_000): [(1_000_000, 2048)]}, cut=True)
+    assert "| Ant-v5 | 3M (the runs cut before it) | 1 | 1,000,000 | 3,000,000 |" in cut
 
 
 def test_runs_stopped_at_different_steps_also_compare_at_the_common_steps_and_at_any_steps(
@@ -224,7 +228,7 @@ def test_the_common_steps_respect_sparser_grids(tmp_path: Path, capsys) -> None:
     capsys.readouterr()
     assert main(["report", str(peer), str(ours), "--out", str(tmp_path / "out"), "--at-steps", "common"]) == 0
     aggregate = (tmp_path / "out" / "aggregate.md").read_text()
-    assert "| Pendulum-v1 | 2 | 98,304 to 100,000 | — |" in aggregate and "At common steps:" not in aggregate
+    assert "| Pendulum-v1 | 0.1M | 2 | 98,304 to 100,000 | — |" in aggregate and "At common steps:" not in aggregate
     # DISC stopped at 8,192 steps, before PPO's first evaluation (every 5th iteration): no common point
     short = _run(tmp_path, "short", "disc", "Walker2d-v5", 0, [(2048 * k, 5.0) for k in range(1, 5)], 1_000_000)
     sparse = _run(tmp_path, "sparse", "ppo", "Walker2d-v5", 0, [(10240 * k, 7.0) for k in range(1, 30)], 1_000_000)

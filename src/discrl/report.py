@@ -46,6 +46,7 @@ from discrl.runs import (
     paper_column,
     paper_figure,
     paper_ppo,
+    schedule_of,
     wall_time,
 )
 from discrl.statistics import align_on_grid, full_window_average
@@ -175,8 +176,10 @@ def aggregate_markdown(groups: dict[Key, list[Path]], cut: Mapping[Key, float] |
     said by ``note``). The scores are the first's."""
     evals = {key: equal_steps.evaluations(runs, cut[key] if cut else None) for key, runs in groups.items()}
     lines, scores = _scores_markdown(evals)
-    lines = ([note, ""] if note else []) + lines + ["", *_steps_markdown(equal_steps.ends(evals), cut is not None)]
     sets = equal_steps.comparisons(groups)
+    schedules = {key: (*sets[key], schedule_of(runs[0])) for key, runs in groups.items()}
+    lines = ([note, ""] if note else []) + lines + ["", *_steps_markdown(equal_steps.ends(evals, schedules),
+                                                                          cut is not None)]
     common, short = equal_steps.common(evals, sets)
     if short:
         at_common: dict[Key, Evaluations] = {}
@@ -226,22 +229,23 @@ def _scores_markdown(evals: Mapping[Key, Evaluations]) -> tuple[list[str], Score
     return lines, scores
 
 
-def _steps_markdown(steps: dict[str, list[tuple[float, float]]], cut: bool = False) -> list[str]:
-    """Where each task's runs stopped: a final return is a run's last evaluations, whatever its steps,
-    so runs still going (or cut short) enter the scores at the steps they reached. ``steps``: per task,
-    each run's (last, first) evaluation step; a run within its grid's spacing of the budget reached it,
-    as in Table 1. ``cut``: the runs were cut first (``--at-steps``), so short of the budget by choice."""
-    lines = ["The runs' steps per task (their final returns are taken there):", "",
-             "| task | runs | steps of the runs | the paper's budget |", "|---|---|---|---|"]
-    for env, pairs in sorted(steps.items()):
-        budget = PAPER_TASKS.get(env.split(" ")[0])
+def _steps_markdown(steps: dict[tuple[str, str, int], list[tuple[float, float]]], cut: bool = False) -> list[str]:
+    """Where the runs of each task and learning-rate schedule stopped: a final return is a run's last
+    evaluations, whatever its steps, so runs still going (or cut short) enter the scores at the steps they
+    reached. ``steps``: per (task, schedule label, schedule), each run's (last, first) evaluation step; a run within
+    its grid's spacing of its schedule reached it, as in Table 1. ``cut``: the runs were cut first
+    (``--at-steps``), so short of their schedule by choice."""
+    lines = ["The runs' steps per task and schedule (their final returns are taken there):", "",
+             "| task | schedule | runs | steps of the runs | the paper's budget |", "|---|---|---|---|---|"]
+    for (env, label, schedule), pairs in sorted(steps.items()):
         values = [last for last, _ in pairs]
         low, high = min(values), max(values)
         span = f"{low:,.0f}" if low == high else f"{low:,.0f} to {high:,.0f}"
-        short = budget is not None and any(last < budget - max(first, 1) for last, first in pairs)
+        short = any(last < schedule - max(first, 1) for last, first in pairs)
         note = " (the runs cut before it)" if cut else " (not every run reached it)"
-        mark = f"{budget:,}" + (note if short else "") if budget else "—"
-        lines.append(f"| {env} | {len(values)} | {span} | {mark} |")
+        budget = PAPER_TASKS.get(env)
+        mark = f"{budget:,}" if budget else "—"
+        lines.append(f"| {env} | {label}{note if short else ''} | {len(values)} | {span} | {mark} |")
     return lines
 
 
