@@ -78,6 +78,10 @@ def test_train_eval_resume_plot_table(tmp_path: Path, capsys) -> None:
     assert config["settings"]["n_steps"] == 64 and config["settings"]["clip_eps"] == 0.4
     for key in ("discrl", "torch", "gymnasium", "mujoco", "git_commit"):
         assert key in config["versions"]
+    from importlib.metadata import version
+
+    assert config["versions"]["numpy"] == version("numpy")  # the evaluator's forward pass runs in NumPy
+    assert set(config["versions"]) >= {"box2d", "stable_baselines3", "sb3_contrib"}  # None where not installed
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert len(rows) == 3
     assert any(p.name.startswith("events.out.tfevents") for p in (out / "tb").iterdir())

@@ -160,6 +160,21 @@ def write_error(paths: RunPaths, step: int, iteration: int, exc: BaseException) 
         f.write(head + f"{type(exc).__name__}: {exc}\n" + "".join(lines) + "\n")
 
 
+# Distributions whose builds can move a run's numbers: NumPy runs the evaluator's forward pass, Box2D the
+# BipedalWalkers, and the peers are SB3's; None where one is not installed.
+RECORDED_DISTRIBUTIONS = {"numpy": "numpy", "box2d": "Box2D", "stable_baselines3": "stable-baselines3",
+                          "sb3_contrib": "sb3-contrib"}
+
+
+def _distribution_version(name: str) -> str | None:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return None
+
+
 def environment_versions() -> dict[str, Any]:
     """Versions of the package and of what it runs on, for config.json."""
     import gymnasium
@@ -176,6 +191,7 @@ def environment_versions() -> dict[str, Any]:
         "torch": torch.__version__,
         "gymnasium": gymnasium.__version__,
         "mujoco": mujoco_version,
+        **{key: _distribution_version(name) for key, name in RECORDED_DISTRIBUTIONS.items()},
         "python": platform.python_version(),
         "platform": platform.platform(),
         "git_commit": _git_commit(),
