@@ -7,6 +7,7 @@ import os
 import sys
 import time
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -209,3 +210,34 @@ def test_max_average_return_on_a_common_grid() -> None:
     means = matrix.mean(axis=0)
     assert best == pytest.approx(means.max()) and at == grid[np.argmax(means)]
     assert std == pytest.approx(matrix[:, np.argmax(means)].std())
+
+
+class _RemembersEpisodes(gym.Env):
+    """A task whose reset keeps something of the episodes before it, as a Box2D world keeps its contacts."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self) -> None:
+        self.history = 0.0
+
+    def reset(self, *, seed=None, options=None):  # noqa: ANN001, ANN202
+        super().reset(seed=seed)
+        self.t = 0
+        return np.array([self.np_random.normal() + self.history], np.float32), {}
+
+    def step(self, action):  # noqa: ANN001, ANN202
+        self.t += 1
+        self.history += 1e-3 * float(action[0])
+        return np.array([self.np_random.normal() + self.history], np.float32), float(action[0]), False, self.t >= 5, {}
+
+
+def test_an_episode_s_return_does_not_depend_on_the_episodes_its_environment_ran_before() -> None:
+    gym.register("RemembersEpisodes-v0", entry_point=_RemembersEpisodes)
+    policy = lambda obs: np.tanh(obs)  # noqa: E731
+    alone = {e: Evaluator("RemembersEpisodes-v0", 4, 100, slots=1).run_episodes(policy, 7, iter([e, None]).__next__)
+             for e in range(4)}
+    one_env = Evaluator("RemembersEpisodes-v0", 4, 100, slots=1)
+    assert one_env.run_episodes(policy, 7, iter([3, 2, 1, 0, None]).__next__) == {e: alone[e][e] for e in range(4)}
+    assert one_env.fresh_env_per_episode
+    assert not Evaluator("Hopper-v5", 2, 100).fresh_env_per_episode  # MuJoCo's reset restores everything

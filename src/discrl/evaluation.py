@@ -6,6 +6,7 @@ the statistics over seeds are ``discrl.statistics``.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -13,7 +14,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from discrl.envs import _make
+from discrl.envs import _make, unsaveable_reason
 from discrl.normalization import normalize_array
 from discrl.policy import NumpyActor
 
@@ -55,6 +56,9 @@ class Evaluator:
     of one ``[episodes, obs_dim]`` array that the policy sees whole, so its trajectory does not
     depend on which episodes run beside it, or in which process: an evaluation split between
     processes (``run_episodes`` with a shared ``claim``) gives the same returns as ``run``.
+    Nor on the episodes run before it: MuJoCo's reset restores the whole simulator, but a Box2D
+    world keeps its contact and broad-phase state across resets, so every episode of a task that
+    is not MuJoCo's starts in a newly made environment (``fresh_env_per_episode``).
     ``policy`` maps a batch of *raw* observations to actions; the caller freezes the normalisation
     statistics inside it. At most ``max_steps // episodes`` environment steps per episode.
     ``env_kwargs`` go to ``gymnasium.make``.
@@ -69,7 +73,10 @@ class Evaluator:
         env_kwargs: Mapping[str, Any] | None = None,
     ) -> None:
         self.episodes = episodes
-        self.envs: list[gym.Env] = [_make(env_id, env_kwargs) for _ in range(slots or episodes)]
+        self._make = functools.partial(_make, env_id, env_kwargs)
+        self.envs: list[gym.Env] = [self._make() for _ in range(slots or episodes)]
+        self.fresh_env_per_episode = unsaveable_reason(self.envs[0]) is not None
+        self._used = [False] * len(self.envs)  # whether the slot's environment has run an episode
         self.max_episode_steps = max(1, max_steps // episodes)
         space = self.envs[0].action_space
         self.low, self.high = space.low, space.high  # type: ignore[attr-defined]
@@ -93,6 +100,10 @@ class Evaluator:
                     claiming = False
                     break
                 k = free.pop()
+                if self._used[k] and self.fresh_env_per_episode:
+                    self.envs[k].close()
+                    self.envs[k] = self._make()
+                self._used[k] = True
                 first = np.asarray(self.envs[k].reset(seed=seed + episode)[0])
                 if obs is None:
                     obs = np.zeros((self.episodes, *first.shape), dtype=first.dtype)
