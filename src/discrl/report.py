@@ -237,7 +237,7 @@ def _steps_markdown(steps: dict[tuple[str, str, int], list[tuple[float, float]]]
     (``--at-steps``), so short of their schedule by choice."""
     lines = ["The runs' steps per task and schedule (their final returns are taken there):", "",
              "| task | schedule | runs | steps of the runs | the paper's budget |", "|---|---|---|---|---|"]
-    for (env, label, schedule), pairs in sorted(steps.items()):
+    for (env, label, schedule), pairs in sorted(steps.items(), key=lambda item: (item[0][0], item[0][2])):
         values = [last for last, _ in pairs]
         low, high = min(values), max(values)
         span = f"{low:,.0f}" if low == high else f"{low:,.0f} to {high:,.0f}"
