@@ -160,10 +160,11 @@ def write_error(paths: RunPaths, step: int, iteration: int, exc: BaseException) 
         f.write(head + f"{type(exc).__name__}: {exc}\n" + "".join(lines) + "\n")
 
 
-# Distributions whose builds can move a run's numbers: NumPy runs the evaluator's forward pass, Box2D the
-# BipedalWalkers, and the peers are SB3's; None where one is not installed.
-RECORDED_DISTRIBUTIONS = {"numpy": "numpy", "box2d": "Box2D", "stable_baselines3": "stable-baselines3",
-                          "sb3_contrib": "sb3-contrib"}
+# Distributions whose builds can move a run's numbers: the simulators (MuJoCo, Box2D), NumPy (the
+# evaluator's forward pass) and the peers' SB3; None where one is not installed. Read from the installed
+# metadata, so that writing config.json imports none of them.
+RECORDED_DISTRIBUTIONS = {"mujoco": "mujoco", "numpy": "numpy", "box2d": "Box2D",
+                          "stable_baselines3": "stable-baselines3", "sb3_contrib": "sb3-contrib"}
 
 
 def _distribution_version(name: str) -> str | None:
@@ -180,17 +181,10 @@ def environment_versions() -> dict[str, Any]:
     import gymnasium
     import torch
 
-    try:
-        import mujoco
-
-        mujoco_version: str | None = mujoco.__version__
-    except ImportError:
-        mujoco_version = None
     return {
         "discrl": __version__,
         "torch": torch.__version__,
         "gymnasium": gymnasium.__version__,
-        "mujoco": mujoco_version,
         **{key: _distribution_version(name) for key, name in RECORDED_DISTRIBUTIONS.items()},
         "python": platform.python_version(),
         "platform": platform.platform(),
