@@ -112,6 +112,21 @@ def test_sb3_ppo_evaluates_every_2048_steps_with_10_episodes(tmp_path: Path, cap
     assert config["sb3_hyperparams"] == zoo_hyperparams("sb3-ppo", "Hopper-v5")
 
 
+def test_a_peer_that_ends_between_two_rows_leaves_latest_pt_at_its_target(tmp_path: Path, capsys) -> None:
+    """SAC stops at its target exactly, here 50 steps after a row whose iteration is a checkpoint's: latest.pt
+    must still be written at the end, or every later sweep would take the finished run for a stopped one."""
+    from discrl.sweep import Job, command
+
+    out = tmp_path / "sac"
+    sets = ["n_steps=100", "checkpoint_interval=2", "eval_episodes=1",
+            f"hyperparams={json.dumps({**OFF, 'learning_starts': 50})}"]
+    assert main(["train", "--algo", "sb3-sac", "--env", "Pendulum-v1", "--timesteps", "250", "--out", str(out),
+                 "--no-progress", *[arg for item in sets for arg in ("--set", item)]]) == 0
+    capsys.readouterr()
+    latest = read_checkpoint(RunPaths(out).latest)
+    assert (latest["iteration"], latest["num_timesteps"], latest["replay_buffer"]["pos"]) == (2, 250, 250)
+    assert command(Job("sb3-sac", "Pendulum-v1", 0, 250, 250, out), sets, 1) is None  # done: nothing to resume
+
 @pytest.mark.parametrize("bad,said", [
     ('hyperparams={"learning_rat": 0.1}', "'learning_rat' is not an argument of SAC"),
     ("eval_episodes=0", "eval_episodes: must be at least 1"),

@@ -84,7 +84,9 @@ class Checkpoints(Observer):
 
     def __init__(self, paths: RunPaths) -> None:
         self.paths = paths
-        self.saved_at = -1  # the iteration of the last latest.pt written in this learn() call
+        # the step of the last latest.pt written in this learn() call: a peer's learn ends between two rows,
+        # at its target, so the step, not the iteration, says whether latest.pt is the end
+        self.saved_at = -1
 
     def on_start(self, model: Trainer) -> None:
         self.saved_at = -1
@@ -98,13 +100,13 @@ class Checkpoints(Observer):
             self._save_latest(model)
 
     def on_end(self, model: Trainer) -> None:
-        if self.saved_at != model.iteration:
+        if self.saved_at != model.num_timesteps:
             self._save_latest(model)
         model.save(self.paths.final)
 
     def _save_latest(self, model: Trainer) -> None:
         model.save(self.paths.latest, include_replay=True, previous=self.paths.previous)
-        self.saved_at = model.iteration
+        self.saved_at = model.num_timesteps
 
 
 class ProgressBar(Observer):
