@@ -83,6 +83,23 @@ def test_what_a_lock_file_s_text_alone_does_not_make_running(tmp_path: Path) -> 
         assert run_status(paths.root).state == "stopped"
 
 
+@pytest.mark.skipif(not Path("/proc/locks").is_file(), reason="Linux's /proc/locks")
+def test_a_lock_whose_device_proc_locks_names_otherwise_as_btrfs_does(tmp_path: Path) -> None:
+    """On btrfs /proc/locks gives another device number than stat: the file's inode and the pid that the
+    lock file names then tell the holder; the inode alone, with another pid, does not."""
+    from discrl.status import _held
+
+    paths = _run(tmp_path / "r", [2048], [1.0])
+    with FolderLock(paths.lock):
+        ino = str(paths.lock.stat().st_ino)
+        ours = [ln for ln in Path("/proc/locks").read_text().splitlines() if ln.split()[5].endswith(f":{ino}")]
+        assert ours and _held(paths.lock) is True
+        other_device = "\n".join(ln.replace(ln.split()[5], f"00:99:{ino}") for ln in ours)
+        assert _held(paths.lock, other_device) is True
+        assert _held(paths.lock, other_device.replace(f" {os.getpid()} ", " 1 ")) is False
+    assert _held(paths.lock) is False
+
+
 def test_a_resumed_run_s_old_error_a_peer_at_its_target_and_odd_folders(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
     resumed = _run(tmp_path / "resumed", [2048, 4096], [1.0, 2.0])
     resumed.latest.write_bytes(b"x")

@@ -70,15 +70,31 @@ def _holder(lock: Path) -> tuple[int, str] | None:
     return None
 
 
-def _held(lock: Path) -> bool | None:
-    """Whether a process on this machine holds ``lock`` (Linux's /proc/locks, read without taking a lock);
-    None where that cannot be told."""
+def _held(lock: Path, table: str | None = None) -> bool | None:
+    """Whether a process on this machine holds ``lock``, from ``table`` (Linux's /proc/locks, read without
+    taking a lock); None where that cannot be told.
+
+    A line ``N: FLOCK ADVISORY WRITE PID MAJ:MIN:INODE 0 EOF`` names the file by device and inode. On btrfs
+    (a device per subvolume) and on some overlay file systems that device is not the one ``stat`` gives,
+    so a line with the file's inode counts too when its pid is the one the lock file names.
+    """
     try:
-        stat, table = lock.stat(), Path("/proc/locks").read_text()
+        stat = lock.stat()
+        table = Path("/proc/locks").read_text() if table is None else table
     except OSError:
         return None
-    inode = f"{os.major(stat.st_dev):02x}:{os.minor(stat.st_dev):02x}:{stat.st_ino}"
-    return any(f" {inode} " in line and "FLOCK" in line for line in table.splitlines())
+    device = f"{os.major(stat.st_dev):02x}:{os.minor(stat.st_dev):02x}"
+    holder = _holder(lock)
+    named_pid = str(holder[0]) if holder is not None and holder[1] == socket.gethostname() else None
+    for line in table.splitlines():
+        fields = line.split()
+        if "FLOCK" not in fields or fields.index("FLOCK") + 4 >= len(fields):
+            continue
+        at = fields.index("FLOCK")
+        pid, (dev, _, ino) = fields[at + 3], fields[at + 4].rpartition(":")
+        if ino == str(stat.st_ino) and (dev == device or pid == named_pid):
+            return True
+    return False
 
 
 def _alive(pid: int) -> bool:
