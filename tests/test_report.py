@@ -256,3 +256,16 @@ def test_at_steps_refuses_what_is_not_a_number_of_steps(text: str) -> None:
 
     with pytest.raises(argparse.ArgumentTypeError):
         _at_steps(text)
+
+
+def test_seeds_of_one_group_that_share_no_steps_are_one_line_not_a_traceback(tmp_path: Path, capsys) -> None:
+    """Seed 1 was evaluated every 5th iteration and seed 0 stopped before its first evaluation: their
+    curves have no common grid, so table, report and plot each say so in one line and exit with status 2."""
+    a = _run(tmp_path / "runs", "s0", "disc", "Pendulum-v1", 0, [(2048, 1.0), (4096, 2.0)], schedule=40960)
+    b = _run(tmp_path / "runs", "s1", "disc", "Pendulum-v1", 1, [(10240, 3.0), (20480, 4.0)], schedule=40960)
+    for args in (["table", str(a), str(b)], ["report", str(tmp_path / "runs"), "--out", str(tmp_path / "r")],
+                 ["plot", str(a), str(b), "-o", str(tmp_path / "c.png")]):
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert "share no steps" in err and f"{a} from 2,048 to 4,096" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "c.png").exists()

@@ -249,9 +249,13 @@ def _run_folders(paths: list[str]) -> list[Path]:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from discrl.plotting import plot_runs
+    from discrl.report import ReportError
 
-    out = plot_runs(_run_folders(args.runs), Path(args.output), window=args.window, title=args.title,
-                    against=tuple(dict.fromkeys(args.against)))
+    try:
+        out = plot_runs(_run_folders(args.runs), Path(args.output), window=args.window, title=args.title,
+                        against=tuple(dict.fromkeys(args.against)))
+    except ReportError as exc:
+        raise UsageError(str(exc)) from None
     print(f"figure: {out}")
     return 0
 

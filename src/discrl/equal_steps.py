@@ -28,15 +28,22 @@ class ReportError(ValueError):
 
 
 def evaluations(runs: list[Path], at_steps: float | None = None) -> Evaluations:
-    """Each run's ``(steps, evaluation returns)``, only those at or before ``at_steps`` when it is given."""
+    """Each run's ``(steps, evaluation returns)``, only those at or before ``at_steps`` when it is given.
+
+    The runs are the seeds of one group, to be averaged on one grid of steps: runs whose evaluations
+    share no stretch of steps (one stopped before another's first evaluation) raise ``ReportError``.
+    """
     data = [read_eval(r) for r in runs]
-    if at_steps is None:
-        return data
-    kept = cut(data, at_steps)
-    empty = [str(run) for run, (s, _) in zip(runs, kept) if not len(s)]
-    if empty:
-        raise ReportError(f"no evaluation at or before {at_steps:,.0f} steps in {', '.join(empty)}")
-    return kept
+    if at_steps is not None:
+        data = cut(data, at_steps)
+        empty = [str(run) for run, (s, _) in zip(runs, data) if not len(s)]
+        if empty:
+            raise ReportError(f"no evaluation at or before {at_steps:,.0f} steps in {', '.join(empty)}")
+    if all(len(s) for s, _ in data) and max(s[0] for s, _ in data) > min(s[-1] for s, _ in data):
+        spans = ", ".join(f"{run} from {s[0]:,.0f} to {s[-1]:,.0f}" for run, (s, _) in zip(runs, data))
+        raise ReportError(f"seeds of one group share no steps to average them on (evaluations: {spans}): "
+                          f"train the shorter runs on, or leave them out")
+    return data
 
 
 def ends(evals: Mapping[Key, Evaluations], sets: Mapping[Key, Hashable] | None = None,

@@ -15,8 +15,9 @@ from typing import Any
 
 import numpy as np
 
+from discrl.equal_steps import evaluations
 from discrl.run_folder import RunPaths
-from discrl.runs import group_by_settings, paper_figure, read_eval, read_metrics, run_label
+from discrl.runs import group_by_settings, paper_figure, read_metrics, run_label
 from discrl.statistics import align_on_grid, full_window_average
 
 __all__ = ["plot_runs", "plot_diagnostics", "plot_profile", "CURVE_CAPTION"]
@@ -63,8 +64,7 @@ def _wall_minutes(members: list[Path], grid: np.ndarray) -> np.ndarray:
 
 
 def _curve(ax: Any, label: str, members: list[Path], env: str, window: int, against: str = "steps") -> None:
-    data = [read_eval(r) for r in members]
-    steps, matrix = align_on_grid(data)
+    steps, matrix = align_on_grid(evaluations(members))
     grid = steps if against == "steps" else _wall_minutes(members, steps)
     smooth = np.stack([full_window_average(row, window) for row in matrix]) if len(grid) >= window else None
     seeds = f"{len(members)} seed{'s' if len(members) > 1 else ''}"
