@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import re
 import signal
 import subprocess
@@ -85,7 +86,13 @@ def test_a_sweep_runs_skips_and_resumes(tmp_path: Path, capsys) -> None:
     assert re.search(r"\| Pendulum-v1 \| DISC \([^|]*\) \| 2 \| 64 \|", text), text  # DISC with TINY's settings
     assert main(_sweep_args(out, "--timesteps", "192", "--stop-after", "64")) == 0
     assert capsys.readouterr().out.count("done ") == 2  # nothing run twice
-    assert main(_sweep_args(out, "--timesteps", "192")) == 0
+    assert main(_sweep_args(out, "--timesteps", "256")) == 1  # a mistyped schedule: refused, nothing started
+    text = capsys.readouterr().out
+    assert text.count("REFUSED  disc_Pendulum-v1_s") == 2 and "give --timesteps 192" in text, text
+    assert "2 of 2 not started as they stand" in text and "start " not in text and "resume " not in text
+    manifest = json.loads((out / "sweep.json").read_text())["runs"]
+    assert {r["state"] for r in manifest.values()} == {"refused"}
+    assert main(_sweep_args(out, "--timesteps", "192")) == 0  # the arguments mended: looked at again, resumed
     assert capsys.readouterr().out.count("resume ") == 2
     for seed in (0, 1):
         assert _iterations(out / f"disc_Pendulum-v1_s{seed}") == [1, 2, 3]

@@ -160,7 +160,7 @@ def remote_attempt(job: Job, overrides: Sequence[str], threads: int, events: Any
     out = job.run_dir.parent
     token_file = out / SWEEP_ID
     if not token_file.is_file() or token_file.read_text().strip() != token:
-        return Outcome(job.name, "failed", 0, error=f"{out} on node {node} is not the driver's "
+        return Outcome(job.name, "refused", 0, error=f"{out} on node {node} is not the driver's "
                        f"folder: --out must be storage that every node shares")
     _start_over_if_ours(job, token)
     with RunPaths(job.run_dir).sweep_log.open("a") as log:
@@ -312,7 +312,7 @@ class _Driver:
             what = (f"{job.name} needs {self.threads} CPUs and {need / 2**30:.1f} GiB; the largest node has "
                     f"{self.cpus:g} and {self.memory / 2**30:.1f} GiB")
             if self.local:  # nothing will come to run it
-                self.report.outcome(job, Outcome(job.name, "failed", steps_done(job.run_dir), error=what))
+                self.report.outcome(job, Outcome(job.name, "refused", steps_done(job.run_dir), error=what))
                 return
             self.report.say(f"warning  {what}: it waits for a node that fits (an autoscaler's)")
         options = {"num_cpus": self.threads, "memory": need, "max_retries": self.retries,

@@ -1,9 +1,11 @@
 """``OUT/sweep.json``: what a sweep knows of each of its runs, rewritten atomically as it changes.
 
-Each run: ``state`` (``pending``, ``running``, ``done``, ``stopped``, ``failed``), ``attempts``
-(processes started for it, over every sweep of the folder), ``node`` (where the last one ran),
-``last_step`` (its metrics.csv), ``error`` (why it failed) and ``updated``. A sweep run again
-reads it: a run marked failed stays failed unless asked to retry it, and the attempts add up.
+Each run: ``state`` (``pending``, ``running``, ``done``, ``stopped``, ``failed``, ``refused``),
+``attempts`` (processes started for it, over every sweep of the folder), ``node`` (where the last one
+ran), ``last_step`` (its metrics.csv), ``error`` (why it failed or was refused) and ``updated``. A
+sweep run again reads it: a run marked failed (its process failed) stays failed unless asked to retry
+it, a refused one (its folder could not be continued with the sweep's arguments) is looked at again,
+and the attempts add up.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ __all__ = ["Manifest", "MANIFEST_NAME", "STATES"]
 
 MANIFEST_NAME = "sweep.json"
 MANIFEST_FORMAT = 1
-STATES = ("pending", "running", "done", "stopped", "failed")
+STATES = ("pending", "running", "done", "stopped", "failed", "refused")
 
 
 class Manifest:

@@ -132,7 +132,8 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
 @dataclass(frozen=True)
 class Outcome:
     """How one attempt at a job ended: ``done`` (at its target already), ``finished``, ``stopped``
-    (by a signal, with a checkpoint), ``failed`` (``error`` says why) or ``not started``."""
+    (by a signal, with a checkpoint), ``failed`` (its process; ``error`` says why), ``refused`` (no
+    process: the folder cannot be continued as asked; ``error`` says why) or ``not started``."""
 
     name: str
     state: str
@@ -197,11 +198,12 @@ def _last_line(log: Path) -> str | None:
 
 
 def next_command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Outcome:
-    """``command(job)``, or the outcome when no process is needed (``done``) or possible (``failed``)."""
+    """``command(job)``, or the outcome when no process is needed (``done``) or possible (``refused``: the
+    folder cannot be continued with these arguments, which the next sweep looks at again)."""
     try:
         args = command(job, overrides, threads)
     except SweepError as exc:
-        return Outcome(job.name, "failed", steps_done(job.run_dir), error=str(exc))
+        return Outcome(job.name, "refused", steps_done(job.run_dir), error=str(exc))
     return Outcome(job.name, "done", steps_done(job.run_dir)) if args is None else args
 
 
@@ -263,7 +265,8 @@ class Report:
     def __init__(self, out: Path, backend: str) -> None:
         self.manifest = Manifest(out, backend)
         self.show_node = backend != "local"
-        self.failed: list[str] = []
+        self.failed: list[str] = []  # a process failed by itself: left alone by later sweeps unless retried
+        self.refused: list[str] = []  # not started as the folder and the arguments stand: looked at again
         self._said = threading.Lock()
 
     def say(self, message: str) -> None:
@@ -313,6 +316,9 @@ class Report:
             see = f"; see {job.name}.log" if (outcome.error or "").startswith("exit ") else ""
             self.say(f"FAILED   {job.name} ({outcome.error}{see})")
             self.failed.append(job.name)
+        elif outcome.state == "refused":
+            self.say(f"REFUSED  {job.name} ({outcome.error})")
+            self.refused.append(job.name)
 
     def refresh_steps(self, jobs: Sequence[Job]) -> None:
         """The last step of every running run, from its metrics.csv."""
@@ -323,10 +329,12 @@ class Report:
     def exit_status(self, total: int, signum: int | None) -> int:
         if self.failed:
             print(f"sweep: {len(self.failed)} of {total} failed: {', '.join(self.failed)}")
+        if self.refused:
+            print(f"sweep: {len(self.refused)} of {total} not started as they stand: {', '.join(self.refused)}")
         if signum is not None:
             print("sweep: stopped; the same command goes on from the checkpoints")
             return 128 + signum
-        return 1 if self.failed else 0
+        return 1 if self.failed or self.refused else 0
 
 
 class _LocalRuns(Processes, SignalScope):
