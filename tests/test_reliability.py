@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -283,12 +284,36 @@ def test_a_sweep_whose_checkpoint_read_fails_marks_that_run_failed(tmp_path: Pat
     import discrl.sweep as sweep
     from discrl.run_folder import RunPaths
 
-    def failing_disk(candidates: object) -> None:
+    def failing_disk(candidates: object, tensors: bool = True) -> None:
         raise OSError(5, "Input/output error")
 
     monkeypatch.setattr(sweep, "first_good_checkpoint", failing_disk)
     with pytest.raises(sweep.SweepError, match="could not be read .OSError.*Input/output error"):
-        sweep._checkpoint(RunPaths(tmp_path / "run"))  # next_command turns this into a failed outcome
+        sweep._checkpoint(RunPaths(tmp_path / "run"))  # next_command turns this into a refused outcome
+
+
+@pytest.mark.skipif(not hasattr(torch.serialization, "skip_data"), reason="torch 2.5+")
+def test_the_sweep_reads_a_checkpoint_s_counters_without_its_tensors_bytes(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    """A sweep deciding whether to resume reads counters and settings; a replay buffer of gigabytes stays on
+    the disk (the checksum still reads every byte, a chunk at a time, and still catches damage)."""
+    import discrl.checkpoint as checkpoint
+
+    path = tmp_path / "latest.pt"
+    write_checkpoint({"num_timesteps": 4096, "replay": torch.ones(2_000_000)}, path)  # 8 MB of tensor
+    read_through_torch = []
+    real = checkpoint._Window.readinto
+    monkeypatch.setattr(checkpoint._Window, "readinto",
+                        lambda self, buffer: read_through_torch.append(real(self, buffer)) or read_through_torch[-1])
+    state = read_checkpoint(path, tensors=False)
+    assert state["num_timesteps"] == 4096 and state["replay"].shape == (2_000_000,)
+    assert sum(read_through_torch) < 2_000_000  # the zip directory and buffered reads, a quarter of the bytes
+    read_through_torch.clear()
+    assert torch.equal(read_checkpoint(path)["replay"], torch.ones(2_000_000)) and sum(read_through_torch) > 8_000_000
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 1
+    path.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="checksum"):
+        read_checkpoint(path, tensors=False)
 
 
 @pytest.mark.parametrize("refused", [False, True])

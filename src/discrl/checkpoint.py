@@ -200,8 +200,12 @@ def _payload_length(path: Path, f: BinaryIO) -> tuple[int, bool]:
     return size, False  # format 1, or cut short: torch.load and the version check tell
 
 
-def read_checkpoint(path: Path) -> dict[str, Any]:
+def read_checkpoint(path: Path, tensors: bool = True) -> dict[str, Any]:
     """The dictionary of ``path``, migrated to ``FORMAT_VERSION``.
+
+    ``tensors=False`` leaves the tensors' bytes unread (their values are then undefined): for a
+    caller that wants the counters and settings of a checkpoint whose replay store or buffer is
+    gigabytes. The checksum is checked either way.
 
     Raises ``FileNotFoundError`` for a missing file and ``CheckpointError`` for one that is cut
     short, damaged, not a checkpoint, or of a newer format. A file whose checksum matches is not
@@ -210,7 +214,8 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
     """
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
-    with path.open("rb") as f:
+    skip = getattr(torch.serialization, "skip_data", None)  # torch 2.5+; older ones read every byte
+    with path.open("rb") as f, (contextlib.nullcontext() if tensors or skip is None else skip()):
         length, checked = _payload_length(path, f)
         window = _Window(f, length)
         try:
@@ -239,8 +244,10 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
     return state
 
 
-def first_good_checkpoint(candidates: Sequence[Path]) -> tuple[Path, dict[str, Any], list[str]]:
-    """The first of ``candidates`` that reads, its dictionary, and one line for each one skipped.
+def first_good_checkpoint(candidates: Sequence[Path], tensors: bool = True,
+                          ) -> tuple[Path, dict[str, Any], list[str]]:
+    """The first of ``candidates`` that reads, its dictionary, and one line for each one skipped
+    (``tensors`` as for ``read_checkpoint``).
 
     Raises ``CheckpointError`` listing every file tried when none reads.
     """
@@ -249,7 +256,7 @@ def first_good_checkpoint(candidates: Sequence[Path]) -> tuple[Path, dict[str, A
         if not path.is_file():
             continue
         try:
-            return path, read_checkpoint(path), skipped
+            return path, read_checkpoint(path, tensors), skipped
         except CheckpointError as exc:
             skipped.append(str(exc))
     tried = ", ".join(str(p) for p in candidates)

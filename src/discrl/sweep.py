@@ -76,8 +76,9 @@ def steps_done(run_dir: Path) -> int:
 
 
 def _checkpoint(paths: RunPaths) -> dict:
+    """The counters and settings of the checkpoint a resume would start from (its tensors left unread)."""
     try:
-        _, state, _ = first_good_checkpoint(paths.resumable)
+        _, state, _ = first_good_checkpoint(paths.resumable, tensors=False)
     except CheckpointError as exc:
         raise SweepError(f"{paths.root.name}: {exc}") from None
     except Exception as exc:  # the disk, or memory, failed: this run fails, the sweep goes on with the others
