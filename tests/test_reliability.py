@@ -75,12 +75,17 @@ KILL_POINTS = {
 }
 
 
-@pytest.mark.parametrize("phase", [*KILL_POINTS, "sample-twice"])
+@pytest.mark.parametrize("phase", [*KILL_POINTS, "sample-twice", "sample-before-the-first-checkpoint"])
 def test_a_run_killed_anywhere_resumes_bit_identical(phase: str, uninterrupted: Path, tmp_path: Path) -> None:
+    """Also a kill before the first checkpoint: --resume then starts the run over from its config.json."""
     rng = random.Random(f"{SEED}-{phase}")
     out = tmp_path / "run"
-    kills = [("sample", rng.randint(2 * N_STEPS + 1, 4 * N_STEPS)), ("sample", rng.randint(1, 2 * N_STEPS))] \
-        if phase == "sample-twice" else [(phase, rng.randint(*KILL_POINTS[phase]))]
+    if phase == "sample-twice":
+        kills = [("sample", rng.randint(2 * N_STEPS + 1, 4 * N_STEPS)), ("sample", rng.randint(1, 2 * N_STEPS))]
+    elif phase == "sample-before-the-first-checkpoint":
+        kills = [("sample", rng.randint(1, 2 * N_STEPS))]
+    else:
+        kills = [(phase, rng.randint(*KILL_POINTS[phase]))]
     for i, (where, count) in enumerate(kills):
         args = _train_args(out) if i == 0 else ["train", "--resume", str(out), "--no-progress"]
         killed = _run([sys.executable, str(RUNNER), where, str(count), "--", *args])

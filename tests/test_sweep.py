@@ -51,12 +51,22 @@ def test_a_job_starts_resumes_or_is_done(tmp_path: Path) -> None:
     assert args[args.index("--threads") + 1] == "3" and args[args.index("--timesteps") + 1] == "1000000"
     assert args[args.index("--set") + 1] == "lr=1e-4" and args[args.index("--seed") + 1] == "2"
     job.run_dir.mkdir()
-    (job.run_dir / "metrics.csv").write_text("iteration,global_step\n1,2048\n")  # killed before its first checkpoint
-    with pytest.raises(SweepError, match="has rows but no checkpoints/latest.pt"):
+    (job.run_dir / "metrics.csv").write_text("iteration,global_step\n1,2048\n")
+    with pytest.raises(SweepError, match="holds no run"):  # rows without a config.json: not a run of discrl's
         command(job, [], threads=1)
+    from discrl import PPOSettings
+
+    config = {"algo": "ppo", "env_id": "Hopper-v5", "settings": PPOSettings(lr=1e-4).to_dict()}
+    (job.run_dir / "config.json").write_text(json.dumps({**config, "schedule_timesteps": 1_000_000}))
+    resume = ["--resume", str(job.run_dir), "--stop-after", "500000"]
+    assert command(job, ["lr=1e-4"], threads=1)[-4:] == resume  # killed before its first checkpoint: started over
+    with pytest.raises(SweepError, match=r"other settings \(lr\)"):
+        command(job, [], threads=1)
+    (job.run_dir / "config.json").write_text(json.dumps({**config, "schedule_timesteps": 2_000_000}))
+    with pytest.raises(SweepError, match="schedule of 2,000,000 steps"):
+        command(job, ["lr=1e-4"], threads=1)
     (job.run_dir / "checkpoints").mkdir()
     latest = job.run_dir / "checkpoints" / "latest.pt"
-    from discrl import PPOSettings
 
     settings = PPOSettings(lr=1e-4).to_dict()
     write_checkpoint({"schedule_timesteps": 2_000_000, "target_timesteps": 2_000_000, "num_timesteps": 4096,

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from discrl.algorithms import ALGORITHMS, settings_class
 from discrl.locks import EXIT_BUSY
-from discrl.run_folder import RunPaths, write_error
+from discrl.run_folder import RunPaths, last_step, write_error
 from discrl.signals import GracefulStop, Interrupted, SignalScope, end_with_parent
 
 __all__ = ["main", "GracefulStop", "Interrupted", "SignalScope"]
@@ -147,7 +147,41 @@ def cmd_train(args: argparse.Namespace) -> int:
         lock.release()
 
 
+def _start_over(args: argparse.Namespace, run_dir: Path) -> int:
+    """A run stopped before its first checkpoint: its rows are dropped and it trains again from its
+    config.json, which from the same seed repeats them (a kill in the first ``checkpoint_interval``
+    iterations loses time, not the run)."""
+    from discrl.config import SettingsError
+    from discrl.envs import EnvError
+    from discrl.trainer import trainer_class
+
+    paths = RunPaths(run_dir)
+    try:
+        config = json.loads(paths.config.read_text())
+        algo, env_id, schedule = config["algo"], config["env_id"], int(config["schedule_timesteps"])
+        settings = settings_class(algo).from_dict(config["settings"])
+    except (OSError, ValueError, KeyError, TypeError, SettingsError) as exc:
+        raise UsageError(f"{run_dir} has no checkpoint to resume from, and its config.json cannot start it over "
+                         f"({type(exc).__name__}: {exc})") from None
+    target = args.stop_after or schedule
+    if target > schedule:
+        raise UsageError(f"--stop-after {target} is past the run's schedule of {schedule} steps")
+    print(f"discrl: warning: {run_dir} stopped before its first checkpoint (at step {last_step(paths.metrics)}): "
+          f"starting it over from its config.json, to step {target}", file=sys.stderr)
+    for item in (paths.metrics, paths.eval, paths.error):
+        item.unlink(missing_ok=True)
+    shutil.rmtree(paths.tensorboard, ignore_errors=True)
+    try:
+        model = trainer_class(algo)(env_id, settings=settings, run_dir=run_dir)
+    except (SettingsError, EnvError) as exc:
+        raise UsageError(str(exc)) from None
+    signum = _learn(model, target, progress_bar=not args.no_progress, schedule_timesteps=schedule)
+    return _stopped(model, run_dir, signum) if signum else 0
+
+
 def _resume(args: argparse.Namespace, run_dir: Path) -> int:
+    if not RunPaths(run_dir).has_checkpoint() and RunPaths(run_dir).config.is_file():
+        return _start_over(args, run_dir)
     model = _open_for_resume(run_dir)
     target = args.stop_after or model.target_timesteps  # --stop-after moves the target along the schedule
     if target > model.schedule_timesteps:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import json
 import os
 import signal
 import socket
@@ -95,6 +96,18 @@ def _settings_differ(job: Job, state: dict, overrides: Sequence[str]) -> list[st
     return differing_settings(state["settings"], cls(**parse_overrides(list(overrides), cls)).to_dict())
 
 
+def _same_run(job: Job, schedule: int, state: dict, overrides: Sequence[str]) -> None:
+    """Raise ``SweepError`` unless the run in the folder (its checkpoint's or config.json's ``state``) is the
+    job's: the same schedule and the same settings."""
+    if schedule != job.timesteps:
+        raise SweepError(f"{job.name} runs on a schedule of {schedule:,} steps, not {job.timesteps:,}: "
+                         f"give --timesteps {schedule} or another --out")
+    differ = _settings_differ(job, state, overrides)
+    if differ:
+        raise SweepError(f"{job.name} was started with other settings ({', '.join(differ)}): give the same "
+                         f"--set as when it started, or another --out")
+
+
 def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | None:
     """The ``discrl train`` command that brings ``job`` to its target, ``None`` if it is there.
 
@@ -102,24 +115,22 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
     """
     base = [sys.executable, "-m", "discrl.cli", "train", "--no-progress"]
     paths = RunPaths(job.run_dir)
+    resume = [*base, "--resume", str(job.run_dir), "--stop-after", str(job.target)]
     if paths.has_checkpoint():
         state = _checkpoint(paths)
-        schedule = int(state.get("schedule_timesteps", state["target_timesteps"]))
-        if schedule != job.timesteps:
-            raise SweepError(f"{job.name} runs on a schedule of {schedule:,} steps, not {job.timesteps:,}: "
-                             f"give --timesteps {schedule} or another --out")
-        differ = _settings_differ(job, state, overrides)
-        if differ:
-            raise SweepError(f"{job.name} was started with other settings ({', '.join(differ)}): give the same "
-                             f"--set as when it started, or another --out")
+        _same_run(job, int(state.get("schedule_timesteps", state["target_timesteps"])), state, overrides)
         if int(state["num_timesteps"]) >= job.target:  # the checkpoint, not metrics.csv: rows come before it
             return None
-        return [*base, "--resume", str(job.run_dir), "--stop-after", str(job.target)]
+        return resume
+    if paths.config.is_file():  # stopped before its first checkpoint: --resume starts it over from config.json
+        try:
+            config = json.loads(paths.config.read_text())
+            schedule = int(config["schedule_timesteps"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise SweepError(f"{job.name}: its config.json cannot be read ({type(exc).__name__}: {exc})") from None
+        _same_run(job, schedule, config, overrides)
+        return resume
     if not paths.holds_nothing():
-        if steps_done(job.run_dir):
-            name = paths.latest.relative_to(job.run_dir)
-            raise SweepError(f"{job.name} has rows but no {name} (ended before its first checkpoint?): "
-                             f"remove {job.run_dir} to start it over")
         raise SweepError(f"{job.run_dir} is not empty and holds no run: remove it to start the run")
     args = [*base, "--algo", job.algo, "--env", job.env_id, "--seed", str(job.seed), "--timesteps",
             str(job.timesteps), "--threads", str(threads), "--out", str(job.run_dir)]
