@@ -49,6 +49,9 @@ def _tiny_disc_settings(*extra: str):  # noqa: ANN202 - DISCSettings, imported l
         (["--env", "Pendulum-v1", "--set", "noequals"], "expected key=value"),
         (["--env", "Pendulum-v1", "--set", "env_kwargs=max_episode_steps=50"], "env_kwargs: expected a JSON object"),
         (["--env", "Pendulum-v1", "--set", 'env_kwargs={"nope": 1}'], "cannot build 'Pendulum-v1' with env_kwargs"),
+        (["--env", "Pendulum-v1", "--seed", "-1"], "must be 0 or more"),
+        (["--env", "Pendulum-v1", "--timesteps", "1.2345k"], "not a whole number of steps"),
+        (["--env", "Pendulum-v1", "--set", "eval_max_steps=5"], "eval_max_steps: must be at least eval_episodes"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_and_no_folder(extra, message, tmp_path: Path) -> None:
@@ -61,6 +64,14 @@ def test_bad_input_is_one_line_exit_2_and_no_folder(extra, message, tmp_path: Pa
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in proc.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize(("text", "steps"), [("1M", 1_000_000), ("1e6", 1_000_000), ("300k", 300_000),
+                                             ("2048", 2048), ("1.005k", 1005)])
+def test_step_counts_read_suffixes_and_exponents(text: str, steps: int) -> None:
+    from discrl.cli import _positive_steps
+
+    assert _positive_steps(text) == steps
 
 
 def test_non_flat_observations_are_refused(capsys) -> None:

@@ -241,3 +241,24 @@ def test_an_episode_s_return_does_not_depend_on_the_episodes_its_environment_ran
     assert one_env.run_episodes(policy, 7, iter([3, 2, 1, 0, None]).__next__) == {e: alone[e][e] for e in range(4)}
     assert one_env.fresh_env_per_episode
     assert not Evaluator("Hopper-v5", 2, 100).fresh_env_per_episode  # MuJoCo's reset restores everything
+
+
+def test_a_script_that_trains_at_import_is_stopped_in_the_evaluation_process(tmp_path) -> None:  # noqa: ANN001
+    """spawn imports the parent's script in the child: without `if __name__ == "__main__":` the child would
+    train too, into the same run folder. It stops there with one line; the parent evaluates in the
+    foreground and its run folder has every row once."""
+    import csv
+    import subprocess
+
+    script = tmp_path / "unguarded.py"
+    script.write_text("from discrl import PPO\n"
+                      f"model = PPO('Pendulum-v1', n_steps=256, eval_episodes=2, eval_max_steps=400, "
+                      f"run_dir={str(tmp_path / 'run')!r})\n"
+                      "model.learn(768)\nprint('trained', model.num_timesteps)\n")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert done.returncode == 0 and "trained 768" in done.stdout, done.stderr
+    assert 'put the training under `if __name__ == "__main__":`' in done.stderr and "Traceback" not in done.stderr
+    with (tmp_path / "run" / "metrics.csv").open() as f:
+        assert [r["iteration"] for r in csv.DictReader(f)] == ["1", "2", "3"]
+    with (tmp_path / "run" / "eval.csv").open() as f:
+        assert [r["global_step"] for r in csv.DictReader(f)] == ["256", "512", "768"]

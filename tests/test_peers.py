@@ -19,6 +19,7 @@ pytest.importorskip("sb3_contrib")
 
 from discrl.checkpoint import read_checkpoint  # noqa: E402
 from discrl.cli import main  # noqa: E402
+from discrl.config import SettingsError  # noqa: E402
 from discrl.peer_settings import PEERS, zoo_hyperparams  # noqa: E402
 from discrl.run_folder import RunPaths  # noqa: E402
 
@@ -55,6 +56,8 @@ def test_the_peers_defaults_are_the_zoo_s_and_the_paper_s_protocol() -> None:
     assert zoo_hyperparams("sb3-td3", "Humanoid-v5")["policy_kwargs"] == {"net_arch": [400, 300]}
     assert zoo_hyperparams("sb3-ppo", "Hopper-v5")["learning_rate"] == pytest.approx(9.80828e-05)
     assert zoo_hyperparams("sb3-sac", "Ant-v5") == {"learning_starts": 10000}
+    with pytest.raises(SettingsError, match="^seed: must be 0 or more"):
+        PEERS["sb3-sac"](seed=-1)
 
 
 # SAC and SB3's PPO stand for the off- and on-policy wrappers in `make test`; the other three share their code
@@ -131,6 +134,8 @@ def test_a_peer_that_ends_between_two_rows_leaves_latest_pt_at_its_target(tmp_pa
     ('hyperparams={"learning_rat": 0.1}', "'learning_rat' is not an argument of SAC"),
     ("eval_episodes=0", "eval_episodes: must be at least 1"),
     ('hyperparams={"policy_kwargs": {"activation_fn": "sigmoid"}}', "activation_fn must be one of"),
+    ('hyperparams={"learning_starts": "abc"}', "learning_starts: expected a number, as SAC's default 100"),
+    ("eval_max_steps=3", "eval_max_steps: must be at least eval_episodes"),
 ])
 def test_a_peer_with_a_bad_setting_is_one_line_and_status_2(bad: str, said: str, tmp_path: Path, capsys) -> None:
     out = tmp_path / "bad"

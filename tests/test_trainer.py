@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import gymnasium as gym
@@ -39,7 +40,8 @@ def test_defaults_follow_spec_table() -> None:
     "field,value",
     [("clip_eps", 0.0), ("clip_eps", 1.5), ("n_steps", 0), ("gamma", 1.2), ("estimator", "td"),
      ("objective", "x"), ("penalty", "l2"), ("j_targ", -1.0), ("eval_interval", -1), ("lr", 0.0),
-     ("device", "tpu"), ("self_normalize", "yes"), ("n_steps", 1.5), ("sampler", "ray")],
+     ("device", "tpu"), ("self_normalize", "yes"), ("n_steps", 1.5), ("sampler", "ray"), ("seed", -1),
+     ("n_steps", 1), ("eval_max_steps", 5), ("n_steps", np.float64(64.0))],
 )
 def test_bad_setting_names_field(field: str, value: object) -> None:
     with pytest.raises(SettingsError, match=f"^{field}:"):
@@ -188,10 +190,56 @@ def test_learning_rate_schedule_reaches_floor(tiny) -> None:
     assert lrs[-1] == 1e-4
 
 
+def test_numpy_numbers_are_taken_as_settings() -> None:
+    s = DISCSettings(n_steps=np.int64(256), lr=np.float32(0.25), normalize_obs=np.bool_(False), seed=np.uint8(3))
+    assert (s.n_steps, s.lr, s.normalize_obs, s.seed) == (256, 0.25, False, 3)
+    assert all(type(v) in (int, float, bool) for v in (s.n_steps, s.lr, s.normalize_obs, s.seed))
+    assert json.loads(json.dumps(s.to_dict()))["n_steps"] == 256  # config.json and checkpoints take them
+
+
+def test_what_the_constructor_cannot_use_is_said_in_one_clear_error(tiny) -> None:
+    from discrl import Trainer
+
+    with pytest.raises(SettingsError, match="^wat: unknown setting for ppo"):
+        PPO("Pendulum-v1", wat=1)
+    with pytest.raises(SettingsError, match="PPOSettings are ppo's, not disc's"):
+        DISC("Pendulum-v1", settings=PPOSettings())
+    with pytest.raises(TypeError, match="a Gymnasium id such as 'Hopper-v5', not a TimeLimit"):
+        PPO(gym.make("Pendulum-v1"), **tiny)
+    with pytest.raises(TypeError, match="use DISC, PPO or PPOAMBER"):
+        Trainer("Pendulum-v1")
+    model = PPO("Pendulum-v1", seed=0, **tiny)
+    for bad in (np.zeros((2, 6)), np.zeros(5), np.zeros((1, 1, 3))):
+        with pytest.raises(ValueError, match=r"expected shape \(3,\) or \(N, 3\)"):
+            model.predict(bad)
+
+
+def test_a_second_learn_that_counts_from_zero_again_is_refused_in_a_run_folder_with_rows(tiny, tmp_path) -> None:
+    model = PPO("Pendulum-v1", seed=0, run_dir=tmp_path / "run", **tiny)
+    model.learn(128)
+    with pytest.raises(SettingsError, match="rows up to step 128: learn.*reset_num_timesteps=False"):
+        model.learn(128)
+    model.learn(64, reset_num_timesteps=False)
+    with (tmp_path / "run" / "metrics.csv").open() as f:
+        assert [r["global_step"] for r in csv.DictReader(f)] == ["64", "128", "192"]  # each step once
+    model.run_dir = None
+    model.learn(64)  # outside a run folder, SB3's way: counting starts over
+    assert model.num_timesteps == 64
+    model.close()
+
+
 def test_callback_false_stops_training(tiny) -> None:
     model = PPO("Pendulum-v1", seed=0, **tiny)
     model.learn(64 * 10, callback=lambda m, row: row["iteration"] < 3)
     assert model.iteration == 3 and model.num_timesteps == 192
+
+
+def test_a_callback_that_said_stop_sees_no_later_row(tiny) -> None:
+    seen: list[int] = []
+    model = PPO("Pendulum-v1", seed=0, **{**tiny, "eval_async": True})
+    model.learn(64 * 10, callback=lambda m, row: seen.append(row["iteration"]) or False)
+    assert seen == [1] and model.iteration >= 1  # the rows in flight when it said so reach the CSVs only
+    model.close()
 
 
 @pytest.mark.parametrize("eval_async", [False, True])

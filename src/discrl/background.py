@@ -23,7 +23,8 @@ from typing import Any
 from discrl.evaluation import EpisodeOutcome, EvalResult, Evaluator, FrozenPolicy, summarize
 from discrl.signals import sigint_ignored
 
-__all__ = ["BackgroundEvaluator", "PendingRows", "Evaluations", "child_slots", "MAX_IN_FLIGHT"]
+__all__ = ["BackgroundEvaluator", "PendingRows", "Evaluations", "child_slots", "MAX_IN_FLIGHT",
+           "refuse_training_in_a_spawned_import"]
 
 EVAL_NICENESS = 19  # the evaluator takes only the cycles that the trainer's threads leave free
 MAX_IN_FLIGHT = 64  # evaluations queued at once (the trainer lets them lag by two iterations)
@@ -88,6 +89,19 @@ def _worker(
         except Exception:  # report, keep serving
             conn.send((ticket, None, traceback.format_exc()))
     evaluator.close()
+
+
+def refuse_training_in_a_spawned_import() -> None:
+    """End the evaluation process, with one line, when the user's script that it imports (``spawn`` imports
+    the parent's ``__main__``) starts training at import, unguarded: the run would train twice, and
+    write the parent's run folder. The parent then evaluates in the foreground."""
+    if getattr(mp.current_process(), "_inheriting", False):  # multiprocessing's mark while a child starts
+        import sys
+
+        print('discrl: error: the evaluation process imported this script again and it started training there: '
+              'put the training under `if __name__ == "__main__":` (or set eval_async=False); the run goes on, '
+              'evaluating in the foreground', file=sys.stderr, flush=True)
+        raise SystemExit(1)
 
 
 class BackgroundEvaluator:

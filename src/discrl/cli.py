@@ -396,6 +396,41 @@ def _non_negative(text: str) -> int:
     return value
 
 
+def _steps_value(text: str, what: str = "a number of steps") -> float:
+    """A finite number of steps as written: 1000000, 1e6, 1M or 300k."""
+    lowered = text.strip().lower()
+    scale = {"k": 1_000, "m": 1_000_000}.get(lowered[-1:], 1)
+    try:
+        steps = float(lowered[:-1] if scale > 1 else lowered) * scale
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not {what} (such as 1000000, 1e6, 1M or 300k): {text!r}") from None
+    if not math.isfinite(steps):
+        raise argparse.ArgumentTypeError(f"not a finite number of steps: {text!r}")
+    return steps
+
+
+def _count_of_steps(text: str) -> int:
+    """A whole number of steps: 1000000, 1e6, 1M or 300k."""
+    steps = _steps_value(text)
+    if abs(steps - round(steps)) > 1e-9 * max(1.0, abs(steps)):
+        raise argparse.ArgumentTypeError(f"not a whole number of steps: {text!r}")
+    return round(steps)
+
+
+def _positive_steps(text: str) -> int:
+    steps = _count_of_steps(text)
+    if steps <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number of steps, not {text}")
+    return steps
+
+
+def _non_negative_steps(text: str) -> int:
+    steps = _count_of_steps(text)
+    if steps < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more steps, not {text}")
+    return steps
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, with a mistake in the arguments said in one line (as every other refusal is)."""
 
@@ -413,15 +448,16 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train DISC, PPO or PPO-AMBER into a run folder")
     train.add_argument("--algo", choices=tuple(ALGORITHMS))
     train.add_argument("--env", help="Gymnasium id with a Box action space, e.g. Hopper-v5")
-    train.add_argument("--seed", type=int, default=None, help="(default 0)")
-    train.add_argument("--timesteps", type=_positive, default=None, help="the schedule (default 1,000,000)")
+    train.add_argument("--seed", type=_non_negative, default=None, help="(default 0)")
+    train.add_argument("--timesteps", type=_positive_steps, default=None,
+                       help="the schedule (default 1,000,000; 1e6, 1M and 300k are read too)")
     train.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting (repeatable)")
     train.add_argument("--out", help="run folder (default runs/ALGO_ENV_sSEED_TIME)")
     train.add_argument("--resume", metavar="RUN",
                        help="continue a run folder from checkpoints/latest.pt, to its target or to --stop-after")
     train.add_argument("--threads", type=int, default=0,
                        help="torch threads, the torch_threads setting (0: automatic; give 1 when runs share cores)")
-    train.add_argument("--stop-after", type=_non_negative, default=0, metavar="STEPS",
+    train.add_argument("--stop-after", type=_non_negative_steps, default=0, metavar="STEPS",
                        help="stop after STEPS, keeping the learning-rate schedule of --timesteps "
                             "(with --resume: the new total along the run's schedule)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -435,10 +471,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "which stop after their iteration with a checkpoint (a second one: at once).")
     sweep.add_argument("--algo", nargs="+", choices=tuple(ALGORITHMS), required=True)
     sweep.add_argument("--env", nargs="+", required=True, metavar="ENV")
-    sweep.add_argument("--seeds", nargs="+", type=int, default=[0], metavar="SEED")
-    sweep.add_argument("--timesteps", type=_positive, default=None,
+    sweep.add_argument("--seeds", nargs="+", type=_non_negative, default=[0], metavar="SEED")
+    sweep.add_argument("--timesteps", type=_positive_steps, default=None,
                        help="the schedule (default: the paper's budget for its tasks, 1M steps otherwise)")
-    sweep.add_argument("--stop-after", type=_non_negative, default=0, metavar="STEPS", help="as for train")
+    sweep.add_argument("--stop-after", type=_non_negative_steps, default=0, metavar="STEPS", help="as for train")
     sweep.add_argument("--set", action="append", metavar="KEY=VALUE", help="a setting for every run (repeatable)")
     sweep.add_argument("--jobs", type=int, default=0, help="runs at a time (default: one per core)")
     sweep.add_argument("--threads", type=int, default=1, help="torch threads per run (default 1)")
@@ -468,13 +504,7 @@ def _at_steps(text: str) -> int | str:
     text = text.strip().lower()
     if text == "common":
         return text
-    scale = {"k": 1_000, "m": 1_000_000}.get(text[-1:], 1)
-    try:
-        steps = float(text[:-1] if scale > 1 else text) * scale
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of steps or 'common': {text!r}") from None
-    if not math.isfinite(steps):
-        raise argparse.ArgumentTypeError(f"not a finite number of steps: {text!r}")
+    steps = _steps_value(text, "a number of steps or 'common'")
     if round(steps) < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1 step: {text!r}")
     return round(steps)

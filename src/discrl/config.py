@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import numbers
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
-__all__ = ["Settings", "SettingsDict", "SettingsError", "parse_overrides", "LEARNING_NEUTRAL", "differing_settings"]
+__all__ = ["Settings", "SettingsDict", "SettingsError", "parse_overrides", "LEARNING_NEUTRAL", "differing_settings",
+           "typed_setting"]
 
 # Settings that do not change what is learned: runs that differ only in these are the same experiment.
 # (Not matmul_precision or sampler: bfloat16 products and EnvPool's own MuJoCo change the numbers.)
@@ -73,10 +75,26 @@ _RANGES: dict[str, tuple[float | None, float | None, bool, bool]] = {
     "reward_clip": (0.0, None, False, True),
     "checkpoint_interval": (0, None, True, True),
     "torch_threads": (0, None, True, True),
+    "seed": (0, None, True, True),  # NumPy's generators take no negative seed
 }
 
 
 _TYPES: dict[str, type] = {"int": int, "float": float, "bool": bool, "str": str, "dict[str, Any]": dict}
+
+
+def typed_setting(name: str, value: Any, expected: type) -> Any:
+    """``value`` as a setting of type ``expected``: NumPy's numbers become Python's, an int is taken where
+    a float is expected; anything else of another type raises ``SettingsError`` naming the field."""
+    is_bool = isinstance(value, bool) or getattr(getattr(value, "dtype", None), "kind", None) == "b"
+    if expected is bool and is_bool:
+        return bool(value)
+    if expected is int and isinstance(value, numbers.Integral) and not is_bool:
+        return int(value)
+    if expected is float and isinstance(value, numbers.Real) and not is_bool:
+        return float(value)
+    if expected not in (bool, int, float) and isinstance(value, expected):
+        return value
+    raise SettingsError(f"{name}: expected {expected.__name__}, got {value!r}")
 
 
 def _describe_range(name: str) -> str:
@@ -179,13 +197,9 @@ class Settings(SettingsDict):
     def validate(self) -> None:
         """Check types and ranges; raise ``SettingsError`` naming the field."""
         for f in fields(self):
-            value = getattr(self, f.name)
             expected = f.type if isinstance(f.type, type) else _TYPES[f.type]
-            if expected is float and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-                setattr(self, f.name, value)
-            if expected is int and isinstance(value, bool) or not isinstance(value, expected):
-                raise SettingsError(f"{f.name}: expected {expected.__name__}, got {value!r}")
+            value = typed_setting(f.name, getattr(self, f.name), expected)
+            setattr(self, f.name, value)
             if f.name in _CHOICES and value not in _CHOICES[f.name]:
                 raise SettingsError(f"{f.name}: must be one of {', '.join(_CHOICES[f.name])}; got {value!r}")
             if f.name in _RANGES:
@@ -194,6 +208,12 @@ class Settings(SettingsDict):
                 bad_high = high is not None and (value > high or (value == high and not high_inc))
                 if bad_low or bad_high:
                     raise SettingsError(f"{f.name}: must be in {_describe_range(f.name)}; got {value!r}")
+        if self.n_steps * self.num_envs < 2:
+            raise SettingsError("n_steps: n_steps * num_envs must be at least 2 (a batch's statistics need two "
+                                "samples)")
+        if self.eval_max_steps < self.eval_episodes:
+            raise SettingsError(f"eval_max_steps: must be at least eval_episodes ({self.eval_episodes}): it is "
+                                f"shared among the episodes; got {self.eval_max_steps}")
         if self.lr_min > self.lr:
             raise SettingsError(f"lr_min: must not exceed lr ({self.lr}); got {self.lr_min!r}")
         if not self.alpha_is_min <= self.alpha_is_init <= self.alpha_is_max:

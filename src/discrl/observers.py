@@ -140,12 +140,17 @@ class UserCallback(Observer):
 
     def __init__(self, callback: CallbackLike) -> None:
         self.callback = as_callback(callback)
+        self.said_stop = False  # once it returned False it sees no more rows (those in flight still reach the CSVs)
 
     def on_start(self, model: Trainer) -> None:
+        self.said_stop = False
         self.callback.on_training_start(model)
 
     def on_row(self, model: Trainer, row: dict[str, Any], episode_returns: list[float] | None) -> bool | None:
-        return self.callback.on_iteration(model, row)
+        if self.said_stop:
+            return False
+        self.said_stop = self.callback.on_iteration(model, row) is False
+        return False if self.said_stop else None
 
     def on_end(self, model: Trainer) -> None:
         self.callback.on_training_end(model)

@@ -14,7 +14,7 @@ import json
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
-from discrl.config import SettingsDict, SettingsError
+from discrl.config import SettingsDict, SettingsError, typed_setting
 
 __all__ = ["PeerSettings", "PEERS", "INSTALL_PEERS", "zoo_hyperparams", "ZOO_KEYS"]
 
@@ -85,23 +85,34 @@ class PeerSettings(SettingsDict):
 
     def validate(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
             expected = {"int": int, "bool": bool, "str": str, "dict[str, Any]": dict}[str(f.type)]
-            if (expected is int and isinstance(value, bool)) or not isinstance(value, expected):
-                raise SettingsError(f"{f.name}: expected {expected.__name__}, got {value!r}")
+            setattr(self, f.name, typed_setting(f.name, getattr(self, f.name), expected))
         for name in ("n_steps", "eval_episodes", "eval_max_steps"):
             if getattr(self, name) < 1:
                 raise SettingsError(f"{name}: must be at least 1; got {getattr(self, name)}")
-        for name in ("eval_interval", "checkpoint_interval", "torch_threads"):
+        for name in ("eval_interval", "checkpoint_interval", "torch_threads", "seed"):
             if getattr(self, name) < 0:
                 raise SettingsError(f"{name}: must be 0 or more; got {getattr(self, name)}")
+        if self.eval_max_steps < self.eval_episodes:
+            raise SettingsError(f"eval_max_steps: must be at least eval_episodes ({self.eval_episodes}): it is "
+                                f"shared among the episodes; got {self.eval_max_steps}")
         if self.device != "cpu" and not self.device.startswith("cuda"):
             raise SettingsError(f"device: must be 'cpu' or 'cuda[:N]'; got {self.device!r}")
-        accepted = set(inspect.signature(self.sb3().__init__).parameters) | set(ZOO_KEYS) if self.hyperparams else set()
-        unknown = sorted(set(self.hyperparams) - accepted - {"self", "env", "policy", "seed", "device"})
+        parameters = inspect.signature(self.sb3().__init__).parameters if self.hyperparams else {}
+        unknown = sorted(set(self.hyperparams) - set(parameters) - set(ZOO_KEYS) - {"self", "env", "policy", "seed",
+                                                                                    "device"})
         if unknown:
             raise SettingsError(f"hyperparams: {unknown[0]!r} is not an argument of {self.sb3_class} "
                                 f"({self.sb3_module}) nor one of the zoo's {', '.join(ZOO_KEYS)}")
+        for name, value in self.hyperparams.items():  # a number where SB3's default is one (JSON has no schedules)
+            default = parameters[name].default if name in parameters else None
+            if type(default) in (bool, int, float) and value is not None:
+                try:
+                    typed_setting(name, value, bool if type(default) is bool else float)
+                except SettingsError:
+                    kind = "true or false" if type(default) is bool else "a number"
+                    raise SettingsError(f"hyperparams: {name}: expected {kind}, as {self.sb3_class}'s default "
+                                        f"{default!r}; got {value!r}") from None
         try:
             self.hyperparams = json.loads(json.dumps(self.hyperparams, allow_nan=False))
             self.env_kwargs = json.loads(json.dumps(self.env_kwargs, allow_nan=False))

@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from discrl.algorithms import settings_class
-from discrl.background import Evaluations
+from discrl.background import Evaluations, refuse_training_in_a_spawned_import
 from discrl.callbacks import CallbackLike
 from discrl.checkpoint import read_checkpoint, write_checkpoint
 from discrl.config import SettingsError
@@ -213,6 +213,7 @@ class PeerTrainer(ObservedLoop):
               reset_num_timesteps: bool = True, schedule_timesteps: int | None = None) -> PeerTrainer:
         """Train SB3's way for ``total_timesteps`` more steps (``reset_num_timesteps``: from 0), a row every
         ``n_steps``; ``schedule_timesteps`` is recorded for the run folder (SB3 schedules its own rates)."""
+        refuse_training_in_a_spawned_import()
         if reset_num_timesteps and self.num_timesteps:
             raise SettingsError("a peer's learn goes on from where it is: reset_num_timesteps=False")
         self.target_timesteps = self.num_timesteps + int(total_timesteps)

@@ -22,10 +22,10 @@ import numpy as np
 import torch
 
 from discrl.algorithms import DISCSettings, PPOAMBERSettings, PPOSettings, adapt_alpha, settings_class
-from discrl.background import Evaluations
+from discrl.background import Evaluations, refuse_training_in_a_spawned_import
 from discrl.callbacks import CallbackLike
 from discrl.checkpoint import read_checkpoint, write_checkpoint
-from discrl.config import Settings
+from discrl.config import Settings, SettingsError
 from discrl.envs import EnvFailure, action_bounds, check_task, episode_limit, make_sampler
 from discrl.evaluation import EvalResult, FrozenPolicy
 from discrl.normalization import ObservationNormalizer, RewardScaler
@@ -62,8 +62,17 @@ class Trainer(ObservedLoop):
         tensorboard: bool = True,
         **overrides: Any,
     ) -> None:
+        if self.settings_cls.algo == "base":
+            raise TypeError("Trainer is the algorithms' common base: use DISC, PPO or PPOAMBER")
+        if not isinstance(env, str):
+            raise TypeError(f"env: a Gymnasium id such as 'Hopper-v5', not a {type(env).__name__}: discrl makes its "
+                            f"own training and evaluation environments from it (env_kwargs=... for gymnasium.make's "
+                            f"options; a task of your own: register it, or give 'module:EnvId')")
         if settings is None:
-            settings = self.settings_cls(**overrides) if overrides else self.settings_cls()
+            settings = self.settings_cls.from_dict(overrides)
+        elif settings.algo != self.settings_cls.algo:
+            raise SettingsError(f"settings: {type(settings).__name__} are {settings.algo}'s, not "
+                                f"{self.settings_cls.algo}'s (give {self.settings_cls.__name__}, or use that class)")
         elif overrides:
             settings = settings.replace(**overrides)
         if seed is not None:
@@ -116,8 +125,14 @@ class Trainer(ObservedLoop):
         """Train for ``total_timesteps`` environment steps (more, when continuing a run).
 
         The learning rate anneals over ``schedule_timesteps`` (default: the run's target), so
-        the first 1M steps of a 10M-step schedule can be run on their own.
+        the first 1M steps of a 10M-step schedule can be run on their own. In a run folder that has
+        rows, counting starts over only in a new folder: ``reset_num_timesteps=False`` goes on there.
         """
+        refuse_training_in_a_spawned_import()
+        if reset_num_timesteps and self.num_timesteps and self.run_dir is not None:
+            raise SettingsError(f"{self.run_dir} has this model's rows up to step {self.num_timesteps}: "
+                                f"learn(..., reset_num_timesteps=False) goes on there; to count from 0 again, "
+                                f"set model.run_dir to a new folder (or None)")
         self._set_targets(int(total_timesteps), reset_num_timesteps, schedule_timesteps)
         self._start_envs()
         self._open_run_folder()
@@ -297,6 +312,9 @@ class Trainer(ObservedLoop):
     ) -> tuple[np.ndarray, Any]:
         """Stable-Baselines3's ``predict``: raw observation(s) in, clipped action(s) and ``state`` out."""
         obs = np.asarray(observation, dtype=np.float32)
+        if obs.ndim not in (1, 2) or obs.shape[-1] != self.obs_dim:
+            raise ValueError(f"observation: expected shape ({self.obs_dim},) or (N, {self.obs_dim}) for {self.env_id}; "
+                             f"got {obs.shape}")
         single = obs.ndim == 1
         x = torch.as_tensor(self.obs_norm.normalize_np(obs.reshape(-1, self.obs_dim)), device=self.device)
         mean = self.policy.mean(x)
