@@ -74,6 +74,14 @@ def test_step_counts_read_suffixes_and_exponents(text: str, steps: int) -> None:
     assert _positive_steps(text) == steps
 
 
+def test_a_warning_is_one_line_without_a_terminal_s_colours() -> None:
+    from discrl.cli import _one_line_warning
+
+    coloured = "\x1b[33mWARN: Box low's precision lowered by casting to float32,\ncurrent low.dtype=float64\x1b[0m"
+    assert _one_line_warning(coloured, UserWarning) == (
+        "discrl: warning: WARN: Box low's precision lowered by casting to float32, current low.dtype=float64\n")
+
+
 def test_non_flat_observations_are_refused(capsys) -> None:
     pytest.importorskip("gymnasium.envs.box2d")
     assert main(["train", "--algo", "ppo", "--env", "CarRacing-v3", "--timesteps", "64"]) == 2
@@ -119,6 +127,11 @@ def test_train_eval_resume_plot_table(tmp_path: Path, capsys) -> None:
     assert main(["plot", str(out), str(out2), "-o", str(tmp_path / "curve.png")]) == 0
     assert (tmp_path / "curve.png").stat().st_size > 1000
     capsys.readouterr()
+    assert main(["plot", str(out), "-o", str(tmp_path / "curve.txt")]) == 2  # not a figure format: one line
+    assert "a figure file ends in one of" in capsys.readouterr().err and not (tmp_path / "curve.txt").exists()
+    from discrl.plotting import _episodes
+
+    assert _episodes([out, out2]) == "2"  # the y-axis says the runs' own eval_episodes (TINY_SET's 2)
     assert main(["table", str(out), str(out2)]) == 0
     table = capsys.readouterr().out
     # a group per schedule (192 and 320 steps), each of one seed, with the tiny settings in its label

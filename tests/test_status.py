@@ -112,6 +112,10 @@ def test_a_resumed_run_s_old_error_a_peer_at_its_target_and_odd_folders(tmp_path
     config = json.loads(peer.config.read_text())
     peer.config.write_text(json.dumps({**config, "algo": "sb3-sac"}))
     assert run_status(peer.root).state == "done"
+    half = _run(tmp_path / "half", [2048], [1.0], schedule=4096)  # --stop-after 2048 of 4096, or a stop there
+    half.config.write_text(json.dumps({**config, "algo": "sb3-ppo", "schedule_timesteps": 4096}))
+    half.latest.write_bytes(b"x")
+    assert run_status(half.root).state == "stopped"  # its target is on a row's step: one row to go
     ours = _run(tmp_path / "ours", [2048 * k for k in range(1, 147)], [float(k) for k in range(1, 147)],
                 schedule=300_000)
     ours.latest.write_bytes(b"x")

@@ -10,6 +10,7 @@ import argparse
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import sys
@@ -282,9 +283,14 @@ def _run_folders(paths: list[str]) -> list[Path]:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
+    from matplotlib.backend_bases import FigureCanvasBase
+
     from discrl.plotting import plot_runs
     from discrl.report import ReportError
 
+    kinds = FigureCanvasBase.get_supported_filetypes()
+    if Path(args.output).suffix.lower().lstrip(".") not in kinds:
+        raise UsageError(f"-o {args.output}: a figure file ends in one of .{', .'.join(sorted(kinds))}")
     try:
         out = plot_runs(_run_folders(args.runs), Path(args.output), window=args.window, title=args.title,
                         against=tuple(dict.fromkeys(args.against)))
@@ -548,8 +554,11 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     status.set_defaults(func=cmd_status)
 
 
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")  # Gymnasium's logger colours its warnings for a terminal
+
+
 def _one_line_warning(message: Warning | str, category: type[Warning], *args: object, **kwargs: object) -> str:
-    return f"discrl: warning: {message}\n"
+    return f"discrl: warning: {_ANSI.sub('', _one_line(str(message)))}\n"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -88,6 +88,17 @@ def _curve(ax: Any, label: str, members: list[Path], env: str, window: int, agai
 XLABELS = {"steps": "training steps", "wall": "wall-clock minutes (mean over seeds at each evaluation)"}
 
 
+def _episodes(runs: list[Path]) -> str:
+    """The evaluation episodes of ``runs`` (each run's ``eval_episodes``): "10", or "2 or 10"."""
+    counts = set()
+    for run in runs:
+        try:
+            counts.add(int(json.loads(RunPaths(run).config.read_text()).get("settings", {}).get("eval_episodes", 10)))
+        except (OSError, ValueError, TypeError):
+            counts.add(10)
+    return " or ".join(str(n) for n in sorted(counts))
+
+
 def plot_runs(runs: list[Path], output: Path, window: int = 10, title: str | None = None,
               against: tuple[str, ...] = ("steps",)) -> Path:
     """One panel per task and x-axis (``against``: ``steps``, ``wall``), one curve per group of seeds
@@ -104,7 +115,8 @@ def plot_runs(runs: list[Path], output: Path, window: int = 10, title: str | Non
                 _curve(ax, label, members, env, window, x)
         ax.set_title(title or env)
         ax.set_xlabel(XLABELS[x])
-        ax.set_ylabel("evaluation return (deterministic, 10 episodes)")
+        episodes = _episodes([r for (group_env, _), members in groups.items() if group_env == env for r in members])
+        ax.set_ylabel(f"evaluation return (deterministic, {episodes} episodes)")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), fontsize=8, ncol=1, frameon=False)
     fig.text(0.01, 0.005, CURVE_CAPTION, fontsize=7, wrap=True)

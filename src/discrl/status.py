@@ -128,8 +128,10 @@ def run_status(run: Path, now: float | None = None) -> RunStatus:
     evals = [float(r["eval_return"]) for r in read_rows(paths.eval, ("global_step", "eval_return"))]
     steps = int(float(rows[-1]["global_step"])) if rows else 0
     target = _sweep_target(run) or config.get("schedule_timesteps")
-    # a peer (SB3's learn) stops at its target exactly, between two rows; ours overshoot to a whole iteration
+    # a peer (SB3's learn) stops at its target exactly, so its last row is the last whole row before it
+    # (ours overshoot to a whole iteration): done at that row, not one row before a target on a row's step
     spacing = int(float(rows[0]["global_step"])) if rows and str(config.get("algo", "")).startswith("sb3-") else 0
+    last_row_due = target - target % spacing if target and spacing else target
     holder = _holder(paths.lock)
     held = _held(paths.lock) if paths.lock.is_file() else False
     if held is None:  # no /proc/locks: the pid the lock names, if it is of this machine
@@ -141,7 +143,7 @@ def run_status(run: Path, now: float | None = None) -> RunStatus:
         state = "running"
     elif error_after_rows:  # an error.txt older than the last row is from before a resume
         state = "failed"
-    elif target and steps >= target - spacing or target is None and paths.final.is_file():
+    elif target and steps >= last_row_due or target is None and paths.final.is_file():
         state = "done"
     elif holder is not None and holder[1] != socket.gethostname():
         state = f"held on {holder[1]}"  # its lock cannot be asked from here; the row's age tells
