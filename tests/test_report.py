@@ -269,3 +269,17 @@ def test_seeds_of_one_group_that_share_no_steps_are_one_line_not_a_traceback(tmp
         err = capsys.readouterr().err
         assert "share no steps" in err and f"{a} from 2,048 to 4,096" in err and err.count("\n") == 1, err
     assert not (tmp_path / "c.png").exists()
+
+
+def test_a_run_without_evaluations_yet_is_left_out_with_a_warning_and_a_folder_that_is_no_run_refused(
+        tmp_path: Path, capsys) -> None:
+    a = _run(tmp_path, "a", "disc", "Pendulum-v1", 0, [(100 * k, float(k)) for k in range(1, 12)])
+    starting = tmp_path / "starting"  # config.json written, no evaluation yet (as before its first row)
+    starting.mkdir()
+    (starting / "config.json").write_text((a / "config.json").read_text())
+    assert main(["table", str(a), str(starting)]) == 0
+    captured = capsys.readouterr()
+    assert f"{starting} has no evaluation yet; left out" in captured.err and "| Pendulum-v1 | DISC" in captured.out
+    (tmp_path / "empty").mkdir()
+    assert main(["table", str(a), str(tmp_path / "empty")]) == 2
+    assert "is not a run folder" in capsys.readouterr().err

@@ -272,9 +272,9 @@ def _run_folders(paths: list[str]) -> list[Path]:
 
     runs = [Path(r) for r in paths]
     for r in runs:
-        if not RunPaths(r).eval.is_file():
-            raise UsageError(f"{r} has no eval.csv")
-    ready = [r for r in runs if len(read_eval(r)[0])]
+        if not RunPaths(r).eval.is_file() and not RunPaths(r).config.is_file():
+            raise UsageError(f"{r} is not a run folder (no eval.csv, no config.json)")
+    ready = [r for r in runs if RunPaths(r).eval.is_file() and len(read_eval(r)[0])]
     for r in sorted(set(runs) - set(ready)):
         print(f"discrl: warning: {r} has no evaluation yet; left out", file=sys.stderr)
     if not ready:
