@@ -206,7 +206,7 @@ def test_what_the_constructor_cannot_use_is_said_in_one_clear_error(tiny) -> Non
         DISC("Pendulum-v1", settings=PPOSettings())
     with pytest.raises(TypeError, match="a Gymnasium id such as 'Hopper-v5', not a TimeLimit"):
         PPO(gym.make("Pendulum-v1"), **tiny)
-    with pytest.raises(TypeError, match="use DISC, PPO or PPOAMBER"):
+    with pytest.raises(TypeError, match="use DISC, PPO or PPOAMBER, or give settings="):
         Trainer("Pendulum-v1")
     model = PPO("Pendulum-v1", seed=0, **tiny)
     for bad in (np.zeros((2, 6)), np.zeros(5), np.zeros((1, 1, 3))):

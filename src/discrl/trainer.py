@@ -62,15 +62,17 @@ class Trainer(ObservedLoop):
         tensorboard: bool = True,
         **overrides: Any,
     ) -> None:
-        if self.settings_cls.algo == "base":
-            raise TypeError("Trainer is the algorithms' common base: use DISC, PPO or PPOAMBER")
+        base = self.settings_cls.algo == Settings.algo  # Trainer itself: a variant brings its settings
+        if base and (settings is None or settings.algo == Settings.algo):
+            raise TypeError("Trainer trains the settings it is given (a registered variant's): use DISC, PPO or "
+                            "PPOAMBER, or give settings=")
         if not isinstance(env, str):
             raise TypeError(f"env: a Gymnasium id such as 'Hopper-v5', not a {type(env).__name__}: discrl makes its "
                             f"own training and evaluation environments from it (env_kwargs=... for gymnasium.make's "
                             f"options; a task of your own: register it, or give 'module:EnvId')")
         if settings is None:
             settings = self.settings_cls.from_dict(overrides)
-        elif settings.algo != self.settings_cls.algo:
+        elif not base and settings.algo != self.settings_cls.algo:
             raise SettingsError(f"settings: {type(settings).__name__} are {settings.algo}'s, not "
                                 f"{self.settings_cls.algo}'s (give {self.settings_cls.__name__}, or use that class)")
         elif overrides:
