@@ -209,7 +209,8 @@ def test_max_average_return_on_a_common_grid() -> None:
     best, std, at = max_average_return(runs)
     means = matrix.mean(axis=0)
     assert best == pytest.approx(means.max()) and at == grid[np.argmax(means)]
-    assert std == pytest.approx(matrix[:, np.argmax(means)].std())
+    assert std == pytest.approx(matrix[:, np.argmax(means)].std(ddof=1))  # the sample std, as the tables give
+    assert np.isnan(max_average_return(runs[:1])[1])  # one seed: no spread
 
 
 class _RemembersEpisodes(gym.Env):

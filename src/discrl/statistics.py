@@ -38,12 +38,15 @@ def align_on_grid(
 def max_average_return(runs: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float, float]:
     """Tables 1 and 2: average over seeds on one grid, take the max over the grid.
 
-    Returns ``(max average return, std across seeds at that point, training step of it)``.
+    Returns ``(max average return, the sample std across seeds at that point, training step of it)``:
+    the sample std (ddof 1), as the tables give it, NaN for one seed.
     """
     grid, matrix = align_on_grid(runs)
     mean = matrix.mean(axis=0)
     best = int(np.argmax(mean))
-    return float(mean[best]), float(matrix[:, best].std()), float(grid[best])
+    at_best = matrix[:, best]
+    std = float(at_best.std(ddof=1)) if len(at_best) > 1 else float("nan")
+    return float(mean[best]), std, float(grid[best])
 
 
 def full_window_average(values: np.ndarray, window: int = 10) -> np.ndarray:
