@@ -16,6 +16,7 @@ import signal
 import sys
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 from discrl.algorithms import ALGORITHMS, settings_class
@@ -388,20 +389,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return code
 
 
-def _positive(text: str) -> int:
-    value = int(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive whole number, not {text}")
-    return value
-
-
-def _non_negative(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be 0 or more, not {text}")
-    return value
-
-
 def _steps_value(text: str, what: str = "a number of steps") -> float:
     """A finite number of steps as written: 1000000, 1e6, 1M or 300k."""
     lowered = text.strip().lower()
@@ -423,18 +410,23 @@ def _count_of_steps(text: str) -> int:
     return round(steps)
 
 
-def _positive_steps(text: str) -> int:
-    steps = _count_of_steps(text)
-    if steps <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number of steps, not {text}")
-    return steps
+def _at_least(low: int, read: Callable[[str], int], said: str, kind: str) -> Callable[[str], int]:
+    """An argparse type: ``read(text)``, refused below ``low`` with "must be SAID"; argparse calls a text
+    that ``read`` refuses an "invalid KIND value"."""
+    def check(text: str) -> int:
+        value = read(text)
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be {said}, not {text}")
+        return value
+
+    check.__name__ = kind
+    return check
 
 
-def _non_negative_steps(text: str) -> int:
-    steps = _count_of_steps(text)
-    if steps < 0:
-        raise argparse.ArgumentTypeError(f"must be 0 or more steps, not {text}")
-    return steps
+_positive = _at_least(1, int, "a positive whole number", "whole number")
+_non_negative = _at_least(0, int, "0 or more", "whole number")
+_positive_steps = _at_least(1, _count_of_steps, "a positive number of steps", "number of steps")
+_non_negative_steps = _at_least(0, _count_of_steps, "0 or more steps", "number of steps")
 
 
 class _Parser(argparse.ArgumentParser):
