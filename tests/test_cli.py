@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -119,6 +120,13 @@ def test_train_eval_resume_plot_table(tmp_path: Path, capsys) -> None:
     assert "already reached 192 steps" in err and "--stop-after" not in err  # its schedule is done too
     assert main(["train", "--resume", str(tmp_path / "nothing")]) == 2
     assert "has no checkpoints/latest.pt" in capsys.readouterr().err
+    ended = tmp_path / "ended"  # a run that ended (final.pt) and lost its latest.pt is not started over
+    shutil.copytree(out, ended)
+    for name in ("latest.pt", "previous.pt"):
+        (ended / "checkpoints" / name).unlink(missing_ok=True)
+    assert main(["train", "--resume", str(ended), "--no-progress"]) == 2
+    assert "has no checkpoints/latest.pt" in capsys.readouterr().err
+    assert (ended / "metrics.csv").read_text() == (out / "metrics.csv").read_text()
 
     out2 = tmp_path / "run2"
     assert main(_train_args(out2, steps=320)) == 0

@@ -66,6 +66,10 @@ def test_a_job_starts_resumes_or_is_done(tmp_path: Path) -> None:
     with pytest.raises(SweepError, match="schedule of 2,000,000 steps"):
         command(job, ["lr=1e-4"], threads=1)
     (job.run_dir / "checkpoints").mkdir()
+    (job.run_dir / "checkpoints" / "final.pt").write_bytes(b"x")
+    with pytest.raises(SweepError, match="has checkpoints/final.pt but no checkpoints/latest.pt"):
+        command(job, ["lr=1e-4"], threads=1)  # a run that ended: never started over
+    (job.run_dir / "checkpoints" / "final.pt").unlink()
     latest = job.run_dir / "checkpoints" / "latest.pt"
 
     settings = PPOSettings(lr=1e-4).to_dict()

@@ -182,8 +182,9 @@ def _start_over(args: argparse.Namespace, run_dir: Path) -> int:
 
 
 def _resume(args: argparse.Namespace, run_dir: Path) -> int:
-    if not RunPaths(run_dir).has_checkpoint() and RunPaths(run_dir).config.is_file():
-        return _start_over(args, run_dir)
+    paths = RunPaths(run_dir)
+    if not paths.has_checkpoint() and not paths.final.is_file() and paths.config.is_file():
+        return _start_over(args, run_dir)  # a run with a final.pt ended: its rows are not dropped
     model = _open_for_resume(run_dir)
     target = args.stop_after or model.target_timesteps  # --stop-after moves the target along the schedule
     if target > model.schedule_timesteps:
