@@ -443,3 +443,17 @@ def test_numbers_out_of_range_and_options_a_resume_would_ignore_are_refused_in_o
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("discrl: error: "), (argv, err)
     assert not out.exists()
+
+
+def test_a_run_started_over_keeps_its_own_stop_after_and_repeats_its_rows(tmp_path: Path, capsys) -> None:
+    """A run that lost everything but its CSVs and config.json before its first checkpoint (here: the
+    checkpoints removed by hand) is trained again by --resume to the steps it was asked for, not to its
+    schedule, with the same rows."""
+    out = tmp_path / "run"
+    assert main([*_train_args(out, steps=320), "--stop-after", "128", "--set", "checkpoint_interval=50"]) == 0
+    before = _rows(out / "eval.csv")
+    shutil.rmtree(out / "checkpoints")
+    capsys.readouterr()
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    assert "starting it over from its config.json, to step 128" in capsys.readouterr().err
+    assert _rows(out / "eval.csv") == before and json.loads((out / "config.json").read_text())["target_timesteps"] == 128

@@ -82,8 +82,8 @@ def test_a_run_killed_anywhere_resumes_bit_identical(phase: str, uninterrupted: 
     out = tmp_path / "run"
     if phase == "sample-twice":
         kills = [("sample", rng.randint(2 * N_STEPS + 1, 4 * N_STEPS)), ("sample", rng.randint(1, 2 * N_STEPS))]
-    elif phase == "sample-before-the-first-checkpoint":
-        kills = [("sample", rng.randint(1, 2 * N_STEPS))]
+    elif phase == "sample-before-the-first-checkpoint":  # in iteration 2, with iteration 1's row on its way
+        kills = [("sample", rng.randint(N_STEPS + 1, 2 * N_STEPS))]
     else:
         kills = [(phase, rng.randint(*KILL_POINTS[phase]))]
     for i, (where, count) in enumerate(kills):
@@ -93,6 +93,8 @@ def test_a_run_killed_anywhere_resumes_bit_identical(phase: str, uninterrupted: 
     resumed = _run([sys.executable, "-m", "discrl.cli", "train", "--resume", str(out), "--no-progress"])
     assert resumed.returncode == 0, resumed.stderr
     assert "not bit-identical" not in resumed.stderr
+    started_over = "starting it over from its config.json" in resumed.stderr
+    assert started_over == (phase == "sample-before-the-first-checkpoint")
     _assert_same_run(out, uninterrupted, f"killed at {kills}")
 
 

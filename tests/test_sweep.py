@@ -60,6 +60,11 @@ def test_a_job_starts_resumes_or_is_done(tmp_path: Path) -> None:
     (job.run_dir / "config.json").write_text(json.dumps({**config, "schedule_timesteps": 1_000_000}))
     resume = ["--resume", str(job.run_dir), "--stop-after", "500000"]
     assert command(job, ["lr=1e-4"], threads=1)[-4:] == resume  # killed before its first checkpoint: started over
+    rows = "".join(f"{i},{2048 * i}\n" for i in range(1, 61))
+    (job.run_dir / "metrics.csv").write_text("iteration,global_step\n" + rows)
+    with pytest.raises(SweepError, match="rows to iteration 60 but no checkpoint, though one was due at iteration 50"):
+        command(job, ["lr=1e-4"], threads=1)  # its checkpoints were lost: never started over
+    (job.run_dir / "metrics.csv").write_text("iteration,global_step\n1,2048\n")
     with pytest.raises(SweepError, match=r"other settings \(lr\)"):
         command(job, [], threads=1)
     (job.run_dir / "config.json").write_text(json.dumps({**config, "schedule_timesteps": 2_000_000}))

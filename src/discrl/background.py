@@ -98,9 +98,10 @@ def refuse_training_in_a_spawned_import() -> None:
     if getattr(mp.current_process(), "_inheriting", False):  # multiprocessing's mark while a child starts
         import sys
 
-        print('discrl: error: the evaluation process imported this script again and it started training there: '
-              'put the training under `if __name__ == "__main__":` (or set eval_async=False); the run goes on, '
-              'evaluating in the foreground', file=sys.stderr, flush=True)
+        print('discrl: error: a process started with spawn (discrl\'s background evaluation, or a pool of your '
+              'own) imported this script again, and it began to train there: put the training under '
+              '`if __name__ == "__main__":`; a discrl run goes on, evaluating in the foreground',
+              file=sys.stderr, flush=True)
         raise SystemExit(1)
 
 

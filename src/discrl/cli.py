@@ -21,7 +21,7 @@ from pathlib import Path
 
 from discrl.algorithms import ALGORITHMS, settings_class
 from discrl.locks import EXIT_BUSY
-from discrl.run_folder import RunPaths, last_step, write_error
+from discrl.run_folder import RunPaths, config_to_start_over, last_step, write_error
 from discrl.signals import GracefulStop, Interrupted, SignalScope, end_with_parent
 
 __all__ = ["main", "GracefulStop", "Interrupted", "SignalScope"]
@@ -149,42 +149,42 @@ def cmd_train(args: argparse.Namespace) -> int:
         lock.release()
 
 
-def _start_over(args: argparse.Namespace, run_dir: Path) -> int:
-    """A run stopped before its first checkpoint: its rows are dropped and it trains again from its
-    config.json, which from the same seed repeats them (a kill in the first ``checkpoint_interval``
-    iterations loses time, not the run)."""
+def _start_over(args: argparse.Namespace, run_dir: Path, config: dict) -> int:
+    """A run stopped before its first checkpoint (``config_to_start_over``): it trains again from its
+    config.json, whose seed repeats the rows it had, so a kill in the first ``checkpoint_interval``
+    iterations loses time, not the run. Its rows go once the model is built, which writes nothing."""
     from discrl.config import SettingsError
     from discrl.envs import EnvError
     from discrl.trainer import trainer_class
 
     paths = RunPaths(run_dir)
-    try:
-        config = json.loads(paths.config.read_text())
-        algo, env_id, schedule = config["algo"], config["env_id"], int(config["schedule_timesteps"])
-        settings = settings_class(algo).from_dict(config["settings"])
-    except (OSError, ValueError, KeyError, TypeError, SettingsError) as exc:
-        raise UsageError(f"{run_dir} has no checkpoint to resume from, and its config.json cannot start it over "
-                         f"({type(exc).__name__}: {exc})") from None
-    target = args.stop_after or schedule
+    schedule = int(config["schedule_timesteps"])
+    target = args.stop_after or int(config.get("target_timesteps") or schedule)  # its own --stop-after, if said
     if target > schedule:
         raise UsageError(f"--stop-after {target} is past the run's schedule of {schedule} steps")
+    try:
+        settings = settings_class(config["algo"]).from_dict(config["settings"])
+        model = trainer_class(config["algo"])(config["env_id"], settings=settings, run_dir=run_dir)
+    except (KeyError, SettingsError, EnvError) as exc:
+        raise UsageError(f"{run_dir} has no checkpoint, and its config.json cannot start it over: {exc}") from None
     print(f"discrl: warning: {run_dir} stopped before its first checkpoint (at step {last_step(paths.metrics)}): "
           f"starting it over from its config.json, to step {target}", file=sys.stderr)
     for item in (paths.metrics, paths.eval, paths.error):
         item.unlink(missing_ok=True)
     shutil.rmtree(paths.tensorboard, ignore_errors=True)
-    try:
-        model = trainer_class(algo)(env_id, settings=settings, run_dir=run_dir)
-    except (SettingsError, EnvError) as exc:
-        raise UsageError(str(exc)) from None
     signum = _learn(model, target, progress_bar=not args.no_progress, schedule_timesteps=schedule)
     return _stopped(model, run_dir, signum) if signum else 0
 
 
 def _resume(args: argparse.Namespace, run_dir: Path) -> int:
     paths = RunPaths(run_dir)
-    if not paths.has_checkpoint() and not paths.final.is_file() and paths.config.is_file():
-        return _start_over(args, run_dir)  # a run with a final.pt ended: its rows are not dropped
+    if not paths.has_checkpoint() and paths.config.is_file() and not paths.final.is_file():
+        try:
+            config = config_to_start_over(paths)
+        except ValueError as exc:
+            raise UsageError(f"{run_dir} has no {paths.latest.relative_to(run_dir)} to resume from, and is not "
+                             f"started over: {exc}") from None
+        return _start_over(args, run_dir, config)
     model = _open_for_resume(run_dir)
     target = args.stop_after or model.target_timesteps  # --stop-after moves the target along the schedule
     if target > model.schedule_timesteps:
@@ -453,7 +453,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting (repeatable)")
     train.add_argument("--out", help="run folder (default runs/ALGO_ENV_sSEED_TIME)")
     train.add_argument("--resume", metavar="RUN",
-                       help="continue a run folder from checkpoints/latest.pt, to its target or to --stop-after")
+                       help="continue a run folder from checkpoints/latest.pt (one stopped before its first "
+                            "checkpoint: start it over from its config.json), to its target or to --stop-after")
     train.add_argument("--threads", type=int, default=0,
                        help="torch threads, the torch_threads setting (0: automatic; give 1 when runs share cores)")
     train.add_argument("--stop-after", type=_non_negative_steps, default=0, metavar="STEPS",

@@ -106,12 +106,11 @@ class PeerSettings(SettingsDict):
                                 f"({self.sb3_module}) nor one of the zoo's {', '.join(ZOO_KEYS)}")
         for name, value in self.hyperparams.items():  # a number where SB3's default is one (JSON has no schedules)
             default = parameters[name].default if name in parameters else None
-            if type(default) in (bool, int, float) and value is not None:
+            if type(default) in (int, float) and value is not None:
                 try:
-                    typed_setting(name, value, bool if type(default) is bool else float)
+                    typed_setting(name, value, float)
                 except SettingsError:
-                    kind = "true or false" if type(default) is bool else "a number"
-                    raise SettingsError(f"hyperparams: {name}: expected {kind}, as {self.sb3_class}'s default "
+                    raise SettingsError(f"hyperparams: {name}: expected a number, as {self.sb3_class}'s default "
                                         f"{default!r}; got {value!r}") from None
         try:
             self.hyperparams = json.loads(json.dumps(self.hyperparams, allow_nan=False))

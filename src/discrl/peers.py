@@ -283,7 +283,8 @@ class PeerTrainer(ObservedLoop):
     def run_config(self) -> dict[str, Any]:
         return {"algo": self.settings.algo, "env_id": self.env_id, "settings": self.settings.to_dict(),
                 "sb3_hyperparams": self.hyperparams, "zoo_keys_applied_by_discrl": list(ZOO_KEYS),
-                "schedule_timesteps": self.schedule_timesteps, "versions": environment_versions()}
+                "schedule_timesteps": self.schedule_timesteps, "target_timesteps": self.target_timesteps,
+                "versions": environment_versions()}
 
     def state_dict(self, include_replay: bool = False) -> dict[str, Any]:
         model = io.BytesIO()

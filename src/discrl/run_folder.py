@@ -234,6 +234,34 @@ def last_step(path: Path) -> int:
     return int(float(rows[-1]["global_step"])) if rows else 0
 
 
+START_OVER_NEEDS = ("algo", "env_id", "settings", "schedule_timesteps")
+
+
+def config_to_start_over(paths: RunPaths) -> dict[str, Any]:
+    """The config.json of a run stopped before its first checkpoint, from which ``--resume`` trains it
+    again (from the same seed that repeats its rows); ``ValueError`` says why a folder is not one: it
+    has a checkpoint or a ``final.pt`` (it ended), no readable config.json with what a start needs, or
+    rows past the iteration of its first checkpoint (its checkpoints were lost, not yet written)."""
+    if paths.has_checkpoint() or paths.final.is_file():
+        raise ValueError(f"{paths.root} has a checkpoint: it is resumed from it, not started over")
+    try:
+        config = json.loads(paths.config.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"its config.json cannot be read ({type(exc).__name__}: {exc})") from None
+    missing = [k for k in START_OVER_NEEDS if not isinstance(config, dict) or k not in config]
+    if missing or not isinstance(config["settings"], dict) or not str(config["schedule_timesteps"]).isdigit():
+        raise ValueError(f"its config.json lacks {', '.join(missing) or 'settings or a schedule'} (an older "
+                         f"discrl's?): remove {paths.root} to start the run over")
+    interval = config["settings"].get("checkpoint_interval", 50)
+    rows = read_rows(paths.metrics, ("iteration",))
+    last = int(float(rows[-1]["iteration"])) if rows else 0
+    if last and (not interval or last > interval):
+        raise ValueError(f"it has rows to iteration {last} but no checkpoint, though one was due "
+                         f"{f'at iteration {interval}' if interval else 'only at the end'}: its checkpoints were "
+                         f"lost; remove {paths.root} to start the run over")
+    return config
+
+
 def _rewrite(path: Path, columns: tuple[str, ...] | list[str], through_iteration: int | None) -> None:
     """Give an existing CSV today's ``columns`` (new ones empty) and, with ``through_iteration``,
     only the rows of iterations up to it. A row cut short by a crash (no final newline, missing

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import json
 import os
 import signal
 import socket
@@ -29,7 +28,7 @@ from discrl.checkpoint import CheckpointError, first_good_checkpoint
 from discrl.envs import PAPER_TASKS
 from discrl.locks import EXIT_BUSY, FolderBusy, FolderLock, wait_for_lock
 from discrl.manifest import Manifest
-from discrl.run_folder import RunPaths, last_step
+from discrl.run_folder import RunPaths, config_to_start_over, last_step
 from discrl.signals import END_WITH_PARENT, SignalScope
 
 __all__ = ["Job", "Outcome", "Processes", "Report", "plan", "command", "attempt", "run_sweep", "SweepError"]
@@ -127,11 +126,10 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
                          f"{paths.latest.relative_to(job.run_dir)} to resume from: another --out for a new run")
     if paths.config.is_file():  # stopped before its first checkpoint: --resume starts it over from config.json
         try:
-            config = json.loads(paths.config.read_text())
-            schedule = int(config["schedule_timesteps"])
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise SweepError(f"{job.name}: its config.json cannot be read ({type(exc).__name__}: {exc})") from None
-        _same_run(job, schedule, config, overrides)
+            config = config_to_start_over(paths)
+        except ValueError as exc:
+            raise SweepError(f"{job.name} has no checkpoint and is not started over: {exc}") from None
+        _same_run(job, int(config["schedule_timesteps"]), config, overrides)
         return resume
     if not paths.holds_nothing():
         raise SweepError(f"{job.run_dir} is not empty and holds no run: remove it to start the run")

@@ -335,6 +335,7 @@ class Trainer(ObservedLoop):
             "env_id": self.env_id,
             "settings": self.settings.to_dict(),
             "schedule_timesteps": self.schedule_timesteps,
+            "target_timesteps": self.target_timesteps,  # where this learn() stops (--stop-after), for a start over
             "versions": environment_versions(),
         }
 
