@@ -54,6 +54,15 @@ def test_done_stopped_failed_and_a_lock_left_by_a_process_that_ended(tmp_path: P
     assert run_status(stopped.root).eta_s is None  # no time to go for a run that is not running
 
 
+def test_a_run_stopped_at_its_own_stop_after_is_done(tmp_path: Path) -> None:
+    paths = _run(tmp_path / "r", [10240], [1.0], schedule=20480)
+    paths.latest.write_bytes(b"x")
+    assert run_status(paths.root).state == "stopped"  # an older config.json: the schedule is the target
+    config = json.loads(paths.config.read_text())
+    paths.config.write_text(json.dumps({**config, "target_timesteps": 10240}))  # train --stop-after 10240
+    assert (run_status(paths.root).state, run_status(paths.root).target) == ("done", 10240)
+
+
 def test_a_sweep_s_target_and_another_host_s_lock(tmp_path: Path) -> None:
     run = _run(tmp_path / "sweep" / "disc_Hopper-v5_s0", [10240], [1.0], schedule=10_000_000)
     (tmp_path / "sweep" / "sweep.json").write_text(json.dumps({"runs": {run.root.name: {"target": 2_000_000}}}))

@@ -127,7 +127,8 @@ def run_status(run: Path, now: float | None = None) -> RunStatus:
     rows = read_rows(paths.metrics, ("global_step", "wall_time"))
     evals = [float(r["eval_return"]) for r in read_rows(paths.eval, ("global_step", "eval_return"))]
     steps = int(float(rows[-1]["global_step"])) if rows else 0
-    target = _sweep_target(run) or config.get("schedule_timesteps")
+    # where the sweep, or train's --stop-after (config.json's target; older folders have none), stops it
+    target = _sweep_target(run) or config.get("target_timesteps") or config.get("schedule_timesteps")
     # a peer (SB3's learn) stops at its target exactly, so its last row is the last whole row before it
     # (ours overshoot to a whole iteration): done at that row, not one row before a target on a row's step
     spacing = int(float(rows[0]["global_step"])) if rows and str(config.get("algo", "")).startswith("sb3-") else 0
