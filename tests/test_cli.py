@@ -456,4 +456,5 @@ def test_a_run_started_over_keeps_its_own_stop_after_and_repeats_its_rows(tmp_pa
     capsys.readouterr()
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
     assert "starting it over from its config.json, to step 128" in capsys.readouterr().err
-    assert _rows(out / "eval.csv") == before and json.loads((out / "config.json").read_text())["target_timesteps"] == 128
+    assert _rows(out / "eval.csv") == before
+    assert json.loads((out / "config.json").read_text())["target_timesteps"] == 128
