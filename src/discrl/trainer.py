@@ -62,21 +62,11 @@ class Trainer(ObservedLoop):
         tensorboard: bool = True,
         **overrides: Any,
     ) -> None:
-        base = self.settings_cls.algo == Settings.algo  # Trainer itself: a variant brings its settings
-        if base and (settings is None or settings.algo == Settings.algo):
-            raise TypeError("Trainer trains the settings it is given (a registered variant's): use DISC, PPO or "
-                            "PPOAMBER, or give settings=")
         if not isinstance(env, str):
             raise TypeError(f"env: a Gymnasium id such as 'Hopper-v5', not a {type(env).__name__}: discrl makes its "
                             f"own training and evaluation environments from it (env_kwargs=... for gymnasium.make's "
                             f"options; a task of your own: register it, or give 'module:EnvId')")
-        if settings is None:
-            settings = self.settings_cls.from_dict(overrides)
-        elif not base and settings.algo != self.settings_cls.algo:
-            raise SettingsError(f"settings: {type(settings).__name__} are {settings.algo}'s, not "
-                                f"{self.settings_cls.algo}'s (give {self.settings_cls.__name__}, or use that class)")
-        elif overrides:
-            settings = settings.replace(**overrides)
+        settings = self._settings_to_train(settings, overrides)
         if seed is not None:
             settings = settings.replace(seed=seed)
         self.settings = s = settings
@@ -114,6 +104,21 @@ class Trainer(ObservedLoop):
         self._init_loop()  # the run folder's observers, the rows waiting for evaluations, the clock, the stop
         self._table_memory: torch.Tensor | None = None  # the recomputation's table, reused every iteration
         self._action_bounds: tuple[np.ndarray, np.ndarray] | None = None  # for predict, read on first use
+
+    @classmethod
+    def _settings_to_train(cls, settings: Settings | None, overrides: dict[str, Any]) -> Settings:
+        """``settings`` (or this algorithm's defaults) with ``overrides``; ``SettingsError`` for another
+        algorithm's settings, ``TypeError`` for ``Trainer`` itself without a registered variant's."""
+        base = cls.settings_cls.algo == Settings.algo  # Trainer itself: a variant brings its settings
+        if base and (settings is None or settings.algo == Settings.algo):
+            raise TypeError("Trainer trains the settings it is given (a registered variant's): use DISC, PPO or "
+                            "PPOAMBER, or give settings=")
+        if settings is None:
+            return cls.settings_cls.from_dict(overrides)
+        if not base and settings.algo != cls.settings_cls.algo:
+            raise SettingsError(f"settings: {type(settings).__name__} are {settings.algo}'s, not "
+                                f"{cls.settings_cls.algo}'s (give {cls.settings_cls.__name__}, or use that class)")
+        return settings.replace(**overrides) if overrides else settings
 
     # ------------------------------------------------------------------ the training loop
     def learn(
