@@ -242,8 +242,11 @@ def config_to_start_over(paths: RunPaths) -> dict[str, Any]:
     again (from the same seed that repeats its rows); ``ValueError`` says why a folder is not one: it
     has a checkpoint or a ``final.pt`` (it ended), no readable config.json with what a start needs, or
     rows past the iteration of its first checkpoint (its checkpoints were lost, not yet written)."""
-    if paths.has_checkpoint() or paths.final.is_file():
+    if paths.has_checkpoint():
         raise ValueError(f"{paths.root} has a checkpoint: it is resumed from it, not started over")
+    if paths.final.is_file():
+        raise ValueError(f"it has {paths.final.relative_to(paths.root)} but no {paths.latest.relative_to(paths.root)} "
+                         f"to resume from: it ended; another --out for a new run")
     try:
         config = json.loads(paths.config.read_text())
     except (OSError, ValueError) as exc:

@@ -121,10 +121,8 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
         if int(state["num_timesteps"]) >= job.target:  # the checkpoint, not metrics.csv: rows come before it
             return None
         return resume
-    if paths.final.is_file():
-        raise SweepError(f"{job.name} has {paths.final.relative_to(job.run_dir)} but no "
-                         f"{paths.latest.relative_to(job.run_dir)} to resume from: another --out for a new run")
-    if paths.config.is_file():  # stopped before its first checkpoint: --resume starts it over from config.json
+    if paths.config.is_file() or paths.final.is_file():  # stopped before its first checkpoint: --resume starts
+        # it over from config.json, unless config_to_start_over says why not (it ended, its checkpoints were lost)
         try:
             config = config_to_start_over(paths)
         except ValueError as exc:
