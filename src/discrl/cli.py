@@ -138,7 +138,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError(f"output folder {folder} exists and is not empty (use --resume to continue a run)")
     created = not folder.exists()
     try:
-        lock = FolderLock(paths.lock).acquire()
+        lock = FolderLock(paths.lock, nests=True).acquire()  # the model built below trains inside this hold
     except FolderBusy as exc:
         raise FolderInUse(f"{exc} (another discrl train writes it): wait for it to end, or stop it") from None
     try:

@@ -3,7 +3,11 @@
 A lock is ``flock`` on a small file that also names its holder (pid, host, since when), so that
 the one refused can say who holds it. The kernel releases it when the holder's process ends,
 however it ends (a SIGKILL included), so a lock is never left stale. On NFSv4 ``flock`` is
-honoured across clients; where ``fcntl`` is missing (Windows) there is no lock.
+honoured across clients; where ``fcntl`` is missing (Windows) only this process's holds count.
+
+Within one process the holds are also kept in a table, since ``flock`` cannot tell two holders of
+one process apart from one: a model's ``learn`` holds its run folder, and one that ``discrl train``
+holds already is lent to the model that it builds (``nests=True``); any other second hold is refused.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -30,21 +35,46 @@ class FolderBusy(Exception):
         self.holder = holder
 
 
-class FolderLock:
-    """``with FolderLock(path):`` holds the lock file ``path`` or raises ``FolderBusy`` at once."""
+_HELD_HERE: dict[str, FolderLock] = {}  # the lock files this process holds, by real path, and their holders
+_HELD_HERE_GUARD = threading.Lock()
 
-    def __init__(self, path: Path) -> None:
+
+class FolderLock:
+    """``with FolderLock(path):`` holds the lock file ``path`` or raises ``FolderBusy`` at once.
+
+    ``nests``: a later ``acquire`` of ``path`` in this process succeeds inside this hold (and its
+    ``release`` leaves the hold alone) instead of being refused.
+    """
+
+    def __init__(self, path: Path, nests: bool = False) -> None:
         self.path = path
+        self.nests = nests
+        self.holder = ""  # what the holder wrote into the lock file
         self._handle: IO[str] | None = None
+        self._nested = False
+        self._key = ""
 
     def acquire(self) -> FolderLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        key = self._key = os.path.realpath(self.path)
+        with _HELD_HERE_GUARD:
+            held = _HELD_HERE.get(key)
+            if held is not None and not held.nests:
+                raise FolderBusy(self.path, held.holder)
+            if held is not None:
+                self._nested = True
+                return self
+            self._hold_file()
+            _HELD_HERE[key] = self
+        return self
+
+    def _hold_file(self) -> None:
         handle = self.path.open("a+")
         try:
             import fcntl
         except ImportError:  # pragma: no cover - Windows
             self._handle = handle
-            return self
+            return
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -52,15 +82,22 @@ class FolderLock:
             holder = handle.read().strip()
             handle.close()
             raise FolderBusy(self.path, holder) from None
+        self.holder = f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%dT%H:%M:%S%z')}"
         handle.seek(0)
         handle.truncate()
-        handle.write(f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%dT%H:%M:%S%z')}\n")
+        handle.write(self.holder + "\n")
         handle.flush()
         self._handle = handle
-        return self
 
     def release(self) -> None:
-        if self._handle is not None:
+        if self._nested:
+            self._nested = False
+            return
+        with _HELD_HERE_GUARD:
+            if self._handle is None:
+                return
+            if _HELD_HERE.get(self._key) is self:
+                del _HELD_HERE[self._key]
             with contextlib.suppress(OSError):
                 self._handle.close()  # closing the file releases the flock
             self._handle = None

@@ -7,6 +7,7 @@ user's callback) and between iterations (a checkpoint) lives here, not in the lo
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -14,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from discrl.background import Evaluations, PendingRows
 from discrl.callbacks import CallbackLike, as_callback
+from discrl.locks import FolderLock
 from discrl.run_folder import METRIC_COLUMNS, RunLogger, RunPaths
 
 if TYPE_CHECKING:
@@ -200,11 +202,18 @@ class ObservedLoop:
 
     def _learn_observed(self, observers: list[Observer], train: Callable[[], None],
                         keep_rows_on: tuple[type[BaseException], ...] = ()) -> None:
-        """``train()`` between the observers' ``on_start`` and ``on_end``, with the wall clock running.
+        """``train()`` between the observers' ``on_start`` and ``on_end``, with the wall clock running,
+        holding the run folder's lock all the while (``FolderBusy`` if another model or process writes it).
 
         The rows still waiting for evaluations go to the observers when ``train`` returns; when it
         raises one of ``keep_rows_on``, to the run folder only (its good rows reach the CSV), then on.
         """
+        lock = FolderLock(RunPaths(self.run_dir).lock) if self.run_dir is not None else contextlib.nullcontext()
+        with lock:
+            self._run_observed(observers, train, keep_rows_on)
+
+    def _run_observed(self, observers: list[Observer], train: Callable[[], None],
+                      keep_rows_on: tuple[type[BaseException], ...]) -> None:
         self._clock_start = time.perf_counter() - self._wall_offset
         try:
             for o in observers:

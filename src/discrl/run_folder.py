@@ -79,7 +79,7 @@ class RunPaths:
 
     @property
     def lock(self) -> Path:
-        """Held by the ``discrl train`` that writes the folder (``discrl.locks.FolderLock``)."""
+        """Held by the model that trains in the folder and the ``discrl train`` around it (``locks.FolderLock``)."""
         return self.root / ".lock"
 
     def holds_nothing(self) -> bool:
