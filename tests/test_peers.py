@@ -135,6 +135,7 @@ def test_a_peer_that_ends_between_two_rows_leaves_latest_pt_at_its_target(tmp_pa
     ("eval_episodes=0", "eval_episodes: must be at least 1"),
     ('hyperparams={"policy_kwargs": {"activation_fn": "sigmoid"}}', "activation_fn must be one of"),
     ('hyperparams={"learning_starts": "abc"}', "learning_starts: expected a number, as SAC's default 100"),
+    ('hyperparams={"use_sde": 1}', "use_sde: expected true or false, as SAC's default False"),
     ("eval_max_steps=3", "eval_max_steps: must be at least eval_episodes"),
 ])
 def test_a_peer_with_a_bad_setting_is_one_line_and_status_2(bad: str, said: str, tmp_path: Path, capsys) -> None:

@@ -104,13 +104,15 @@ class PeerSettings(SettingsDict):
         if unknown:
             raise SettingsError(f"hyperparams: {unknown[0]!r} is not an argument of {self.sb3_class} "
                                 f"({self.sb3_module}) nor one of the zoo's {', '.join(ZOO_KEYS)}")
-        for name, value in self.hyperparams.items():  # a number where SB3's default is one (JSON has no schedules)
+        for name, value in self.hyperparams.items():  # a number or a bool where SB3's default is one
             default = parameters[name].default if name in parameters else None
-            if type(default) in (int, float) and value is not None:
+            kind = {int: float, float: float, bool: bool}.get(type(default))  # JSON has no schedules
+            if kind is not None and value is not None:
                 try:
-                    typed_setting(name, value, float)
+                    typed_setting(name, value, kind)
                 except SettingsError:
-                    raise SettingsError(f"hyperparams: {name}: expected a number, as {self.sb3_class}'s default "
+                    what = "true or false" if kind is bool else "a number"
+                    raise SettingsError(f"hyperparams: {name}: expected {what}, as {self.sb3_class}'s default "
                                         f"{default!r}; got {value!r}") from None
         try:
             self.hyperparams = json.loads(json.dumps(self.hyperparams, allow_nan=False))
