@@ -263,3 +263,112 @@ def test_a_script_that_trains_at_import_is_stopped_in_the_evaluation_process(tmp
         assert [r["iteration"] for r in csv.DictReader(f)] == ["1", "2", "3"]
     with (tmp_path / "run" / "eval.csv").open() as f:
         assert [r["global_step"] for r in csv.DictReader(f)] == ["256", "512", "768"]
+
+
+class _NaNInEvaluation(gym.Env):
+    """Pendulum-like: a NaN reward at step 3 of an episode whose reset seed is 1 or more (evaluation's seeds;
+    training with seed 0 resets with 0 and then with none)."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):  # noqa: ANN001, ANN202
+        super().reset(seed=seed)
+        self.t, self.evaluating = 0, bool(seed)
+        return np.zeros(3, np.float32), {}
+
+    def step(self, action):  # noqa: ANN001, ANN202
+        self.t += 1
+        reward = float("nan") if self.evaluating and self.t == 3 else -float(action[0]) ** 2
+        return np.full(3, 0.1 * self.t, np.float32), reward, False, self.t >= 20, {}
+
+
+gym.register("discrl-test/NaNInEvaluation-v0", entry_point=_NaNInEvaluation)
+
+
+@pytest.mark.parametrize("eval_async", [False, True])
+def test_a_non_finite_reward_in_an_evaluation_ends_the_run_as_one_in_training_does(eval_async: bool, tiny,
+                                                                                   tmp_path) -> None:  # noqa: ANN001
+    from discrl import PPO
+    from discrl.envs import EnvFailure
+
+    model = PPO("discrl-test/NaNInEvaluation-v0", seed=0, run_dir=tmp_path / "run", tensorboard=False,
+                **{**tiny, "eval_async": eval_async})
+    with pytest.raises(EnvFailure, match=r"^evaluation after iteration 1: episode \d, step 3: non-finite reward nan$"):
+        model.learn(256)
+    model.close()
+    assert not (tmp_path / "run" / "eval.csv").is_file() or "nan" not in (tmp_path / "run" / "eval.csv").read_text()
+
+
+class _RaisesInEvaluation(_NaNInEvaluation):
+    def step(self, action):  # noqa: ANN001, ANN202
+        if self.evaluating and self.t == 1:
+            raise RuntimeError("the simulator lost its licence")
+        return super().step(action)
+
+
+def test_an_environment_that_raises_in_an_evaluation_is_an_env_failure() -> None:
+    from discrl.envs import EnvFailure
+
+    evaluator = Evaluator("discrl-test/RaisesInEvaluation-v0", 2, 400)
+    with pytest.raises(EnvFailure, match=r"^episode \d, step 2: the environment raised RuntimeError: the simulator"):
+        evaluator.run(lambda obs: np.zeros((len(obs), 1)), 1)
+    evaluator.close()
+
+
+gym.register("discrl-test/RaisesInEvaluation-v0", entry_point=_RaisesInEvaluation)
+
+
+def _register(steps: int) -> str:
+    return (f"gym.register('discrl-test/MainOnly-v0', max_episode_steps={steps}, "
+            f"entry_point='gymnasium.envs.classic_control.pendulum:PendulumEnv')\n")
+
+
+@pytest.mark.parametrize("at_import,in_main,says", [
+    ("", _register(200), "the evaluation process cannot build 'discrl-test/MainOnly-v0'"),
+    (_register(200), "gym.registry.pop('discrl-test/MainOnly-v0')\n" + _register(20),
+     "the evaluation process builds 'discrl-test/MainOnly-v0' otherwise"),
+])
+def test_a_task_registered_under_main_is_evaluated_in_the_foreground_with_one_warning_that_says_why(
+        at_import: str, in_main: str, says: str, tmp_path) -> None:  # noqa: ANN001
+    """The spawned evaluator imports the script but does not run its guarded block: a task registered there
+    is unknown to it, or registered otherwise; evaluating there would give another task's returns."""
+    import csv
+    import subprocess
+    import textwrap
+
+    main = in_main + textwrap.dedent(f"""\
+        from discrl import PPO
+        for eval_async in (True, False):
+            m = PPO("discrl-test/MainOnly-v0", n_steps=128, epochs=1, eval_episodes=2, eval_max_steps=400,
+                    eval_async=eval_async, run_dir=f"{tmp_path}/run_{{eval_async}}", tensorboard=False)
+            m.learn(384)
+            m.close()
+        """)
+    script = tmp_path / "in_main.py"
+    script.write_text("import gymnasium as gym\n" + at_import + "if __name__ == '__main__':\n"
+                      + textwrap.indent(main, "    "))
+    done = subprocess.run([sys.executable, "-W", "always::RuntimeWarning", str(script)], capture_output=True,
+                          text=True, timeout=300, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr and done.stderr.count("background evaluation unavailable") == 1
+    assert says in done.stderr and 'not under `if __name__ == "__main__":`' in done.stderr
+
+    def evaluations(run: str) -> list[tuple[str, str]]:
+        with (tmp_path / run / "eval.csv").open() as f:
+            return [(r["global_step"], r["episode_returns"]) for r in csv.DictReader(f)]
+
+    assert evaluations("run_True") == evaluations("run_False") and len(evaluations("run_True")) == 3
+
+
+def test_discrl_train_ends_a_run_whose_evaluation_fails_with_one_line_and_error_txt(tmp_path, capsys) -> None:  # noqa: ANN001
+    from discrl.cli import main
+
+    out = tmp_path / "run"
+    tiny = ["n_steps=64", "epochs=1", "grad_steps=2", "minibatch_size=16", "eval_episodes=2", "eval_max_steps=100"]
+    assert main(["train", "--algo", "disc", "--env", "discrl-test/NaNInEvaluation-v0", "--timesteps", "256",
+                 "--out", str(out), "--no-progress", *(x for item in tiny for x in ("--set", item))]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("discrl: the environment failed: evaluation after iteration 1: ") \
+        and err[0].endswith("step 3: non-finite reward nan"), err
+    assert "non-finite reward nan" in (out / "error.txt").read_text()

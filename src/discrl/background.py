@@ -20,7 +20,16 @@ from collections import deque
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from discrl.evaluation import EpisodeOutcome, EvalResult, Evaluator, FrozenPolicy, summarize
+from discrl.envs import EnvFailure, registration
+from discrl.evaluation import (
+    EpisodeOutcome,
+    EvalResult,
+    Evaluator,
+    FrozenPolicy,
+    evaluation_after,
+    evaluator_as_built_by,
+    summarize,
+)
 from discrl.signals import sigint_ignored
 
 __all__ = ["BackgroundEvaluator", "PendingRows", "Evaluations", "child_slots", "MAX_IN_FLIGHT",
@@ -60,11 +69,11 @@ def child_slots(episodes: int) -> int:
     return max(1, (episodes + 1) // 2)
 
 
-def _worker(
-    env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int, claims: _Claims, env_kwargs: dict[str, Any]
-) -> None:
+def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int, claims: _Claims,
+            env_kwargs: dict[str, Any], parents: str) -> None:
     """Child process: for each ``(ticket, slot, policy, seed)`` received, run the episodes it can claim
-    and send ``(ticket, {episode: outcome}, error)`` back.
+    and send ``(ticket, {episode: outcome}, error)`` back; ``(None, None, why)`` first, and end, where
+    it cannot build the task as the parent does (``parents``: the parent's ``registration``).
 
     It runs at the lowest scheduling priority: a multi-threaded update needs every core, and a
     busy evaluator beside it stalls each of the update's parallel regions; at low priority it
@@ -74,7 +83,11 @@ def _worker(
         with contextlib.suppress(OSError):
             os.nice(niceness)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C is the trainer's to handle; EOF ends us
-    evaluator = Evaluator(env_id, episodes, max_steps, slots=child_slots(episodes), env_kwargs=env_kwargs)
+    evaluator, why = evaluator_as_built_by(parents, env_id, episodes, max_steps, child_slots(episodes), env_kwargs)
+    if evaluator is None:
+        with contextlib.suppress(OSError):
+            conn.send((None, None, why))
+        return
     while True:
         try:
             message = conn.recv()
@@ -86,6 +99,8 @@ def _worker(
         try:
             claim = functools.partial(claims.take, slot, False)  # from the bottom
             conn.send((ticket, evaluator.run_episodes(policy, seed, claim), None))
+        except EnvFailure as exc:  # the task's fault: the trainer raises it as its own
+            conn.send((ticket, None, EnvFailure(str(exc))))
         except Exception:  # report, keep serving
             conn.send((ticket, None, traceback.format_exc()))
     evaluator.close()
@@ -132,14 +147,14 @@ class BackgroundEvaluator:
         self._taken: dict[int, dict[int, EpisodeOutcome]] = {}  # ticket -> episodes run here
         self._local: Evaluator | None = None  # the fallback: everything in the foreground
         self._helper: Evaluator | None = None  # one environment, for the episodes taken here
-        self._errors: list[str] = []  # tracebacks from the child, raised by collect
+        self._errors: list[tuple[int, str | EnvFailure]] = []  # the child's failures (ticket, traceback), for collect
+        self._unavailable = ""  # why the child cannot evaluate, as it said before it ended
         self.episodes_here = 0  # episodes the waiting trainer ran itself
         ctx = mp.get_context("spawn")
         self._claims = _Claims(ctx, MAX_IN_FLIGHT)
         self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(
-            target=_worker, args=(*self._args, child, niceness, self._claims, self._env_kwargs), daemon=True
-        )
+        self._process = ctx.Process(target=_worker, daemon=True, args=(
+            *self._args, child, niceness, self._claims, self._env_kwargs, registration(env_id)))
         with sigint_ignored():  # inherited through exec, so the child's start-up is covered too
             self._process.start()
         child.close()
@@ -204,30 +219,38 @@ class BackgroundEvaluator:
             self._run_locally()
         if self._errors:
             errors, self._errors = self._errors, []
-            raise RuntimeError("background evaluation failed:\n" + "\n".join(errors))
+            for ticket, error in errors:
+                if isinstance(error, EnvFailure):
+                    with evaluation_after(ticket):
+                        raise error
+            raise RuntimeError("background evaluation failed:\n" + "\n".join(str(e) for _, e in errors))
         out, self._done = self._done, []
         return sorted(out)
 
     def _receive(self) -> None:
         """One reply from the child: its episodes, merged with those run here, into ``_done``."""
         ticket, outcomes, error = self._conn.recv()
+        if ticket is None:  # the child could not start as the parent's evaluator, and has ended
+            self._unavailable = error
+            raise EOFError(error)
         policy, seed = self._jobs.pop(ticket)
         del self._slot[ticket]
         taken = self._taken.pop(ticket, {})
         if error is not None:
-            self._errors.append(error)
+            self._errors.append((ticket, error))
             return
         outcomes = {**outcomes, **taken}
         missing = [e for e in range(self._args[1]) if e not in outcomes]  # a run here was interrupted
         for episode in missing:
-            outcomes.update(self._run_here(policy, seed, episode))
+            outcomes.update(self._run_here(ticket, policy, seed, episode))
         self._done.append((ticket, summarize(outcomes)))
 
-    def _run_here(self, policy: FrozenPolicy, seed: int, episode: int) -> dict[int, EpisodeOutcome]:
+    def _run_here(self, ticket: int, policy: FrozenPolicy, seed: int, episode: int) -> dict[int, EpisodeOutcome]:
         if self._helper is None:
             self._helper = Evaluator(*self._args, slots=1, env_kwargs=self._env_kwargs)
         self.episodes_here += 1
-        return self._helper.run_episodes(policy, seed, functools.partial(next, iter([episode]), None))
+        with evaluation_after(ticket):
+            return self._helper.run_episodes(policy, seed, functools.partial(next, iter([episode]), None))
 
     def _take_one(self) -> bool:
         """Run one episode that the child has not claimed, of the oldest queued evaluation with one left."""
@@ -236,12 +259,13 @@ class BackgroundEvaluator:
             if episode is None:
                 continue
             policy, seed = self._jobs[ticket]
-            self._taken.setdefault(ticket, {}).update(self._run_here(policy, seed, episode))
+            self._taken.setdefault(ticket, {}).update(self._run_here(ticket, policy, seed, episode))
             return True
         return False
 
     def _fall_back(self) -> None:
-        warnings.warn("background evaluation unavailable; evaluating in the foreground", RuntimeWarning,
+        why = f" ({self._unavailable})" if self._unavailable else ""
+        warnings.warn(f"background evaluation unavailable{why}; evaluating in the foreground", RuntimeWarning,
                       stacklevel=3)
         self._local = Evaluator(*self._args, env_kwargs=self._env_kwargs)
 
@@ -251,7 +275,8 @@ class BackgroundEvaluator:
         self._taken.clear()
         for ticket in sorted(self._jobs):
             policy, seed = self._jobs.pop(ticket)
-            self._done.append((ticket, self._local.run(policy, seed)))
+            with evaluation_after(ticket):
+                self._done.append((ticket, self._local.run(policy, seed)))
 
     def close(self) -> None:
         if self._process.is_alive():
@@ -343,7 +368,8 @@ class Evaluations:
         """Evaluate ``policy`` for ``iteration``: the result, or ``True`` when it went to the background."""
         s = self.settings
         if not s.eval_async:
-            return self.run(policy, s.eval_episodes)
+            with evaluation_after(iteration):
+                return self.run(policy, s.eval_episodes)
         if self.background is None:
             self.background = BackgroundEvaluator(self.env_id, s.eval_episodes, s.eval_max_steps,
                                                   env_kwargs=s.env_kwargs)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import json
 from collections.abc import Mapping
 from typing import Any
 
@@ -14,8 +15,8 @@ from discrl.config import Settings, SettingsError
 
 __all__ = [
     "EnvError", "EnvFailure", "EnvColumns", "EnvPoolColumns", "make_sampler", "check_env_id", "check_envpool",
-    "check_task", "action_bounds", "episode_limit", "env_state", "restore_env_state", "unsaveable_reason",
-    "PAPER_TASKS",
+    "check_task", "action_bounds", "episode_limit", "registration", "env_state", "restore_env_state",
+    "unsaveable_reason", "PAPER_TASKS",
 ]
 
 # The paper's tasks in today's versions (SPEC section 5), with the paper's budgets.
@@ -115,6 +116,20 @@ def episode_limit(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> i
     if env_kwargs and env_kwargs.get("max_episode_steps") is not None:  # None: gymnasium.make uses the spec's
         return env_kwargs["max_episode_steps"]
     return gym.spec(_registered(env_id)[0]).max_episode_steps
+
+
+def registration(env_id: str) -> str:
+    """How this process's registry builds ``env_id`` (entry point, keyword arguments, time limit), as text
+    that another process compares: one that imported the user's script without running its
+    ``if __name__ == "__main__":`` block may hold another registration, or none."""
+    base, kwargs = _registered(env_id)
+    spec = gym.spec(base)
+    entry = spec.entry_point
+    if not isinstance(entry, str):  # a class or function; the script it lives in is __mp_main__ in a spawned child
+        module = getattr(entry, "__module__", "?")
+        entry = f"{'__main__' if module == '__mp_main__' else module}.{getattr(entry, '__qualname__', '?')}"
+    arguments = json.dumps({**spec.kwargs, **kwargs}, sort_keys=True, default=lambda o: type(o).__qualname__)
+    return f"entry point {entry}, kwargs {arguments}, max_episode_steps {spec.max_episode_steps}"
 
 
 def _wrappers(env: gym.Env) -> list[gym.Env]:

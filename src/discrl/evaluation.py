@@ -6,19 +6,22 @@ the statistics over seeds are ``discrl.statistics``.
 
 from __future__ import annotations
 
+import contextlib
 import functools
-from collections.abc import Callable, Mapping
+import math
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from discrl.envs import _make, unsaveable_reason
+from discrl.envs import EnvFailure, _make, registration, unsaveable_reason
 from discrl.normalization import normalize_array
 from discrl.policy import NumpyActor
 
-__all__ = ["Evaluator", "summarize", "FrozenPolicy", "EvalResult", "EpisodeOutcome", "Claim"]
+__all__ = ["Evaluator", "summarize", "FrozenPolicy", "EvalResult", "EpisodeOutcome", "Claim", "evaluation_after",
+           "evaluator_as_built_by"]
 
 Policy = Callable[[np.ndarray], np.ndarray]
 EvalResult = tuple[float, list[float], int]  # (mean return, per-episode returns, environment steps)
@@ -49,6 +52,27 @@ def summarize(outcomes: dict[int, EpisodeOutcome]) -> EvalResult:
     return float(np.mean(returns)), returns, sum(steps for _, steps, _ in ordered)
 
 
+@contextlib.contextmanager
+def evaluation_after(iteration: int) -> Iterator[None]:
+    """An ``EnvFailure`` inside says which iteration's evaluation it ended."""
+    try:
+        yield
+    except EnvFailure as exc:
+        raise EnvFailure(f"evaluation after iteration {iteration}: {exc}") from exc.__cause__
+
+
+def _checked(episode: int, step: int, observation: Any, reward: float) -> np.ndarray:
+    """The observation as an array; ``EnvFailure`` where it or the reward is not finite, as in training."""
+    observation = np.asarray(observation)
+    if not math.isfinite(reward):
+        raise EnvFailure(f"episode {episode}, step {step}: non-finite reward {reward}")
+    if not np.isfinite(observation).all():
+        where = int(np.flatnonzero(~np.isfinite(observation))[0])
+        raise EnvFailure(f"episode {episode}, step {step}: non-finite observation {observation.flat[where]}, "
+                         f"dimension {where}")
+    return observation
+
+
 class Evaluator:
     """Runs ``episodes`` deterministic episodes, up to ``slots`` side by side, one batched forward per step.
 
@@ -61,7 +85,8 @@ class Evaluator:
     is not MuJoCo's starts in a newly made environment (``fresh_env_per_episode``).
     ``policy`` maps a batch of *raw* observations to actions; the caller freezes the normalisation
     statistics inside it. At most ``max_steps // episodes`` environment steps per episode.
-    ``env_kwargs`` go to ``gymnasium.make``.
+    ``env_kwargs`` go to ``gymnasium.make``. An environment that raises, or gives a non-finite
+    observation or reward, ends the evaluation with ``EnvFailure``.
     """
 
     def __init__(
@@ -104,7 +129,8 @@ class Evaluator:
                     self.envs[k].close()
                     self.envs[k] = self._make()
                 self._used[k] = True
-                first = np.asarray(self.envs[k].reset(seed=seed + episode)[0])
+                first, _ = self._env_call(episode, 0, self.envs[k].reset, seed=seed + episode)
+                first = _checked(episode, 0, first, 0.0)
                 if obs is None:
                     obs = np.zeros((self.episodes, *first.shape), dtype=first.dtype)
                 obs[episode] = first
@@ -114,15 +140,46 @@ class Evaluator:
             assert obs is not None
             actions = np.clip(policy(obs), self.low, self.high)  # all rows: each episode's row alone decides
             for k, episode in list(live.items()):
-                o, r, terminated, truncated, _ = self.envs[k].step(actions[episode])
-                obs[episode] = o
-                returns[episode] += float(r)
                 steps[episode] += 1
+                o, r, terminated, truncated, _ = self._env_call(episode, steps[episode], self.envs[k].step,
+                                                                actions[episode])
+                obs[episode] = _checked(episode, steps[episode], o, float(r))
+                returns[episode] += float(r)
                 if terminated or truncated or steps[episode] >= self.max_episode_steps:
                     out[episode] = (float(returns[episode]), int(steps[episode]), bool(terminated or truncated))
                     del live[k]
                     free.append(k)
 
+    @staticmethod
+    def _env_call(episode: int, step: int, call: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        try:
+            return call(*args, **kwargs)
+        except Exception as exc:
+            what = "reset" if step == 0 else f"step {step}"
+            raise EnvFailure(f"episode {episode}, {what}: the environment raised {type(exc).__name__}: {exc}") from exc
+
     def close(self) -> None:
         for env in self.envs:
             env.close()
+
+
+REGISTER_AT_IMPORT = ('register the environment where your script or module is imported, not under '
+                      '`if __name__ == "__main__":` (the evaluation process imports the script without running that '
+                      'block), or name it as \'module:EnvId\', or set eval_async=False')
+
+
+def evaluator_as_built_by(parents: str, env_id: str, episodes: int, max_steps: int, slots: int,
+                          env_kwargs: Mapping[str, Any]) -> tuple[Evaluator | None, str | None]:
+    """An evaluator in a process of its own, or why it cannot be the parent's: this process builds the
+    task otherwise (``parents``: the parent's ``envs.registration``), or not at all."""
+    try:
+        evaluator = Evaluator(env_id, episodes, max_steps, slots=slots, env_kwargs=env_kwargs)
+        here = registration(env_id)
+    except Exception as exc:
+        return None, (f"the evaluation process cannot build {env_id!r} ({type(exc).__name__}: {exc}): "
+                      f"{REGISTER_AT_IMPORT}")
+    if here != parents:
+        evaluator.close()
+        return None, (f"the evaluation process builds {env_id!r} otherwise ({here}; the trainer: {parents}): "
+                      f"{REGISTER_AT_IMPORT}")
+    return evaluator, None
