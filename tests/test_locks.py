@@ -1,4 +1,5 @@
-"""One writer per run folder: a model's ``learn`` holds the folder's lock, as ``discrl train`` does."""
+"""One writer and one run per run folder: a model's ``learn`` holds the folder's lock, as ``discrl train``
+does, and writes only into a folder that is empty or holds its own run."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import pytest
 
 from discrl import DISC, PPO
 from discrl.cli import main
+from discrl.config import SettingsError
 from discrl.locks import EXIT_BUSY, FolderBusy, FolderLock
 from discrl.run_folder import RunPaths, read_rows
 
@@ -54,7 +56,8 @@ def test_a_second_model_cannot_train_in_a_folder_that_another_model_trains_in(tm
     assert len(refusals) == 2 and all(f"{run} is in use by pid {os.getpid()}" in r for r in refusals)
     assert _iterations(run) == [1, 2] and second.num_timesteps == 0
     first.close()
-    second.learn(64)  # once the first has finished, the folder is free (here it would be a second run's rows)
+    with pytest.raises(SettingsError, match=r"holds a run of disc on Pendulum-v1 \(seed 0\)"):
+        second.learn(64)  # once the first has finished the lock is free, but the folder holds the first's run
     second.close()
 
 
@@ -89,3 +92,39 @@ def test_a_lent_hold_nests_and_its_nested_release_keeps_it(tmp_path: Path) -> No
     assert other.returncode == 1 and "FolderBusy" in other.stderr  # the outer hold is still there
     outer.release()
     FolderLock(path).acquire().release()
+
+
+def _files(run: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file() and p.name != ".lock"}
+
+
+def test_a_new_model_is_refused_a_folder_that_holds_another_run(tmp_path: Path, tiny) -> None:
+    run = tmp_path / "run"
+    PPO("Pendulum-v1", seed=0, run_dir=run, tensorboard=False, **tiny).learn(256).close()
+    before = _files(run)
+    for model in (DISC("Pendulum-v1", seed=7, run_dir=run, tensorboard=False, **tiny),  # another run
+                  PPO("Pendulum-v1", seed=0, run_dir=run, tensorboard=False, **tiny)):  # the same run, from step 0
+        with pytest.raises(SettingsError, match=rf"{run} holds .*load\('{run}/checkpoints/latest.pt', run_dir="):
+            model.learn(128)
+        model.close()
+    assert _files(run) == before  # neither its rows, nor config.json, nor its checkpoints were touched
+
+
+def test_a_checkpoint_of_another_run_is_refused_a_folder_and_its_own_goes_on(tmp_path: Path, tiny) -> None:
+    ours, other = tmp_path / "ours", tmp_path / "other"
+    PPO("Pendulum-v1", seed=0, run_dir=ours, tensorboard=False, **tiny).learn(256).close()
+    PPO("Pendulum-v1", seed=1, run_dir=other, tensorboard=False, **tiny).learn(192).close()
+    before = _files(ours)
+    stranger = PPO.load(RunPaths(other).latest, run_dir=ours)
+    with pytest.raises(SettingsError, match="holds a run of ppo on Pendulum-v1 \\(seed 0\\).*\\(seed 1\\)"):
+        stranger.learn(128, reset_num_timesteps=False)
+    stranger.close()
+    assert _files(ours) == before
+    own = PPO.load(RunPaths(ours).final, run_dir=ours)  # its own run: goes on
+    own.learn(128, reset_num_timesteps=False)
+    own.close()
+    again = PPO.load(RunPaths(ours).latest)  # a model that closed its folder, given it back where it stands
+    again.run_dir = ours
+    again.learn(64, reset_num_timesteps=False)
+    again.close()
+    assert _iterations(ours) == [1, 2, 3, 4, 5, 6, 7]

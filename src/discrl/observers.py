@@ -15,8 +15,9 @@ from typing import TYPE_CHECKING, Any
 
 from discrl.background import Evaluations, PendingRows
 from discrl.callbacks import CallbackLike, as_callback
+from discrl.config import SettingsError
 from discrl.locks import FolderLock
-from discrl.run_folder import METRIC_COLUMNS, RunLogger, RunPaths
+from discrl.run_folder import METRIC_COLUMNS, RunLogger, RunPaths, another_run
 
 if TYPE_CHECKING:
     from discrl.trainer import Trainer
@@ -62,8 +63,15 @@ class RunFolderRows(Observer):
 
     def on_start(self, model: Trainer) -> None:
         if self.logger is None:  # a new logger writes config.json and cuts rows past resume_at, once
+            config, s = model.run_config(), model.settings
+            refused = another_run(self.paths, config, model.num_timesteps, s.n_steps * s.num_envs,
+                                  loaded=self.resume_at is not None)
+            if refused:
+                raise SettingsError(f"{refused}: to go on with the folder's run, load its checkpoint into it "
+                                    f"({type(model).__name__}.load('{self.paths.latest}', run_dir='{self.paths.root}'))"
+                                    f"; for this model, give run_dir a new folder")
             columns = getattr(model, "metric_columns", METRIC_COLUMNS)  # a peer's are its own
-            self.logger = RunLogger(self.paths.root, model.run_config(), self.tensorboard, resume_at=self.resume_at,
+            self.logger = RunLogger(self.paths.root, config, self.tensorboard, resume_at=self.resume_at,
                                     columns=columns)
             self.resume_at = None
         else:  # a later learn() may have stretched the schedule

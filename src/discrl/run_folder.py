@@ -234,6 +234,27 @@ def last_step(path: Path) -> int:
     return int(float(rows[-1]["global_step"])) if rows else 0
 
 
+def another_run(paths: RunPaths, config: dict[str, Any], step: int, row_steps: int, loaded: bool) -> str | None:
+    """Why a model (its ``config``, at ``step``, a row every ``row_steps``) must not write into ``paths``: the
+    folder has rows of another run (another algorithm, task or seed), or, for a model not ``loaded`` from a
+    checkpoint into the folder, rows that do not end where the model stands. ``None``: the folder is its own."""
+    rows_to = last_step(paths.metrics)
+    if not rows_to:
+        return None
+    try:
+        held = json.loads(paths.config.read_text())
+    except (OSError, ValueError):
+        held = {}
+    theirs = (held.get("algo"), held.get("env_id"), (held.get("settings") or {}).get("seed"))
+    mine = (config["algo"], config["env_id"], config["settings"].get("seed"))
+    if theirs != mine:
+        return (f"{paths.root} holds a run of {theirs[0]} on {theirs[1]} (seed {theirs[2]}) with rows to step "
+                f"{rows_to}, and this model is {mine[0]} on {mine[1]} (seed {mine[2]})")
+    if not loaded and not 0 <= step - rows_to < row_steps:
+        return f"{paths.root} holds rows to step {rows_to}, and this model stands at step {step}"
+    return None
+
+
 START_OVER_NEEDS = ("algo", "env_id", "settings", "schedule_timesteps")
 
 
