@@ -458,3 +458,20 @@ def test_a_run_started_over_keeps_its_own_stop_after_and_repeats_its_rows(tmp_pa
     assert "starting it over from its config.json, to step 128" in capsys.readouterr().err
     assert _rows(out / "eval.csv") == before
     assert json.loads((out / "config.json").read_text())["target_timesteps"] == 128
+
+
+def test_env_module_colon_id_finds_the_module_in_the_current_folder(tmp_path: Path, monkeypatch, capsys) -> None:
+    """The console script has no current folder on sys.path (``python -m`` has): a user's module beside them
+    that registers their task is found all the same, and by the evaluation process it spawns."""
+    (tmp_path / "my_tasks_here.py").write_text(
+        "import gymnasium as gym\n"
+        "gym.register('MyPendulumHere-v0', entry_point='gymnasium.envs.classic_control.pendulum:PendulumEnv', "
+        "max_episode_steps=50)\n")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    sets = ["n_steps=64", "epochs=1", "eval_episodes=2", "eval_max_steps=100", "eval_async=true"]
+    assert main(["train", "--algo", "ppo", "--env", "my_tasks_here:MyPendulumHere-v0", "--timesteps", "128",
+                 "--out", "run", "--no-progress", *(x for item in sets for x in ("--set", item))]) == 0
+    assert "unavailable" not in capsys.readouterr().err  # the evaluation process imported it too
+    assert main(["eval", "run", "--episodes", "2"]) == 0
+    assert "my_tasks_here:MyPendulumHere-v0 step 128" in capsys.readouterr().out

@@ -557,6 +557,8 @@ def _one_line_warning(message: Warning | str, category: type[Warning], *args: ob
 
 def main(argv: list[str] | None = None) -> int:
     end_with_parent()  # a run a sweep started ends (gracefully) with the process that started it
+    if os.getcwd() not in sys.path:  # `--env module:EnvId` finds the module here, as `python -m` would (last, so
+        sys.path.append(os.getcwd())  # that nothing in the folder shadows an installed package)
     warnings.formatwarning = _one_line_warning  # type: ignore[assignment]  # a run's log reads one line each
     parser = build_parser()
     try:
