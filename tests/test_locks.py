@@ -95,7 +95,8 @@ def test_a_lent_hold_nests_and_its_nested_release_keeps_it(tmp_path: Path) -> No
 
 
 def _files(run: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file() and p.name != ".lock"}
+    return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*"))
+            if p.is_file() and p.name != ".lock"}
 
 
 def test_a_new_model_is_refused_a_folder_that_holds_another_run(tmp_path: Path, tiny) -> None:

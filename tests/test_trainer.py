@@ -702,3 +702,21 @@ def test_recomputation_reuses_its_table_and_gives_the_same_result(tiny) -> None:
     assert second.samples.table.data_ptr() == first.samples.table.data_ptr()
     torch.testing.assert_close(second.samples.table, table, rtol=0, atol=0)
     model.close()
+
+
+@pytest.mark.parametrize("call,says", [
+    (lambda: DISC("MlpPolicy", "Pendulum-v1"), "the task comes first: 'MlpPolicy' is Stable-Baselines3's policy "
+                                                "argument.*e.g. DISC\\('Pendulum-v1', seed=0\\)"),
+    (lambda: PPO("Pendulum-v1", learning_rate=3e-4),
+     "^learning_rate: unknown setting for ppo \\(did you mean lr\\?\\)$"),
+    (lambda: PPO("Pendulum-v1", ent_coef=0.01), "ent_coef: unknown setting for ppo \\(the paper's algorithms have no"),
+    (lambda: PPO("Pendulum-v1", n_step=64), "^n_step: unknown setting for ppo \\(did you mean n_steps\\?\\)$"),
+    (lambda: PPO("Pendulum-v1", n_steps=64).learn(-5), "^total_timesteps: must be 0 or more; got -5$"),
+])
+def test_stable_baselines3_habits_get_a_line_that_says_what_discrl_takes(call, says: str) -> None:  # noqa: ANN001
+    with pytest.raises(SettingsError, match=says):
+        call()
+
+
+def test_env_kwargs_none_is_no_keyword_arguments() -> None:
+    assert PPO("Pendulum-v1", n_steps=64, env_kwargs=None).settings.env_kwargs == {}

@@ -8,6 +8,7 @@ section 1): ``replay_batches``, ``objective``, ``clip_eps``, ``estimator``, ``in
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import numbers
 from dataclasses import dataclass, field, fields
@@ -94,6 +95,8 @@ def typed_setting(name: str, value: Any, expected: type) -> Any:
         return float(value)
     if expected not in (bool, int, float) and isinstance(value, expected):
         return value
+    if expected is dict and value is None:  # env_kwargs=None, as gymnasium.make's callers write it
+        return {}
     raise SettingsError(f"{name}: expected {expected.__name__}, got {value!r}")
 
 
@@ -102,6 +105,14 @@ def _describe_range(name: str) -> str:
     left = "(-inf" if low is None else ("[" if low_inc else "(") + f"{low}"
     right = "inf)" if high is None else f"{high}" + ("]" if high_inc else ")")
     return f"{left}, {right}"
+
+
+# Stable-Baselines3's names of our settings, for the hint when one is given by its SB3 name.
+SB3_NAMES = {"learning_rate": "did you mean lr?", "n_epochs": "did you mean epochs?",
+             "batch_size": "did you mean minibatch_size?", "gae_lambda": "did you mean lam?",
+             "clip_range": "did you mean clip_eps?", "n_envs": "did you mean num_envs?",
+             "policy_kwargs": "the network is hidden_size and hidden_layers",
+             "ent_coef": "the paper's algorithms have no entropy bonus"}
 
 
 class SettingsDict:
@@ -113,17 +124,30 @@ class SettingsDict:
         return dataclasses.asdict(self)  # type: ignore[call-overload]
 
     def replace(self, **changes: Any) -> Any:
-        unknown = set(changes) - {f.name for f in fields(self)}  # type: ignore[arg-type]
-        if unknown:
-            raise SettingsError(f"{sorted(unknown)[0]}: unknown setting for {self.algo}")
+        type(self).refuse_unknown(changes)
         return dataclasses.replace(self, **changes)  # type: ignore[type-var]
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> Any:
-        unknown = set(values) - {f.name for f in fields(cls)}  # type: ignore[arg-type]
-        if unknown:
-            raise SettingsError(f"{sorted(unknown)[0]}: unknown setting for {cls.algo}")
+        cls.refuse_unknown(values)
         return cls(**values)
+
+    @classmethod
+    def refuse_unknown(cls, names: Any) -> None:
+        """``SettingsError`` for the first name that is no setting, with the one meant where that is clear:
+        Stable-Baselines3's name of a setting, or a near spelling."""
+        known = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+        unknown = sorted(set(names) - set(known))
+        if not unknown:
+            return
+        name = unknown[0]
+        if "hyperparams" in known:  # a peer: SB3's own arguments
+            hint = f"; an argument of Stable-Baselines3's goes in hyperparams, e.g. hyperparams={{\"{name}\": ...}}"
+        else:
+            near = difflib.get_close_matches(name, known, n=1)
+            meant = SB3_NAMES.get(name) or (f"did you mean {near[0]}?" if near else None)
+            hint = f" ({meant})" if meant else ""
+        raise SettingsError(f"{name}: unknown setting for {cls.algo}{hint}")
 
 
 @dataclass
@@ -257,8 +281,7 @@ def parse_overrides(items: list[str], settings_cls: type[Settings]) -> dict[str,
         key = key.strip()
         if not sep or not key:
             raise SettingsError(f"--set {item!r}: expected key=value")
-        if key not in types:
-            raise SettingsError(f"{key}: unknown setting for {settings_cls.algo}")
+        settings_cls.refuse_unknown([key])
         value = _parse_value(raw)
         if types[key] in ("str", str):
             value = raw.strip()

@@ -214,6 +214,8 @@ class PeerTrainer(ObservedLoop):
         """Train SB3's way for ``total_timesteps`` more steps (``reset_num_timesteps``: from 0), a row every
         ``n_steps``; ``schedule_timesteps`` is recorded for the run folder (SB3 schedules its own rates)."""
         refuse_training_in_a_spawned_import()
+        if total_timesteps < 0:
+            raise SettingsError(f"total_timesteps: must be 0 or more; got {total_timesteps}")
         if reset_num_timesteps and self.num_timesteps:
             raise SettingsError("a peer's learn goes on from where it is: reset_num_timesteps=False")
         self.target_timesteps = self.num_timesteps + int(total_timesteps)

@@ -48,6 +48,18 @@ class TrainingDiverged(RuntimeError):
     """The update produced a non-finite loss or parameter; nothing of that iteration was saved."""
 
 
+def _check_env_argument(model: str, env: Any, seed: Any) -> None:
+    """``env`` names a Gymnasium task: an environment object, or Stable-Baselines3's policy name before the
+    task, is refused with what to give instead."""
+    if env in ("MlpPolicy", "CnnPolicy", "MultiInputPolicy"):
+        raise SettingsError(f"the task comes first: {env!r} is Stable-Baselines3's policy argument, which discrl has "
+                            f"not (the network is hidden_size and hidden_layers); e.g. {model}({seed!r}, seed=0)")
+    if not isinstance(env, str):
+        raise TypeError(f"env: a Gymnasium id such as 'Hopper-v5', not a {type(env).__name__}: discrl makes its "
+                        f"own training and evaluation environments from it (env_kwargs=... for gymnasium.make's "
+                        f"options; a task of your own: register it, or give 'module:EnvId')")
+
+
 class Trainer(ObservedLoop):
     """Shared trainer. Use ``DISC``, ``PPO`` or ``PPOAMBER``; keyword arguments are settings."""
 
@@ -62,10 +74,7 @@ class Trainer(ObservedLoop):
         tensorboard: bool = True,
         **overrides: Any,
     ) -> None:
-        if not isinstance(env, str):
-            raise TypeError(f"env: a Gymnasium id such as 'Hopper-v5', not a {type(env).__name__}: discrl makes its "
-                            f"own training and evaluation environments from it (env_kwargs=... for gymnasium.make's "
-                            f"options; a task of your own: register it, or give 'module:EnvId')")
+        _check_env_argument(type(self).__name__, env, seed)
         settings = self._settings_to_train(settings, overrides)
         if seed is not None:
             settings = settings.replace(seed=seed)
@@ -136,6 +145,8 @@ class Trainer(ObservedLoop):
         rows, counting starts over only in a new folder: ``reset_num_timesteps=False`` goes on there.
         """
         refuse_training_in_a_spawned_import()
+        if total_timesteps < 0:
+            raise SettingsError(f"total_timesteps: must be 0 or more; got {total_timesteps}")
         if reset_num_timesteps and self.num_timesteps and self.run_dir is not None:
             raise SettingsError(f"{self.run_dir} has this model's rows up to step {self.num_timesteps}: "
                                 f"learn(..., reset_num_timesteps=False) goes on there; to count from 0 again, "
