@@ -475,3 +475,19 @@ def test_env_module_colon_id_finds_the_module_in_the_current_folder(tmp_path: Pa
     assert "unavailable" not in capsys.readouterr().err  # the evaluation process imported it too
     assert main(["eval", "run", "--episodes", "2"]) == 0
     assert "my_tasks_here:MyPendulumHere-v0 step 128" in capsys.readouterr().out
+
+
+def test_plot_and_table_take_a_folder_that_holds_run_folders(tmp_path: Path, capsys) -> None:
+    from discrl import PPO
+
+    for seed in (0, 1):
+        PPO("Pendulum-v1", seed=seed, run_dir=tmp_path / "sweep" / f"ppo_Pendulum-v1_s{seed}", tensorboard=False,
+            n_steps=64, epochs=1, eval_episodes=2, eval_max_steps=400, eval_async=False).learn(128).close()
+    (tmp_path / "empty").mkdir()
+    capsys.readouterr()
+    assert main(["table", str(tmp_path / "sweep")]) == 0
+    assert "schedule 128) | 2 | 128 |" in capsys.readouterr().out  # both seeds, as one group
+    assert main(["plot", str(tmp_path / "sweep"), "-o", str(tmp_path / "curve.png")]) == 0
+    assert (tmp_path / "curve.png").stat().st_size > 0
+    assert main(["table", str(tmp_path / "empty")]) == 2
+    assert "is not a run folder (no eval.csv, no config.json) and holds none" in capsys.readouterr().err

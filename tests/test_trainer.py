@@ -720,3 +720,24 @@ def test_stable_baselines3_habits_get_a_line_that_says_what_discrl_takes(call, s
 
 def test_env_kwargs_none_is_no_keyword_arguments() -> None:
     assert PPO("Pendulum-v1", n_steps=64, env_kwargs=None).settings.env_kwargs == {}
+
+
+def test_load_takes_a_run_folder_and_says_that_it_builds_the_task(tmp_path, tiny) -> None:  # noqa: ANN001
+    from discrl.envs import EnvError
+
+    run = tmp_path / "run"
+    gym.register("discrl-test/ShortLived-v0", entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv",
+                 max_episode_steps=50)
+    model = PPO("discrl-test/ShortLived-v0", seed=0, run_dir=run, tensorboard=False, **tiny)
+    model.learn(128)
+    obs = np.zeros((4, 3), np.float32)
+    expected = model.predict(obs, deterministic=True)[0]
+    model.close()
+    loaded = PPO.load(run)  # the folder: its newest checkpoint (final.pt here)
+    assert loaded.num_timesteps == 128 and np.array_equal(loaded.predict(obs, deterministic=True)[0], expected)
+    loaded.close()
+    gym.registry.pop("discrl-test/ShortLived-v0")
+    with pytest.raises(EnvError, match="trained on 'discrl-test/ShortLived-v0', which loading builds .*register"):
+        PPO.load(run / "checkpoints" / "final.pt")
+    with pytest.raises(FileNotFoundError, match="holds no checkpoints/final.pt or checkpoints/latest.pt"):
+        PPO.load(tmp_path)

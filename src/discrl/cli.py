@@ -236,17 +236,14 @@ def _train(args: argparse.Namespace, out: Path, created: bool) -> int:
 def _newest_checkpoint(path: Path) -> tuple[Path, dict]:
     """A checkpoint file as it is; for a run folder the readable one of final, latest and previous that has
     trained longest (a run resumed after its last final.pt has a newer latest.pt)."""
-    from discrl.checkpoint import CheckpointError, newest_checkpoint
+    from discrl.checkpoint import CheckpointError
+    from discrl.run_folder import checkpoint_at
 
     if not path.exists():
         raise UsageError(f"no run folder or checkpoint at {path}")
-    paths = RunPaths(path)
-    candidates = [c for c in (paths.final, paths.latest, paths.previous) if c.is_file()] if path.is_dir() else [path]
-    if not candidates:
-        raise UsageError(f"{path} holds no {paths.final.relative_to(path)} or {paths.latest.relative_to(path)}")
     try:
-        return newest_checkpoint(candidates)
-    except CheckpointError as exc:
+        return checkpoint_at(path)
+    except (CheckpointError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from None
 
 
@@ -269,13 +266,18 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _run_folders(paths: list[str]) -> list[Path]:
-    """The run folders named, those without an evaluation yet left out with a warning."""
+    """The run folders named, or below a folder named; those without an evaluation yet left out with a warning."""
     from discrl.runs import read_eval
 
-    runs = [Path(r) for r in paths]
-    for r in runs:
-        if not RunPaths(r).eval.is_file() and not RunPaths(r).config.is_file():
-            raise UsageError(f"{r} is not a run folder (no eval.csv, no config.json)")
+    runs: list[Path] = []
+    for r in map(Path, paths):  # a run folder, or one that holds run folders (a sweep's --out, docs/results)
+        is_run = RunPaths(r).eval.is_file() or RunPaths(r).config.is_file()
+        below = [] if is_run or not r.is_dir() else sorted(
+            c.parent for c in r.rglob("config.json") if not any(p.startswith(".") for p in c.relative_to(r).parts))
+        if not is_run and not below:
+            raise UsageError(f"{r} is not a run folder (no eval.csv, no config.json) and holds none")
+        runs += [r] if is_run else below
+    runs = list(dict.fromkeys(runs))
     ready = [r for r in runs if RunPaths(r).eval.is_file() and len(read_eval(r)[0])]
     for r in sorted(set(runs) - set(ready)):
         print(f"discrl: warning: {r} has no evaluation yet; left out", file=sys.stderr)

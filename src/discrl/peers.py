@@ -24,12 +24,12 @@ import numpy as np
 from discrl.algorithms import settings_class
 from discrl.background import Evaluations, refuse_training_in_a_spawned_import
 from discrl.callbacks import CallbackLike
-from discrl.checkpoint import read_checkpoint, write_checkpoint
+from discrl.checkpoint import write_checkpoint
 from discrl.config import SettingsError
 from discrl.envs import _make, check_task
 from discrl.observers import ObservedLoop, Observer
 from discrl.peer_settings import ZOO_KEYS, PeerSettings, zoo_hyperparams
-from discrl.run_folder import environment_versions
+from discrl.run_folder import checkpoint_at, environment_versions
 
 __all__ = ["PeerTrainer", "FrozenSB3Policy", "PEER_COLUMNS"]
 
@@ -323,7 +323,8 @@ class PeerTrainer(ObservedLoop):
 
     @classmethod
     def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None) -> PeerTrainer:
-        return cls.from_state_dict(read_checkpoint(Path(path)), device, run_dir, source=path)
+        source, state = checkpoint_at(Path(path))
+        return cls.from_state_dict(state, device, run_dir, source=source)
 
     @classmethod
     def from_state_dict(cls, state: dict[str, Any], device: str | None = None, run_dir: str | Path | None = None,

@@ -255,6 +255,22 @@ def another_run(paths: RunPaths, config: dict[str, Any], step: int, row_steps: i
     return None
 
 
+def checkpoint_at(path: Path) -> tuple[Path, dict[str, Any]]:
+    """A checkpoint file and its dictionary; for a run folder, of final.pt, latest.pt and previous.pt the
+    readable one that trained longest (a run resumed after its final.pt has a newer latest.pt).
+
+    Raises ``FileNotFoundError`` (nothing there) or ``CheckpointError`` (none reads)."""
+    from discrl.checkpoint import newest_checkpoint, read_checkpoint
+
+    if not path.is_dir():
+        return path, read_checkpoint(path)
+    paths = RunPaths(path)
+    candidates = [c for c in (paths.final, paths.latest, paths.previous) if c.is_file()]
+    if not candidates:
+        raise FileNotFoundError(f"{path} holds no {paths.final.relative_to(path)} or {paths.latest.relative_to(path)}")
+    return newest_checkpoint(candidates)
+
+
 START_OVER_NEEDS = ("algo", "env_id", "settings", "schedule_timesteps")
 
 

@@ -24,9 +24,9 @@ import torch
 from discrl.algorithms import DISCSettings, PPOAMBERSettings, PPOSettings, adapt_alpha, settings_class
 from discrl.background import Evaluations, refuse_training_in_a_spawned_import
 from discrl.callbacks import CallbackLike
-from discrl.checkpoint import read_checkpoint, write_checkpoint
+from discrl.checkpoint import write_checkpoint
 from discrl.config import Settings, SettingsError
-from discrl.envs import EnvFailure, action_bounds, check_task, episode_limit, make_sampler
+from discrl.envs import EnvError, EnvFailure, action_bounds, check_task, episode_limit, make_sampler
 from discrl.evaluation import EvalResult, FrozenPolicy
 from discrl.normalization import ObservationNormalizer, RewardScaler
 from discrl.observers import ObservedLoop
@@ -35,7 +35,7 @@ from discrl.policy import ActorCritic
 from discrl.prepare import Prepared, prepare
 from discrl.replay import Batch, ReplayStore
 from discrl.rollout import Rollout, collect
-from discrl.run_folder import environment_versions
+from discrl.run_folder import checkpoint_at, environment_versions
 from discrl.threads import available_threads, matmul_precision, set_threads, update_thread_count
 from discrl.update import adam, learning_rate, update
 
@@ -424,8 +424,10 @@ class Trainer(ObservedLoop):
 
     @classmethod
     def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None) -> Trainer:
-        """Rebuild a trainer from ``save``; ``DISC.load`` and friends check the algorithm."""
-        return cls.from_state_dict(read_checkpoint(Path(path)), device, run_dir, source=path)
+        """Rebuild a trainer from ``save``, or from a run folder's newest checkpoint; ``DISC.load`` and friends
+        check the algorithm. It builds the task it was trained on: a task of the user's must be registered."""
+        source, state = checkpoint_at(Path(path))
+        return cls.from_state_dict(state, device, run_dir, source=source)
 
     @classmethod
     def from_state_dict(
@@ -439,7 +441,11 @@ class Trainer(ObservedLoop):
         elif cls.settings_cls.algo != algo:
             raise ValueError(f"{source} holds a {algo} model, not {cls.settings_cls.algo}")
         values = dict(state["settings"], **({"device": device} if device is not None else {}))
-        model = cls(state["env_id"], settings=settings_class(algo).from_dict(values), run_dir=run_dir)
+        try:
+            model = cls(state["env_id"], settings=settings_class(algo).from_dict(values), run_dir=run_dir)
+        except EnvError as exc:  # the model's shapes and evaluations come from the task: it is built here too
+            raise EnvError(f"the model was trained on {state['env_id']!r}, which loading builds (register a task of "
+                           f"your own first, e.g. by importing the module that registers it): {exc}") from None
         model.load_state_dict(state)
         if run_dir is not None:  # the folder's rows past the checkpoint are cut when it opens
             model._resume_at = (model.iteration, model.num_timesteps)
