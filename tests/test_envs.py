@@ -264,3 +264,31 @@ def test_runs_that_differ_in_env_kwargs_are_grouped_apart(tmp_path) -> None:
         ("Pendulum-v1", "DISC"): [runs[0], runs[1], old],
         ('Pendulum-v1 {"max_episode_steps": 50}', "DISC"): [runs[2]],
     }
+
+
+class _ColumnObservation(gym.Env):
+    """Says its observations are flat, (3,), and returns them as a column, (3, 1)."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):  # noqa: ANN001, ANN202
+        super().reset(seed=seed)
+        return np.zeros(3, np.float32), {}
+
+    def step(self, action):  # noqa: ANN001, ANN202
+        return np.zeros((3, 1), np.float32), 0.0, False, False, {}
+
+
+gym.register("discrl-test/ColumnObservation-v0", entry_point=_ColumnObservation, max_episode_steps=10)
+
+
+def test_an_observation_of_another_shape_than_its_space_is_blamed_on_what_the_environment_returned(tiny) -> None:
+    from discrl import PPO
+    from discrl.envs import EnvFailure
+
+    model = PPO("discrl-test/ColumnObservation-v0", seed=0, **tiny)
+    with pytest.raises(EnvFailure, match=r"^iteration 1: step 0 of the batch: environment 0 returned an observation "
+                                         r"of shape \(3, 1\) .* observation_space has shape \(3,\)"):
+        model.learn(64)
+    model.close()

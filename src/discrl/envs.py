@@ -226,11 +226,16 @@ class EnvColumns:
         final_obs: dict[int, np.ndarray] = {}
         for i, env in enumerate(self.envs):
             o, r, term, trunc, _ = env.step(actions[i])
-            rewards[i], terminated[i], truncated[i] = r, term, trunc
-            if term or trunc:
-                final_obs[i] = np.asarray(o, np.float32)
-                o, _ = env.reset()
-            obs[i] = o
+            try:
+                rewards[i], terminated[i], truncated[i] = r, term, trunc
+                if term or trunc:
+                    final_obs[i] = np.asarray(o, np.float32)
+                    o, _ = env.reset()
+                obs[i] = o
+            except (TypeError, ValueError) as exc:  # the values are not what the spaces promised
+                raise EnvFailure(f"environment {i} returned an observation of shape {np.shape(o)} and a reward of "
+                                 f"shape {np.shape(r)}, where its observation_space has shape ({self.obs_dim},) and "
+                                 f"a reward is one number ({exc})") from None
         return obs, rewards, terminated, truncated, final_obs
 
     def close(self) -> None:
