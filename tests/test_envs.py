@@ -226,6 +226,9 @@ def test_the_time_limit_warning_reads_env_kwargs(tiny) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         PPO("Pendulum-v1", seed=0, env_kwargs={"max_episode_steps": 150}, **settings)
+    gym.register("discrl-test/Endless-v0", entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv")
+    with pytest.warns(UserWarning, match="150 steps per episode, and discrl-test/Endless-v0 has no time limit"):
+        PPO("discrl-test/Endless-v0", seed=0, **settings)
 
 
 def test_bad_env_kwargs_are_refused() -> None:

@@ -48,6 +48,17 @@ class TrainingDiverged(RuntimeError):
     """The update produced a non-finite loss or parameter; nothing of that iteration was saved."""
 
 
+def _warn_of_the_evaluation_cap(env: str, s: Settings) -> None:
+    """A warning where the protocol's cap on an evaluation episode (``eval_max_steps // eval_episodes``) cuts
+    episodes that the task would let go on: below its time limit, or where it has none."""
+    cap, limit = s.eval_max_steps // s.eval_episodes, episode_limit(env, s.env_kwargs)
+    if not s.eval_interval or (limit is not None and cap >= limit):
+        return
+    below = f"below {env}'s time limit of {limit}" if limit is not None else f"and {env} has no time limit"
+    warnings.warn(f"evaluation: eval_max_steps // eval_episodes = {cap} steps per episode, {below}; longer episodes "
+                  f"are cut there and left out of the mean whenever an episode ends", stacklevel=3)
+
+
 def _check_env_argument(model: str, env: Any, seed: Any) -> None:
     """``env`` names a Gymnasium task: an environment object, or Stable-Baselines3's policy name before the
     task, is refused with what to give instead."""
@@ -81,13 +92,7 @@ class Trainer(ObservedLoop):
         self.settings = s = settings
         self.env_id = env
         self.obs_dim, self.act_dim = check_task(env, s)
-        cap, limit = s.eval_max_steps // s.eval_episodes, episode_limit(env, s.env_kwargs)
-        if s.eval_interval and limit is not None and cap < limit:
-            warnings.warn(
-                f"evaluation: eval_max_steps // eval_episodes = {cap} steps per episode, below {env}'s time limit "
-                f"of {limit}; longer episodes are cut there and left out of the mean whenever an episode ends",
-                stacklevel=2,
-            )
+        _warn_of_the_evaluation_cap(env, s)
         self.device = torch.device(s.device)
         self._max_threads = s.torch_threads or available_threads()
         torch.set_num_threads(self._max_threads)
