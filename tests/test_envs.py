@@ -74,6 +74,14 @@ def test_unsupported_envs_are_refused() -> None:
         check_env_id("Hopper-v0-nope")
     with pytest.raises(EnvError, match="not continuous"):
         check_env_id("MountainCar-v0")
+    gym.register("discrl-test/IntegerActions-v0", entry_point=_IntegerActions, max_episode_steps=10)
+    with pytest.raises(EnvError, match="holds int64 numbers; the Gaussian policy's actions are real numbers"):
+        check_env_id("discrl-test/IntegerActions-v0")
+
+
+class _IntegerActions(gym.Env):
+    observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    action_space = gym.spaces.Box(-5, 5, (2,), np.int64)
 
 
 try:  # the optional sampler, installed by the dev extras on Linux; only its own tests need it

@@ -80,6 +80,9 @@ def check_env_id(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tu
             raise EnvError(f"{env_id}: action space {act} is not continuous (need gymnasium.spaces.Box)")
         if len(act.shape) != 1:
             raise EnvError(f"{env_id}: action space must be flat, got shape {act.shape}")
+        if not np.issubdtype(act.dtype, np.floating):
+            raise EnvError(f"{env_id}: action space {act} holds {act.dtype} numbers; the Gaussian policy's actions "
+                           f"are real numbers (need a float Box)")
         if not isinstance(obs, spaces.Box) or len(obs.shape) != 1:
             raise EnvError(f"{env_id}: observation space {obs} is not a flat Box")
         return int(obs.shape[0]), int(act.shape[0])
