@@ -176,3 +176,27 @@ def test_a_signal_to_the_sweep_stops_every_run_with_a_checkpoint_and_the_same_co
     assert main([*args[:-2], "--stop-after", str(64 * (done + 1))]) == 0  # the same sweep, a nearer stop
     for run in runs:
         assert _iterations(run) == list(range(1, done + 2))
+
+
+def test_a_run_whose_command_is_refused_is_refused_and_looked_at_again_as_old_failed_entries_are(
+        tmp_path: Path, capsys, monkeypatch) -> None:
+    """discrl train exits 2 when it refuses its command (the folder and the arguments as they stand); that is
+    no failure of the run: the next sweep looks again. A sweep.json from before the refused state has
+    such runs as failed with 'exit 2: ...'; they are looked at again too, where other failures stay."""
+    import discrl.sweep as sweep
+
+    refuse = [sys.executable, "-c", "import sys; print('discrl: error: refused for a test', file=sys.stderr); "
+                                    "sys.exit(2)"]
+    monkeypatch.setattr(sweep, "command", lambda job, overrides, threads: refuse)
+    out = tmp_path / "sweep"
+    assert main(_sweep_args(out)) == 1
+    text = capsys.readouterr().out
+    assert text.count("REFUSED  disc_Pendulum-v1_s") == 2 and "discrl: error: refused for a test" in text, text
+    manifest = json.loads((out / "sweep.json").read_text())
+    assert {r["state"] for r in manifest["runs"].values()} == {"refused"}
+    manifest["runs"]["disc_Pendulum-v1_s0"].update(state="failed", error="exit 2: discrl: error: refused before")
+    manifest["runs"]["disc_Pendulum-v1_s1"].update(state="failed", error="exit 1: discrl: training diverged")
+    (out / "sweep.json").write_text(json.dumps(manifest))
+    assert main(_sweep_args(out)) == 1
+    text = capsys.readouterr().out
+    assert "REFUSED  disc_Pendulum-v1_s0" in text and "FAILED   disc_Pendulum-v1_s1 (in an earlier sweep" in text

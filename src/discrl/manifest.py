@@ -4,8 +4,8 @@ Each run: ``state`` (``pending``, ``running``, ``done``, ``stopped``, ``failed``
 ``attempts`` (processes started for it, over every sweep of the folder), ``node`` (where the last one
 ran), ``last_step`` (its metrics.csv), ``error`` (why it failed or was refused) and ``updated``. A
 sweep run again reads it: a run marked failed (its process failed) stays failed unless asked to retry
-it, a refused one (its folder could not be continued with the sweep's arguments) is looked at again,
-and the attempts add up.
+it, a refused one (its folder could not be continued with the sweep's arguments, or its ``discrl train``
+refused the command: exit status 2) is looked at again, and the attempts add up.
 """
 
 from __future__ import annotations

@@ -251,6 +251,8 @@ def attempt(job: Job, overrides: Sequence[str], threads: int, runs: Processes,
         if runs.signum is not None:  # also a run that the signal met while it was starting
             return Outcome(job.name, "stopped", steps_done(job.run_dir), minutes)
         reason = _last_line(log_path) or "no output"
+        if code == EXIT_REFUSED:  # the command, not the run, was refused: the folder and the arguments as they stand
+            return Outcome(job.name, "refused", steps_done(job.run_dir), minutes, reason)
         return Outcome(job.name, "failed", steps_done(job.run_dir), minutes, f"exit {code}: {reason}")
 
 
@@ -268,6 +270,14 @@ def lock_sweep_folder(out: Path) -> FolderLock:
     except FolderBusy as exc:
         held = f" ({exc.holder})" if exc.holder else ""
         raise SweepError(f"another sweep is running in {out}{held}") from None
+
+
+EXIT_REFUSED = 2  # discrl train's status for a command it refuses (its folder, its arguments), as argparse's
+
+
+def _was_refused(entry: dict[str, Any]) -> bool:
+    """A manifest entry that a discrl before the ``refused`` state marked failed for a refusal (exit status 2)."""
+    return str(entry.get("error") or "").startswith(f"exit {EXIT_REFUSED}:")
 
 
 class Report:
@@ -292,7 +302,7 @@ class Report:
             self.manifest.add(job.name, algo=job.algo, env_id=job.env_id, seed=job.seed, target=job.target)
             if before.get("state") == "running":  # the sweep that ran it ended without a word (a crash)
                 self.manifest.update(job.name, state="pending")
-            if before.get("state") == "failed" and not retry_failed:
+            if before.get("state") == "failed" and not retry_failed and not _was_refused(before):
                 self.say(f"FAILED   {job.name} (in an earlier sweep: {before.get('error')}; "
                          f"--retry-failed runs it again)")
                 self.failed.append(job.name)
