@@ -491,3 +491,13 @@ def test_plot_and_table_take_a_folder_that_holds_run_folders(tmp_path: Path, cap
     assert (tmp_path / "curve.png").stat().st_size > 0
     assert main(["table", str(tmp_path / "empty")]) == 2
     assert "is not a run folder (no eval.csv, no config.json) and holds none" in capsys.readouterr().err
+
+
+def test_the_cli_runs_in_a_folder_deleted_under_it(tmp_path: Path, monkeypatch, capsys) -> None:
+    gone = tmp_path / "gone"
+    gone.mkdir()
+    monkeypatch.chdir(gone)
+    gone.rmdir()
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    assert main(["status", str(tmp_path)]) == 2  # no run folders there: one line, as anywhere else
+    assert capsys.readouterr().err.startswith("discrl: error: no run folders")

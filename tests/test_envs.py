@@ -300,6 +300,47 @@ def test_an_observation_of_another_shape_than_its_space_is_blamed_on_what_the_en
 
     model = PPO("discrl-test/ColumnObservation-v0", seed=0, **tiny)
     with pytest.raises(EnvFailure, match=r"^iteration 1: step 0 of the batch: environment 0 returned an observation "
-                                         r"of shape \(3, 1\) .* observation_space has shape \(3,\)"):
+                                         r"of shape \(3, 1\), where its observation_space has shape \(3,\)"):
         model.learn(64)
+    model.close()
+
+
+def test_a_registration_reads_alike_whatever_its_keyword_arguments_hold() -> None:
+    from discrl.envs import registration
+
+    gym.register("discrl-test/OddKwargs-v0", entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv",
+                 kwargs={"weights": {0: 1.0, "default": 0.5}, "f": len, "a": np.arange(3)})
+    text = registration("discrl-test/OddKwargs-v0")
+    assert "'weights': '<dict>'" in text and "'f': '\"builtin_function_or_method\"'" in text
+    assert text == registration("discrl-test/OddKwargs-v0")
+
+
+class _ResetFails(_ColumnObservation):
+    """Flat observations; its second reset fails."""
+
+    resets = 0
+
+    def reset(self, *, seed=None, options=None):  # noqa: ANN001, ANN202
+        type(self).resets += 1
+        if type(self).resets > 1:
+            raise ValueError("the level file is missing")
+        return super().reset(seed=seed)
+
+    def step(self, action):  # noqa: ANN001, ANN202
+        return np.zeros(3, np.float32), 0.0, False, False, {}
+
+
+gym.register("discrl-test/ResetFails-v0", entry_point=_ResetFails, max_episode_steps=2)
+
+
+def test_a_reset_that_raises_is_the_environment_s_error(tiny) -> None:
+    from discrl import PPO
+    from discrl.envs import EnvFailure
+
+    model = PPO("discrl-test/ResetFails-v0", seed=0, **{**tiny, "eval_interval": 0})
+    _ResetFails.resets = 0  # the task's check built one
+    with pytest.raises(EnvFailure, match=r"^iteration 1: step 1 of the batch: the environment raised ValueError: "
+                                         r"the level file is missing$") as caught:
+        model.learn(64)
+    assert isinstance(caught.value.__cause__, ValueError)
     model.close()

@@ -283,7 +283,8 @@ class _NaNInEvaluation(gym.Env):
         return np.full(3, 0.1 * self.t, np.float32), reward, False, self.t >= 20, {}
 
 
-gym.register("discrl-test/NaNInEvaluation-v0", entry_point=_NaNInEvaluation)
+gym.register("discrl-test/NaNInEvaluation-v0", entry_point=_NaNInEvaluation, max_episode_steps=20)
+IN_THE_CHILD_TOO = f"{__name__}:discrl-test/NaNInEvaluation-v0"  # the spawned evaluator imports this module for it
 
 
 @pytest.mark.parametrize("eval_async", [False, True])
@@ -292,7 +293,7 @@ def test_a_non_finite_reward_in_an_evaluation_ends_the_run_as_one_in_training_do
     from discrl import PPO
     from discrl.envs import EnvFailure
 
-    model = PPO("discrl-test/NaNInEvaluation-v0", seed=0, run_dir=tmp_path / "run", tensorboard=False,
+    model = PPO(IN_THE_CHILD_TOO, seed=0, run_dir=tmp_path / "run", tensorboard=False,
                 **{**tiny, "eval_async": eval_async})
     with pytest.raises(EnvFailure, match=r"^evaluation after iteration 1: episode \d, step 3: non-finite reward nan$"):
         model.learn(256)
@@ -372,3 +373,19 @@ def test_discrl_train_ends_a_run_whose_evaluation_fails_with_one_line_and_error_
     assert len(err) == 1 and err[0].startswith("discrl: the environment failed: evaluation after iteration 1: ") \
         and err[0].endswith("step 3: non-finite reward nan"), err
     assert "non-finite reward nan" in (out / "error.txt").read_text()
+
+
+def test_an_env_failure_in_the_evaluation_process_keeps_its_traceback(tiny) -> None:  # noqa: ANN001
+    from discrl.envs import EnvFailure
+
+    policy = _snapshot(tiny)
+    bg = BackgroundEvaluator(IN_THE_CHILD_TOO, 2, 400)
+    bg.submit(7, policy, 11)
+    deadline = time.monotonic() + 60
+    with pytest.raises(EnvFailure, match=r"^evaluation after iteration 7: episode \d, step 3: non-finite reward nan$") \
+            as caught:
+        while time.monotonic() < deadline:  # without block: the child, not this process, runs the episodes
+            bg.collect(block=False)
+            time.sleep(0.01)
+    assert "in the evaluation process:" in str(caught.value.__cause__) and "_checked" in str(caught.value.__cause__)
+    bg.close()

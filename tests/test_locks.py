@@ -3,6 +3,7 @@ does, and writes only into a folder that is empty or holds its own run."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -105,7 +106,8 @@ def test_a_new_model_is_refused_a_folder_that_holds_another_run(tmp_path: Path, 
     before = _files(run)
     for model in (DISC("Pendulum-v1", seed=7, run_dir=run, tensorboard=False, **tiny),  # another run
                   PPO("Pendulum-v1", seed=0, run_dir=run, tensorboard=False, **tiny)):  # the same run, from step 0
-        with pytest.raises(SettingsError, match=rf"{run} holds .*load\('{run}/checkpoints/latest.pt', run_dir="):
+        with pytest.raises(SettingsError, match=rf"{run} holds .*discrl.Trainer.load\('{run}/checkpoints/latest.pt', "
+                                                rf"run_dir='{run}'\); discrl train --resume\), or give this model"):
             model.learn(128)
         model.close()
     assert _files(run) == before  # neither its rows, nor config.json, nor its checkpoints were touched
@@ -129,3 +131,36 @@ def test_a_checkpoint_of_another_run_is_refused_a_folder_and_its_own_goes_on(tmp
     again.learn(64, reset_num_timesteps=False)
     again.close()
     assert _iterations(ours) == [1, 2, 3, 4, 5, 6, 7]
+
+
+def test_a_writer_that_came_between_two_learn_calls_is_found_by_the_next(tmp_path: Path, tiny, capsys) -> None:
+    run = tmp_path / "run"
+    model = PPO("Pendulum-v1", seed=0, run_dir=run, tensorboard=False, **tiny)
+    model.learn(128, schedule_timesteps=1024)  # the folder stays open in the model, its lock free until the next
+    assert main(["train", "--resume", str(run), "--stop-after", "256", "--no-progress"]) == 0
+    with pytest.raises(SettingsError, match="has rows to step 256 that another writer added since this model's "
+                                            "last learn \\(it wrote to step 128\\)"):
+        model.learn(64, reset_num_timesteps=False)
+    model.close()
+    assert [int(r["global_step"]) for r in read_rows(RunPaths(run).metrics)] == [64, 128, 192, 256]
+
+
+def test_a_run_folder_without_config_json_still_resumes(tmp_path: Path, tiny, capsys) -> None:
+    run = tmp_path / "run"
+    PPO("Pendulum-v1", seed=0, run_dir=run, tensorboard=False, **tiny).learn(128, schedule_timesteps=1024).close()
+    RunPaths(run).config.unlink()  # lost: no evidence that the rows are another run's
+    assert main(["train", "--resume", str(run), "--stop-after", "256", "--no-progress"]) == 0, capsys.readouterr().err
+    assert _iterations(run) == [1, 2, 3, 4]
+
+
+def test_a_refusal_through_the_cli_is_one_line_and_status_2(tmp_path: Path, tiny, capsys) -> None:
+    run = tmp_path / "run"
+    PPO("Pendulum-v1", seed=0, run_dir=run, tensorboard=False, **tiny).learn(128, schedule_timesteps=1024).close()
+    config = json.loads(RunPaths(run).config.read_text())
+    config["settings"]["seed"] = 5  # as if another run had written it
+    RunPaths(run).config.write_text(json.dumps(config))
+    assert main(["train", "--resume", str(run), "--stop-after", "256", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("discrl: error: ") and "holds a run of ppo on Pendulum-v1 (seed 5)" in err[-1], err
+    assert not any("Traceback" in line for line in err)
+    assert not RunPaths(run).error.exists()

@@ -136,6 +136,9 @@ def test_a_peer_that_ends_between_two_rows_leaves_latest_pt_at_its_target(tmp_pa
     ('hyperparams={"policy_kwargs": {"activation_fn": "sigmoid"}}', "activation_fn must be one of"),
     ('hyperparams={"learning_starts": "abc"}', "learning_starts: expected a number, as SAC's default 100"),
     ('hyperparams={"use_sde": 1}', "use_sde: expected true or false, as SAC's default False"),
+    ("eval_episode=5", "eval_episode: unknown setting for sb3-sac (did you mean eval_episodes?)"),
+    ("learning_rate=0.1", "learning_rate: unknown setting for sb3-sac; an argument of Stable-Baselines3's goes in "
+                          "hyperparams"),
     ("eval_max_steps=3", "eval_max_steps: must be at least eval_episodes"),
 ])
 def test_a_peer_with_a_bad_setting_is_one_line_and_status_2(bad: str, said: str, tmp_path: Path, capsys) -> None:

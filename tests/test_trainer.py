@@ -733,8 +733,9 @@ def test_load_takes_a_run_folder_and_says_that_it_builds_the_task(tmp_path, tiny
     obs = np.zeros((4, 3), np.float32)
     expected = model.predict(obs, deterministic=True)[0]
     model.close()
-    loaded = PPO.load(run)  # the folder: its newest checkpoint (final.pt here)
+    loaded = PPO.load(run)  # the folder: its newest checkpoint; latest.pt of the two at 128, with the store
     assert loaded.num_timesteps == 128 and np.array_equal(loaded.predict(obs, deterministic=True)[0], expected)
+    assert len(loaded.store) == 1  # PPO keeps its one batch: loaded from latest.pt, not final.pt
     loaded.close()
     gym.registry.pop("discrl-test/ShortLived-v0")
     with pytest.raises(EnvError, match="trained on 'discrl-test/ShortLived-v0', which loading builds .*register"):

@@ -99,8 +99,8 @@ def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int
         try:
             claim = functools.partial(claims.take, slot, False)  # from the bottom
             conn.send((ticket, evaluator.run_episodes(policy, seed, claim), None))
-        except EnvFailure as exc:  # the task's fault: the trainer raises it as its own
-            conn.send((ticket, None, EnvFailure(str(exc))))
+        except EnvFailure as exc:  # the task's fault: the trainer raises it as its own, with this traceback
+            conn.send((ticket, None, (str(exc), traceback.format_exc())))
         except Exception:  # report, keep serving
             conn.send((ticket, None, traceback.format_exc()))
     evaluator.close()
@@ -147,7 +147,7 @@ class BackgroundEvaluator:
         self._taken: dict[int, dict[int, EpisodeOutcome]] = {}  # ticket -> episodes run here
         self._local: Evaluator | None = None  # the fallback: everything in the foreground
         self._helper: Evaluator | None = None  # one environment, for the episodes taken here
-        self._errors: list[tuple[int, str | EnvFailure]] = []  # the child's failures (ticket, traceback), for collect
+        self._errors: list[tuple[int, Any]] = []  # the child's (ticket, traceback or (EnvFailure's text, traceback))
         self._unavailable = ""  # why the child cannot evaluate, as it said before it ended
         self.episodes_here = 0  # episodes the waiting trainer ran itself
         ctx = mp.get_context("spawn")
@@ -220,9 +220,11 @@ class BackgroundEvaluator:
         if self._errors:
             errors, self._errors = self._errors, []
             for ticket, error in errors:
-                if isinstance(error, EnvFailure):
+                if isinstance(error, tuple):
+                    failure = EnvFailure(error[0])
+                    failure.__cause__ = RuntimeError(f"in the evaluation process:\n{error[1]}")
                     with evaluation_after(ticket):
-                        raise error
+                        raise failure
             raise RuntimeError("background evaluation failed:\n" + "\n".join(str(e) for _, e in errors))
         out, self._done = self._done, []
         return sorted(out)

@@ -7,6 +7,7 @@ arguments, where a reader of ``--help`` looks for them; the work itself is in th
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -38,6 +39,7 @@ class RunFailed(Exception):
 
 def _learn(model, steps: int, **kwargs) -> int | None:  # noqa: ANN001 - a Trainer, imported lazily
     """Train, closing the model in any case; the signal number if a signal ended it before its target."""
+    from discrl.config import SettingsError
     from discrl.envs import EnvFailure
     from discrl.trainer import TrainingDiverged
 
@@ -48,6 +50,8 @@ def _learn(model, steps: int, **kwargs) -> int | None:  # noqa: ANN001 - a Train
         what = "training diverged" if isinstance(exc, TrainingDiverged) else "the environment failed"
         _error_txt(model, exc)
         raise RunFailed(f"{what}: {exc}") from None
+    except SettingsError as exc:  # refused before it trained (the folder, as it stands)
+        raise UsageError(str(exc)) from None
     except Exception as exc:
         _error_txt(model, exc)
         raise
@@ -559,8 +563,9 @@ def _one_line_warning(message: Warning | str, category: type[Warning], *args: ob
 
 def main(argv: list[str] | None = None) -> int:
     end_with_parent()  # a run a sweep started ends (gracefully) with the process that started it
-    if os.getcwd() not in sys.path:  # `--env module:EnvId` finds the module here, as `python -m` would (last, so
-        sys.path.append(os.getcwd())  # that nothing in the folder shadows an installed package)
+    with contextlib.suppress(OSError):  # a folder deleted under the shell has no path
+        if os.getcwd() not in sys.path:  # `--env module:EnvId` finds the module here, as `python -m` would (last,
+            sys.path.append(os.getcwd())  # so that nothing in the folder shadows an installed package)
     warnings.formatwarning = _one_line_warning  # type: ignore[assignment]  # a run's log reads one line each
     parser = build_parser()
     try:

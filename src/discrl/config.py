@@ -140,12 +140,12 @@ class SettingsDict:
         unknown = sorted(set(names) - set(known))
         if not unknown:
             return
-        name = unknown[0]
-        if "hyperparams" in known:  # a peer: SB3's own arguments
+        name, near = unknown[0], difflib.get_close_matches(unknown[0], known, n=1)
+        if "hyperparams" in known and not near:  # a peer: SB3's own arguments
             hint = f"; an argument of Stable-Baselines3's goes in hyperparams, e.g. hyperparams={{\"{name}\": ...}}"
         else:
-            near = difflib.get_close_matches(name, known, n=1)
-            meant = SB3_NAMES.get(name) or (f"did you mean {near[0]}?" if near else None)
+            meant = (None if "hyperparams" in known else SB3_NAMES.get(name)) or (
+                f"did you mean {near[0]}?" if near else None)
             hint = f" ({meant})" if meant else ""
         raise SettingsError(f"{name}: unknown setting for {cls.algo}{hint}")
 

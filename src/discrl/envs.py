@@ -131,8 +131,16 @@ def registration(env_id: str) -> str:
     if not isinstance(entry, str):  # a class or function; the script it lives in is __mp_main__ in a spawned child
         module = getattr(entry, "__module__", "?")
         entry = f"{'__main__' if module == '__mp_main__' else module}.{getattr(entry, '__qualname__', '?')}"
-    arguments = json.dumps({**spec.kwargs, **kwargs}, sort_keys=True, default=lambda o: type(o).__qualname__)
-    return f"entry point {entry}, kwargs {arguments}, max_episode_steps {spec.max_episode_steps}"
+    arguments = sorted(((str(k), _as_text(v)) for k, v in {**spec.kwargs, **kwargs}.items()), key=lambda kv: kv[0])
+    return f"entry point {entry}, kwargs {dict(arguments)}, max_episode_steps {spec.max_episode_steps}"
+
+
+def _as_text(value: Any) -> str:
+    """``value`` as text that two processes write alike (objects by their type, not their address)."""
+    try:
+        return json.dumps(value, sort_keys=True, default=lambda o: type(o).__qualname__)
+    except (TypeError, ValueError):  # keys of mixed types, a circular structure
+        return f"<{type(value).__qualname__}>"
 
 
 def _wrappers(env: gym.Env) -> list[gym.Env]:
@@ -231,14 +239,17 @@ class EnvColumns:
             o, r, term, trunc, _ = env.step(actions[i])
             try:
                 rewards[i], terminated[i], truncated[i] = r, term, trunc
-                if term or trunc:
-                    final_obs[i] = np.asarray(o, np.float32)
-                    o, _ = env.reset()
+            except (TypeError, ValueError) as exc:  # not what the spaces promised
+                raise EnvFailure(f"environment {i} returned a reward of shape {np.shape(r)}, where a reward is one "
+                                 f"number ({exc})") from exc
+            if term or trunc:
+                final_obs[i] = np.asarray(o, np.float32)
+                o, _ = env.reset()
+            try:
                 obs[i] = o
-            except (TypeError, ValueError) as exc:  # the values are not what the spaces promised
-                raise EnvFailure(f"environment {i} returned an observation of shape {np.shape(o)} and a reward of "
-                                 f"shape {np.shape(r)}, where its observation_space has shape ({self.obs_dim},) and "
-                                 f"a reward is one number ({exc})") from None
+            except (TypeError, ValueError) as exc:
+                raise EnvFailure(f"environment {i} returned an observation of shape {np.shape(o)}, where its "
+                                 f"observation_space has shape ({self.obs_dim},) ({exc})") from exc
         return obs, rewards, terminated, truncated, final_obs
 
     def close(self) -> None:

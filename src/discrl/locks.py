@@ -5,9 +5,10 @@ the one refused can say who holds it. The kernel releases it when the holder's p
 however it ends (a SIGKILL included), so a lock is never left stale. On NFSv4 ``flock`` is
 honoured across clients; where ``fcntl`` is missing (Windows) only this process's holds count.
 
-Within one process the holds are also kept in a table, since ``flock`` cannot tell two holders of
-one process apart from one: a model's ``learn`` holds its run folder, and one that ``discrl train``
-holds already is lent to the model that it builds (``nests=True``); any other second hold is refused.
+Within one process the holds are also kept in a table: a model's ``learn`` holds its run folder, and
+a folder that ``discrl train`` holds already is lent to the model that it builds (``nests=True``),
+which ``flock`` alone would refuse; any other second hold in the process is refused by the table,
+also where ``flock`` is emulated with POSIX locks (NFS), which do not conflict within a process.
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ from discrl.background import Evaluations, PendingRows
 from discrl.callbacks import CallbackLike, as_callback
 from discrl.config import SettingsError
 from discrl.locks import FolderLock
-from discrl.run_folder import METRIC_COLUMNS, RunLogger, RunPaths, another_run
+from discrl.run_folder import METRIC_COLUMNS, RunLogger, RunPaths, another_run, last_step
 
 if TYPE_CHECKING:
     from discrl.trainer import Trainer
@@ -60,26 +60,36 @@ class RunFolderRows(Observer):
         self.tensorboard = tensorboard
         self.resume_at: tuple[int, int] | None = None  # (iteration, step) of a checkpoint loaded into the folder
         self.logger: RunLogger | None = None
+        self.written_to = 0  # the step of the last row in metrics.csv while this model holds it open
 
     def on_start(self, model: Trainer) -> None:
+        config, s = model.run_config(), model.settings
         if self.logger is None:  # a new logger writes config.json and cuts rows past resume_at, once
-            config, s = model.run_config(), model.settings
             refused = another_run(self.paths, config, model.num_timesteps, s.n_steps * s.num_envs,
                                   loaded=self.resume_at is not None)
             if refused:
-                raise SettingsError(f"{refused}: to go on with the folder's run, load its checkpoint into it "
-                                    f"({type(model).__name__}.load('{self.paths.latest}', run_dir='{self.paths.root}'))"
-                                    f"; for this model, give run_dir a new folder")
+                raise SettingsError(f"{refused}: {self._how_to_go_on()}")
             columns = getattr(model, "metric_columns", METRIC_COLUMNS)  # a peer's are its own
             self.logger = RunLogger(self.paths.root, config, self.tensorboard, resume_at=self.resume_at,
                                     columns=columns)
-            self.resume_at = None
-        else:  # a later learn() may have stretched the schedule
-            self.logger.write_config(model.run_config())
+            self.resume_at, self.written_to = None, last_step(self.paths.metrics)
+            return
+        if last_step(self.paths.metrics) != self.written_to:  # between two learn() calls another writer came
+            raise SettingsError(f"{self.paths.root} has rows to step {last_step(self.paths.metrics)} that another "
+                                f"writer added since this model's last learn (it wrote to step {self.written_to}): "
+                                f"{self._how_to_go_on()}")
+        self.logger.write_config(config)  # a later learn() may have stretched the schedule
+
+    def _how_to_go_on(self) -> str:
+        saved = next((p for p in (self.paths.latest, self.paths.final) if p.is_file()), None)
+        go_on = f"discrl.Trainer.load('{saved}', run_dir='{self.paths.root}'); " if saved else ""
+        return f"to go on with the folder's run, load its checkpoint into it ({go_on}discrl train --resume), or give " \
+               f"this model another run_dir"
 
     def on_row(self, model: Trainer, row: dict[str, Any], episode_returns: list[float] | None) -> None:
         assert self.logger is not None
         self.logger.log(row, episode_returns)
+        self.written_to = int(row["global_step"])
 
     def close(self) -> None:
         if self.logger is not None:

@@ -118,7 +118,7 @@ def collect(
         try:
             next_obs, reward, terminated, truncated, final_obs = env.step(env_action)
         except EnvFailure as exc:  # what the environment returned does not fit its spaces
-            raise EnvFailure(f"step {t} of the batch: {exc}") from None
+            raise EnvFailure(f"step {t} of the batch: {exc}") from exc.__cause__
         except Exception as exc:  # the environment's own error, with where it happened
             raise EnvFailure(f"step {t} of the batch: the environment raised {type(exc).__name__}: {exc}") from exc
         ended = terminated | truncated

@@ -64,7 +64,8 @@ def _check_env_argument(model: str, env: Any, seed: Any) -> None:
     task, is refused with what to give instead."""
     if env in ("MlpPolicy", "CnnPolicy", "MultiInputPolicy"):
         raise SettingsError(f"the task comes first: {env!r} is Stable-Baselines3's policy argument, which discrl has "
-                            f"not (the network is hidden_size and hidden_layers); e.g. {model}({seed!r}, seed=0)")
+                            f"not (the network is hidden_size and hidden_layers); e.g. "
+                            f"{model}({seed if isinstance(seed, str) else 'Hopper-v5'!r}, seed=0)")
     if not isinstance(env, str):
         raise TypeError(f"env: a Gymnasium id such as 'Hopper-v5', not a {type(env).__name__}: discrl makes its "
                         f"own training and evaluation environments from it (env_kwargs=... for gymnasium.make's "
