@@ -19,7 +19,7 @@ MAX_MODULE_LINES, MAX_FUNCTION_LINES = 400, 60
 LAYERS: list[set[str]] = [
     {"estimators", "objectives", "normalization", "policy", "replay", "config", "signals", "statistics", "threads",
      "checkpoint", "version", "aggregate", "locks"},
-    {"algorithms", "envs", "evaluation", "run_folder", "callbacks", "manifest", "peer_settings"},
+    {"algorithms", "envs", "evaluation", "run_folder", "folder_checks", "callbacks", "manifest", "peer_settings"},
     {"rollout", "prepare", "update", "background", "observers", "runs"},
     {"trainer", "peers"},
     {"plotting", "sweep", "report", "status", "equal_steps"},

@@ -241,7 +241,7 @@ def _newest_checkpoint(path: Path) -> tuple[Path, dict]:
     """A checkpoint file as it is; for a run folder the readable one of final, latest and previous that has
     trained longest (a run resumed after its last final.pt has a newer latest.pt)."""
     from discrl.checkpoint import CheckpointError
-    from discrl.run_folder import checkpoint_at
+    from discrl.folder_checks import checkpoint_at
 
     if not path.exists():
         raise UsageError(f"no run folder or checkpoint at {path}")

@@ -17,9 +17,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Manifest", "MANIFEST_NAME", "STATES"]
+__all__ = ["Manifest", "MANIFEST_NAME", "STATES", "EXIT_REFUSED", "refused_by_an_old_sweep"]
 
 MANIFEST_NAME = "sweep.json"
+EXIT_REFUSED = 2  # discrl train's status for a command it refuses (its folder, its arguments), as argparse's
 MANIFEST_FORMAT = 1
 STATES = ("pending", "running", "done", "stopped", "failed", "refused")
 
@@ -73,3 +74,8 @@ class Manifest:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, self.path)
+
+
+def refused_by_an_old_sweep(entry: dict[str, Any]) -> bool:
+    """An entry that a discrl from before the ``refused`` state marked failed for a refusal (exit status 2)."""
+    return entry.get("state") == "failed" and str(entry.get("error") or "").startswith(f"exit {EXIT_REFUSED}:")

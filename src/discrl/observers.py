@@ -16,8 +16,9 @@ from typing import TYPE_CHECKING, Any
 from discrl.background import Evaluations, PendingRows
 from discrl.callbacks import CallbackLike, as_callback
 from discrl.config import SettingsError
+from discrl.folder_checks import another_run
 from discrl.locks import FolderLock
-from discrl.run_folder import METRIC_COLUMNS, RunLogger, RunPaths, another_run, last_step
+from discrl.run_folder import METRIC_COLUMNS, RunLogger, RunPaths, last_step
 
 if TYPE_CHECKING:
     from discrl.trainer import Trainer

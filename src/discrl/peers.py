@@ -27,9 +27,10 @@ from discrl.callbacks import CallbackLike
 from discrl.checkpoint import write_checkpoint
 from discrl.config import SettingsError
 from discrl.envs import _make, check_task
+from discrl.folder_checks import checkpoint_at
 from discrl.observers import ObservedLoop, Observer
 from discrl.peer_settings import ZOO_KEYS, PeerSettings, zoo_hyperparams
-from discrl.run_folder import checkpoint_at, environment_versions
+from discrl.run_folder import environment_versions
 
 __all__ = ["PeerTrainer", "FrozenSB3Policy", "PEER_COLUMNS"]
 

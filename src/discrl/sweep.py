@@ -27,7 +27,7 @@ from typing import IO, Any
 from discrl.checkpoint import CheckpointError, first_good_checkpoint
 from discrl.envs import PAPER_TASKS
 from discrl.locks import EXIT_BUSY, FolderBusy, FolderLock, wait_for_lock
-from discrl.manifest import Manifest
+from discrl.manifest import EXIT_REFUSED, Manifest, refused_by_an_old_sweep
 from discrl.run_folder import RunPaths, config_to_start_over, last_step
 from discrl.signals import END_WITH_PARENT, SignalScope
 
@@ -272,14 +272,6 @@ def lock_sweep_folder(out: Path) -> FolderLock:
         raise SweepError(f"another sweep is running in {out}{held}") from None
 
 
-EXIT_REFUSED = 2  # discrl train's status for a command it refuses (its folder, its arguments), as argparse's
-
-
-def _was_refused(entry: dict[str, Any]) -> bool:
-    """A manifest entry that a discrl before the ``refused`` state marked failed for a refusal (exit status 2)."""
-    return str(entry.get("error") or "").startswith(f"exit {EXIT_REFUSED}:")
-
-
 class Report:
     """The sweep's lines (one per start, end and refusal) and its manifest, the same for every backend."""
 
@@ -302,7 +294,7 @@ class Report:
             self.manifest.add(job.name, algo=job.algo, env_id=job.env_id, seed=job.seed, target=job.target)
             if before.get("state") == "running":  # the sweep that ran it ended without a word (a crash)
                 self.manifest.update(job.name, state="pending")
-            if before.get("state") == "failed" and not retry_failed and not _was_refused(before):
+            if before.get("state") == "failed" and not retry_failed and not refused_by_an_old_sweep(before):
                 self.say(f"FAILED   {job.name} (in an earlier sweep: {before.get('error')}; "
                          f"--retry-failed runs it again)")
                 self.failed.append(job.name)

@@ -28,6 +28,7 @@ from discrl.checkpoint import write_checkpoint
 from discrl.config import Settings, SettingsError
 from discrl.envs import EnvError, EnvFailure, action_bounds, check_task, episode_limit, make_sampler
 from discrl.evaluation import EvalResult, FrozenPolicy
+from discrl.folder_checks import checkpoint_at
 from discrl.normalization import ObservationNormalizer, RewardScaler
 from discrl.observers import ObservedLoop
 from discrl.peer_settings import PEERS
@@ -35,7 +36,7 @@ from discrl.policy import ActorCritic
 from discrl.prepare import Prepared, prepare
 from discrl.replay import Batch, ReplayStore
 from discrl.rollout import Rollout, collect
-from discrl.run_folder import checkpoint_at, environment_versions
+from discrl.run_folder import environment_versions
 from discrl.threads import available_threads, matmul_precision, set_threads, update_thread_count
 from discrl.update import adam, learning_rate, update
 
