@@ -238,8 +238,8 @@ def _train(args: argparse.Namespace, out: Path, created: bool) -> int:
 
 
 def _newest_checkpoint(path: Path) -> tuple[Path, dict]:
-    """A checkpoint file as it is; for a run folder the readable one of final, latest and previous that has
-    trained longest (a run resumed after its last final.pt has a newer latest.pt)."""
+    """``folder_checks.checkpoint_at``: a checkpoint file, or a run folder's newest; what is missing or
+    unreadable as one ``UsageError``."""
     from discrl.checkpoint import CheckpointError
     from discrl.folder_checks import checkpoint_at
 

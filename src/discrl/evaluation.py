@@ -173,13 +173,11 @@ def evaluator_as_built_by(parents: str, env_id: str, episodes: int, max_steps: i
     """An evaluator in a process of its own, or why it cannot be the parent's: this process builds the
     task otherwise (``parents``: the parent's ``envs.registration``), or not at all."""
     try:
-        evaluator = Evaluator(env_id, episodes, max_steps, slots=slots, env_kwargs=env_kwargs)
-        here = registration(env_id)
+        here = registration(env_id)  # compared before any environment is built
+        if here != parents:
+            return None, (f"the evaluation process builds {env_id!r} otherwise ({here}; the trainer: {parents}): "
+                          f"{REGISTER_AT_IMPORT}")
+        return Evaluator(env_id, episodes, max_steps, slots=slots, env_kwargs=env_kwargs), None
     except Exception as exc:
         return None, (f"the evaluation process cannot build {env_id!r} ({type(exc).__name__}: {exc}): "
                       f"{REGISTER_AT_IMPORT}")
-    if here != parents:
-        evaluator.close()
-        return None, (f"the evaluation process builds {env_id!r} otherwise ({here}; the trainer: {parents}): "
-                      f"{REGISTER_AT_IMPORT}")
-    return evaluator, None

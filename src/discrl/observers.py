@@ -75,10 +75,10 @@ class RunFolderRows(Observer):
                                     columns=columns)
             self.resume_at, self.written_to = None, last_step(self.paths.metrics)
             return
-        if last_step(self.paths.metrics) != self.written_to:  # between two learn() calls another writer came
-            raise SettingsError(f"{self.paths.root} has rows to step {last_step(self.paths.metrics)} that another "
-                                f"writer added since this model's last learn (it wrote to step {self.written_to}): "
-                                f"{self._how_to_go_on()}")
+        rows_to = last_step(self.paths.metrics)
+        if rows_to != self.written_to:  # between two learn() calls another writer came
+            raise SettingsError(f"{self.paths.root} has rows to step {rows_to} that another writer added since this "
+                                f"model's last learn (it wrote to step {self.written_to}): {self._how_to_go_on()}")
         self.logger.write_config(config)  # a later learn() may have stretched the schedule
 
     def _how_to_go_on(self) -> str:
