@@ -707,6 +707,8 @@ def test_recomputation_reuses_its_table_and_gives_the_same_result(tiny) -> None:
 @pytest.mark.parametrize("call,says", [
     (lambda: DISC("MlpPolicy", "Pendulum-v1"), "the task comes first: 'MlpPolicy' is Stable-Baselines3's policy "
                                                 "argument.*e.g. DISC\\('Pendulum-v1', seed=0\\)"),
+    (lambda: PPO("MlpPolicy", "Pendulum-v1", seed=0, verbose=1),  # SB3's usual line: not Python's "multiple values"
+     "the task comes first: 'MlpPolicy' .*e.g. PPO\\('Pendulum-v1', seed=0\\)"),
     (lambda: PPO("Pendulum-v1", learning_rate=3e-4),
      "^learning_rate: unknown setting for ppo \\(did you mean lr\\?\\)$"),
     (lambda: PPO("Pendulum-v1", ent_coef=0.01), "ent_coef: unknown setting for ppo \\(the paper's algorithms have no"),

@@ -60,10 +60,13 @@ def _warn_of_the_evaluation_cap(env: str, s: Settings) -> None:
                   f"are cut there and left out of the mean whenever an episode ends", stacklevel=3)
 
 
+SB3_POLICY_NAMES = ("MlpPolicy", "CnnPolicy", "MultiInputPolicy")
+
+
 def _check_env_argument(model: str, env: Any, seed: Any) -> None:
     """``env`` names a Gymnasium task: an environment object, or Stable-Baselines3's policy name before the
     task, is refused with what to give instead."""
-    if env in ("MlpPolicy", "CnnPolicy", "MultiInputPolicy"):
+    if isinstance(env, str) and env in SB3_POLICY_NAMES:
         raise SettingsError(f"the task comes first: {env!r} is Stable-Baselines3's policy argument, which discrl has "
                             f"not (the network is hidden_size and hidden_layers); e.g. "
                             f"{model}({seed if isinstance(seed, str) else 'Hopper-v5'!r}, seed=0)")
@@ -77,6 +80,13 @@ class Trainer(ObservedLoop):
     """Shared trainer. Use ``DISC``, ``PPO`` or ``PPOAMBER``; keyword arguments are settings."""
 
     settings_cls: ClassVar[type[Settings]] = Settings
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> Trainer:
+        """Refuse Stable-Baselines3's policy-first call before Python binds the arguments, which for
+        ``PPO("MlpPolicy", env, seed=0)`` would fail first with "multiple values for argument 'seed'"."""
+        if args:
+            _check_env_argument(cls.__name__, args[0], args[1] if len(args) > 1 else None)
+        return super().__new__(cls)
 
     def __init__(
         self,
