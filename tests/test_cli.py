@@ -501,3 +501,18 @@ def test_the_cli_runs_in_a_folder_deleted_under_it(tmp_path: Path, monkeypatch, 
     monkeypatch.setattr(sys, "path", list(sys.path))
     assert main(["status", str(tmp_path)]) == 2  # no run folders there: one line, as anywhere else
     assert capsys.readouterr().err.startswith("discrl: error: no run folders")
+
+
+def test_eval_video_films_the_episodes_and_without_moviepy_says_what_to_install(tmp_path: Path, capsys,
+                                                                              monkeypatch) -> None:
+    out = tmp_path / "run"
+    assert main(_train_args(out, "ppo", 128)) == 0
+    capsys.readouterr()
+    assert main(["eval", str(out), "--episodes", "1", "--video", str(tmp_path / "videos")]) == 0
+    said = capsys.readouterr().out
+    assert "mean return" in said and f"videos: {tmp_path / 'videos'}" in said
+    assert [v.name for v in (tmp_path / "videos").iterdir()] == ["ppo_Pendulum-v1_s0_step128-episode-0.mp4"]
+    monkeypatch.setitem(sys.modules, "moviepy", None)  # as if not installed: its import raises ImportError
+    assert main(["eval", str(out), "--video", str(tmp_path / "more")]) == 2
+    assert capsys.readouterr().err.strip() == 'discrl: error: a video needs MoviePy: pip install "discrl[video]"'
+    assert not (tmp_path / "more").exists()

@@ -389,3 +389,49 @@ def test_an_env_failure_in_the_evaluation_process_keeps_its_traceback(tiny) -> N
             time.sleep(0.01)
     assert "in the evaluation process:" in str(caught.value.__cause__) and "_checked" in str(caught.value.__cause__)
     bg.close()
+
+
+def _frames(video) -> int:  # noqa: ANN001
+    import imageio  # MoviePy's own dependency, with its ffmpeg
+
+    with imageio.get_reader(video) as reader:
+        return reader.count_frames()
+
+
+@pytest.fixture
+def off_screen(monkeypatch) -> None:  # noqa: ANN001
+    """No display; what filming sets for rendering off-screen is undone after the test."""
+    for name in ("DISPLAY", "MUJOCO_GL", "SDL_VIDEODRIVER"):
+        monkeypatch.delenv(name, raising=False)
+
+
+def test_filmed_episodes_are_the_evaluation_episodes_one_video_each(tmp_path, tiny, off_screen) -> None:
+    """Filming changes nothing in the episodes: the same seeds give the same returns; each episode is one
+    file, a frame at the reset and one per step (of which MoviePy 2's file keeps all but the last)."""
+    model = PPO("Pendulum-v1", seed=0, **tiny)
+    model.learn(128)
+    plain = model.evaluate(2)
+    model.evaluations.count -= 1  # the same evaluation again, from the same seeds
+    filmed = model.evaluate(2, video_folder=tmp_path / "videos")
+    model.close()
+    assert filmed == plain and filmed[2] == 400
+    videos = sorted((tmp_path / "videos").iterdir())
+    assert [v.name for v in videos] == [f"ppo_Pendulum-v1_s0_step128-episode-{i}.mp4" for i in (0, 1)]
+    assert all(_frames(v) in (200, 201) for v in videos)  # 200 steps after the reset; MoviePy 2 drops the last
+
+
+def test_a_mujoco_task_is_filmed_without_a_display(tmp_path, tiny, off_screen) -> None:
+    model = PPO("Hopper-v5", seed=0, **{**tiny, "eval_max_steps": 60})
+    plain = model.evaluate(2)
+    model.evaluations.count -= 1
+    try:
+        filmed = model.evaluate(2, video_folder=tmp_path)
+    except Exception as exc:  # noqa: BLE001 - a machine without an OpenGL library for EGL
+        if "OpenGL" not in str(exc) and "EGL" not in str(exc):
+            raise
+        pytest.skip(f"MuJoCo cannot render here: {exc}")
+    finally:
+        model.close()
+    assert filmed == plain
+    videos = sorted(tmp_path.glob("*.mp4"))
+    assert len(videos) == 2 and plain[2] <= sum(_frames(v) for v in videos) <= plain[2] + 2  # resets and steps

@@ -2,8 +2,7 @@
 
 ``BackgroundEvaluator`` runs the queued evaluations' episodes in a child process at the lowest
 priority; a trainer that has to wait takes the episodes the child has not started.
-``PendingRows`` holds the trainer's metrics rows until their evaluations are in; ``Evaluations``
-decides when the protocol evaluates, with which seeds, and in which process.
+``Evaluations`` decides when the protocol evaluates, with which seeds, and in which process.
 """
 
 from __future__ import annotations
@@ -13,11 +12,10 @@ import functools
 import multiprocessing as mp
 import os
 import signal
-import time
 import traceback
 import warnings
-from collections import deque
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 from discrl.envs import EnvFailure, registration
@@ -28,11 +26,12 @@ from discrl.evaluation import (
     FrozenPolicy,
     evaluation_after,
     evaluator_as_built_by,
+    filming,
     summarize,
 )
 from discrl.signals import sigint_ignored
 
-__all__ = ["BackgroundEvaluator", "PendingRows", "Evaluations", "child_slots", "MAX_IN_FLIGHT",
+__all__ = ["BackgroundEvaluator", "Evaluations", "child_slots", "MAX_IN_FLIGHT",
            "refuse_training_in_a_spawned_import"]
 
 EVAL_NICENESS = 19  # the evaluator takes only the cycles that the trainer's threads leave free
@@ -293,56 +292,6 @@ class BackgroundEvaluator:
                 evaluator.close()
 
 
-class PendingRows:
-    """The trainer's metrics rows in iteration order, each held back until its evaluation is in.
-
-    Rows leave in order, with their evaluation's per-episode returns (``None`` for a row without an
-    evaluation), so metrics.csv and eval.csv never skip or reorder an iteration.
-    """
-
-    def __init__(self) -> None:
-        self._rows: deque[list[Any]] = deque()  # [row, waiting for its evaluation, episode returns]
-
-    def __len__(self) -> int:
-        return len(self._rows)
-
-    def add(self, row: dict[str, Any], waiting: bool, episode_returns: list[float] | None = None) -> None:
-        self._rows.append([row, waiting, episode_returns])
-
-    def complete(
-        self, background: BackgroundEvaluator | None, block: bool
-    ) -> list[tuple[dict[str, Any], list[float] | None]]:
-        """Fill in the finished evaluations; the rows now complete, oldest first. ``block`` waits for all.
-
-        The time spent waiting (or running queued episodes meanwhile) is added to the newest row's
-        ``time_eval_wait``.
-        """
-        if background is not None:
-            for ticket, result in background.collect(block=False):
-                self._fill(ticket, result)
-            if block and background.in_flight:
-                waited = time.perf_counter()
-                while background.in_flight:
-                    for ticket, result in background.collect(block=True):
-                        self._fill(ticket, result)
-                if self._rows:
-                    self._rows[-1][0]["time_eval_wait"] += time.perf_counter() - waited
-        done = []
-        while self._rows and not self._rows[0][1]:
-            row, _, returns = self._rows.popleft()
-            done.append((row, returns))
-        return done
-
-    def _fill(self, ticket: int, result: EvalResult) -> None:
-        mean, returns, steps = result
-        for entry in self._rows:
-            if entry[0]["iteration"] == ticket:
-                entry[0].update(eval_return=mean, eval_steps=steps)
-                entry[1], entry[2] = False, returns
-                return
-        raise RuntimeError(f"evaluation result for unknown iteration {ticket}")
-
-
 class Evaluations:
     """The protocol's evaluations during training: after which iterations, with which seeds, in which process.
 
@@ -378,13 +327,18 @@ class Evaluations:
         self.background.submit(iteration, policy, self._next_seed(s.eval_episodes))
         return True
 
-    def run(self, policy: FrozenPolicy, episodes: int) -> EvalResult:
-        """``episodes`` episodes here and now, each capped at the protocol's ``eval_max_steps // eval_episodes``."""
+    def run(self, policy: FrozenPolicy, episodes: int, video: tuple[str | Path, str] | None = None) -> EvalResult:
+        """``episodes`` episodes here and now, each capped at the protocol's ``eval_max_steps // eval_episodes``;
+        with ``video = (folder, name)`` each filmed to ``folder/name-episode-i.mp4`` (``filming``)."""
         s = self.settings
+        per_episode = s.eval_max_steps // s.eval_episodes
+        if video is not None:  # a one-off evaluator, each episode in an environment that films it
+            with contextlib.closing(Evaluator(self.env_id, episodes, per_episode * episodes, slots=1,
+                                              make=filming(self.env_id, s.env_kwargs, *video))) as filmed:
+                return filmed.run(policy, self._next_seed(episodes))
         if self._foreground is None or len(self._foreground.envs) != episodes:
             if self._foreground is not None:
                 self._foreground.close()
-            per_episode = s.eval_max_steps // s.eval_episodes
             self._foreground = Evaluator(self.env_id, episodes, per_episode * episodes, env_kwargs=s.env_kwargs)
         return self._foreground.run(policy, self._next_seed(episodes))
 

@@ -253,7 +253,7 @@ def _newest_checkpoint(path: Path) -> tuple[Path, dict]:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from discrl.config import SettingsError
-    from discrl.envs import EnvError
+    from discrl.envs import EnvError, EnvFailure
     from discrl.trainer import Trainer
 
     ckpt, state = _newest_checkpoint(Path(args.run))
@@ -261,11 +261,19 @@ def cmd_eval(args: argparse.Namespace) -> int:
         model = Trainer.from_state_dict(state, source=ckpt)
     except (SettingsError, EnvError, ValueError) as exc:
         raise UsageError(f"{ckpt}: {exc}") from None
-    mean, returns, steps = model.evaluate(args.episodes)
-    model.close()
+    try:
+        mean, returns, steps = model.evaluate(args.episodes, video_folder=args.video)
+    except EnvError as exc:  # no MoviePy for --video
+        raise UsageError(str(exc)) from None
+    except EnvFailure as exc:  # the task failed, or could not render
+        raise RunFailed(f"error: {exc}") from exc
+    finally:
+        model.close()
     print(f"{model.settings.algo} {model.env_id} step {model.num_timesteps}: "
           f"mean return {mean:.2f} over {len(returns)} episodes ({steps} steps)")
     print("returns: " + " ".join(f"{r:.2f}" for r in returns))
+    if args.video:
+        print(f"videos: {Path(args.video) / '*-episode-*.mp4'}")
     return 0
 
 
@@ -521,6 +529,9 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     ev = sub.add_parser("eval", help="evaluate a run folder or checkpoint deterministically")
     ev.add_argument("run", metavar="RUN_OR_CHECKPOINT")
     ev.add_argument("--episodes", type=_positive, default=10)
+    ev.add_argument("--video", metavar="FOLDER", default=None,
+                    help="also film each episode into FOLDER as an MP4 (needs discrl[video]; MuJoCo without a "
+                         "display renders with EGL)")
     ev.set_defaults(func=cmd_eval)
 
     plot = sub.add_parser("plot", help="learning curves of runs (seeds of one algorithm are averaged)")

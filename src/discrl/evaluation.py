@@ -8,20 +8,26 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import itertools
 import math
+import os
+import warnings
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from discrl.envs import EnvFailure, _make, registration, unsaveable_reason
+from discrl.envs import EnvError, EnvFailure, _make, registration, unsaveable_reason
 from discrl.normalization import normalize_array
 from discrl.policy import NumpyActor
 
 __all__ = ["Evaluator", "summarize", "FrozenPolicy", "EvalResult", "EpisodeOutcome", "Claim", "evaluation_after",
-           "evaluator_as_built_by"]
+           "evaluator_as_built_by", "filming", "INSTALL_VIDEO"]
+
+INSTALL_VIDEO = 'pip install "discrl[video]"'
 
 Policy = Callable[[np.ndarray], np.ndarray]
 EvalResult = tuple[float, list[float], int]  # (mean return, per-episode returns, environment steps)
@@ -85,8 +91,9 @@ class Evaluator:
     is not MuJoCo's starts in a newly made environment (``fresh_env_per_episode``).
     ``policy`` maps a batch of *raw* observations to actions; the caller freezes the normalisation
     statistics inside it. At most ``max_steps // episodes`` environment steps per episode.
-    ``env_kwargs`` go to ``gymnasium.make``. An environment that raises, or gives a non-finite
-    observation or reward, ends the evaluation with ``EnvFailure``.
+    ``env_kwargs`` go to ``gymnasium.make``; ``make`` builds the environments instead, a new one for
+    every episode (``filming``). An environment that raises, or gives a non-finite observation or
+    reward, ends the evaluation with ``EnvFailure``.
     """
 
     def __init__(
@@ -96,11 +103,12 @@ class Evaluator:
         max_steps: int = 20480,
         slots: int | None = None,
         env_kwargs: Mapping[str, Any] | None = None,
+        make: Callable[[], gym.Env] | None = None,
     ) -> None:
         self.episodes = episodes
-        self._make = functools.partial(_make, env_id, env_kwargs)
+        self._make = make or functools.partial(_make, env_id, env_kwargs)
         self.envs: list[gym.Env] = [self._make() for _ in range(slots or episodes)]
-        self.fresh_env_per_episode = unsaveable_reason(self.envs[0]) is not None
+        self.fresh_env_per_episode = make is not None or unsaveable_reason(self.envs[0]) is not None
         self._used = [False] * len(self.envs)  # whether the slot's environment has run an episode
         self.max_episode_steps = max(1, max_steps // episodes)
         space = self.envs[0].action_space
@@ -181,3 +189,36 @@ def evaluator_as_built_by(parents: str, env_id: str, episodes: int, max_steps: i
     except Exception as exc:
         return None, (f"the evaluation process cannot build {env_id!r} ({type(exc).__name__}: {exc}): "
                       f"{REGISTER_AT_IMPORT}")
+
+
+class _Filmed(gym.wrappers.RecordVideo):
+    """Gymnasium's ``RecordVideo`` filming every episode, its file named ``name_prefix``.mp4."""
+
+    def start_recording(self, video_name: str) -> None:
+        super().start_recording(self.name_prefix)
+
+
+def filming(env_id: str, env_kwargs: Mapping[str, Any] | None, folder: str | Path, name: str) -> Callable[[], gym.Env]:
+    """A maker of environments that film their episode: the n-th one made writes ``folder/name-episode-n.mp4``.
+
+    Rendering does not change the episode (the same returns as without it, tested). ``RecordVideo``
+    holds the frames until the episode ends and MoviePy encodes them. Without a display, MuJoCo
+    renders with EGL and pygame with SDL's dummy driver, unless ``MUJOCO_GL`` or ``SDL_VIDEODRIVER``
+    say otherwise.
+    """
+    try:
+        import moviepy  # noqa: F401
+    except ImportError:
+        raise EnvError(f"a video needs MoviePy: {INSTALL_VIDEO}") from None
+    if not os.environ.get("DISPLAY"):  # rendering off-screen: MuJoCo with EGL, pygame (Box2D, classic control)
+        os.environ.setdefault("MUJOCO_GL", "egl")  # with SDL's dummy driver, which asks for no display
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    made = itertools.count()
+
+    def make() -> gym.Env:
+        env = _make(env_id, {**(env_kwargs or {}), "render_mode": "rgb_array"})
+        with warnings.catch_warnings():  # the folder exists from the second episode on: files are named apart
+            warnings.filterwarnings("ignore", message=".*Overwriting existing videos")
+            return _Filmed(env, str(folder), episode_trigger=lambda _: True, name_prefix=f"{name}-episode-{next(made)}")
+
+    return make

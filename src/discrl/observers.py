@@ -2,20 +2,23 @@
 
 ``Trainer.learn`` runs the iterations and hands every finished metrics row to its observers in
 order; what is done with a row (written to metrics.csv, shown on a progress bar, passed to the
-user's callback) and between iterations (a checkpoint) lives here, not in the loop.
+user's callback) and between iterations (a checkpoint) lives here, not in the loop. ``PendingRows``
+holds the rows back until their evaluations are in, so they reach the observers in order.
 """
 
 from __future__ import annotations
 
 import contextlib
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from discrl.background import Evaluations, PendingRows
+from discrl.background import BackgroundEvaluator, Evaluations
 from discrl.callbacks import CallbackLike, as_callback
 from discrl.config import SettingsError
+from discrl.evaluation import EvalResult
 from discrl.folder_checks import another_run
 from discrl.locks import FolderLock
 from discrl.run_folder import METRIC_COLUMNS, RunLogger, RunPaths, last_step
@@ -183,6 +186,56 @@ def run_folder_observers(run_dir: str | Path, tensorboard: bool) -> tuple[RunFol
     return RunFolderRows(paths, tensorboard), Checkpoints(paths)
 
 
+class PendingRows:
+    """The trainer's metrics rows in iteration order, each held back until its evaluation is in.
+
+    Rows leave in order, with their evaluation's per-episode returns (``None`` for a row without an
+    evaluation), so metrics.csv and eval.csv never skip or reorder an iteration.
+    """
+
+    def __init__(self) -> None:
+        self._rows: deque[list[Any]] = deque()  # [row, waiting for its evaluation, episode returns]
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def add(self, row: dict[str, Any], waiting: bool, episode_returns: list[float] | None = None) -> None:
+        self._rows.append([row, waiting, episode_returns])
+
+    def complete(
+        self, background: BackgroundEvaluator | None, block: bool
+    ) -> list[tuple[dict[str, Any], list[float] | None]]:
+        """Fill in the finished evaluations; the rows now complete, oldest first. ``block`` waits for all.
+
+        The time spent waiting (or running queued episodes meanwhile) is added to the newest row's
+        ``time_eval_wait``.
+        """
+        if background is not None:
+            for ticket, result in background.collect(block=False):
+                self._fill(ticket, result)
+            if block and background.in_flight:
+                waited = time.perf_counter()
+                while background.in_flight:
+                    for ticket, result in background.collect(block=True):
+                        self._fill(ticket, result)
+                if self._rows:
+                    self._rows[-1][0]["time_eval_wait"] += time.perf_counter() - waited
+        done = []
+        while self._rows and not self._rows[0][1]:
+            row, _, returns = self._rows.popleft()
+            done.append((row, returns))
+        return done
+
+    def _fill(self, ticket: int, result: EvalResult) -> None:
+        mean, returns, steps = result
+        for entry in self._rows:
+            if entry[0]["iteration"] == ticket:
+                entry[0].update(eval_return=mean, eval_steps=steps)
+                entry[1], entry[2] = False, returns
+                return
+        raise RuntimeError(f"evaluation result for unknown iteration {ticket}")
+
+
 class ObservedLoop:
     """What ``Trainer`` and ``PeerTrainer`` share around their iterations: the run folder's observers
     while it is open, the rows on their way to the observers (in order, each once its evaluation is
@@ -194,6 +247,10 @@ class ObservedLoop:
     run_dir: Path | None
     tensorboard: bool
     evaluations: Evaluations
+    env_id: str
+    settings: Any
+    num_timesteps: int
+    _frozen_policy: Callable[[], Any]  # the deterministic policy, frozen, as the evaluator runs it
 
     def _init_loop(self) -> None:
         self._run_folder: RunFolderRows | None = None  # the open run folder's writer and checkpoint cadence
@@ -267,6 +324,18 @@ class ObservedLoop:
             self.last_metrics = done
             for o in observers:
                 o.on_row(self, done, returns)
+
+    def evaluate(self, episodes: int | None = None, video_folder: str | Path | None = None) -> EvalResult:
+        """Deterministic policy, frozen observation statistics: ``(mean, returns, env steps)``.
+
+        Any number of episodes gets the protocol's per-episode cap, ``eval_max_steps // eval_episodes``.
+        ``video_folder``: each episode is filmed there too, as ``ALGO_TASK_sSEED_stepN-episode-i.mp4``
+        (needs ``discrl[video]``).
+        """
+        s = self.settings
+        name = f"{s.algo}_{self.env_id.split(':')[-1].replace('/', '-')}_s{s.seed}_step{self.num_timesteps}"
+        video = (video_folder, name) if video_folder is not None else None
+        return self.evaluations.run(self._frozen_policy(), episodes or s.eval_episodes, video)
 
     def request_stop(self) -> None:
         """Make ``learn`` return after the current iteration, a peer's after its current row (safe from a

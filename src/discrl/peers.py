@@ -272,9 +272,6 @@ class PeerTrainer(ObservedLoop):
         return FrozenSB3Policy(actor, norm.obs_rms if norm else None, norm.clip_obs if norm else 10.0,
                                norm.epsilon if norm else 1e-8)
 
-    def evaluate(self, episodes: int | None = None) -> tuple[float, list[float], int]:
-        return self.evaluations.run(self._frozen_policy(), episodes or self.settings.eval_episodes)
-
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: np.ndarray | None = None,
                 deterministic: bool = False) -> tuple[np.ndarray, Any]:
         """SB3's ``predict`` on raw observations (VecNormalize's statistics applied)."""

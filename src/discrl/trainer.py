@@ -329,13 +329,6 @@ class Trainer(ObservedLoop):
         mean, inv_std = self.obs_norm.scale()
         return FrozenPolicy(self.policy.numpy_actor(), mean, inv_std, self.obs_norm.clip)
 
-    def evaluate(self, episodes: int | None = None) -> EvalResult:
-        """Deterministic policy, frozen observation statistics: ``(mean, returns, env steps)``.
-
-        Any number of episodes gets the protocol's per-episode cap, ``eval_max_steps // eval_episodes``.
-        """
-        return self.evaluations.run(self._frozen_policy(), episodes or self.settings.eval_episodes)
-
     # ------------------------------------------------------------------ acting
     @torch.no_grad()
     def predict(
