@@ -503,14 +503,19 @@ def test_the_cli_runs_in_a_folder_deleted_under_it(tmp_path: Path, monkeypatch, 
     assert capsys.readouterr().err.startswith("discrl: error: no run folders")
 
 
-def test_eval_video_films_the_episodes_and_without_moviepy_says_what_to_install(tmp_path: Path, capsys,
+def test_eval_seed_and_video_film_the_episodes_and_without_moviepy_say_what_to_install(tmp_path: Path, capsys,
                                                                               monkeypatch) -> None:
     out = tmp_path / "run"
     assert main(_train_args(out, "ppo", 128)) == 0
     capsys.readouterr()
-    assert main(["eval", str(out), "--episodes", "1", "--video", str(tmp_path / "videos")]) == 0
+    assert main(["eval", str(out), "--episodes", "1", "--seed", "3", "--video", str(tmp_path / "videos")]) == 0
     said = capsys.readouterr().out
     assert "mean return" in said and f"videos: {tmp_path / 'videos'}" in said
+    from discrl import PPO
+
+    model = PPO.load(out)
+    assert f"returns: {model.evaluate(1, seed=3)[1][0]:.2f}\n" in said  # --seed: the episode from reset(seed=3)
+    model.close()
     assert [v.name for v in (tmp_path / "videos").iterdir()] == ["ppo_Pendulum-v1_s0_step128-episode-0.mp4"]
     monkeypatch.setitem(sys.modules, "moviepy", None)  # as if not installed: its import raises ImportError
     assert main(["eval", str(out), "--video", str(tmp_path / "more")]) == 2

@@ -435,3 +435,16 @@ def test_a_mujoco_task_is_filmed_without_a_display(tmp_path, tiny, off_screen) -
     assert filmed == plain
     videos = sorted(tmp_path.glob("*.mp4"))
     assert len(videos) == 2 and plain[2] <= sum(_frames(v) for v in videos) <= plain[2] + 2  # resets and steps
+
+
+def test_evaluate_with_a_seed_starts_every_model_alike_and_leaves_the_protocol_sequence(tiny) -> None:
+    model = PPO("Pendulum-v1", seed=0, **tiny)
+    model.learn(128)
+    policy = model._frozen_policy()
+    count = model.evaluations.count
+    assert model.evaluate(2, seed=7) == Evaluator("Pendulum-v1", 2, 400).run(policy, 7) == model.evaluate(2, seed=7)
+    assert model.evaluations.count == count  # the run's own evaluations go on from their next seed
+    other = PPO("Pendulum-v1", seed=1, **tiny)  # another model, the same starts: Pendulum's start angles
+    assert other.evaluate(2, seed=7) == Evaluator("Pendulum-v1", 2, 400).run(other._frozen_policy(), 7)
+    model.close()
+    other.close()

@@ -327,20 +327,24 @@ class Evaluations:
         self.background.submit(iteration, policy, self._next_seed(s.eval_episodes))
         return True
 
-    def run(self, policy: FrozenPolicy, episodes: int, video: tuple[str | Path, str] | None = None) -> EvalResult:
-        """``episodes`` episodes here and now, each capped at the protocol's ``eval_max_steps // eval_episodes``;
-        with ``video = (folder, name)`` each filmed to ``folder/name-episode-i.mp4`` (``filming``)."""
+    def run(self, policy: FrozenPolicy, episodes: int, video: tuple[str | Path, str] | None = None,
+            seed: int | None = None) -> EvalResult:
+        """``episodes`` episodes here and now, each capped at the protocol's ``eval_max_steps // eval_episodes``:
+        episode i from ``reset(seed + i)``, by default from the run's next evaluation seed (``seed`` given: the
+        run's sequence is left where it is); with ``video = (folder, name)`` each filmed to
+        ``folder/name-episode-i.mp4`` (``filming``)."""
         s = self.settings
         per_episode = s.eval_max_steps // s.eval_episodes
+        start = self._next_seed(episodes) if seed is None else seed
         if video is not None:  # a one-off evaluator, each episode in an environment that films it
             with contextlib.closing(Evaluator(self.env_id, episodes, per_episode * episodes, slots=1,
                                               make=filming(self.env_id, s.env_kwargs, *video))) as filmed:
-                return filmed.run(policy, self._next_seed(episodes))
+                return filmed.run(policy, start)
         if self._foreground is None or len(self._foreground.envs) != episodes:
             if self._foreground is not None:
                 self._foreground.close()
             self._foreground = Evaluator(self.env_id, episodes, per_episode * episodes, env_kwargs=s.env_kwargs)
-        return self._foreground.run(policy, self._next_seed(episodes))
+        return self._foreground.run(policy, start)
 
     def _next_seed(self, episodes: int) -> int:
         seed = (self.settings.seed * 1_000_003 + self.count * episodes + 1) % (2**31)

@@ -262,7 +262,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     except (SettingsError, EnvError, ValueError) as exc:
         raise UsageError(f"{ckpt}: {exc}") from None
     try:
-        mean, returns, steps = model.evaluate(args.episodes, video_folder=args.video)
+        mean, returns, steps = model.evaluate(args.episodes, video_folder=args.video, seed=args.seed)
     except EnvError as exc:  # no MoviePy for --video
         raise UsageError(str(exc)) from None
     except EnvFailure as exc:  # the task failed, or could not render
@@ -529,6 +529,9 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     ev = sub.add_parser("eval", help="evaluate a run folder or checkpoint deterministically")
     ev.add_argument("run", metavar="RUN_OR_CHECKPOINT")
     ev.add_argument("--episodes", type=_positive, default=10)
+    ev.add_argument("--seed", type=_non_negative, default=None,
+                    help="episode i starts from reset(seed=SEED + i): runs evaluated with one SEED start alike "
+                         "(default: the run's next evaluation seeds)")
     ev.add_argument("--video", metavar="FOLDER", default=None,
                     help="also film each episode into FOLDER as an MP4 (needs discrl[video]; MuJoCo without a "
                          "display renders with EGL)")

@@ -325,17 +325,20 @@ class ObservedLoop:
             for o in observers:
                 o.on_row(self, done, returns)
 
-    def evaluate(self, episodes: int | None = None, video_folder: str | Path | None = None) -> EvalResult:
+    def evaluate(self, episodes: int | None = None, video_folder: str | Path | None = None,
+                 seed: int | None = None) -> EvalResult:
         """Deterministic policy, frozen observation statistics: ``(mean, returns, env steps)``.
 
         Any number of episodes gets the protocol's per-episode cap, ``eval_max_steps // eval_episodes``.
-        ``video_folder``: each episode is filmed there too, as ``ALGO_TASK_sSEED_stepN-episode-i.mp4``
-        (needs ``discrl[video]``).
+        Episode i starts from ``reset(seed + i)``: with the same ``seed``, every model is evaluated from
+        the same starts; by default from the run's next evaluation seed, as the protocol's next evaluation
+        would be. ``video_folder``: each episode is filmed there too, as
+        ``ALGO_TASK_sSEED_stepN-episode-i.mp4`` (needs ``discrl[video]``).
         """
         s = self.settings
         name = f"{s.algo}_{self.env_id.split(':')[-1].replace('/', '-')}_s{s.seed}_step{self.num_timesteps}"
         video = (video_folder, name) if video_folder is not None else None
-        return self.evaluations.run(self._frozen_policy(), episodes or s.eval_episodes, video)
+        return self.evaluations.run(self._frozen_policy(), episodes or s.eval_episodes, video, seed)
 
     def request_stop(self) -> None:
         """Make ``learn`` return after the current iteration, a peer's after its current row (safe from a
