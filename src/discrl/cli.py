@@ -22,7 +22,7 @@ from pathlib import Path
 
 from discrl.algorithms import ALGORITHMS, settings_class
 from discrl.locks import EXIT_BUSY
-from discrl.run_folder import RunPaths, config_to_start_over, last_step, write_error
+from discrl.run_folder import RunPaths, config_to_start_over, last_step, runs_below, write_error
 from discrl.signals import GracefulStop, Interrupted, SignalScope, end_with_parent
 
 __all__ = ["main", "GracefulStop", "Interrupted", "SignalScope"]
@@ -284,8 +284,7 @@ def _run_folders(paths: list[str]) -> list[Path]:
     runs: list[Path] = []
     for r in map(Path, paths):  # a run folder, or one that holds run folders (a sweep's --out, docs/results)
         is_run = RunPaths(r).eval.is_file() or RunPaths(r).config.is_file()
-        below = [] if is_run or not r.is_dir() else sorted(
-            c.parent for c in r.rglob("config.json") if not any(p.startswith(".") for p in c.relative_to(r).parts))
+        below = [] if is_run or not r.is_dir() else runs_below(r, lambda p: p.config)
         if not is_run and not below:
             raise UsageError(f"{r} is not a run folder (no eval.csv, no config.json) and holds none")
         runs += [r] if is_run else below

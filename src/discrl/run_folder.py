@@ -11,6 +11,7 @@ import math
 import os
 import platform
 import subprocess
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,7 @@ from discrl.version import __version__
 
 __all__ = [
     "write_error", "RunPaths", "RunLogger", "METRIC_COLUMNS", "read_rows", "last_step",
-    "EVAL_COLUMNS", "TIMING_COLUMNS", "environment_versions",
+    "EVAL_COLUMNS", "TIMING_COLUMNS", "environment_versions", "runs_below",
 ]
 
 
@@ -136,6 +137,14 @@ EVAL_COLUMNS: tuple[str, ...] = ("global_step", "iteration", "eval_return", "epi
 TIMING_COLUMNS: frozenset[str] = frozenset(
     {"wall_time", "steps_per_second", "time_sample", "time_prepare", "time_update", "time_eval", "time_eval_wait"}
 )
+
+
+def runs_below(folder: Path, holds: Callable[[RunPaths], Path]) -> list[Path]:
+    """The folders at or below ``folder`` whose run file ``holds`` (e.g. ``lambda p: p.eval``) exists,
+    sorted, outside hidden folders (a virtual environment's, a tool's cache)."""
+    name = holds(RunPaths(folder)).relative_to(folder)
+    return sorted({p.parent for p in folder.rglob(str(name))
+                   if not any(part.startswith(".") for part in p.relative_to(folder).parts)})
 
 
 def _git_commit() -> str | None:

@@ -16,7 +16,7 @@ import numpy as np
 from discrl.algorithms import ALGORITHMS
 from discrl.config import differing_settings
 from discrl.envs import PAPER_TASKS
-from discrl.run_folder import RunPaths, read_rows
+from discrl.run_folder import RunPaths, read_rows, runs_below
 
 __all__ = [
     "PAPER_TABLE1", "PAPER_TABLE2", "TABLE2_COLUMNS", "paper_column",
@@ -135,7 +135,7 @@ def find_runs(paths: list[Path]) -> list[Path]:
     """The run folders in ``paths``: each path itself if it is one, else every run folder below it."""
     found: list[Path] = []
     for path in paths:
-        found += [path] if RunPaths(path).eval.is_file() else sorted(p.parent for p in path.rglob("eval.csv"))
+        found += [path] if RunPaths(path).eval.is_file() else runs_below(path, lambda p: p.eval)
     return [p for p in dict.fromkeys(found) if RunPaths(p).config.is_file() and len(read_eval(p)[0])]
 
 

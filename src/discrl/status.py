@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from discrl.run_folder import RunPaths, read_rows
+from discrl.run_folder import RunPaths, read_rows, runs_below
 
 __all__ = ["RunStatus", "run_status", "find_run_folders", "status_markdown"]
 
@@ -53,9 +53,8 @@ def find_run_folders(paths: list[Path]) -> list[Path]:
         if RunPaths(path).config.is_file():
             found.append(path)
         elif path.is_dir():
-            found += sorted(p.parent for p in path.rglob("metrics.csv")
-                            if RunPaths(p.parent).config.is_file() and RunPaths(p.parent).checkpoints.is_dir()
-                            and not any(part.startswith(".") for part in p.relative_to(path).parts))
+            found += [r for r in runs_below(path, lambda p: p.metrics)
+                      if RunPaths(r).config.is_file() and RunPaths(r).checkpoints.is_dir()]
     return list(dict.fromkeys(found))
 
 
