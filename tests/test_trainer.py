@@ -744,3 +744,25 @@ def test_load_takes_a_run_folder_and_says_that_it_builds_the_task(tmp_path, tiny
         PPO.load(run / "checkpoints" / "final.pt")
     with pytest.raises(FileNotFoundError, match="holds no checkpoints/final.pt or checkpoints/latest.pt"):
         PPO.load(tmp_path)
+
+
+def test_an_action_space_that_does_not_hold_zero_is_warned_of(tiny) -> None:
+    import warnings
+
+    from gymnasium.envs.classic_control.pendulum import PendulumEnv
+    from gymnasium.wrappers import RescaleAction
+
+    gym.register("discrl-test/OneSided-v0", entry_point=lambda: RescaleAction(PendulumEnv(), 0.0, 1.0),
+                 max_episode_steps=200)
+    try:
+        with pytest.warns(UserWarning, match=r"action dimension 0 bounded \[0, 1\], which does not hold 0: the "
+                                             r"policy starts at mean 0.*RescaleAction"):
+            model = PPO("discrl-test/OneSided-v0", seed=0, **tiny)
+        assert np.all(model.predict(np.zeros(3, np.float32), deterministic=True)[0] == 0.0)  # on the bound
+        model.close()
+    finally:
+        gym.registry.pop("discrl-test/OneSided-v0")
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        PPO("Pendulum-v1", seed=0, **tiny).close()  # [-2, 2]: no warning
+    assert not [w for w in said if "does not hold 0" in str(w.message)]

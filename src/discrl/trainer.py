@@ -63,6 +63,18 @@ def _warn_of_the_evaluation_cap(env: str, s: Settings) -> None:
 SB3_POLICY_NAMES = ("MlpPolicy", "CnnPolicy", "MultiInputPolicy")
 
 
+def _warn_of_a_one_sided_action_space(env: str, low: np.ndarray, high: np.ndarray) -> None:
+    """A warning where an action dimension's bounds do not hold 0 inside them (e.g. [0, 1]): the Gaussian
+    policy starts at mean 0, so at first half of that dimension's actions sit clipped on a bound."""
+    sided = np.flatnonzero((low >= 0) | (high <= 0))
+    if sided.size:
+        d = int(sided[0])
+        which = f"dimension {d}" if sided.size == 1 else f"{sided.size} dimensions, e.g. {d}"
+        warnings.warn(f"{env}: action {which} bounded [{low[d]:g}, {high[d]:g}], which does not hold 0: the policy "
+                      f"starts at mean 0, so half its first actions are clipped to a bound; rescale the actions "
+                      f"to [-1, 1] (gymnasium.wrappers.RescaleAction where you register the task)", stacklevel=3)
+
+
 def _check_env_argument(model: str, env: Any, seed: Any) -> None:
     """``env`` names a Gymnasium task: an environment object, or Stable-Baselines3's policy name before the
     task, is refused with what to give instead."""
@@ -105,6 +117,8 @@ class Trainer(ObservedLoop):
         self.env_id = env
         self.obs_dim, self.act_dim = check_task(env, s)
         _warn_of_the_evaluation_cap(env, s)
+        self._action_bounds = action_bounds(env, s.env_kwargs)  # for predict
+        _warn_of_a_one_sided_action_space(env, *self._action_bounds)
         self.device = torch.device(s.device)
         self._max_threads = s.torch_threads or available_threads()
         torch.set_num_threads(self._max_threads)
@@ -129,7 +143,6 @@ class Trainer(ObservedLoop):
         self.evaluations = Evaluations(env, lambda: self.settings)
         self._init_loop()  # the run folder's observers, the rows waiting for evaluations, the clock, the stop
         self._table_memory: torch.Tensor | None = None  # the recomputation's table, reused every iteration
-        self._action_bounds: tuple[np.ndarray, np.ndarray] | None = None  # for predict, read on first use
 
     @classmethod
     def _settings_to_train(cls, settings: Settings | None, overrides: dict[str, Any]) -> Settings:
@@ -347,8 +360,6 @@ class Trainer(ObservedLoop):
         x = torch.as_tensor(self.obs_norm.normalize_np(obs.reshape(-1, self.obs_dim)), device=self.device)
         mean = self.policy.mean(x)
         action = mean if deterministic else mean + torch.exp(self.policy.log_std) * torch.randn_like(mean)
-        if self._action_bounds is None:
-            self._action_bounds = action_bounds(self.env_id, self.settings.env_kwargs)
         low, high = self._action_bounds
         out = np.clip(action.cpu().numpy(), low, high)
         return (out[0] if single else out), state
