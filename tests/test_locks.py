@@ -95,6 +95,27 @@ def test_a_lent_hold_nests_and_its_nested_release_keeps_it(tmp_path: Path) -> No
     FolderLock(path).acquire().release()
 
 
+def test_a_lent_hold_is_lent_to_its_own_thread_only(tmp_path: Path) -> None:
+    import threading
+
+    path = tmp_path / "run" / ".lock"
+    outer = FolderLock(path, nests=True).acquire()
+    refused: list[BaseException] = []
+
+    def elsewhere() -> None:  # e.g. a second model learning in another thread under discrl train
+        try:
+            FolderLock(path).acquire()
+        except FolderBusy as exc:
+            refused.append(exc)
+
+    thread = threading.Thread(target=elsewhere)
+    thread.start()
+    thread.join(timeout=30)
+    assert len(refused) == 1 and f"pid {os.getpid()}" in str(refused[0])
+    FolderLock(path).acquire().release()  # its own thread still borrows it
+    outer.release()
+
+
 def _files(run: Path) -> dict[str, bytes]:
     return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*"))
             if p.is_file() and p.name != ".lock"}

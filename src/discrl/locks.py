@@ -6,8 +6,9 @@ however it ends (a SIGKILL included), so a lock is never left stale. On NFSv4 ``
 honoured across clients; where ``fcntl`` is missing (Windows) only this process's holds count.
 
 Within one process the holds are also kept in a table: a model's ``learn`` holds its run folder, and
-a folder that ``discrl train`` holds already is lent to the model that it builds (``nests=True``),
-which ``flock`` alone would refuse; any other second hold in the process is refused by the table,
+a folder that ``discrl train`` holds already is lent to the model that it builds (``nests=True``, in
+the holder's thread), which ``flock`` alone would refuse; any other second hold in the process (from
+another thread included) is refused by the table,
 also where ``flock`` is emulated with POSIX locks (NFS), which do not conflict within a process.
 """
 
@@ -43,8 +44,8 @@ _HELD_HERE_GUARD = threading.Lock()
 class FolderLock:
     """``with FolderLock(path):`` holds the lock file ``path`` or raises ``FolderBusy`` at once.
 
-    ``nests``: a later ``acquire`` of ``path`` in this process succeeds inside this hold (and its
-    ``release`` leaves the hold alone) instead of being refused.
+    ``nests``: a later ``acquire`` of ``path`` in the thread that holds it succeeds inside this hold
+    (and its ``release`` leaves the hold alone) instead of being refused.
     """
 
     def __init__(self, path: Path, nests: bool = False) -> None:
@@ -54,18 +55,20 @@ class FolderLock:
         self._handle: IO[str] | None = None
         self._nested = False
         self._key = ""
+        self._thread = 0  # the thread that holds it, the one a nesting hold is lent to
 
     def acquire(self) -> FolderLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         key = self._key = os.path.realpath(self.path)
         with _HELD_HERE_GUARD:
             held = _HELD_HERE.get(key)
-            if held is not None and not held.nests:
+            if held is not None and not (held.nests and held._thread == threading.get_ident()):
                 raise FolderBusy(self.path, held.holder)
             if held is not None:
                 self._nested = True
                 return self
             self._hold_file()
+            self._thread = threading.get_ident()
             _HELD_HERE[key] = self
         return self
 
