@@ -517,6 +517,8 @@ def test_eval_seed_and_video_film_the_episodes_and_without_moviepy_say_what_to_i
     assert f"returns: {model.evaluate(1, seed=3)[1][0]:.2f}\n" in said  # --seed: the episode from reset(seed=3)
     model.close()
     assert [v.name for v in (tmp_path / "videos").iterdir()] == ["ppo_Pendulum-v1_s0_step128-episode-0.mp4"]
+    assert main(["eval", str(out), "--episodes", "1", "--seed", "3", "--video", str(tmp_path / "videos")]) == 2
+    assert "holds videos of ppo_Pendulum-v1_s0_step128 already" in capsys.readouterr().err  # nothing overwritten
     monkeypatch.setitem(sys.modules, "moviepy", None)  # as if not installed: its import raises ImportError
     assert main(["eval", str(out), "--video", str(tmp_path / "more")]) == 2
     assert capsys.readouterr().err.strip() == 'discrl: error: a video needs MoviePy: pip install "discrl[video]"'

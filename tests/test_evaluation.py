@@ -448,3 +448,28 @@ def test_evaluate_with_a_seed_starts_every_model_alike_and_leaves_the_protocol_s
     assert other.evaluate(2, seed=7) == Evaluator("Pendulum-v1", 2, 400).run(other._frozen_policy(), 7)
     model.close()
     other.close()
+
+
+def test_filming_overwrites_nothing_and_refuses_before_the_seeds_move_on(tmp_path, tiny, off_screen) -> None:
+    from discrl.envs import EnvError
+
+    model = PPO("Pendulum-v1", seed=0, **tiny)
+    model.evaluate(1, video_folder=tmp_path)
+    count = model.evaluations.count
+    with pytest.raises(EnvError, match="holds videos of ppo_Pendulum-v1_s0_step0 already .*episode-0.mp4.: remove"):
+        model.evaluate(1, video_folder=tmp_path)  # a second call, or another run of the same name and step
+    (tmp_path / "a-file").write_text("")
+    with pytest.raises(EnvError, match="video folder .*a-file is a file"):
+        model.evaluate(1, video_folder=tmp_path / "a-file")
+    gym.register("discrl-test/NoRender-v0", entry_point=lambda: gym.make("Pendulum-v1").unwrapped,
+                 max_episode_steps=200)  # its entry point takes no render_mode
+    try:
+        other = PPO("discrl-test/NoRender-v0", seed=0, **tiny)
+        with pytest.raises(EnvError, match="cannot film discrl-test/NoRender-v0: gymnasium.make.*TypeError"):
+            other.evaluate(1, video_folder=tmp_path / "none")
+        assert other.evaluations.count == 0
+        other.close()
+    finally:
+        gym.registry.pop("discrl-test/NoRender-v0")
+    assert model.evaluations.count == count
+    model.close()

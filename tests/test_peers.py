@@ -254,3 +254,23 @@ def test_a_memory_optimised_replay_buffer_keeps_its_last_next_observation_throug
     assert loaded.pos == 7
     assert np.array_equal(loaded._get_samples(np.arange(7)).next_observations.numpy(),  # the last one included: 7
                           np.repeat(np.arange(1.0, 8.0)[:, None], 3, axis=1))
+
+
+@pytest.mark.parametrize("algo", ["sb3-ppo", "sb3-sac"])
+def test_a_peer_evaluates_in_process_after_learning_from_a_seed_and_on_film(algo: str, tmp_path: Path) -> None:
+    """After ``learn`` SB3's PPO keeps its last distribution, whose tensors deepcopy refused: the frozen
+    policy leaves it behind. A seed and filming work for the peers as for ours."""
+    from discrl.algorithms import settings_class
+    from discrl.trainer import trainer_class
+
+    hyperparams = {"n_steps": 64} if algo == "sb3-ppo" else {"learning_starts": 10}
+    settings = settings_class(algo)(n_steps=64, eval_episodes=2, eval_max_steps=400, eval_async=False,
+                                    hyperparams={**hyperparams, "policy_kwargs": {"net_arch": [32, 32]}})
+    model = trainer_class(algo)("Pendulum-v1", settings=settings)
+    model.learn(128)
+    count = model.evaluations.count
+    plain = model.evaluate(2, seed=5)
+    assert model.evaluate(2, seed=5, video_folder=tmp_path) == plain and model.evaluations.count == count
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"{algo}_Pendulum-v1_s0_step128-episode-{i}.mp4"
+                                                         for i in (0, 1)]
+    model.close()

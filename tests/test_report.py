@@ -137,6 +137,8 @@ def test_schedules_batch_eps_and_empty_runs_do_not_mix_and_a_negative_reference_
     empty = _run(tmp_path, "empty", "disc", "Hopper-v5", 2, steps)
     (empty / "eval.csv").write_text("global_step,iteration,eval_return,episode_returns\n")
     assert empty not in find_runs([tmp_path])  # no evaluation yet: nothing to report
+    hidden = _run(tmp_path / ".cache", "x", "ppo", "Hopper-v5", 3, steps)  # e.g. a tool's copy in a hidden folder
+    assert a in find_runs([tmp_path]) and hidden not in find_runs([tmp_path]) and find_runs([hidden]) == [hidden]
     groups = group_by_settings([a, b, c])
     assert set(groups) == {("Hopper-v5", "PPO"), ("Hopper-v5", "PPO (schedule 2M)"),
                            ("Hopper-v5", "DISC (batch_eps=0.3)")}

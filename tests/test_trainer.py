@@ -755,7 +755,7 @@ def test_an_action_space_that_does_not_hold_zero_is_warned_of(tiny) -> None:
     gym.register("discrl-test/OneSided-v0", entry_point=lambda: RescaleAction(PendulumEnv(), 0.0, 1.0),
                  max_episode_steps=200)
     try:
-        with pytest.warns(UserWarning, match=r"action dimension 0 bounded \[0, 1\], which does not hold 0: the "
+        with pytest.warns(UserWarning, match=r"action dimension 0 bounded \[0, 1\], without 0 inside it: the "
                                              r"policy starts at mean 0.*RescaleAction"):
             model = PPO("discrl-test/OneSided-v0", seed=0, **tiny)
         assert np.all(model.predict(np.zeros(3, np.float32), deterministic=True)[0] == 0.0)  # on the bound
@@ -765,4 +765,18 @@ def test_an_action_space_that_does_not_hold_zero_is_warned_of(tiny) -> None:
     with warnings.catch_warnings(record=True) as said:
         warnings.simplefilter("always")
         PPO("Pendulum-v1", seed=0, **tiny).close()  # [-2, 2]: no warning
-    assert not [w for w in said if "does not hold 0" in str(w.message)]
+    assert not [w for w in said if "without 0 inside it" in str(w.message)]
+
+
+def test_the_signature_is_the_constructor_s_and_a_subclass_may_take_its_own_arguments(tiny) -> None:
+    import inspect
+
+    assert list(inspect.signature(PPO).parameters)[:2] == ["env", "seed"]  # help(PPO), IDEs: not (*args, **kwargs)
+
+    class Configured(PPO):
+        def __init__(self, config: dict) -> None:
+            super().__init__(config["env"], seed=0, **tiny)
+
+    model = Configured({"env": "Pendulum-v1"})  # not a task id first: no refusal before __init__
+    assert model.env_id == "Pendulum-v1" and list(inspect.signature(Configured).parameters) == ["config"]
+    model.close()

@@ -335,16 +335,15 @@ class Evaluations:
         ``folder/name-episode-i.mp4`` (``filming``)."""
         s = self.settings
         per_episode = s.eval_max_steps // s.eval_episodes
-        start = self._next_seed(episodes) if seed is None else seed
-        if video is not None:  # a one-off evaluator, each episode in an environment that films it
-            with contextlib.closing(Evaluator(self.env_id, episodes, per_episode * episodes, slots=1,
-                                              make=filming(self.env_id, s.env_kwargs, *video))) as filmed:
-                return filmed.run(policy, start)
+        if video is not None:  # a one-off evaluator, each episode in an environment that films it; a refusal
+            make = filming(self.env_id, s.env_kwargs, *video)  # comes before the run's seeds move on
+            with contextlib.closing(Evaluator(self.env_id, episodes, per_episode * episodes, make=make)) as filmed:
+                return filmed.run(policy, self._next_seed(episodes) if seed is None else seed)
         if self._foreground is None or len(self._foreground.envs) != episodes:
             if self._foreground is not None:
                 self._foreground.close()
             self._foreground = Evaluator(self.env_id, episodes, per_episode * episodes, env_kwargs=s.env_kwargs)
-        return self._foreground.run(policy, start)
+        return self._foreground.run(policy, self._next_seed(episodes) if seed is None else seed)
 
     def _next_seed(self, episodes: int) -> int:
         seed = (self.settings.seed * 1_000_003 + self.count * episodes + 1) % (2**31)

@@ -263,10 +263,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise UsageError(f"{ckpt}: {exc}") from None
     try:
         mean, returns, steps = model.evaluate(args.episodes, video_folder=args.video, seed=args.seed)
-    except EnvError as exc:  # no MoviePy for --video
+    except EnvError as exc:  # --video: no MoviePy, videos of this run there already, a task that cannot render
         raise UsageError(str(exc)) from None
-    except EnvFailure as exc:  # the task failed, or could not render
-        raise RunFailed(f"error: {exc}") from exc
+    except EnvFailure as exc:  # the task failed, or could not render or write its video
+        gl = f" (filming with MUJOCO_GL={os.environ['MUJOCO_GL']}: another value may render here)" if (
+            args.video and "MUJOCO_GL" in os.environ) else ""
+        raise RunFailed(f"error: {exc}{gl}") from exc
     finally:
         model.close()
     print(f"{model.settings.algo} {model.env_id} step {model.num_timesteps}: "
@@ -532,8 +534,8 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
                     help="episode i starts from reset(seed=SEED + i): runs evaluated with one SEED start alike "
                          "(default: the run's next evaluation seeds)")
     ev.add_argument("--video", metavar="FOLDER", default=None,
-                    help="also film each episode into FOLDER as an MP4 (needs discrl[video]; MuJoCo without a "
-                         "display renders with EGL)")
+                    help="also film each episode into FOLDER as an MP4 (needs discrl[video]; on Linux without a "
+                         "display MuJoCo renders with EGL unless MUJOCO_GL says otherwise)")
     ev.set_defaults(func=cmd_eval)
 
     plot = sub.add_parser("plot", help="learning curves of runs (seeds of one algorithm are averaged)")

@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import glob
 import itertools
 import math
 import os
+import sys
 import warnings
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
@@ -91,9 +93,9 @@ class Evaluator:
     is not MuJoCo's starts in a newly made environment (``fresh_env_per_episode``).
     ``policy`` maps a batch of *raw* observations to actions; the caller freezes the normalisation
     statistics inside it. At most ``max_steps // episodes`` environment steps per episode.
-    ``env_kwargs`` go to ``gymnasium.make``; ``make`` builds the environments instead, a new one for
-    every episode (``filming``). An environment that raises, or gives a non-finite observation or
-    reward, ends the evaluation with ``EnvFailure``.
+    ``env_kwargs`` go to ``gymnasium.make``; ``make`` builds the environments instead, one slot with a
+    new environment for every episode, in episode order (``filming``). An environment that raises, or
+    gives a non-finite observation or reward, ends the evaluation with ``EnvFailure``.
     """
 
     def __init__(
@@ -107,7 +109,7 @@ class Evaluator:
     ) -> None:
         self.episodes = episodes
         self._make = make or functools.partial(_make, env_id, env_kwargs)
-        self.envs: list[gym.Env] = [self._make() for _ in range(slots or episodes)]
+        self.envs: list[gym.Env] = [self._make() for _ in range(1 if make else slots or episodes)]
         self.fresh_env_per_episode = make is not None or unsaveable_reason(self.envs[0]) is not None
         self._used = [False] * len(self.envs)  # whether the slot's environment has run an episode
         self.max_episode_steps = max(1, max_steps // episodes)
@@ -192,31 +194,59 @@ def evaluator_as_built_by(parents: str, env_id: str, episodes: int, max_steps: i
 
 
 class _Filmed(gym.wrappers.RecordVideo):
-    """Gymnasium's ``RecordVideo`` filming every episode, its file named ``name_prefix``.mp4."""
+    """Gymnasium's ``RecordVideo`` filming every episode, its file named ``name_prefix``.mp4; a file that
+    cannot be written is an ``EnvFailure``."""
 
     def start_recording(self, video_name: str) -> None:
         super().start_recording(self.name_prefix)
 
+    def stop_recording(self) -> None:
+        try:
+            super().stop_recording()
+        except Exception as exc:
+            raise EnvFailure(f"writing {self.name_prefix}.mp4 into {self.video_folder}: {type(exc).__name__}: "
+                             f"{exc}") from exc
+
+
+def _off_screen() -> None:
+    """Where no window can be shown (Linux without X11 or Wayland), MuJoCo renders with EGL and pygame
+    (Box2D, classic control) with SDL's dummy driver, unless ``MUJOCO_GL`` or ``SDL_VIDEODRIVER`` say
+    otherwise. For the whole process: MuJoCo reads its variable when it first renders."""
+    if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+
 
 def filming(env_id: str, env_kwargs: Mapping[str, Any] | None, folder: str | Path, name: str) -> Callable[[], gym.Env]:
-    """A maker of environments that film their episode: the n-th one made writes ``folder/name-episode-n.mp4``.
+    """A maker of environments that film their episode: the n-th one made writes ``folder/name-episode-n.mp4``
+    (an ``Evaluator`` given it as ``make`` runs episode n in its n-th environment).
 
-    Rendering does not change the episode (the same returns as without it, tested). ``RecordVideo``
-    holds the frames until the episode ends and MoviePy encodes them. Without a display, MuJoCo
-    renders with EGL and pygame with SDL's dummy driver, unless ``MUJOCO_GL`` or ``SDL_VIDEODRIVER``
-    say otherwise.
+    Rendering does not change the episode: the same seed gives the same returns as without it (tested).
+    ``RecordVideo`` holds the frames until the episode ends and MoviePy encodes them. Refused with
+    ``EnvError`` before anything is written: without MoviePy, where ``folder`` holds videos of ``name``
+    already (nothing is overwritten) or is a file, and (at the first ``make``) where the task cannot be
+    built to render.
     """
     try:
         import moviepy  # noqa: F401
     except ImportError:
         raise EnvError(f"a video needs MoviePy: {INSTALL_VIDEO}") from None
-    if not os.environ.get("DISPLAY"):  # rendering off-screen: MuJoCo with EGL, pygame (Box2D, classic control)
-        os.environ.setdefault("MUJOCO_GL", "egl")  # with SDL's dummy driver, which asks for no display
-        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise EnvError(f"video folder {folder} is a file")
+    there = sorted(folder.glob(f"{glob.escape(name)}-episode-*.mp4")) if folder.is_dir() else []
+    if there:
+        raise EnvError(f"{folder} holds videos of {name} already ({there[0].name}): remove them or give another "
+                       f"folder")
+    _off_screen()
     made = itertools.count()
 
     def make() -> gym.Env:
-        env = _make(env_id, {**(env_kwargs or {}), "render_mode": "rgb_array"})
+        try:
+            env = _make(env_id, {**(env_kwargs or {}), "render_mode": "rgb_array"})
+        except Exception as exc:  # a task that takes no render_mode, or cannot render here
+            raise EnvError(f"cannot film {env_id}: gymnasium.make(..., render_mode='rgb_array') raised "
+                           f"{type(exc).__name__}: {exc}") from None
         with warnings.catch_warnings():  # the folder exists from the second episode on: files are named apart
             warnings.filterwarnings("ignore", message=".*Overwriting existing videos")
             return _Filmed(env, str(folder), episode_trigger=lambda _: True, name_prefix=f"{name}-episode-{next(made)}")

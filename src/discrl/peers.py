@@ -52,7 +52,10 @@ class FrozenSB3Policy:
     """The deterministic policy of an SB3 model, with VecNormalize's observation statistics frozen; picklable."""
 
     def __init__(self, policy: Any, obs_rms: Any = None, clip_obs: float = 10.0, epsilon: float = 1e-8) -> None:
-        self.policy = copy.deepcopy(policy).cpu()
+        # the distribution of SB3's last forward pass is left behind: after a gradient step it holds tensors
+        # of the graph, which deepcopy refuses, and the deterministic policy does not need it
+        dist = getattr(getattr(policy, "action_dist", None), "distribution", None)
+        self.policy = copy.deepcopy(policy, memo={id(dist): None} if dist is not None else None).cpu()
         self.mean = None if obs_rms is None else np.array(obs_rms.mean)
         self.std = None if obs_rms is None else np.sqrt(np.array(obs_rms.var) + epsilon)
         self.clip = clip_obs

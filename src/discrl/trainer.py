@@ -13,6 +13,7 @@ lines that hand the trainer's state to the phase functions of their own modules.
 
 from __future__ import annotations
 
+import inspect
 import time
 import warnings
 from pathlib import Path
@@ -64,13 +65,13 @@ SB3_POLICY_NAMES = ("MlpPolicy", "CnnPolicy", "MultiInputPolicy")
 
 
 def _warn_of_a_one_sided_action_space(env: str, low: np.ndarray, high: np.ndarray) -> None:
-    """A warning where an action dimension's bounds do not hold 0 inside them (e.g. [0, 1]): the Gaussian
+    """A warning where an action dimension's bounds do not hold 0 inside them (e.g. [0, 1] or [-1, 0]): the Gaussian
     policy starts at mean 0, so at first half of that dimension's actions sit clipped on a bound."""
     sided = np.flatnonzero((low >= 0) | (high <= 0))
     if sided.size:
         d = int(sided[0])
         which = f"dimension {d}" if sided.size == 1 else f"{sided.size} dimensions, e.g. {d}"
-        warnings.warn(f"{env}: action {which} bounded [{low[d]:g}, {high[d]:g}], which does not hold 0: the policy "
+        warnings.warn(f"{env}: action {which} bounded [{low[d]:g}, {high[d]:g}], without 0 inside it: the policy "
                       f"starts at mean 0, so half its first actions are clipped to a bound; rescale the actions "
                       f"to [-1, 1] (gymnasium.wrappers.RescaleAction where you register the task)", stacklevel=3)
 
@@ -96,7 +97,7 @@ class Trainer(ObservedLoop):
     def __new__(cls, *args: Any, **kwargs: Any) -> Trainer:
         """Refuse Stable-Baselines3's policy-first call before Python binds the arguments, which for
         ``PPO("MlpPolicy", env, seed=0)`` would fail first with "multiple values for argument 'seed'"."""
-        if args:
+        if args and isinstance(args[0], str) and args[0] in SB3_POLICY_NAMES:
             _check_env_argument(cls.__name__, args[0], args[1] if len(args) > 1 else None)
         return super().__new__(cls)
 
@@ -481,6 +482,9 @@ class Trainer(ObservedLoop):
         self.evaluations.close()
         if self._run_folder is not None:
             self._run_folder.close()
+
+
+Trainer.__new__.__signature__ = inspect.signature(Trainer.__init__)  # type: ignore[attr-defined]  # help(), IDEs
 
 
 class DISC(Trainer):
