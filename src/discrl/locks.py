@@ -55,20 +55,20 @@ class FolderLock:
         self._handle: IO[str] | None = None
         self._nested = False
         self._key = ""
-        self._thread = 0  # the thread that holds it, the one a nesting hold is lent to
+        self._thread: threading.Thread | None = None  # the thread that holds it, the one a nesting hold is lent to
 
     def acquire(self) -> FolderLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         key = self._key = os.path.realpath(self.path)
         with _HELD_HERE_GUARD:
             held = _HELD_HERE.get(key)
-            if held is not None and not (held.nests and held._thread == threading.get_ident()):
+            if held is not None and not (held.nests and held._thread is threading.current_thread()):
                 raise FolderBusy(self.path, held.holder)
             if held is not None:
                 self._nested = True
                 return self
             self._hold_file()
-            self._thread = threading.get_ident()
+            self._thread = threading.current_thread()  # the object, not its id: a new thread may reuse an id
             _HELD_HERE[key] = self
         return self
 
