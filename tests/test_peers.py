@@ -116,8 +116,9 @@ def test_sb3_ppo_evaluates_every_2048_steps_with_10_episodes(tmp_path: Path, cap
 
 
 def test_a_peer_that_ends_between_two_rows_leaves_latest_pt_at_its_target(tmp_path: Path, capsys) -> None:
-    """SAC stops at its target exactly, here 50 steps after a row whose iteration is a checkpoint's: latest.pt
-    must still be written at the end, or every later sweep would take the finished run for a stopped one."""
+    """SAC stops at its target exactly, here 50 steps after a row whose iteration is a checkpoint's: those steps
+    get a row and an evaluation, and latest.pt is written at the end, or every later sweep would take the
+    finished run for a stopped one."""
     from discrl.sweep import Job, command
 
     out = tmp_path / "sac"
@@ -127,7 +128,10 @@ def test_a_peer_that_ends_between_two_rows_leaves_latest_pt_at_its_target(tmp_pa
                  "--no-progress", *[arg for item in sets for arg in ("--set", item)]]) == 0
     capsys.readouterr()
     latest = read_checkpoint(RunPaths(out).latest)
-    assert (latest["iteration"], latest["num_timesteps"], latest["replay_buffer"]["pos"]) == (2, 250, 250)
+    assert (latest["iteration"], latest["num_timesteps"], latest["replay_buffer"]["pos"]) == (3, 250, 250)
+    # the 50 steps after the last whole row have a row and an evaluation of their own: the final policy's
+    assert [int(r["global_step"]) for r in _rows(RunPaths(out).metrics)] == [100, 200, 250]
+    assert [int(r["global_step"]) for r in _rows(RunPaths(out).eval)] == [100, 200, 250]
     assert command(Job("sb3-sac", "Pendulum-v1", 0, 250, 250, out), sets, 1) is None  # done: nothing to resume
 
 @pytest.mark.parametrize("bad,said", [

@@ -752,8 +752,8 @@ def test_an_action_space_that_does_not_hold_zero_is_warned_of(tiny) -> None:
     from gymnasium.envs.classic_control.pendulum import PendulumEnv
     from gymnasium.wrappers import RescaleAction
 
-    gym.register("discrl-test/OneSided-v0", entry_point=lambda: RescaleAction(PendulumEnv(), np.float32(0), np.float32(1)),
-                 max_episode_steps=200)
+    gym.register("discrl-test/OneSided-v0", max_episode_steps=200,
+                 entry_point=lambda: RescaleAction(PendulumEnv(), np.float32(0), np.float32(1)))
     try:
         with pytest.warns(UserWarning, match=r"action dimension 0 bounded \[0, 1\], without 0 inside it: the "
                                              r"policy starts at mean 0.*RescaleAction"):

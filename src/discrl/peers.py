@@ -234,6 +234,8 @@ class PeerTrainer(ObservedLoop):
             self.model.learn(self.target_timesteps - self.num_timesteps, callback=_Protocol(self),
                              reset_num_timesteps=False, progress_bar=False)
             self.num_timesteps = int(self.model.num_timesteps)
+            if self.num_timesteps > self._row_step and not self._stop_requested:
+                self._row_due()  # SB3 stops at its target exactly: a row (and evaluation) for the steps since the last
 
         self._learn_observed(self._observers, train)
         return self
@@ -242,8 +244,8 @@ class PeerTrainer(ObservedLoop):
         """One row: the protocol's columns, SB3's losses, an evaluation; whether SB3 should go on."""
         s = self.settings
         self.num_timesteps = int(self.model.num_timesteps)
-        self.iteration = self.num_timesteps // s.n_steps
-        self._next_row = (self.iteration + 1) * s.n_steps
+        self.iteration += 1  # rows so far: one per n_steps, and one for a target between two of them
+        self._next_row = (self.num_timesteps // s.n_steps + 1) * s.n_steps
         now = time.perf_counter()
         returns, self._train_returns = self._train_returns, []
         row: dict[str, Any] = {

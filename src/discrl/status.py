@@ -128,8 +128,8 @@ def run_status(run: Path, now: float | None = None) -> RunStatus:
     steps = int(float(rows[-1]["global_step"])) if rows else 0
     # where the sweep, or train's --stop-after (config.json's target; older folders have none), stops it
     target = _sweep_target(run) or config.get("target_timesteps") or config.get("schedule_timesteps")
-    # a peer (SB3's learn) stops at its target exactly, so its last row is the last whole row before it
-    # (ours overshoot to a whole iteration): done at that row, not one row before a target on a row's step
+    # a peer (SB3's learn) stops at its target exactly (ours overshoot to a whole iteration); one made before
+    # session 18 has no row for the steps after its last whole row: done at that row, as one with the row
     spacing = int(float(rows[0]["global_step"])) if rows and str(config.get("algo", "")).startswith("sb3-") else 0
     last_row_due = target - target % spacing if target and spacing else target
     holder = _holder(paths.lock)
