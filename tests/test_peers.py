@@ -278,3 +278,20 @@ def test_a_peer_evaluates_in_process_after_learning_from_a_seed_and_on_film(algo
     assert sorted(p.name for p in tmp_path.iterdir()) == [f"{algo}_Pendulum-v1_s0_step128-episode-{i}.mp4"
                                                          for i in (0, 1)]
     model.close()
+
+
+def test_only_the_schedule_s_end_gets_a_row_off_the_grid_and_it_is_always_evaluated(tmp_path: Path, capsys) -> None:
+    """A run split by --stop-after has the rows of one never split; the steps after the last whole row at the
+    end of the schedule get a row with an evaluation, also where eval_interval would skip it."""
+    out = tmp_path / "sac"
+    sets = ["n_steps=100", "eval_interval=2", "eval_episodes=1", "checkpoint_interval=1",
+            f"hyperparams={json.dumps({**OFF, 'learning_starts': 50})}"]
+    assert main(["train", "--algo", "sb3-sac", "--env", "Pendulum-v1", "--timesteps", "550", "--stop-after", "250",
+                 "--out", str(out), "--no-progress", *[arg for item in sets for arg in ("--set", item)]]) == 0
+    assert [int(r["global_step"]) for r in _rows(RunPaths(out).metrics)] == [100, 200]  # 250: not the schedule's end
+    assert main(["train", "--resume", str(out), "--stop-after", "550", "--no-progress"]) == 0
+    rows = _rows(RunPaths(out).metrics)
+    assert [(int(r["iteration"]), int(r["global_step"])) for r in rows] == [(i, 100 * i) for i in range(1, 6)] + [
+        (6, 550)]
+    assert [int(r["global_step"]) for r in _rows(RunPaths(out).eval)] == [200, 400, 550]  # the last: not due, final
+    capsys.readouterr()

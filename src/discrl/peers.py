@@ -234,17 +234,19 @@ class PeerTrainer(ObservedLoop):
             self.model.learn(self.target_timesteps - self.num_timesteps, callback=_Protocol(self),
                              reset_num_timesteps=False, progress_bar=False)
             self.num_timesteps = int(self.model.num_timesteps)
-            if self.num_timesteps > self._row_step and not self._stop_requested:
-                self._row_due()  # SB3 stops at its target exactly: a row (and evaluation) for the steps since the last
+            at_the_end = self.num_timesteps >= self.schedule_timesteps  # not a --stop-after along the schedule
+            if at_the_end and self.num_timesteps > self._row_step:  # off the row grid: a row and an evaluation
+                self._row_due(final=True)  # of the final policy for the steps since the last row
 
         self._learn_observed(self._observers, train)
         return self
 
-    def _row_due(self) -> bool:
-        """One row: the protocol's columns, SB3's losses, an evaluation; whether SB3 should go on."""
+    def _row_due(self, final: bool = False) -> bool:
+        """One row: the protocol's columns, SB3's losses, an evaluation (when due, and always in the ``final``
+        row, for the steps after the last whole row at the end of the schedule); whether SB3 should go on."""
         s = self.settings
         self.num_timesteps = int(self.model.num_timesteps)
-        self.iteration += 1  # rows so far: one per n_steps, and one for a target between two of them
+        self.iteration += 1  # rows so far: one per n_steps, and one for a schedule's end between two of them
         self._next_row = (self.num_timesteps // s.n_steps + 1) * s.n_steps
         now = time.perf_counter()
         returns, self._train_returns = self._train_returns, []
@@ -256,7 +258,7 @@ class PeerTrainer(ObservedLoop):
             **{k: _number(self._losses.get(k)) for k in PEER_COLUMNS[s.algo]},
         }
         evaluating = False
-        if self.evaluations.due(self.iteration):
+        if final or self.evaluations.due(self.iteration):
             result = self.evaluations.after_iteration(self.iteration, self._frozen_policy())
             if result is True:
                 evaluating = True
