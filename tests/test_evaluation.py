@@ -16,6 +16,10 @@ from discrl.background import BackgroundEvaluator, _Claims
 from discrl.evaluation import Evaluator, summarize
 from discrl.statistics import align_on_grid, max_average_return, moving_average
 
+# how long a test waits for the evaluation process: it starts at niceness 19, so on two cores busy with
+# other work (the suite's second worker, training runs) its spawn and imports can take minutes
+CHILD_DEADLINE_S = 300
+
 
 def _snapshot(tiny):
     model = PPO("Pendulum-v1", seed=0, **tiny)
@@ -47,7 +51,7 @@ def test_an_error_in_the_child_is_raised_by_collect_and_the_child_keeps_serving(
     broken = dataclasses.replace(policy, obs_mean=np.zeros(5, np.float32))  # Pendulum observes 3 numbers
     bg = BackgroundEvaluator("Pendulum-v1", 2, 1000)
     bg.submit(1, broken, 11)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + CHILD_DEADLINE_S
     with pytest.raises(RuntimeError, match="background evaluation failed") as info:
         while time.monotonic() < deadline:  # without block: the child, not this process, runs the episodes
             bg.collect(block=False)
@@ -112,7 +116,7 @@ def test_a_waiting_trainer_runs_queued_episodes_itself(tiny) -> None:
     bg = BackgroundEvaluator("Pendulum-v1", 4, 4000)
     try:
         bg.submit(0, policy, 30)  # warm-up: wait (without helping) until the child has started
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + CHILD_DEADLINE_S
         while bg.busy():
             assert time.monotonic() < deadline
             time.sleep(0.01)
@@ -164,7 +168,7 @@ def test_busy_while_the_child_works_and_results_wait_for_collect(tiny) -> None:
         assert not bg.busy()  # nothing submitted
         bg.submit(1, policy, 21)
         assert bg.busy()  # 400 Pendulum steps take longer than this line
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + CHILD_DEADLINE_S
         while bg.busy():
             assert time.monotonic() < deadline
             time.sleep(0.01)
@@ -381,7 +385,7 @@ def test_an_env_failure_in_the_evaluation_process_keeps_its_traceback(tiny) -> N
     policy = _snapshot(tiny)
     bg = BackgroundEvaluator(IN_THE_CHILD_TOO, 2, 400)
     bg.submit(7, policy, 11)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + CHILD_DEADLINE_S
     with pytest.raises(EnvFailure, match=r"^evaluation after iteration 7: episode \d, step 3: non-finite reward nan$") \
             as caught:
         while time.monotonic() < deadline:  # without block: the child, not this process, runs the episodes
