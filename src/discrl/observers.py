@@ -336,8 +336,10 @@ class ObservedLoop:
         ``ALGO_TASK_sSEED_stepN-episode-i.mp4`` (needs ``discrl[video]``).
         """
         s = self.settings
-        name = f"{s.algo}_{self.env_id.split(':')[-1].replace('/', '-')}_s{s.seed}_step{self.num_timesteps}"
-        video = (video_folder, name) if video_folder is not None else None
+        video = None
+        if video_folder is not None:
+            video = (video_folder, f"{s.algo}_{self.env_id.split(':')[-1].replace('/', '-')}_s{s.seed}"
+                                   f"_step{self.num_timesteps}")
         return self.evaluations.run(self._frozen_policy(), episodes or s.eval_episodes, video, seed)
 
     def request_stop(self) -> None:

@@ -76,13 +76,18 @@ def _warn_of_a_one_sided_action_space(env: str, low: np.ndarray, high: np.ndarra
                       f"to [-1, 1] (gymnasium.wrappers.RescaleAction where you register the task)", stacklevel=3)
 
 
-def _check_env_argument(model: str, env: Any, seed: Any) -> None:
-    """``env`` names a Gymnasium task: an environment object, or Stable-Baselines3's policy name before the
-    task, is refused with what to give instead."""
+def _refuse_a_policy_name(model: str, env: Any, seed: Any) -> None:
+    """Stable-Baselines3's policy name before the task is refused with what to give instead."""
     if isinstance(env, str) and env in SB3_POLICY_NAMES:
         raise SettingsError(f"the task comes first: {env!r} is Stable-Baselines3's policy argument, which discrl has "
                             f"not (the network is hidden_size and hidden_layers); e.g. "
                             f"{model}({seed if isinstance(seed, str) else 'Hopper-v5'!r}, seed=0)")
+
+
+def _check_env_argument(model: str, env: Any, seed: Any) -> None:
+    """``env`` names a Gymnasium task: an environment object, or Stable-Baselines3's policy name before the
+    task, is refused with what to give instead."""
+    _refuse_a_policy_name(model, env, seed)
     if not isinstance(env, str):
         raise TypeError(f"env: a Gymnasium id such as 'Hopper-v5', not a {type(env).__name__}: discrl makes its "
                         f"own training and evaluation environments from it (env_kwargs=... for gymnasium.make's "
@@ -97,8 +102,8 @@ class Trainer(ObservedLoop):
     def __new__(cls, *args: Any, **kwargs: Any) -> Trainer:
         """Refuse Stable-Baselines3's policy-first call before Python binds the arguments, which for
         ``PPO("MlpPolicy", env, seed=0)`` would fail first with "multiple values for argument 'seed'"."""
-        if args and isinstance(args[0], str) and args[0] in SB3_POLICY_NAMES:
-            _check_env_argument(cls.__name__, args[0], args[1] if len(args) > 1 else None)
+        if args:
+            _refuse_a_policy_name(cls.__name__, args[0], args[1] if len(args) > 1 else None)
         return super().__new__(cls)
 
     def __init__(
