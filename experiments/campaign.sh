@@ -58,7 +58,8 @@ item1() {
 # 2-3. Humanoid-v5 and HumanoidStandup-v5, the 10M schedule to the end: DISC and PPO, seed 0. One sweep, so
 # that one task's runs start as the other's free a core (PPO's 10M take a third of DISC's time); the folder
 # keeps the name it had when it held Humanoid's runs only. HumanoidStandup first: Humanoid's first 2M steps
-# are committed (from a machine since lost), and a rerun repeats them exactly.
+# are committed (from a machine since lost), and a rerun repeats them exactly where the CPU's instruction
+# set is the same (an AVX2 machine makes another trajectory than the AVX512 ones that made them).
 item2() {
   sweep --algo disc ppo --env HumanoidStandup-v5 Humanoid-v5 --seeds 0 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
   together

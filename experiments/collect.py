@@ -7,7 +7,9 @@ Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/result
 - A live run's config.json, metrics.csv and eval.csv replace the committed copy only when the live run
   is the same run (algorithm, task, schedule, the settings that change learning) and has got at least
   as far. A run restarted from nothing on a new machine so keeps its committed, longer copy until it
-  passes it (training is deterministic: the rerun repeats the committed rows).
+  passes it. Training is deterministic on the same floating-point kernels, so there the rerun repeats
+  the committed rows; on a CPU with another instruction set (AVX2 against AVX512) it is another
+  trajectory from its first batch on, and the line says from which step the two differ.
 - Every figure and table is drawn from the committed copies, so the runs whose folders are gone stay in:
   each folder's curves, diagnostics and table.md; ``TASK_all.png`` for a task whose runs sit in more than
   one campaign folder (Ant-v5 with PPO-AMBER, Humanoid-v5 with the ablations); each peers' task against
@@ -27,7 +29,7 @@ from make_results import RUN_FILES, draw
 from discrl.config import differing_settings
 from discrl.plotting import plot_runs
 from discrl.report import write_report
-from discrl.run_folder import RunPaths, last_step
+from discrl.run_folder import TIMING_COLUMNS, RunPaths, last_step, read_rows
 from discrl.runs import find_runs, run_label
 
 PEERS_TITLE = "{env}, 300k steps, seed 0: DISC, PPO and the SB3 peers"
@@ -43,6 +45,15 @@ def differences(live: Path, committed: Path) -> list[str]:
     return keys + differing_settings(a.get("settings", {}), b.get("settings", {}))
 
 
+def first_difference(live: Path, committed: Path) -> int | None:
+    """The ``global_step`` of the first metrics row where the two runs differ outside the clock's columns;
+    None where they agree over the rows both have."""
+    for a, b in zip(*(read_rows(RunPaths(p).metrics, ("global_step",)) for p in (live, committed))):
+        if any(a[k] != b.get(k) for k in a if k not in TIMING_COLUMNS):
+            return int(float(a["global_step"]))
+    return None
+
+
 def sync(live: list[Path], runs_dir: Path) -> list[str]:
     """Copy each live run's small files into ``runs_dir/RUN`` unless the committed copy is further along
     or another run (other settings) under the same name."""
@@ -54,13 +65,15 @@ def sync(live: list[Path], runs_dir: Path) -> list[str]:
         if differ:
             lines.append(f"refused {run}: its {', '.join(differ)} differ from {dest}'s; move one of them")
             continue
+        step = first_difference(run, dest)
+        other = f"; another trajectory: the rows differ from step {step:,} on" if step is not None else ""
         if kept > mine:
-            lines.append(f"kept    {dest} ({kept:,} steps; the live run has {mine:,})")
+            lines.append(f"kept    {dest} ({kept:,} steps; the live run has {mine:,}{other})")
             continue
         dest.mkdir(parents=True, exist_ok=True)
         for name in RUN_FILES:
             shutil.copy(run / name, dest / name)
-        lines.append(f"copied  {run} -> {dest} ({mine:,} steps; was {kept:,})")
+        lines.append(f"copied  {run} -> {dest} ({mine:,} steps; was {kept:,}{other})")
     return lines
 
 

@@ -102,6 +102,9 @@ def test_train_eval_resume_plot_table(tmp_path: Path, capsys) -> None:
 
     assert config["versions"]["numpy"] == version("numpy")  # the evaluator's forward pass runs in NumPy
     assert set(config["versions"]) >= {"box2d", "stable_baselines3", "sb3_contrib"}  # None where not installed
+    import torch
+
+    assert config["versions"]["cpu_capability"] == torch.backends.cpu.get_cpu_capability()  # AVX2, AVX512: other bits
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert len(rows) == 3
     assert any(p.name.startswith("events.out.tfevents") for p in (out / "tb").iterdir())

@@ -19,11 +19,11 @@ def _collect():
         sys.path.remove(str(EXPERIMENTS))
 
 
-def _run(folder: Path, steps: int, tag: str) -> Path:
+def _run(folder: Path, steps: int, tag: str, kl: float = 0.01) -> Path:
     folder.mkdir(parents=True)
     (folder / "config.json").write_text(f'{{"tag": "{tag}"}}')
-    rows = "".join(f"{k},{2048 * k}\n" for k in range(1, steps // 2048 + 1))
-    (folder / "metrics.csv").write_text("iteration,global_step\n" + rows)
+    rows = "".join(f"{k},{2048 * k},{kl * k!r},{len(tag) * k}\n" for k in range(1, steps // 2048 + 1))
+    (folder / "metrics.csv").write_text("iteration,global_step,kl,wall_time\n" + rows)
     (folder / "eval.csv").write_text("global_step,eval_return\n")
     return folder
 
@@ -45,6 +45,23 @@ def test_a_restarted_run_keeps_the_longer_committed_copy_until_it_passes_it(tmp_
     assert collect.sync([live_on], committed)[0].startswith("copied")
     assert last_step(RunPaths(committed / "disc_Humanoid-v5_s0").metrics) == 22528
     assert last_step(RunPaths(tmp_path / "nowhere").metrics) == 0
+
+
+def test_collect_says_from_which_step_a_rerun_is_another_trajectory(tmp_path: Path) -> None:
+    collect = _collect()
+    committed = _run(tmp_path / "docs" / "runs" / "disc_Humanoid-v5_s0", 8192, "AVX512 machine")
+    repeat = _run(tmp_path / "same" / "disc_Humanoid-v5_s0", 4096, "same kernels, other clock")
+    assert collect.first_difference(repeat, committed) is None
+    assert "trajectory" not in collect.sync([repeat], committed.parent)[0]
+
+    other = _run(tmp_path / "avx2" / "disc_Humanoid-v5_s0", 10240, "AVX2 machine")
+    with (other / "metrics.csv").open("r+") as f:
+        text = f.read().replace("4096,0.02,", "4096,0.020000001,")
+        f.seek(0)
+        f.write(text)
+    assert collect.first_difference(other, committed) == 4096
+    line = collect.sync([other], committed.parent)[0]
+    assert line.startswith("copied") and "another trajectory: the rows differ from step 4,096 on" in line
 
 
 def test_a_live_run_with_other_settings_or_a_cut_row_does_not_replace_the_committed_copy(tmp_path: Path) -> None:

@@ -1,8 +1,11 @@
 """Training is bit-identical to commit a590bfd (issue 13): every logged value but the clock's.
 
-The reference rows were recorded at a590bfd by ``tests/data/make_reference.py`` (its docstring has
-the command). Floating-point results are only bit-identical on the same kernels, so on a machine
-whose fingerprint differs from the recorded one the comparison is skipped, saying why.
+The reference rows were recorded from commit a590bfd by ``tests/data/make_reference.py`` (its
+docstring has the command), once per CPU instruction set the project's machines have had:
+floating-point results are only bit-identical on the same kernels, and a run on an AVX2 machine
+differs from one on an AVX512 machine from its first batch on. The comparison uses the reference
+whose fingerprint (library versions and instruction set) is this machine's, and is skipped, saying
+why, where none is.
 """
 
 from __future__ import annotations
@@ -17,18 +20,37 @@ DATA = Path(__file__).parent / "data"
 sys.path.insert(0, str(DATA))
 import make_reference  # noqa: E402
 
-REFERENCE = DATA / "reference_a590bfd"
+REFERENCES = sorted(p.parent for p in (DATA / "reference_a590bfd").glob("*/fingerprint.json"))
+
+
+def reference_for(here: dict[str, str]) -> Path | None:
+    """The recorded reference folder whose fingerprint is ``here``, if any."""
+    for folder in REFERENCES:
+        if json.loads((folder / "fingerprint.json").read_text()) == here:
+            return folder
+    return None
+
+
+def test_each_reference_is_complete_and_named_after_its_instruction_set() -> None:
+    assert {p.name for p in REFERENCES} >= {"AVX2", "AVX512"}
+    for folder in REFERENCES:
+        recorded = json.loads((folder / "fingerprint.json").read_text())
+        assert recorded["cpu_capability"] == folder.name
+        for algo in make_reference.ALGOS:
+            for name in ("metrics.csv", "eval.csv"):
+                assert len(make_reference.rows_without_clock(folder / f"{algo}_{name}")) == make_reference.ITERATIONS
 
 
 @pytest.mark.parametrize("algo", make_reference.ALGOS)
 def test_three_iterations_on_hopper_equal_commit_a590bfd(algo: str, tmp_path: Path) -> None:
-    recorded = json.loads((REFERENCE / "fingerprint.json").read_text())
     here = make_reference.fingerprint()
-    if here != recorded:
-        pytest.skip(f"reference recorded with {recorded}; this machine has {here}")
+    reference = reference_for(here)
+    if reference is None:
+        recorded = [json.loads((p / "fingerprint.json").read_text()) for p in REFERENCES]
+        pytest.skip(f"references recorded with {recorded}; this machine has {here}")
     make_reference.train(algo, tmp_path / "run")
     for name in ("metrics.csv", "eval.csv"):
-        expected = make_reference.rows_without_clock(REFERENCE / f"{algo}_{name}")
+        expected = make_reference.rows_without_clock(reference / f"{algo}_{name}")
         got = make_reference.rows_without_clock(tmp_path / "run" / name)
         assert len(got) == len(expected) == make_reference.ITERATIONS
         for want, row in zip(expected, got):

@@ -588,6 +588,27 @@ def test_save_load_round_trip(tiny, tmp_path: Path) -> None:
         PPO.load(path)
 
 
+def test_a_resume_on_other_cpu_kernels_says_it_is_not_bit_identical(tiny) -> None:
+    """Floating-point results differ between instruction sets (an AVX2 machine's run is another
+    trajectory than an AVX512 one's from its first batch): a checkpoint says where it was written."""
+    import warnings
+
+    model = DISC("Pendulum-v1", seed=0, **tiny)
+    model.learn(64 * 2)
+    state = model.state_dict(include_replay=True)
+    assert state["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model.load_state_dict(state)  # the same kernels: no warning
+        model.load_state_dict({**state, "cpu_capability": None})  # a checkpoint from before the key: unknown
+        model.load_state_dict({**state, "cpu_capability": "ELSEWHERE", "replay": None})  # not a resume
+    with pytest.warns(RuntimeWarning, match="on .* kernels, where the checkpoint was written on ELSEWHERE.*"
+                                            "not bit-identical"):
+        model.load_state_dict({**state, "cpu_capability": "ELSEWHERE"})
+    model.learn(64, reset_num_timesteps=False)  # and goes on
+    assert model.iteration == 3
+
+
 def test_a_resumed_run_continues_exactly_as_the_run_itself_after_restarting_its_environments(tiny, tmp_path) -> None:
     """Everything else that shapes training is in latest.pt: weights, Adam, statistics, alpha_IS,
     counters, the schedule, the evaluation seeds, the RNG states and the store."""

@@ -186,7 +186,8 @@ def _distribution_version(name: str) -> str | None:
 
 
 def environment_versions() -> dict[str, Any]:
-    """Versions of the package and of what it runs on, for config.json."""
+    """Versions of the package and of what it runs on, for config.json; with the CPU instruction set torch's
+    kernels use, since runs are bit-identical only on the same kernels (AVX2 and AVX512 differ)."""
     import gymnasium
     import torch
 
@@ -197,6 +198,7 @@ def environment_versions() -> dict[str, Any]:
         **{key: _distribution_version(name) for key, name in RECORDED_DISTRIBUTIONS.items()},
         "python": platform.python_version(),
         "platform": platform.platform(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "git_commit": _git_commit(),
     }
 

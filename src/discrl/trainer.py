@@ -405,6 +405,7 @@ class Trainer(ObservedLoop):
             "replay": self.store.state_dict() if include_replay else None,
             "rollout": self._rollout_state_now() if include_replay else None,  # with the store it continues
             "rollout_note": self._rollout_note,
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(),  # the kernels its numbers came from
         }
 
     def _rollout_state_now(self) -> dict[str, Any] | None:
@@ -441,6 +442,11 @@ class Trainer(ObservedLoop):
         if state["replay"] is not None:
             self.store.load_state_dict(state["replay"], self.device)
             self._rollout_state, self._rollout_note = state["rollout"], state["rollout_note"]
+            written, here = state.get("cpu_capability"), torch.backends.cpu.get_cpu_capability()
+            if written is not None and written != here:
+                warnings.warn(f"resuming at step {self.num_timesteps} on {here} kernels, where the checkpoint was "
+                              f"written on {written}: the run goes on, but not bit-identical to one never "
+                              f"interrupted", RuntimeWarning, stacklevel=2)
 
     def save(self, path: str | Path, include_replay: bool = False, previous: str | Path | None = None) -> None:
         """Everything needed to act; with ``include_replay`` also the store and the episodes, to continue exactly.

@@ -1,13 +1,16 @@
 """Record the training reference that tests/test_reference.py compares against.
 
 Three iterations each of DISC, PPO and PPO-AMBER on Hopper-v5 (seed 3, one torch thread, the
-paper's settings and protocol), through the command line; the clock columns are dropped. The files
-in tests/data/reference_a590bfd/ came from commit a590bfd with
+paper's settings and protocol), through the command line; the clock columns are dropped. The
+machine's fingerprint (library versions and the CPU's instruction set as torch reports it) is kept
+beside the rows, since floating-point results are only bit-identical on the same kernels; each
+instruction set has its folder. Both came from commit a590bfd:
 
-    git checkout a590bfd && python tests/data/make_reference.py tests/data/reference_a590bfd
+    git worktree add /tmp/a590bfd a590bfd
+    PYTHONPATH=/tmp/a590bfd/src python tests/data/make_reference.py tests/data/reference_a590bfd/AVX2
 
-and the machine's fingerprint (library versions and the CPU's instruction set) is kept beside them,
-since floating-point results are only bit-identical on the same kernels.
+AVX512 where it was first recorded (and on the machines of sessions 13-18), AVX2 on session 19's
+AMD EPYC, where the code of that session gave the same rows as a590bfd.
 """
 
 from __future__ import annotations
