@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import json
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -15,7 +15,7 @@ from discrl.config import Settings, SettingsError
 
 __all__ = [
     "EnvError", "EnvFailure", "EnvColumns", "EnvPoolColumns", "make_sampler", "check_env_id", "check_envpool",
-    "check_task", "action_bounds", "episode_limit", "registration", "env_state", "restore_env_state",
+    "check_task", "TaskSpaces", "episode_limit", "registration", "env_state", "restore_env_state",
     "unsaveable_reason", "PAPER_TASKS",
 ]
 
@@ -65,8 +65,17 @@ def _make(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> gym.Env:
     return gym.make(base, **{**kwargs, **(env_kwargs or {})})
 
 
-def check_env_id(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tuple[int, int]:
-    """Build one instance and check it; return ``(obs_dim, act_dim)`` or raise ``EnvError``."""
+class TaskSpaces(NamedTuple):
+    """What a trainer reads off a task's spaces: the flat sizes and the action bounds (for predict)."""
+
+    obs_dim: int
+    act_dim: int
+    low: np.ndarray
+    high: np.ndarray
+
+
+def _checked_spaces(env_id: str, env_kwargs: Mapping[str, Any] | None) -> TaskSpaces:
+    """Build one instance and check its spaces, or raise ``EnvError``."""
     if _registered(env_id)[0] not in gym.registry:
         raise EnvError(f"unknown environment id {env_id!r} (not registered with Gymnasium)")
     try:
@@ -85,13 +94,19 @@ def check_env_id(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tu
                            f"are real numbers (need a float Box)")
         if not isinstance(obs, spaces.Box) or len(obs.shape) != 1:
             raise EnvError(f"{env_id}: observation space {obs} is not a flat Box")
-        return int(obs.shape[0]), int(act.shape[0])
+        return TaskSpaces(int(obs.shape[0]), int(act.shape[0]), act.low, act.high)
     finally:
         env.close()
 
 
-def check_task(env_id: str, settings: Settings) -> tuple[int, int]:
-    """What a trainer needs before it can run ``env_id`` with ``settings``: ``(obs_dim, act_dim)``.
+def check_env_id(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tuple[int, int]:
+    """Build one instance and check it; return ``(obs_dim, act_dim)`` or raise ``EnvError``."""
+    task = _checked_spaces(env_id, env_kwargs)
+    return task.obs_dim, task.act_dim
+
+
+def check_task(env_id: str, settings: Settings) -> TaskSpaces:
+    """What a trainer needs before it can run ``env_id`` with ``settings``: its spaces, checked.
 
     Raises ``EnvError`` (task, EnvPool) or ``SettingsError`` (CUDA asked for but absent).
     """
@@ -99,19 +114,10 @@ def check_task(env_id: str, settings: Settings) -> tuple[int, int]:
 
     if settings.device.startswith("cuda") and not torch.cuda.is_available():
         raise SettingsError(f"device: {settings.device!r} requested but CUDA is not available")
-    dims = check_env_id(env_id, settings.env_kwargs)
+    task = _checked_spaces(env_id, settings.env_kwargs)
     if settings.sampler == "envpool":
         check_envpool(env_id)
-    return dims
-
-
-def action_bounds(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``(low, high)`` of the task's action space."""
-    env = _make(env_id, env_kwargs)
-    try:
-        return env.action_space.low, env.action_space.high  # type: ignore[attr-defined]
-    finally:
-        env.close()
+    return task
 
 
 def episode_limit(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> int | None:

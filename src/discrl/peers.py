@@ -158,7 +158,8 @@ class PeerTrainer(ObservedLoop):
         settings = settings.replace(**overrides) if overrides else settings
         self.settings = settings.replace(seed=seed) if seed is not None else settings
         self.env_id = env
-        self.obs_dim, self.act_dim = check_task(env, self.settings)
+        task = check_task(env, self.settings)
+        self.obs_dim, self.act_dim = task.obs_dim, task.act_dim
         self.hyperparams = {**zoo_hyperparams(self.settings.algo, env), **self.settings.hyperparams}
         self.metric_columns = PROTOCOL_COLUMNS + PEER_COLUMNS[self.settings.algo]
         self.run_dir = Path(run_dir) if run_dir is not None else None

@@ -27,7 +27,7 @@ from discrl.background import Evaluations, refuse_training_in_a_spawned_import
 from discrl.callbacks import CallbackLike
 from discrl.checkpoint import write_checkpoint
 from discrl.config import Settings, SettingsError
-from discrl.envs import EnvError, EnvFailure, action_bounds, check_task, episode_limit, make_sampler
+from discrl.envs import EnvError, EnvFailure, check_task, episode_limit, make_sampler
 from discrl.evaluation import EvalResult, FrozenPolicy
 from discrl.folder_checks import checkpoint_at
 from discrl.normalization import ObservationNormalizer, RewardScaler
@@ -121,9 +121,10 @@ class Trainer(ObservedLoop):
             settings = settings.replace(seed=seed)
         self.settings = s = settings
         self.env_id = env
-        self.obs_dim, self.act_dim = check_task(env, s)
+        task = check_task(env, s)
+        self.obs_dim, self.act_dim = task.obs_dim, task.act_dim
         _warn_of_the_evaluation_cap(env, s)
-        self._action_bounds = action_bounds(env, s.env_kwargs)  # for predict
+        self._action_bounds = task.low, task.high  # for predict
         _warn_of_a_one_sided_action_space(env, *self._action_bounds)
         self.device = torch.device(s.device)
         self._max_threads = s.torch_threads or available_threads()
