@@ -45,12 +45,13 @@ def differences(live: Path, committed: Path) -> list[str]:
     return keys + differing_settings(a.get("settings", {}), b.get("settings", {}))
 
 
-def first_difference(live: Path, committed: Path) -> int | None:
-    """The ``global_step`` of the first metrics row where the two runs differ outside the clock's columns;
-    None where they agree over the rows both have."""
+def first_difference(live: Path, committed: Path) -> tuple[int, str] | None:
+    """The ``global_step`` and column of the first metrics row where the two runs differ, over the columns
+    both files have outside the clock's; None where they agree over the rows both have."""
     for a, b in zip(*(read_rows(RunPaths(p).metrics, ("global_step",)) for p in (live, committed))):
-        if any(a[k] != b.get(k) for k in a if k not in TIMING_COLUMNS):
-            return int(float(a["global_step"]))
+        column = next((k for k in a if k in b and k not in TIMING_COLUMNS and a[k] != b[k]), None)
+        if column is not None:
+            return int(float(a["global_step"])), column
     return None
 
 
@@ -65,8 +66,9 @@ def sync(live: list[Path], runs_dir: Path) -> list[str]:
         if differ:
             lines.append(f"refused {run}: its {', '.join(differ)} differ from {dest}'s; move one of them")
             continue
-        step = first_difference(run, dest)
-        other = f"; another trajectory: the rows differ from step {step:,} on" if step is not None else ""
+        differ_at = first_difference(run, dest)
+        other = (f"; another trajectory: the rows differ from step {differ_at[0]:,} on ({differ_at[1]})"
+                 if differ_at is not None else "")
         if kept > mine:
             lines.append(f"kept    {dest} ({kept:,} steps; the live run has {mine:,}{other})")
             continue

@@ -59,9 +59,15 @@ def test_collect_says_from_which_step_a_rerun_is_another_trajectory(tmp_path: Pa
         text = f.read().replace("4096,0.02,", "4096,0.020000001,")
         f.seek(0)
         f.write(text)
-    assert collect.first_difference(other, committed) == 4096
+    assert collect.first_difference(other, committed) == (4096, "kl")
     line = collect.sync([other], committed.parent)[0]
-    assert line.startswith("copied") and "another trajectory: the rows differ from step 4,096 on" in line
+    assert line.startswith("copied") and "another trajectory: the rows differ from step 4,096 on (kl)" in line
+
+    older = _run(tmp_path / "older" / "disc_Humanoid-v5_s0", 2048, "written before a column was added")
+    text = (older / "metrics.csv").read_text().replace("global_step,kl,", "global_step,").replace(",0.01,", ",")
+    (older / "metrics.csv").write_text(text)
+    assert text.splitlines()[0] == "iteration,global_step,wall_time" and text.splitlines()[1].startswith("1,2048,")
+    assert collect.first_difference(repeat, older) is None  # a column only one of them has is no difference
 
 
 def test_a_live_run_with_other_settings_or_a_cut_row_does_not_replace_the_committed_copy(tmp_path: Path) -> None:

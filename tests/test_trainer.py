@@ -588,25 +588,42 @@ def test_save_load_round_trip(tiny, tmp_path: Path) -> None:
         PPO.load(path)
 
 
-def test_a_resume_on_other_cpu_kernels_says_it_is_not_bit_identical(tiny) -> None:
+def test_a_resume_on_other_cpu_kernels_says_it_is_not_bit_identical(tiny, tmp_path: Path) -> None:
     """Floating-point results differ between instruction sets (an AVX2 machine's run is another
-    trajectory than an AVX512 one's from its first batch): a checkpoint says where it was written."""
+    trajectory than an AVX512 one's from its first batch): a checkpoint says where it was written,
+    and the learn that goes on from it on other kernels says so; loading it to act does not."""
     import warnings
 
     model = DISC("Pendulum-v1", seed=0, **tiny)
     model.learn(64 * 2)
     state = model.state_dict(include_replay=True)
     assert state["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    model.close()
+    elsewhere = tmp_path / "elsewhere.pt"
+    from discrl.checkpoint import write_checkpoint
+
+    write_checkpoint({**state, "cpu_capability": "ELSEWHERE"}, elsewhere)
+    obs = np.zeros((1, 3), dtype=np.float32)
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        model.load_state_dict(state)  # the same kernels: no warning
-        model.load_state_dict({**state, "cpu_capability": None})  # a checkpoint from before the key: unknown
-        model.load_state_dict({**state, "cpu_capability": "ELSEWHERE", "replay": None})  # not a resume
+        warnings.simplefilter("error", RuntimeWarning)
+        warnings.filterwarnings("ignore", "resuming at step .* with fresh episodes")  # Pendulum's: not saveable
+        for written in (state["cpu_capability"], None):  # the same kernels, and a checkpoint from before the key
+            same = DISC("Pendulum-v1", seed=0, **tiny)
+            same.load_state_dict({**state, "cpu_capability": written})
+            same.learn(64, reset_num_timesteps=False)
+            same.close()
+        acting = DISC.load(elsewhere)  # to act or evaluate: nothing goes on
+        acting.predict(obs, deterministic=True)
+        acting.evaluate(1)
+        acting.load_state_dict({**state, "replay": None})  # a second load, without a store: nothing to say
+        acting.learn(64, reset_num_timesteps=False)
+        acting.close()
+    resumed = DISC.load(elsewhere)
     with pytest.warns(RuntimeWarning, match="on .* kernels, where the checkpoint was written on ELSEWHERE.*"
                                             "not bit-identical"):
-        model.load_state_dict({**state, "cpu_capability": "ELSEWHERE"})
-    model.learn(64, reset_num_timesteps=False)  # and goes on
-    assert model.iteration == 3
+        resumed.learn(64, reset_num_timesteps=False)
+    assert resumed.iteration == 3
+    resumed.close()
 
 
 def test_a_resumed_run_continues_exactly_as_the_run_itself_after_restarting_its_environments(tiny, tmp_path) -> None:

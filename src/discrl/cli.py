@@ -155,8 +155,9 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _start_over(args: argparse.Namespace, run_dir: Path, config: dict) -> int:
     """A run stopped before its first checkpoint (``config_to_start_over``): it trains again from its
-    config.json, whose seed repeats the rows it had, so a kill in the first ``checkpoint_interval``
-    iterations loses time, not the run. Its rows go once the model is built, which writes nothing."""
+    config.json, whose seed repeats the rows it had (on the same CPU kernels), so a kill in the first
+    ``checkpoint_interval`` iterations loses time, not the run. Its rows go once the model is built,
+    which writes nothing."""
     from discrl.config import SettingsError
     from discrl.envs import EnvError
     from discrl.trainer import trainer_class

@@ -147,6 +147,7 @@ class Trainer(ObservedLoop):
         self.rollout: Rollout | None = None  # the training environments and where they stand
         self._rollout_state: dict[str, Any] | None = None  # where a loaded or closed run's episodes stood
         self._rollout_note = "its environments cannot be saved"  # why there is no such state, if none
+        self._store_kernels: str | None = None  # the CPU kernels a loaded store was made on, if known
         self.evaluations = Evaluations(env, lambda: self.settings)
         self._init_loop()  # the run folder's observers, the rows waiting for evaluations, the clock, the stop
         self._table_memory: torch.Tensor | None = None  # the recomputation's table, reused every iteration
@@ -292,6 +293,11 @@ class Trainer(ObservedLoop):
             warnings.warn(f"resuming at step {self.num_timesteps} with fresh episodes, because {self._rollout_note}: "
                           f"the run goes on, but not bit-identical to one never interrupted", RuntimeWarning,
                           stacklevel=3)
+        written, self._store_kernels = self._store_kernels, None
+        if len(self.store) and written not in (None, torch.backends.cpu.get_cpu_capability()):
+            warnings.warn(f"resuming at step {self.num_timesteps} on {torch.backends.cpu.get_cpu_capability()} "
+                          f"kernels, where the checkpoint was written on {written}: the run goes on, but not "
+                          f"bit-identical to one never interrupted", RuntimeWarning, stacklevel=3)
 
     def _collect(self) -> tuple[Batch, list[float]]:
         s = self.settings
@@ -424,6 +430,7 @@ class Trainer(ObservedLoop):
             self.rollout.env.close()
             self.rollout = None
         self._rollout_state, self.store = None, ReplayStore(self.settings.replay_batches)
+        self._store_kernels = None
         self.policy.load_state_dict(state["policy"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.obs_norm.load_state_dict(state["obs_norm"])
@@ -443,11 +450,7 @@ class Trainer(ObservedLoop):
         if state["replay"] is not None:
             self.store.load_state_dict(state["replay"], self.device)
             self._rollout_state, self._rollout_note = state["rollout"], state["rollout_note"]
-            written, here = state.get("cpu_capability"), torch.backends.cpu.get_cpu_capability()
-            if written is not None and written != here:
-                warnings.warn(f"resuming at step {self.num_timesteps} on {here} kernels, where the checkpoint was "
-                              f"written on {written}: the run goes on, but not bit-identical to one never "
-                              f"interrupted", RuntimeWarning, stacklevel=2)
+            self._store_kernels = state.get("cpu_capability")  # said by the learn that goes on from it
 
     def save(self, path: str | Path, include_replay: bool = False, previous: str | Path | None = None) -> None:
         """Everything needed to act; with ``include_replay`` also the store and the episodes, to continue exactly.
