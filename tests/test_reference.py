@@ -4,8 +4,8 @@ The reference rows were recorded from commit a590bfd by ``tests/data/make_refere
 docstring has the command), once per CPU instruction set the project's machines have had:
 floating-point results are only bit-identical on the same kernels, and a run on an AVX2 machine
 differs from one on an AVX512 machine from its first batch on. The comparison uses the reference
-whose fingerprint (library versions and instruction set) is this machine's, and is skipped, saying
-why, where none is.
+whose fingerprint (library versions, instruction set and, where recorded, the CPU's maker) is this
+machine's, and is skipped, saying why, where none is.
 """
 
 from __future__ import annotations
@@ -26,9 +26,18 @@ REFERENCES = sorted(p.parent for p in (DATA / "reference_a590bfd").glob("*/finge
 def reference_for(here: dict[str, str]) -> Path | None:
     """The recorded reference folder whose fingerprint is ``here``, if any."""
     for folder in REFERENCES:
-        if json.loads((folder / "fingerprint.json").read_text()) == here:
+        if make_reference.matches(json.loads((folder / "fingerprint.json").read_text()), here):
             return folder
     return None
+
+
+def test_a_reference_applies_where_every_key_it_recorded_has_this_machine_s_value() -> None:
+    here = {"torch": "2.13.0+cpu", "cpu_capability": "AVX2", "cpu_vendor": "AuthenticAMD"}
+    assert make_reference.matches({"torch": "2.13.0+cpu", "cpu_capability": "AVX2"}, here)
+    assert make_reference.matches(here, here)
+    assert not make_reference.matches({**here, "cpu_vendor": "GenuineIntel"}, here)
+    assert not make_reference.matches({**here, "cpu_capability": "AVX512"}, here)
+    assert not make_reference.matches({**here, "mujoco": "4.0.1"}, here)  # a key this machine lacks
 
 
 def test_each_reference_is_complete_and_named_after_its_instruction_set() -> None:

@@ -9,8 +9,9 @@ instruction set has its folder. Both came from commit a590bfd:
     git worktree add /tmp/a590bfd a590bfd
     PYTHONPATH=/tmp/a590bfd/src python tests/data/make_reference.py tests/data/reference_a590bfd/AVX2
 
-AVX512 where it was first recorded (and on the machines of sessions 13-18), AVX2 on session 19's
-AMD EPYC, where the code of that session gave the same rows as a590bfd.
+AVX512 where it was first recorded (and on the machines of sessions 13-18; no vendor recorded), AVX2
+on session 19's AMD EPYC (Zen 3), where the code of that session gave the same rows as a590bfd; that
+reference names its vendor, since on an Intel AVX2 CPU MKL's paths may differ (not measured).
 """
 
 from __future__ import annotations
@@ -28,6 +29,16 @@ CLOCK = {"wall_time", "steps_per_second", "time_sample", "time_prepare", "time_u
          "time_eval_wait"}
 
 
+def cpu_vendor() -> str:
+    """The CPU's maker as Linux reports it (GenuineIntel, AuthenticAMD), "" where unknown: MKL, behind
+    torch's matrix products, may take other code paths on CPUs of the same instruction set by others."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((line.split(":", 1)[1].strip() for line in f if line.startswith("vendor_id")), "")
+    except OSError:
+        return ""
+
+
 def fingerprint() -> dict[str, str]:
     """What the floating-point results depend on besides the code."""
     import gymnasium
@@ -36,7 +47,14 @@ def fingerprint() -> dict[str, str]:
     import torch
 
     return {"torch": torch.__version__, "numpy": numpy.__version__, "gymnasium": gymnasium.__version__,
-            "mujoco": mujoco.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability()}
+            "mujoco": mujoco.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "cpu_vendor": cpu_vendor()}
+
+
+def matches(recorded: dict[str, str], here: dict[str, str]) -> bool:
+    """Whether a reference recorded with ``recorded`` applies here: every key it names has this machine's
+    value (the AVX512 reference, recorded before the vendor was, names none)."""
+    return all(here.get(key) == value for key, value in recorded.items())
 
 
 def train(algo: str, run_dir: Path) -> None:
