@@ -20,15 +20,13 @@ DATA = Path(__file__).parent / "data"
 sys.path.insert(0, str(DATA))
 import make_reference  # noqa: E402
 
-REFERENCES = sorted(p.parent for p in (DATA / "reference_a590bfd").glob("*/fingerprint.json"))
+REFERENCES = {p.parent: json.loads(p.read_text())
+              for p in sorted((DATA / "reference_a590bfd").glob("*/fingerprint.json"))}  # folder: its fingerprint
 
 
 def reference_for(here: dict[str, str]) -> Path | None:
     """The recorded reference folder whose fingerprint is ``here``, if any."""
-    for folder in REFERENCES:
-        if make_reference.matches(json.loads((folder / "fingerprint.json").read_text()), here):
-            return folder
-    return None
+    return next((folder for folder, recorded in REFERENCES.items() if make_reference.matches(recorded, here)), None)
 
 
 def test_a_reference_applies_where_every_key_it_recorded_has_this_machine_s_value() -> None:
@@ -42,8 +40,7 @@ def test_a_reference_applies_where_every_key_it_recorded_has_this_machine_s_valu
 
 def test_each_reference_is_complete_and_named_after_its_instruction_set() -> None:
     assert {p.name for p in REFERENCES} >= {"AVX2", "AVX512"}
-    for folder in REFERENCES:
-        recorded = json.loads((folder / "fingerprint.json").read_text())
+    for folder, recorded in REFERENCES.items():
         assert recorded["cpu_capability"] == folder.name
         for algo in make_reference.ALGOS:
             for name in ("metrics.csv", "eval.csv"):
@@ -55,8 +52,7 @@ def test_three_iterations_on_hopper_equal_commit_a590bfd(algo: str, tmp_path: Pa
     here = make_reference.fingerprint()
     reference = reference_for(here)
     if reference is None:
-        recorded = [json.loads((p / "fingerprint.json").read_text()) for p in REFERENCES]
-        pytest.skip(f"references recorded with {recorded}; this machine has {here}")
+        pytest.skip(f"references recorded with {list(REFERENCES.values())}; this machine has {here}")
     make_reference.train(algo, tmp_path / "run")
     for name in ("metrics.csv", "eval.csv"):
         expected = make_reference.rows_without_clock(reference / f"{algo}_{name}")

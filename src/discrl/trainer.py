@@ -294,8 +294,9 @@ class Trainer(ObservedLoop):
                           f"the run goes on, but not bit-identical to one never interrupted", RuntimeWarning,
                           stacklevel=3)
         written, self._store_kernels = self._store_kernels, None
-        if len(self.store) and written not in (None, torch.backends.cpu.get_cpu_capability()):
-            warnings.warn(f"resuming at step {self.num_timesteps} on {torch.backends.cpu.get_cpu_capability()} "
+        here = torch.backends.cpu.get_cpu_capability()
+        if len(self.store) and written not in (None, here):
+            warnings.warn(f"resuming at step {self.num_timesteps} on {here} "
                           f"kernels, where the checkpoint was written on {written}: the run goes on, but not "
                           f"bit-identical to one never interrupted", RuntimeWarning, stacklevel=3)
 
