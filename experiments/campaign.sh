@@ -56,12 +56,19 @@ item1() {
 }
 
 # 2-3. Humanoid-v5 and HumanoidStandup-v5, the 10M schedule to the end: DISC and PPO, seed 0. One sweep, so
-# that one task's runs start as the other's free a core (PPO's 10M take a third of DISC's time); the folder
-# keeps the name it had when it held Humanoid's runs only. HumanoidStandup first: Humanoid's first 2M steps
-# are committed (from a machine since lost), and a rerun repeats them exactly where the CPU's instruction
-# set is the same (an AVX2 machine makes another trajectory than the AVX512 ones that made them).
+# that one task's runs start as the other's free a core; the folder keeps the name it had when it held
+# Humanoid's runs only. The issue's order, Humanoid first, except on a CPU with AVX512: there a rerun of
+# Humanoid repeats the committed rows (made on AVX512 machines since lost) exactly, so HumanoidStandup goes
+# first; elsewhere (AVX2) Humanoid's rerun is another trajectory, and the ablations' DISC run on their kernels.
+# TEN_M_ENVS overrides the order.
+if grep -qw avx512f /proc/cpuinfo 2>/dev/null; then
+  TEN_M_ENVS=${TEN_M_ENVS:-HumanoidStandup-v5 Humanoid-v5}
+else
+  TEN_M_ENVS=${TEN_M_ENVS:-Humanoid-v5 HumanoidStandup-v5}
+fi
 item2() {
-  sweep --algo disc ppo --env HumanoidStandup-v5 Humanoid-v5 --seeds 0 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
+  # shellcheck disable=SC2086  # TEN_M_ENVS is a list of task ids
+  sweep --algo disc ppo --env $TEN_M_ENVS --seeds 0 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
   together
 }
 
