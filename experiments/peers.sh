@@ -7,10 +7,13 @@
 #   kill -TERM PID      # the run stops after its row with a checkpoint; run the script again to go on
 #
 # PEERS_GROUPS (default "on off") the algorithm groups to run: "off" alone on a new machine once the
-# on-policy runs' CSVs are committed.
+# on-policy runs' CSVs are committed. A run whose committed copy (COMMITTED, default this checkout's
+# docs/results/peers/runs) reached its 300k steps is not run again, so a new machine, whose run folders
+# are gone, goes on with the runs still missing.
 set -u
 OUT=${PEERS_OUT:-$HOME/campaign/peers}
 DISCRL=${DISCRL:-discrl}
+COMMITTED=${COMMITTED:-$(dirname "$0")/../docs/results/peers/runs}
 export OMP_NUM_THREADS=1
 mkdir -p "$OUT"
 
@@ -23,10 +26,20 @@ declare -A GROUP=([on]="disc ppo sb3-ppo sb3-trpo" [off]="sb3-sac sb3-ddpg sb3-t
 for group in ${PEERS_GROUPS:-on off}; do
   algos=${GROUP[$group]:?"PEERS_GROUPS: 'on' or 'off', not '$group'"}
   for env in Hopper-v5 Humanoid-v5; do
-    if [ "$stopping" = 0 ]; then  # no new sweep once a stop came
-      echo "$(date -u +%FT%TZ) sweep $algos on $env"
-      # shellcheck disable=SC2086  # $algos is a list of names
-      $DISCRL sweep --jobs 1 --threads 1 --algo $algos --env "$env" --seeds 0 --timesteps 300000 --out "$OUT/$env" &
+    todo=
+    for algo in $algos; do
+      committed="$COMMITTED/${algo}_${env}_s0"
+      if [ -f "$committed/config.json" ] && $DISCRL status "$committed" 2>/dev/null | grep -q '| done |'; then
+        echo "$(date -u +%FT%TZ) $algo on $env: done, committed in $committed"
+      else
+        todo="$todo $algo"
+      fi
+    done
+    algos_now=${todo# }
+    if [ "$stopping" = 0 ] && [ -n "$algos_now" ]; then  # no new sweep once a stop came
+      echo "$(date -u +%FT%TZ) sweep $algos_now on $env"
+      # shellcheck disable=SC2086  # $algos_now is a list of names
+      $DISCRL sweep --jobs 1 --threads 1 --algo $algos_now --env "$env" --seeds 0 --timesteps 300000 --out "$OUT/$env" &
       pid=$!
       while kill -0 "$pid" 2>/dev/null; do wait "$pid"; done  # a trapped signal interrupts wait: wait again
       pid=
