@@ -4,7 +4,8 @@
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-# The CPU build of torch; a GPU user sets TORCH_SPEC (e.g. TORCH_SPEC=torch) or installs torch first.
+# torch's pin: the CPU build on this project's machines (on PyPI for Linux, the CUDA build); another build:
+# make clean && make TORCH_SPEC=... install, or install torch first.
 TORCH_SPEC ?= torch==2.13.0
 DEMO_STEPS ?= 100000
 DEMO_DIR ?= runs/demo

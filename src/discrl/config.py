@@ -162,7 +162,7 @@ class Settings(SettingsDict):
     # update
     epochs: int = 10
     grad_steps: int = 32  # gradient steps per epoch
-    minibatch_size: int = 64  # on-policy part of a minibatch; 64 more per included old batch
+    minibatch_size: int = 64  # on-policy part of a minibatch; as many more per included old batch
     minibatch_sampling: str = "replacement"  # "shuffle": the usual split (only with one batch)
     replay_batches: int = 1  # L, the current batch included
     clip_eps: float = 0.2

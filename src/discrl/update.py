@@ -46,7 +46,7 @@ def normalize_advantages(adv: Tensor, c: Tensor) -> Tensor:
 
 
 def minibatch_indices(s: Settings, p: Prepared, device: torch.device) -> list[Tensor]:
-    """One epoch of minibatch rows: ``minibatch_size`` on-policy samples first, then 64 per included old batch.
+    """One epoch of minibatch rows: ``minibatch_size`` on-policy samples first, then as many per included old batch.
 
     Both drawn with replacement (the reference), the old ones uniformly from all included batches
     pooled; ``minibatch_sampling="shuffle"`` splits a permutation of the current batch instead.
