@@ -5,14 +5,21 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 # torch's pin: the CPU build on this project's machines (on PyPI for Linux, the CUDA build); another build:
-# make clean && make TORCH_SPEC=... install, or install torch first.
+# make TORCH_SPEC=... install (reinstalls torch), or install torch first.
 TORCH_SPEC ?= torch==2.13.0
 DEMO_STEPS ?= 100000
 DEMO_DIR ?= runs/demo
 
-.PHONY: install demo test test-all lint bench clean
+.PHONY: install demo test test-all lint bench clean FORCE
 
-$(BIN)/.installed: pyproject.toml constraints.txt
+# the torch spec the venv was installed with: rewritten (and so reinstalled) only when TORCH_SPEC changes;
+# a venv from before this file takes the current spec as its own (dated 1970, so nothing is reinstalled)
+$(VENV)/.torch-spec: FORCE
+	@mkdir -p $(VENV)
+	@if [ ! -f $@ ]; then echo '$(TORCH_SPEC)' > $@ && touch -t 197001020000 $@; \
+	elif ! echo '$(TORCH_SPEC)' | cmp -s - $@; then echo '$(TORCH_SPEC)' > $@; fi
+
+$(BIN)/.installed: pyproject.toml constraints.txt $(VENV)/.torch-spec
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet "$(TORCH_SPEC)"
