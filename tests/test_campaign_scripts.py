@@ -1,0 +1,60 @@
+"""experiments/campaign.sh and peers.sh: which sweeps they start (the sweeps themselves replaced by echo)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+
+
+def _fake_discrl(tmp_path: Path) -> Path:
+    """A `discrl` whose `status` is the real one and whose `sweep` only prints its arguments."""
+    fake = tmp_path / "discrl"
+    fake.write_text(f'#!/usr/bin/env bash\nif [ "$1" = status ]; then exec {sys.executable} -m discrl.cli "$@"; fi\n'
+                    'echo "SWEEP $*"\n')
+    fake.chmod(0o755)
+    return fake
+
+
+def _committed_peer(folder: Path, algo: str, steps: int) -> None:
+    """A committed copy of a peer's 300k-step run on Hopper-v5 whose last row is at ``steps``."""
+    folder.mkdir(parents=True)
+    config = {"algo": algo, "env_id": "Hopper-v5", "seed": 0, "schedule_timesteps": 300_000,
+              "target_timesteps": 300_000, "settings": {"n_steps": 2048}}
+    (folder / "config.json").write_text(json.dumps(config))
+    rows = "".join(f"{k},{2048 * k},{k}.0\n" for k in range(1, steps // 2048 + 1))
+    (folder / "metrics.csv").write_text("iteration,global_step,wall_time\n" + rows)
+    (folder / "eval.csv").write_text("global_step,iteration,eval_return\n")
+
+
+def _run(script: str, tmp_path: Path, **env: str) -> list[str]:
+    out = subprocess.run(["bash", str(EXPERIMENTS / script)], env={**os.environ, **env}, capture_output=True,
+                         text=True, timeout=120, check=True).stdout
+    return [line for line in out.splitlines() if line.startswith("SWEEP")]
+
+
+def test_peers_sh_skips_the_runs_whose_committed_copy_reached_300k(tmp_path: Path) -> None:
+    committed = tmp_path / "committed"
+    _committed_peer(committed / "sb3-sac_Hopper-v5_s0", "sb3-sac", 299_008)  # done: a peer's last whole row
+    _committed_peer(committed / "sb3-td3_Hopper-v5_s0", "sb3-td3", 249_856)  # stopped short of it
+    sweeps = _run("peers.sh", tmp_path, PEERS_OUT=str(tmp_path / "peers"), PEERS_GROUPS="off",
+                  COMMITTED=str(committed), DISCRL=str(_fake_discrl(tmp_path)))
+    assert len(sweeps) == 2
+    assert "--algo sb3-ddpg sb3-td3 --env Hopper-v5" in sweeps[0]  # SAC's committed copy is done
+    assert "--algo sb3-sac sb3-ddpg sb3-td3 --env Humanoid-v5" in sweeps[1]  # nothing committed there
+
+
+def test_campaign_sh_runs_the_ten_million_step_tasks_in_the_order_asked(tmp_path: Path) -> None:
+    fake = str(_fake_discrl(tmp_path))
+    default = _run("campaign.sh", tmp_path, CAMPAIGN=str(tmp_path / "c"), STAGES="2", DISCRL=fake)
+    avx512 = "avx512f" in Path("/proc/cpuinfo").read_text().split() if Path("/proc/cpuinfo").is_file() else False
+    first = "HumanoidStandup-v5 Humanoid-v5" if avx512 else "Humanoid-v5 HumanoidStandup-v5"
+    assert len(default) == 1 and f"--env {first} --seeds 0 --jobs 2" in default[0]
+    assert "--timesteps 10000000 --set eval_interval=5" in default[0]
+    asked = _run("campaign.sh", tmp_path, CAMPAIGN=str(tmp_path / "c"), STAGES="2", DISCRL=fake,
+                 TEN_M_ENVS="HumanoidStandup-v5")
+    assert len(asked) == 1 and "--env HumanoidStandup-v5 --seeds 0" in asked[0]
