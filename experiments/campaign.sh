@@ -8,11 +8,14 @@
 #
 # CAMPAIGN (default ~/campaign) holds the run folders, outside the work tree so that they survive a
 # fresh checkout; DISCRL (default `discrl`) is the command, e.g. a venv of its own pinned to one commit;
-# STAGES (default "1 2 4 5") the items to run, in that order: e.g. STAGES="4 2 5" on a new machine once
-# item 1's CSVs are committed, the runs that fit in one sitting first (items 2 and 3 are one stage, "2").
+# STAGES (default "1 2 4 5") the items to run, in that order (items 2 and 3 are one stage, "2"). A sweep
+# whose every run has a finished committed copy (COMMITTED, default this checkout's docs/results/campaign,
+# in COMMITTED/<the sweep's folder name>/runs/) is not run again, so on a new machine, whose run folders are
+# gone, the script goes on with the sweeps still missing; a sweep with some of its runs finished runs whole.
 set -u
 C=${CAMPAIGN:-$HOME/campaign}
 DISCRL=${DISCRL:-discrl}
+COMMITTED=${COMMITTED:-$(dirname "$0")/../docs/results/campaign}
 export OMP_NUM_THREADS=1
 STAGES=${STAGES:-1 2 4 5}
 mkdir -p "$C"
@@ -25,8 +28,24 @@ on_signal() {
 }
 trap on_signal TERM INT
 
-sweep() {  # a sweep in the background, joined by `together`; none once a stop came
+committed() {  # whether every run of a sweep (its arguments) has a finished copy in COMMITTED
+  local key= arg algo env seed out= algos=() envs=() seeds=()
+  for arg in "$@"; do
+    case $arg in --*) key=$arg; continue ;; esac
+    case $key in --algo) algos+=("$arg") ;; --env) envs+=("$arg") ;; --seeds) seeds+=("$arg") ;; --out) out=$arg ;; esac
+  done
+  for algo in "${algos[@]}"; do for env in "${envs[@]}"; do for seed in "${seeds[@]}"; do
+    local copy="$COMMITTED/$(basename "$out")/runs/${algo}_${env}_s${seed}"
+    [ -f "$copy/config.json" ] && $DISCRL status --json "$copy" 2>/dev/null | grep -q '"state": "done"' || return 1
+  done; done; done
+}
+
+sweep() {  # a sweep in the background, joined by `together`; none once a stop came or if it is committed
   [ "$stopping" = 1 ] && return
+  if committed "$@"; then
+    echo "$(date -u +%FT%TZ) done, committed: sweep $*"
+    return
+  fi
   echo "$(date -u +%FT%TZ) sweep $*"
   $DISCRL sweep --threads 1 "$@" &
   pids+=($!)

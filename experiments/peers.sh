@@ -29,7 +29,7 @@ for group in ${PEERS_GROUPS:-on off}; do
     todo=
     for algo in $algos; do
       committed="$COMMITTED/${algo}_${env}_s0"
-      if [ -f "$committed/config.json" ] && $DISCRL status "$committed" 2>/dev/null | grep -q '| done |'; then
+      if [ -f "$committed/config.json" ] && $DISCRL status --json "$committed" 2>/dev/null | grep -q '"state": "done"'; then
         echo "$(date -u +%FT%TZ) $algo on $env: done, committed in $committed"
       else
         todo="$todo $algo"

@@ -20,11 +20,12 @@ def _fake_discrl(tmp_path: Path) -> Path:
     return fake
 
 
-def _committed_peer(folder: Path, algo: str, steps: int) -> None:
-    """A committed copy of a peer's 300k-step run on Hopper-v5 whose last row is at ``steps``."""
+def _committed_peer(folder: Path, algo: str, steps: int, env_id: str = "Hopper-v5", schedule: int = 300_000,
+                    target: int = 300_000) -> None:
+    """A committed copy of a run (by default a peer's 300k-step run on Hopper-v5) whose last row is at ``steps``."""
     folder.mkdir(parents=True)
-    config = {"algo": algo, "env_id": "Hopper-v5", "seed": 0, "schedule_timesteps": 300_000,
-              "target_timesteps": 300_000, "settings": {"n_steps": 2048}}
+    config = {"algo": algo, "env_id": env_id, "seed": 0, "schedule_timesteps": schedule,
+              "target_timesteps": target, "settings": {"n_steps": 2048}}
     (folder / "config.json").write_text(json.dumps(config))
     rows = "".join(f"{k},{2048 * k},{k}.0\n" for k in range(1, steps // 2048 + 1))
     (folder / "metrics.csv").write_text("iteration,global_step,wall_time\n" + rows)
@@ -50,11 +51,30 @@ def test_peers_sh_skips_the_runs_whose_committed_copy_reached_300k(tmp_path: Pat
 
 def test_campaign_sh_runs_the_ten_million_step_tasks_in_the_order_asked(tmp_path: Path) -> None:
     fake = str(_fake_discrl(tmp_path))
-    default = _run("campaign.sh", tmp_path, CAMPAIGN=str(tmp_path / "c"), STAGES="2", DISCRL=fake)
+    default = _run("campaign.sh", tmp_path, CAMPAIGN=str(tmp_path / "c"), STAGES="2", DISCRL=fake,
+                   COMMITTED=str(tmp_path / "none"))
     avx512 = "avx512f" in Path("/proc/cpuinfo").read_text().split() if Path("/proc/cpuinfo").is_file() else False
     first = "HumanoidStandup-v5 Humanoid-v5" if avx512 else "Humanoid-v5 HumanoidStandup-v5"
     assert len(default) == 1 and f"--env {first} --seeds 0 --jobs 2" in default[0]
     assert "--timesteps 10000000 --set eval_interval=5" in default[0]
     asked = _run("campaign.sh", tmp_path, CAMPAIGN=str(tmp_path / "c"), STAGES="2", DISCRL=fake,
-                 TEN_M_ENVS="HumanoidStandup-v5")
+                 COMMITTED=str(tmp_path / "none"), TEN_M_ENVS="HumanoidStandup-v5")
     assert len(asked) == 1 and "--env HumanoidStandup-v5 --seeds 0" in asked[0]
+
+
+def test_campaign_sh_skips_a_sweep_only_when_every_run_of_it_has_a_finished_committed_copy(tmp_path: Path) -> None:
+    committed = tmp_path / "committed"
+    ablation = {"env_id": "Humanoid-v5", "schedule": 10_000_000, "target": 2_000_000}  # --stop-after 2M
+    _committed_peer(committed / "ablation_eb0" / "runs" / "disc_Humanoid-v5_s0", "disc", 2_000_896, **ablation)
+    _committed_peer(committed / "ablation_rawactions" / "runs" / "disc_Humanoid-v5_s0", "disc", 1_173_504,
+                    **ablation)
+    ant = {"env_id": "Ant-v5", "schedule": 3_000_000, "target": 3_000_000}
+    for run in ("disc_Ant-v5_s0", "disc_Ant-v5_s1", "ppo_Ant-v5_s0"):  # ppo_Ant-v5_s1 missing
+        _committed_peer(committed / "ant" / "runs" / run, run.split("_")[0], 3_000_320, **ant)
+    for run in ("ant_amber_eb0.1", "ant_amber_eb0.2"):
+        _committed_peer(committed / run / "runs" / "ppo-amber_Ant-v5_s0", "ppo-amber", 3_000_320, **ant)
+    sweeps = _run("campaign.sh", tmp_path, CAMPAIGN=str(tmp_path / "c"), STAGES="1 5", COMMITTED=str(committed),
+                  DISCRL=str(_fake_discrl(tmp_path)))
+    outs = [line.rsplit("--out ", 1)[1] for line in sweeps]
+    assert outs == [str(tmp_path / "c" / name) for name in ("ant", "ablation_gae", "ablation_kl",
+                                                            "ablation_rawactions")]

@@ -79,6 +79,13 @@ def test_the_command_finds_the_runs_below_a_folder_and_refuses_an_empty_one(tmp_
     out = capsys.readouterr().out
     assert "disc_Hopper-v5_s0 | stopped (no checkpoint) | 4,096 of 8,192 (50%) | 1,024 |" in out
     assert "ppo_Hopper-v5_s0 | done | 8,192 of 8,192 (100%) | 2,048 |" in out
+    assert main(["status", "--json", str(tmp_path / "a" / "ppo_Hopper-v5_s0"), str(tmp_path / "a")]) == 0
+    listed = json.loads(capsys.readouterr().out)  # each run once, in the order named
+    assert [(r["run"], r["state"], r["steps"], r["target"]) for r in listed] == [
+        (str((tmp_path / "a" / "ppo_Hopper-v5_s0").resolve()), "done", 8192, 8192),
+        (str((tmp_path / "a" / "disc_Hopper-v5_s0").resolve()), "stopped (no checkpoint)", 4096, 8192)]
+    assert listed[1]["steps_per_second"] == pytest.approx(1024.0) and listed[1]["eta_s"] is None
+    assert listed[1]["best_eval"] == 200.0 and listed[1]["algo"] == "disc" and "last_row_age_s" in listed[1]
     (tmp_path / "empty").mkdir()
     assert main(["status", str(tmp_path / "empty")]) == 2
 

@@ -346,12 +346,12 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    from discrl.status import find_run_folders, run_status, status_markdown
+    from discrl.status import find_run_folders, run_status, status_json, status_markdown
 
     runs = find_run_folders([Path(p) for p in args.runs])
     if not runs:
         raise UsageError(f"no run folders (with config.json and metrics.csv) in {' '.join(args.runs)}")
-    print(status_markdown([run_status(r) for r in runs]))
+    print((status_json if args.json else status_markdown)([run_status(r) for r in runs]))
     return 0
 
 
@@ -567,6 +567,9 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
                                         "failed; its steps against its target, its speed over the last rows and, "
                                         "while it runs, the time to its target; its last and best evaluations.")
     status.add_argument("runs", nargs="+")
+    status.add_argument("--json", action="store_true",
+                        help="a JSON list, an object per run (run, algo, env_id, state, steps, target, "
+                             "steps_per_second, eta_s, last_eval, best_eval, last_row_age_s), for scripts")
     status.set_defaults(func=cmd_status)
 
 

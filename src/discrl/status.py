@@ -13,12 +13,12 @@ import json
 import os
 import socket
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from discrl.run_folder import RunPaths, read_rows, runs_below
 
-__all__ = ["RunStatus", "run_status", "find_run_folders", "status_markdown"]
+__all__ = ["RunStatus", "run_status", "find_run_folders", "status_markdown", "status_json"]
 
 RECENT_ROWS = 20  # the speed is measured over the last rows, so a resumed run's earlier pace does not count
 
@@ -188,3 +188,9 @@ def status_markdown(statuses: list[RunStatus]) -> str:
                      f"{_duration(s.eta_s)} | {_number(s.last_eval, '.1f')} | {_number(s.best_eval, '.1f')} | "
                      f"{_duration(s.last_row_age_s)}{' ago' if s.last_row_age_s is not None else ''} |")
     return "\n".join(lines)
+
+
+def status_json(statuses: list[RunStatus]) -> str:
+    """The same statuses as a JSON list of objects, one per run, for scripts: every field of ``RunStatus``
+    and ``eta_s``, the run as a string; a missing figure is null."""
+    return json.dumps([{**asdict(s), "run": str(s.run), "eta_s": s.eta_s} for s in statuses], indent=1)
