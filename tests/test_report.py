@@ -285,3 +285,31 @@ def test_a_run_without_evaluations_yet_is_left_out_with_a_warning_and_a_folder_t
     (tmp_path / "empty").mkdir()
     assert main(["table", str(a), str(tmp_path / "empty")]) == 2
     assert "is not a run folder" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("against", ["steps", "wall"])
+def test_a_seed_past_its_group_s_common_steps_goes_on_as_a_thin_line_of_its_own_average(
+        tmp_path: Path, against: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from discrl.plotting import _curve
+
+    short = _run(tmp_path, "s0", "disc", "Pendulum-v1", 0, [(100 * k, float(k)) for k in range(1, 16)])
+    long = _run(tmp_path, "s1", "disc", "Pendulum-v1", 1, [(100 * k, 2.0 * k) for k in range(1, 31)])
+    fig, ax = plt.subplots()
+    _curve(ax, "DISC", [short, long], "Pendulum-v1", 10, against)
+    mean, thin = ax.get_lines()[0], ax.get_lines()[1]
+    assert mean.get_xdata()[-1] == (1500 if against == "steps" else 15 / 60)  # the shorter seed's last step
+    # the longer seed's own 10-point average, from the last shared step (1,500) to its end (3,000)
+    steps = [100 * k for k in range(15, 31)]
+    assert list(thin.get_xdata()) == (steps if against == "steps" else [k / 60 for k in range(15, 31)])
+    assert list(thin.get_ydata()) == pytest.approx([2.0 * (k - 4.5) for k in range(15, 31)])
+    assert thin.get_linewidth() < mean.get_linewidth()
+    ax.clear()
+    _curve(ax, "DISC", [long], "Pendulum-v1", 10, against)  # one seed: its own line, nothing more
+    assert [line.get_xdata()[-1] for line in ax.get_lines()][0] == (3000 if against == "steps" else 0.5)
+    assert len([line for line in ax.get_lines() if line.get_linewidth() < 1.0]) == 0
+    plt.close(fig)

@@ -4,7 +4,9 @@ and the performance profile of the report. Every figure says what its line and b
 Curves: per group of seeds, the mean over seeds of each seed's 10-point trailing moving average
 over full windows (so a curve starts at the 10th evaluation), a band of one *sample* standard
 deviation across seeds (none for one seed), the paper's Table 1 figure for that algorithm as a
-dashed line of the same colour, and a marker at the max-average-return point (SPEC section 5).
+dashed line of the same colour, and a marker at the max-average-return point (SPEC section 5). The
+mean stops where the group's shortest seed stops; a seed that went further goes on as a thin line of
+its own 10-point average, so a long run is not hidden by a short one of the same group.
 """
 
 from __future__ import annotations
@@ -22,9 +24,9 @@ from discrl.statistics import align_on_grid, full_window_average
 
 __all__ = ["plot_runs", "plot_diagnostics", "plot_profile", "CURVE_CAPTION"]
 
-CURVE_CAPTION = ("line: mean over seeds of each seed's 10-point trailing average (full windows); band: ± one sample "
-                 "standard deviation across seeds (none for one seed); dashed: the paper's Table 1 figure; "
-                 "marker: the max average return")
+CURVE_CAPTION = ("line: mean over seeds of each seed's 10-point trailing average (full windows), to the steps all its "
+                 "seeds reached; thin line: a seed's own average past them; band: ± one sample standard deviation "
+                 "across seeds (none for one seed); dashed: the paper's Table 1 figure; marker: the max average return")
 
 # (column, y label, title); alpha_IS and batches used are drawn raw, with a smoothed overlay
 DIAGNOSTICS = (
@@ -77,12 +79,30 @@ def _curve(ax: Any, label: str, members: list[Path], env: str, window: int, agai
         if len(members) > 1:
             std = smooth.std(axis=0, ddof=1)
             ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+    if len(members) > 1 and len(steps):
+        _past_common_steps(ax, members, float(steps[-1]), window, against, line.get_color())
     raw_mean = matrix.mean(axis=0)
     best = int(np.argmax(raw_mean))
     ax.plot(grid[best], raw_mean[best], marker="*", markersize=11, color=line.get_color(), zorder=5)
     paper = _paper_value(members)
     if paper is not None:
         ax.axhline(paper, color=line.get_color(), linestyle="--", linewidth=1.0, alpha=0.8)
+
+
+def _past_common_steps(ax: Any, members: list[Path], common: float, window: int, against: str, color: str) -> None:
+    """Each seed's own 10-point average from its last point at or before ``common`` (the group's last
+    shared step) on, for the seeds whose evaluations go past it: a thin line of the group's colour."""
+    for run, (steps, returns) in zip(members, evaluations(members)):
+        smooth = full_window_average(returns, window)
+        x = steps[window - 1 :]
+        if not smooth.size or x[-1] <= common:
+            continue
+        keep = x >= x[x <= common][-1] if (x <= common).any() else np.ones_like(x, dtype=bool)
+        x, y = x[keep], smooth[keep]
+        if against == "wall":
+            wall_steps, wall = read_metrics(run, "wall_time")
+            x = np.interp(x, wall_steps, wall) / 60.0
+        ax.plot(x, y, color=color, linewidth=0.8, alpha=0.7)
 
 
 XLABELS = {"steps": "training steps", "wall": "wall-clock minutes (mean over seeds at each evaluation)"}
