@@ -66,7 +66,8 @@ def _wall_minutes(members: list[Path], grid: np.ndarray) -> np.ndarray:
 
 
 def _curve(ax: Any, label: str, members: list[Path], env: str, window: int, against: str = "steps") -> None:
-    steps, matrix = align_on_grid(evaluations(members))
+    data = evaluations(members)
+    steps, matrix = align_on_grid(data)
     grid = steps if against == "steps" else _wall_minutes(members, steps)
     smooth = np.stack([full_window_average(row, window) for row in matrix]) if len(grid) >= window else None
     seeds = f"{len(members)} seed{'s' if len(members) > 1 else ''}"
@@ -80,7 +81,7 @@ def _curve(ax: Any, label: str, members: list[Path], env: str, window: int, agai
             std = smooth.std(axis=0, ddof=1)
             ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
     if len(members) > 1 and len(steps):
-        _past_common_steps(ax, members, float(steps[-1]), window, against, line.get_color())
+        _past_common_steps(ax, members, data, float(steps[-1]), window, against, line.get_color())
     raw_mean = matrix.mean(axis=0)
     best = int(np.argmax(raw_mean))
     ax.plot(grid[best], raw_mean[best], marker="*", markersize=11, color=line.get_color(), zorder=5)
@@ -89,10 +90,12 @@ def _curve(ax: Any, label: str, members: list[Path], env: str, window: int, agai
         ax.axhline(paper, color=line.get_color(), linestyle="--", linewidth=1.0, alpha=0.8)
 
 
-def _past_common_steps(ax: Any, members: list[Path], common: float, window: int, against: str, color: str) -> None:
+def _past_common_steps(ax: Any, members: list[Path], data: list[tuple[np.ndarray, np.ndarray]], common: float,
+                       window: int, against: str, color: str) -> None:
     """Each seed's own 10-point average from its last point at or before ``common`` (the group's last
-    shared step) on, for the seeds whose evaluations go past it: a thin line of the group's colour."""
-    for run, (steps, returns) in zip(members, evaluations(members)):
+    shared step) on, for the seeds whose evaluations (``data``, as ``_curve`` read them) go past it: a
+    thin line of the group's colour."""
+    for run, (steps, returns) in zip(members, data):
         smooth = full_window_average(returns, window)
         x = steps[window - 1 :]
         if not smooth.size or x[-1] <= common:
