@@ -8,7 +8,8 @@
 #
 # CAMPAIGN (default ~/campaign) holds the run folders, outside the work tree so that they survive a
 # fresh checkout; DISCRL (default `discrl`) is the command, e.g. a venv of its own pinned to one commit;
-# STAGES (default "1 2 4 5") the items to run, in that order (items 2 and 3 are one stage, "2"). A sweep
+# STAGES (default "1 6 2 4 5") the items to run, in that order (items 2 and 3 are one stage, "2"; item 6 is
+# the second seed of item 5's raw-actions comparison, which decides how to read item 2's DISC run). A sweep
 # whose every run has a finished committed copy (COMMITTED, default this checkout's docs/results/campaign,
 # in COMMITTED/<the sweep's folder name>/runs/) is not run again, so on a new machine, whose run folders are
 # gone, the script goes on with the sweeps still missing; a sweep with some of its runs finished runs whole.
@@ -17,7 +18,7 @@ C=${CAMPAIGN:-$HOME/campaign}
 DISCRL=${DISCRL:-discrl}
 COMMITTED=${COMMITTED:-$(dirname "$0")/../docs/results/campaign}
 export OMP_NUM_THREADS=1
-STAGES=${STAGES:-1 2 4 5}
+STAGES=${STAGES:-1 6 2 4 5}
 mkdir -p "$C"
 
 pids=()
@@ -98,8 +99,8 @@ item4() {
 }
 
 # 5. Humanoid-v5 ablations (Fig. 6): the first 2M steps of the 10M schedule, beside item 2's DISC run.
-ablation() {  # name, --set value
-  sweep --algo disc --env Humanoid-v5 --seeds 0 --jobs 1 "${TEN_M[@]}" --stop-after 2000000 --set "$2" \
+ablation() {  # name, --set value[, seed (default 0)]
+  sweep --algo disc --env Humanoid-v5 --seeds "${3:-0}" --jobs 1 "${TEN_M[@]}" --stop-after 2000000 --set "$2" \
     --out "$C/ablation_$1"
 }
 item5() {
@@ -110,8 +111,16 @@ item5() {
   ablation rawactions clip_actions=false
   together
 }
+
+# 6. Item 5's largest gap, raw actions (the reference's) against clipped ones (SPEC's default), on seed 1 too:
+# both settings, the same 2M steps, so that the gap can be told from the seed-to-seed spread.
+item6() {
+  ablation clipped clip_actions=true 1
+  ablation rawactions clip_actions=false 1
+  together
+}
 for item in $STAGES; do
-  declare -F "item$item" > /dev/null || { echo "STAGES: $item is not one of 1 2 4 5" >&2; exit 2; }
+  declare -F "item$item" > /dev/null || { echo "STAGES: $item is not one of 1 2 4 5 6" >&2; exit 2; }
 done
 for item in $STAGES; do "item$item"; done
 echo "$(date -u +%FT%TZ) campaign complete"
