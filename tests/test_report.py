@@ -49,6 +49,18 @@ def test_max_average_return_on_a_shared_grid_with_missing_points_and_the_sample_
     assert row["seeds"] == 2 and row["steps"] == 2000
 
 
+def test_seeds_that_stopped_at_different_steps_name_the_longest_beside_the_common_grid(tmp_path: Path) -> None:
+    short = _run(tmp_path, "short", "disc", "Pendulum-v1", 0, [(100 * k, k) for k in range(1, 11)], schedule=3000)
+    long = _run(tmp_path, "long", "disc", "Pendulum-v1", 1, [(100 * k, k) for k in range(1, 31)])
+    row = summarize_group("Pendulum-v1", "DISC", [short, long])
+    assert row["steps"] == 1000 and row["longest_seed_steps"] == 3000
+    assert row["max_average_return"] == pytest.approx(10.0)  # on the common grid: nothing past 1000 steps
+    write_report([short, long], tmp_path / "report")
+    assert "| 2 | 1,000 (longest seed 3,000) |" in (tmp_path / "report" / "table1.md").read_text()
+    write_report([long], tmp_path / "alone")
+    assert "| 1 | 3,000 |" in (tmp_path / "alone" / "table1.md").read_text()
+
+
 def test_one_seed_has_no_spread_and_a_maximum_at_the_first_evaluations_is_flagged(tmp_path: Path) -> None:
     run = _run(tmp_path, "falling", "ppo", "Pendulum-v1", 0, [(100 * k, 100.0 - k) for k in range(1, 21)])
     row = summarize_group("Pendulum-v1", "PPO", [run])

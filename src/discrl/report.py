@@ -2,6 +2,8 @@
 statistics said (issue 17; figures of the diagnostics and docs/results.md's regeneration to follow).
 
 Per group of runs (one task, algorithm and settings; the seeds):
+- the steps: where the seeds' common grid ends (the shortest seed's last evaluation), and the longest
+  seed's where a seed ran further (its final return counts; its evaluations past the grid do not);
 - max average return: every seed's evaluation returns on one grid of steps, averaged over seeds,
   the maximum over the grid (SPEC section 5), with the *sample* standard deviation across seeds
   at that point (none for one seed);
@@ -76,12 +78,13 @@ def summarize_group(env_id: str, label: str, runs: list[Path], at_steps: float |
     finals = [float(np.mean(r[-WINDOW:])) for _, r in data]
     reference = paper_ppo(env_id.split(" ")[0])
     steps = int(min(s[-1] for s, _ in data))
+    longest = int(max(s[-1] for s, _ in data))
     budget = PAPER_TASKS.get(env_id.split(" ")[0])
     at_budget = budget is not None and steps >= budget - max(int(data[0][0][0]), 1)  # within one iteration
     figures = {paper_figure(r) for r in runs}
     paper = figures.pop() if at_budget and len(figures) == 1 else None  # every seed the paper's, or no cell
     row = GroupSummary(
-        env=env_id, algorithm=label, seeds=len(runs), steps=steps,
+        env=env_id, algorithm=label, seeds=len(runs), steps=steps, longest_seed_steps=longest,
         max_average_return=float(mean[best]), std=sample_std(matrix[:, best]), at_step=float(grid[best]),
         max_ma10=float(mean_smooth.max()) if len(mean_smooth) else math.nan,
         ma10_at_first_evaluations=bool(len(mean_smooth)) and int(np.argmax(mean_smooth)) == 0,
@@ -161,7 +164,8 @@ def table1_markdown(rows: list[GroupSummary]) -> str:
         flag = " (at the first evaluations)" if r["ma10_at_first_evaluations"] else ""
         reached = "—" if math.isnan(r["reached_paper_ppo_at"]) else f"{r['reached_paper_ppo_at']:,.0f}"
         ma = "—" if math.isnan(r["max_ma10"]) else f"{r['max_ma10']:.1f}{flag}"
-        lines.append(f"| {r['env']} | {r['algorithm']} | {r['seeds']} | {r['steps']:,} | "
+        longer = f" (longest seed {r['longest_seed_steps']:,})" if r["longest_seed_steps"] > r["steps"] else ""
+        lines.append(f"| {r['env']} | {r['algorithm']} | {r['seeds']} | {r['steps']:,}{longer} | "
                      f"{_pm(r['max_average_return'], r['std'])} | {r['at_step']:,.0f} | {ma} | "
                      f"{_pm(r['final'], r['final_std'])} | {reached} | {r['paper'] or '—'} |")
     return "\n".join(lines)
