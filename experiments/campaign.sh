@@ -99,8 +99,8 @@ item4() {
 }
 
 # 5. Humanoid-v5 ablations (Fig. 6): the first 2M steps of the 10M schedule, beside item 2's DISC run.
-ablation() {  # name, --set value[, seed (default 0)]
-  sweep --algo disc --env Humanoid-v5 --seeds "${3:-0}" --jobs 1 "${TEN_M[@]}" --stop-after 2000000 --set "$2" \
+ablation() {  # name, --set value[, seed (default 0)[, algorithm (default disc)]]
+  sweep --algo "${4:-disc}" --env Humanoid-v5 --seeds "${3:-0}" --jobs 1 "${TEN_M[@]}" --stop-after 2000000 --set "$2" \
     --out "$C/ablation_$1"
 }
 item5() {
@@ -113,10 +113,12 @@ item5() {
 }
 
 # 6. Item 5's largest gap, raw actions (the reference's) against clipped ones (SPEC's default), on seed 1 too:
-# both settings, the same 2M steps, so that the gap can be told from the seed-to-seed spread.
+# both settings, the same 2M steps, so that the gap can be told from the seed-to-seed spread; and PPO with raw
+# actions (seed 0), so that DISC against PPO is also measured with the reference's actions.
 item6() {
   ablation clipped clip_actions=true 1
   ablation rawactions clip_actions=false 1
+  ablation ppo_rawactions clip_actions=false 0 ppo
   together
 }
 for item in $STAGES; do

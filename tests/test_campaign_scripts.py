@@ -80,13 +80,15 @@ def test_campaign_sh_skips_a_sweep_only_when_every_run_of_it_has_a_finished_comm
                                                             "ablation_rawactions")]
 
 
-def test_campaign_sh_item_6_runs_seed_1_with_clipped_and_with_raw_actions(tmp_path: Path) -> None:
+def test_campaign_sh_item_6_runs_seed_1_with_clipped_and_with_raw_actions_and_ppo_with_raw(tmp_path: Path) -> None:
     committed = tmp_path / "committed"  # seed 0 of the raw actions finished: seed 1 is another run
     _committed_peer(committed / "ablation_rawactions" / "runs" / "disc_Humanoid-v5_s0", "disc", 2_000_896,
                     env_id="Humanoid-v5", schedule=10_000_000, target=2_000_000)
     sweeps = _run("campaign.sh", tmp_path, CAMPAIGN=str(tmp_path / "c"), STAGES="6", COMMITTED=str(committed),
                   DISCRL=str(_fake_discrl(tmp_path)))
-    assert len(sweeps) == 2
+    assert len(sweeps) == 3
+    assert "--algo ppo --env Humanoid-v5 --seeds 0 --jobs 1" in sweeps[2]
+    assert f"--set clip_actions=false --out {tmp_path / 'c' / 'ablation_ppo_rawactions'}" in sweeps[2]
     for line, setting, name in zip(sweeps, ("clip_actions=true", "clip_actions=false"),
                                    ("ablation_clipped", "ablation_rawactions")):
         assert "--algo disc --env Humanoid-v5 --seeds 1 --jobs 1" in line
