@@ -325,3 +325,18 @@ def test_a_seed_past_its_group_s_common_steps_goes_on_as_a_thin_line_of_its_own_
     assert [line.get_xdata()[-1] for line in ax.get_lines()][0] == (3000 if against == "steps" else 0.5)
     assert len([line for line in ax.get_lines() if line.get_linewidth() < 1.0]) == 0
     plt.close(fig)
+
+
+def test_each_seed_draws_a_curve_per_seed_and_the_command_takes_it(tmp_path: Path, capsys) -> None:
+    from discrl.plotting import curve_groups
+
+    runs = [_run(tmp_path, f"s{seed}", "disc", "Pendulum-v1", seed, [(100 * k, float(k)) for k in range(1, 13)])
+            for seed in (0, 1)]
+    ppo = _run(tmp_path, "ppo", "ppo", "Pendulum-v1", 0, [(100 * k, 1.0) for k in range(1, 13)])
+    disc, ppos = ("Pendulum-v1", "DISC (schedule 1,200)"), ("Pendulum-v1", "PPO (schedule 1,200)")
+    assert curve_groups([*runs, ppo]) == {disc: runs, ppos: [ppo]}
+    assert curve_groups([*runs, ppo], each_seed=True) == {
+        (disc[0], f"{disc[1]}, seed 0"): runs[:1], (disc[0], f"{disc[1]}, seed 1"): runs[1:],
+        (ppos[0], f"{ppos[1]}, seed 0"): [ppo]}
+    assert main(["plot", *map(str, runs), "--each-seed", "-o", str(tmp_path / "seeds.png")]) == 0
+    assert (tmp_path / "seeds.png").stat().st_size > 0

@@ -311,7 +311,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise UsageError(f"-o {args.output}: a figure file ends in one of .{', .'.join(sorted(kinds))}")
     try:
         out = plot_runs(_run_folders(args.runs), Path(args.output), window=args.window, title=args.title,
-                        against=tuple(dict.fromkeys(args.against)))
+                        against=tuple(dict.fromkeys(args.against)), each_seed=args.each_seed)
     except ReportError as exc:
         raise UsageError(str(exc)) from None
     print(f"figure: {out}")
@@ -546,6 +546,8 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     plot.add_argument("--title", default=None)
     plot.add_argument("--against", nargs="+", choices=("steps", "wall"), default=["steps"],
                       help="x-axes: training steps, wall-clock minutes, or both (a panel each)")
+    plot.add_argument("--each-seed", action="store_true",
+                      help="a curve for each seed of a group instead of the seeds' mean and spread")
     plot.set_defaults(func=cmd_plot)
 
     table = sub.add_parser("table", help="max average return (Tables 1-2) of runs, grouped by algorithm")

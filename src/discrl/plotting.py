@@ -123,11 +123,12 @@ def _episodes(runs: list[Path]) -> str:
 
 
 def plot_runs(runs: list[Path], output: Path, window: int = 10, title: str | None = None,
-              against: tuple[str, ...] = ("steps",)) -> Path:
+              against: tuple[str, ...] = ("steps",), each_seed: bool = False) -> Path:
     """One panel per task and x-axis (``against``: ``steps``, ``wall``), one curve per group of seeds
-    (see the module docstring for what they show); a task per column, or per row with two x-axes."""
+    (see the module docstring for what they show), or per seed with ``each_seed``; a task per column,
+    or per row with two x-axes."""
     plt = _pyplot()
-    groups = group_by_settings(runs)
+    groups = curve_groups(runs, each_seed)
     envs = sorted({env for env, _ in groups})
     panels = [(env, x) for env in envs for x in against]
     rows, cols = (1, len(envs)) if len(against) == 1 else (len(envs), len(against))
@@ -148,6 +149,15 @@ def plot_runs(runs: list[Path], output: Path, window: int = 10, title: str | Non
     fig.savefig(output, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return output
+
+
+def curve_groups(runs: list[Path], each_seed: bool = False) -> dict[tuple[str, str], list[Path]]:
+    """The curves of a figure: each group of seeds (``group_by_settings``), or each seed of it alone."""
+    groups = group_by_settings(runs)
+    if not each_seed:
+        return groups
+    seed = lambda run: json.loads(RunPaths(run).config.read_text())["settings"]["seed"]  # noqa: E731
+    return {(env, f"{label}, seed {seed(run)}"): [run] for (env, label), members in groups.items() for run in members}
 
 
 def _adapts_alpha(run: Path) -> bool:
