@@ -526,3 +526,19 @@ def test_eval_seed_and_video_film_the_episodes_and_without_moviepy_say_what_to_i
     assert main(["eval", str(out), "--video", str(tmp_path / "more")]) == 2
     assert capsys.readouterr().err.strip() == 'discrl: error: a video needs MoviePy: pip install "discrl[video]"'
     assert not (tmp_path / "more").exists()
+
+
+def test_a_reader_that_leaves_the_pipe_early_ends_the_command_quietly(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"algo": "disc", "env_id": "Pendulum-v1", "schedule_timesteps": 200,
+                                                 "settings": {"seed": 0, "n_steps": 100}}))
+    (run / "eval.csv").write_text("global_step,iteration,eval_return\n100,1,-900.0\n200,2,-800.0\n")
+    (run / "metrics.csv").write_text("iteration,global_step,wall_time\n1,100,1.0\n2,200,2.0\n")
+    for command in ("table", "status"):
+        reader = subprocess.Popen([sys.executable, "-m", "discrl.cli", command, str(run)], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE)
+        reader.stdout.close()  # `| head` that has read all it wants before the table is written
+        err = reader.stderr.read().decode()
+        assert reader.wait(timeout=120) == 128 + signal.SIGPIPE, err
+        assert err == ""  # no traceback, no "Exception ignored" at exit

@@ -582,6 +582,9 @@ def _one_line_warning(message: Warning | str, category: type[Warning], *args: ob
     return f"discrl: warning: {_ANSI.sub('', _one_line(str(message)))}\n"
 
 
+READERS = ("eval", "plot", "table", "report", "status")  # commands that only print what they read
+
+
 def main(argv: list[str] | None = None) -> int:
     end_with_parent()  # a run a sweep started ends (gracefully) with the process that started it
     with contextlib.suppress(OSError):  # a folder deleted under the shell has no path
@@ -594,7 +597,10 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:  # --help, --version, or a mistake already said in one line
         return int(exc.code or 0)
     try:
-        return int(args.func(args))
+        code = int(args.func(args))
+        if args.command in READERS:
+            sys.stdout.flush()  # a reader of the output that left shows here, where it is caught, not at exit
+        return code
     except UsageError as exc:
         return _fail(str(exc))
     except FolderInUse as exc:
@@ -605,6 +611,11 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt as exc:  # Ctrl-C before training started, or a second signal during it
         return 128 + getattr(exc, "signum", signal.SIGINT)
+    except BrokenPipeError:
+        if args.command not in READERS:  # a pipe of training or a sweep: not the reader of a table leaving
+            raise
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # else the flush at exit raises again
+        return 128 + signal.SIGPIPE  # `discrl table ... | head`: quiet, as a shell's tools are
 
 
 if __name__ == "__main__":
