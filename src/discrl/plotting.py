@@ -19,7 +19,7 @@ import numpy as np
 
 from discrl.equal_steps import evaluations
 from discrl.run_folder import RunPaths
-from discrl.runs import group_by_settings, paper_figure, read_metrics, run_label
+from discrl.runs import group_by_settings, paper_figure, read_metrics, run_label, run_seed
 from discrl.statistics import align_on_grid, full_window_average
 
 __all__ = ["plot_runs", "plot_diagnostics", "plot_profile", "CURVE_CAPTION"]
@@ -156,8 +156,8 @@ def curve_groups(runs: list[Path], each_seed: bool = False) -> dict[tuple[str, s
     groups = group_by_settings(runs)
     if not each_seed:
         return groups
-    seed = lambda run: json.loads(RunPaths(run).config.read_text())["settings"]["seed"]  # noqa: E731
-    return {(env, f"{label}, seed {seed(run)}"): [run] for (env, label), members in groups.items() for run in members}
+    return {(env, f"{label}, seed {run_seed(run)}"): [run]
+            for (env, label), members in groups.items() for run in members}
 
 
 def _adapts_alpha(run: Path) -> bool:

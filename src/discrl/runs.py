@@ -197,6 +197,11 @@ def _schedule_from_lr(run: Path, config: dict) -> int | None:
     return iterations * s["n_steps"] * s["num_envs"]
 
 
+def run_seed(run: Path) -> int:
+    """The seed a run folder's config.json records."""
+    return json.loads(RunPaths(run).config.read_text())["settings"]["seed"]
+
+
 def group_by_settings(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
     """Seeds together: one task, algorithm and settings (and learning-rate schedule) per group."""
     groups: dict[tuple[str, str], list[Path]] = {}
@@ -209,7 +214,7 @@ def group_by_settings(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
         for run in members:
             steps = read_eval(run)[0]
             reached = float(steps[-1]) if len(steps) else 0.0
-            seed = json.loads(RunPaths(run).config.read_text())["settings"]["seed"]
+            seed = run_seed(run)
             if seed not in by_seed or reached > by_seed[seed][0]:  # the longest run of the seed, the first on a tie
                 by_seed[seed] = (reached, run)
         groups[key] = sorted(run for _, run in by_seed.values())
