@@ -340,3 +340,22 @@ def test_each_seed_draws_a_curve_per_seed_and_the_command_takes_it(tmp_path: Pat
         (ppos[0], f"{ppos[1]}, seed 0"): [ppo]}
     assert main(["plot", *map(str, runs), "--each-seed", "-o", str(tmp_path / "seeds.png")]) == 0
     assert (tmp_path / "seeds.png").stat().st_size > 0
+
+
+def test_a_curve_s_legend_counts_its_seeds_unless_its_label_names_its_one_seed(tmp_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from discrl.plotting import _curve
+
+    runs = [_run(tmp_path, f"s{seed}", "disc", "Pendulum-v1", seed, [(100 * k, float(k)) for k in range(1, 13)])
+            for seed in (0, 1)]
+    fig, ax = plt.subplots()
+    _curve(ax, "DISC", runs, "Pendulum-v1", 10)
+    _curve(ax, "DISC, seed 0", runs[:1], "Pendulum-v1", 10, count_seeds=False)
+    _curve(ax, "DISC, seed 1", runs[1:], "Pendulum-v1", 20, count_seeds=False)  # fewer points than the window
+    labels = [line.get_label() for line in ax.get_lines() if not line.get_label().startswith("_")]
+    assert labels == ["DISC (2 seeds)", "DISC, seed 0", "DISC, seed 1 (unsmoothed: < 20 points)"]
+    plt.close(fig)

@@ -65,18 +65,27 @@ def _wall_minutes(members: list[Path], grid: np.ndarray) -> np.ndarray:
     return np.mean(walls, axis=0)
 
 
-def _curve(ax: Any, label: str, members: list[Path], env: str, window: int, against: str = "steps") -> None:
+def _legend(label: str, members: list[Path], *notes: str, count_seeds: bool = True) -> str:
+    """A curve's legend entry: its label, then in brackets its number of seeds (unless the label names
+    its one seed) and any notes."""
+    seeds = [f"{len(members)} seed{'s' if len(members) > 1 else ''}"] if count_seeds else []
+    inside = ", ".join([*seeds, *notes])
+    return f"{label} ({inside})" if inside else label
+
+
+def _curve(ax: Any, label: str, members: list[Path], env: str, window: int, against: str = "steps",
+           count_seeds: bool = True) -> None:
     data = evaluations(members)
     steps, matrix = align_on_grid(data)
     grid = steps if against == "steps" else _wall_minutes(members, steps)
     smooth = np.stack([full_window_average(row, window) for row in matrix]) if len(grid) >= window else None
-    seeds = f"{len(members)} seed{'s' if len(members) > 1 else ''}"
     if smooth is None or not smooth.size:
-        (line,) = ax.plot(grid, matrix.mean(axis=0), label=f"{label} ({seeds}, unsmoothed: < {window} points)")
+        name = _legend(label, members, f"unsmoothed: < {window} points", count_seeds=count_seeds)
+        (line,) = ax.plot(grid, matrix.mean(axis=0), label=name)
     else:
         x = grid[window - 1 :]
         mean = smooth.mean(axis=0)
-        (line,) = ax.plot(x, mean, label=f"{label} ({seeds})")
+        (line,) = ax.plot(x, mean, label=_legend(label, members, count_seeds=count_seeds))
         if len(members) > 1:
             std = smooth.std(axis=0, ddof=1)
             ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
@@ -136,7 +145,7 @@ def plot_runs(runs: list[Path], output: Path, window: int = 10, title: str | Non
     for ax, (env, x) in zip(axes.flat, panels):
         for (group_env, label), members in sorted(groups.items()):
             if group_env == env:
-                _curve(ax, label, members, env, window, x)
+                _curve(ax, label, members, env, window, x, count_seeds=not each_seed)
         ax.set_title(title or env)
         ax.set_xlabel(XLABELS[x])
         episodes = _episodes([r for (group_env, _), members in groups.items() if group_env == env for r in members])
@@ -172,7 +181,7 @@ def _diagnostic(ax: Any, column: str, groups: dict[tuple[str, str], list[Path]],
             steps, values = read_metrics(run, column)
             if not len(steps) or (column == "alpha_is" and not _adapts_alpha(run)):
                 continue  # alpha_IS without a penalty never moves: no line
-            name = f"{label} {env} ({len(members)} seed{'s' if len(members) > 1 else ''})" if i == 0 else None
+            name = _legend(f"{label} {env}", members) if i == 0 else None
             if column in RAW_WITH_OVERLAY:
                 ax.plot(steps, values, color=color, alpha=0.3, linewidth=0.6, label=name)
                 smooth = full_window_average(values, window)
