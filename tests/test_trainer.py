@@ -667,6 +667,17 @@ def test_predict_shapes_and_bounds(tiny) -> None:
     assert np.all(np.abs(big) <= 2.0)
 
 
+def test_predict_refuses_a_non_finite_observation_instead_of_returning_a_nan_action(tiny) -> None:
+    model = PPO("Pendulum-v1", seed=0, **tiny)
+    with pytest.raises(ValueError, match=r"NaN or inf in entries \[1\]"):
+        model.predict(np.array([0.0, np.nan, 0.0], np.float32))
+    batch = np.zeros((4, 3), np.float32)
+    batch[2, 0], batch[3, 2] = np.inf, -np.inf
+    with pytest.raises(ValueError, match=r"NaN or inf in rows \[2, 3\]"):
+        model.predict(batch, deterministic=True)
+    assert np.isfinite(model.predict(batch[:2], deterministic=True)[0]).all()
+
+
 def test_stable_baselines3_evaluate_policy_accepts_our_model(tiny) -> None:
     sb3 = pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.env_util import make_vec_env

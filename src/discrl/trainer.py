@@ -365,11 +365,17 @@ class Trainer(ObservedLoop):
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
     ) -> tuple[np.ndarray, Any]:
-        """Stable-Baselines3's ``predict``: raw observation(s) in, clipped action(s) and ``state`` out."""
+        """Stable-Baselines3's ``predict``: raw observation(s) in, clipped action(s) and ``state`` out.
+
+        A non-finite observation raises ``ValueError``, as training stops on one, instead of a NaN action."""
         obs = np.asarray(observation, dtype=np.float32)
         if obs.ndim not in (1, 2) or obs.shape[-1] != self.obs_dim:
             raise ValueError(f"observation: expected shape ({self.obs_dim},) or (N, {self.obs_dim}) for {self.env_id}; "
                              f"got {obs.shape}")
+        if not np.isfinite(obs).all():
+            bad = np.flatnonzero(~np.isfinite(obs)) if obs.ndim == 1 else np.flatnonzero(~np.isfinite(obs).all(axis=1))
+            where = "entries" if obs.ndim == 1 else "rows"
+            raise ValueError(f"observation: NaN or inf in {where} {bad[:10].tolist()}; no action can be computed")
         single = obs.ndim == 1
         x = torch.as_tensor(self.obs_norm.normalize_np(obs.reshape(-1, self.obs_dim)), device=self.device)
         mean = self.policy.mean(x)
