@@ -110,6 +110,31 @@ def test_evaluate_with_more_episodes_keeps_the_per_episode_cap(tiny) -> None:
     assert len(returns) == 5 and steps == 5 * 200  # not 400 // 5 = 80 steps each, cut and left out
 
 
+def test_evaluations_of_any_size_take_whole_slots_of_seeds_and_never_repeat_a_start() -> None:
+    from types import SimpleNamespace
+
+    from discrl.background import Evaluations
+
+    evaluations = Evaluations("Pendulum-v1", lambda: SimpleNamespace(seed=0, eval_episodes=10))
+    sizes = [10, 1, 10, 25, 2, 10, 10]  # the protocol's, then evaluate(n) of other sizes between them
+    starts = [evaluations._next_seed(n) for n in sizes]
+    assert starts == [1, 11, 21, 31, 61, 71, 81]  # n <= 10 episodes: one slot; 25: three
+    used = [set(range(start, start + n)) for start, n in zip(starts, sizes)]
+    assert sum(map(len, used)) == len(set().union(*used))  # no start twice
+    assert evaluations.count == 9
+
+
+def test_one_episode_off_protocol_is_the_first_of_the_next_protocol_evaluation(tiny) -> None:
+    first, second = PPO("Pendulum-v1", seed=0, **tiny), PPO("Pendulum-v1", seed=0, **tiny)
+    episodes = tiny["eval_episodes"]
+    assert first.evaluate(episodes) == second.evaluate(episodes)  # both at slot 1 now
+    one, protocol = first.evaluate(1)[1], second.evaluate(episodes)[1]
+    assert one == pytest.approx(protocol[:1], rel=1e-6)  # the policy's batch of 1 against 2 rows: rounding
+    assert one != pytest.approx(protocol[1:2], rel=1e-3)  # not the second start
+    first.close()
+    second.close()
+
+
 def test_a_waiting_trainer_runs_queued_episodes_itself(tiny) -> None:
     policy = _snapshot(tiny)
     expected = [Evaluator("Pendulum-v1", 4, 4000).run(policy, seed) for seed in (31, 32, 33)]

@@ -295,8 +295,11 @@ class BackgroundEvaluator:
 class Evaluations:
     """The protocol's evaluations during training: after which iterations, with which seeds, in which process.
 
-    Evaluation ``k`` of a run (counted over its whole life, resumes included) runs its episodes from
-    seed ``seed * 1_000_003 + k * episodes + 1`` on, so a run's evaluations never repeat a start.
+    The starts are slots of ``eval_episodes`` seeds: slot ``k`` (counted over the run's whole life,
+    resumes included) holds seeds ``seed * 1_000_003 + k * eval_episodes + 1`` on. The protocol's
+    evaluations take one slot each; an evaluation of ``n`` episodes (``evaluate(n)``, ``discrl eval``)
+    takes the next ``ceil(n / eval_episodes)`` slots. So its first episodes are the ones the next
+    protocol evaluation would have run, and a run's evaluations never repeat a start.
     With ``eval_async`` they go to a ``BackgroundEvaluator``, started on first use.
     """
 
@@ -346,8 +349,10 @@ class Evaluations:
         return self._foreground.run(policy, self._next_seed(episodes) if seed is None else seed)
 
     def _next_seed(self, episodes: int) -> int:
-        seed = (self.settings.seed * 1_000_003 + self.count * episodes + 1) % (2**31)
-        self.count += 1
+        """The first seed of the next free slot, and the slots ``episodes`` episodes take marked used."""
+        slot = self.settings.eval_episodes
+        seed = (self.settings.seed * 1_000_003 + self.count * slot + 1) % (2**31)
+        self.count += -(-episodes // slot)
         return seed
 
     def close(self) -> None:
