@@ -71,6 +71,17 @@ def test_a_sweep_s_target_and_another_host_s_lock(tmp_path: Path) -> None:
     assert s.target == 2_000_000 and s.state == "held on node-7"  # --stop-after's target, not the schedule's
 
 
+def test_a_sweep_that_refused_a_finished_run_leaves_it_done(tmp_path: Path) -> None:
+    run = _run(tmp_path / "sweep" / "ppo_Pendulum-v1_s0", [1024, 2048], [1.0, 2.0], schedule=2048)
+    config = json.loads(run.config.read_text())
+    run.config.write_text(json.dumps({**config, "target_timesteps": 2048}))
+    for entry in ({"state": "refused", "target": 4096, "error": "runs on a schedule of 2,048 steps, not 4,096"},
+                  {"state": "failed", "target": 4096, "error": "exit 2: runs on a schedule of 2,048 steps"}):
+        (tmp_path / "sweep" / "sweep.json").write_text(json.dumps({"runs": {run.root.name: entry}}))
+        s = run_status(run.root)
+        assert (s.state, s.steps, s.target) == ("done", 2048, 2048)  # the run's own target, not the refused one's
+
+
 def test_the_command_finds_the_runs_below_a_folder_and_refuses_an_empty_one(tmp_path: Path, capsys) -> None:
     _run(tmp_path / "a" / "disc_Hopper-v5_s0", [2048, 4096], [1.0, 3.0], schedule=8192)
     _run(tmp_path / "a" / "ppo_Hopper-v5_s0", [2048, 4096, 6144, 8192], [1.0, 2.0, 3.0, 4.0], schedule=8192)

@@ -16,6 +16,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from discrl.manifest import refused_by_an_old_sweep
 from discrl.run_folder import RunPaths, read_rows, runs_below
 
 __all__ = ["RunStatus", "run_status", "find_run_folders", "status_markdown", "status_json"]
@@ -107,11 +108,14 @@ def _alive(pid: int) -> bool:
 
 
 def _sweep_target(run: Path) -> int | None:
-    """The target the sweep that made the run gave it (``--stop-after`` included), if a sweep did."""
+    """The target the sweep that made the run gave it (``--stop-after`` included), if a sweep did and
+    did not refuse to go on with it (a refused sweep's target is not the run's)."""
     try:
         entry = json.loads((run.parent / "sweep.json").read_text())["runs"][run.name]
+        if entry.get("state") == "refused" or refused_by_an_old_sweep(entry):
+            return None
         return int(entry["target"])
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
 
 
