@@ -440,12 +440,41 @@ def test_numbers_out_of_range_and_options_a_resume_would_ignore_are_refused_in_o
     for argv in (["train", "--algo", "ppo", "--env", "Pendulum-v1", "--timesteps", "0", "--out", str(out)],
                  ["train", "--algo", "ppo", "--env", "Pendulum-v1", "--stop-after", "-64", "--out", str(out)],
                  ["eval", str(out), "--episodes", "-3"], ["plot", str(out), "--window", "0"],
-                 ["train", "--resume", str(out), "--set", "lr=1e-3"], ["train", "--resume", str(out), "--seed", "3"]):
+                 ["train", "--resume", str(out), "--set", "lr=1e-3"], ["train", "--resume", str(out), "--seed", "3"],
+                 ["train", "--resume", str(out), "--seed", "0"], ["train", "--resume", str(out), "--threads", "0"],
+                 ["train", "--algo", "ppo", "--env", "Pendulum-v1", "--timesteps", "2048", "--stop-after", "4096",
+                  "--out", str(out)]):
         capsys.readouterr()
         assert main(argv) == 2, argv
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("discrl: error: "), (argv, err)
     assert not out.exists()
+
+
+def test_an_output_path_that_is_a_file_or_cannot_be_made_is_one_line_exit_2(tmp_path: Path, capsys) -> None:
+    afile = tmp_path / "afile"
+    afile.write_text("not a folder")
+    run = tmp_path / "run"
+    train = ["train", "--algo", "ppo", "--env", "Pendulum-v1", "--out"]
+    for argv, said in (([*train, str(afile)], "is a file"), ([*train, str(afile / "run")], "cannot be made"),
+                       (["report", str(run), "--out", str(afile)], "is a file"),
+                       (["sweep", "--algo", "ppo", "--env", "Pendulum-v1", "--out", str(afile)], "is a file"),
+                       (["plot", str(run), "-o", str(afile / "curve.png")], "is a file")):
+        if argv[0] in ("report", "plot") and not run.exists():
+            assert main(["train", "--algo", "ppo", "--env", "Pendulum-v1", "--timesteps", "64", "--out", str(run),
+                         "--no-progress", *[a for kv in TINY_SET for a in ("--set", kv)]]) == 0
+        capsys.readouterr()
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("discrl: error: ") and said in err[0], (argv, err)
+    assert afile.read_text() == "not a folder"
+
+
+def test_a_schedule_shorter_than_one_iteration_is_said(tmp_path: Path, capsys) -> None:
+    sets = [a for kv in TINY_SET if not kv.startswith("n_steps") for a in ("--set", kv)]
+    assert main(["train", "--algo", "ppo", "--env", "Pendulum-v1", "--timesteps", "100", "--out", str(tmp_path / "r"),
+                 "--no-progress", "--set", "n_steps=128", *sets]) == 0
+    assert "--timesteps 100 is less than one iteration (128 steps" in capsys.readouterr().err
 
 
 def test_a_run_started_over_keeps_its_own_stop_after_and_repeats_its_rows(tmp_path: Path, capsys) -> None:

@@ -81,6 +81,16 @@ def _fail(message: str) -> int:
     return 2
 
 
+def _writable_folder(folder: Path, what: str) -> None:
+    """Refuse in one line an output folder that is a file or cannot be made (made here, with its parents)."""
+    if folder.exists() and not folder.is_dir():
+        raise UsageError(f"{what} {folder} is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{what} {folder} cannot be made: {exc.strerror or exc}") from None
+
+
 def _default_out(algo: str, env_id: str, seed: int) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{algo}_{env_id}_s{seed}_{stamp}"
@@ -128,7 +138,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.resume:
         given = [flag for flag, value in (("--algo", args.algo), ("--env", args.env), ("--seed", args.seed),
                                           ("--timesteps", args.timesteps), ("--set", args.set),
-                                          ("--threads", args.threads), ("--out", args.out)) if value]
+                                          ("--threads", args.threads), ("--out", args.out)) if value is not None]
         if given:
             raise UsageError(f"--resume keeps the run's own settings; it takes --stop-after and --no-progress only "
                              f"(given: {' '.join(given)})")
@@ -138,9 +148,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError("train needs --algo and --env (or --resume RUN)")
     folder = Path(args.resume or args.out or _default_out(args.algo, args.env, args.seed or 0))
     paths = RunPaths(folder)
+    if not args.resume and folder.exists() and not folder.is_dir():
+        raise UsageError(f"output folder {folder} is a file, not a folder")
     if not args.resume and not paths.holds_nothing():
         raise UsageError(f"output folder {folder} exists and is not empty (use --resume to continue a run)")
     created = not folder.exists()
+    if created:
+        _writable_folder(folder, "output folder")
     try:
         lock = FolderLock(paths.lock, nests=True).acquire()  # the model built below trains inside this hold
     except FolderBusy as exc:
@@ -213,6 +227,9 @@ def _train(args: argparse.Namespace, out: Path, created: bool) -> int:
         raise UsageError(f"output folder {out} exists and is not empty (use --resume to continue a run)")
     args.seed = 0 if args.seed is None else args.seed
     args.timesteps = args.timesteps or 1_000_000
+    if args.stop_after > args.timesteps:
+        raise UsageError(f"--stop-after {args.stop_after} is past the run's schedule of {args.timesteps} steps "
+                         f"(--timesteps)")
     settings_cls = settings_class(args.algo)
     try:
         overrides = parse_overrides(args.set or [], settings_cls)
@@ -225,7 +242,11 @@ def _train(args: argparse.Namespace, out: Path, created: bool) -> int:
         model = trainer_class(args.algo)(args.env, settings=settings, run_dir=out)
     except (SettingsError, EnvError) as exc:
         raise UsageError(str(exc)) from None
-    steps = min(args.stop_after, args.timesteps) if args.stop_after else args.timesteps
+    steps = args.stop_after or args.timesteps
+    iteration = model.settings.n_steps * model.settings.num_envs
+    if not args.algo.startswith("sb3-") and args.timesteps < iteration:
+        print(f"discrl: warning: --timesteps {args.timesteps} is less than one iteration ({iteration:,} steps: "
+              f"n_steps x num_envs); the run trains one whole iteration", file=sys.stderr)
     try:
         signum = _learn(model, steps, progress_bar=not args.no_progress, schedule_timesteps=args.timesteps)
     except BaseException:
@@ -309,6 +330,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     kinds = FigureCanvasBase.get_supported_filetypes()
     if Path(args.output).suffix.lower().lstrip(".") not in kinds:
         raise UsageError(f"-o {args.output}: a figure file ends in one of .{', .'.join(sorted(kinds))}")
+    _writable_folder(Path(args.output).parent, "-o's folder")
     try:
         out = plot_runs(_run_folders(args.runs), Path(args.output), window=args.window, title=args.title,
                         against=tuple(dict.fromkeys(args.against)), each_seed=args.each_seed)
@@ -335,6 +357,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     runs = find_runs([Path(p) for p in args.runs])
     if not runs:
         raise UsageError(f"no run folders (with eval.csv and config.json) in {' '.join(args.runs)}")
+    _writable_folder(Path(args.out), "--out")
     try:
         written = write_report(runs, Path(args.out), at_steps=args.at_steps)
     except ReportError as exc:
@@ -380,6 +403,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 check_task(env_id, settings)  # as discrl train's trainer will
     except (SettingsError, EnvError) as exc:
         raise UsageError(f"{algo}: {exc}") from None
+    _writable_folder(Path(args.out), "--out")
     out = Path(args.out).resolve() if args.backend == "ray" else Path(args.out)  # Ray's workers have other cwds
     jobs = plan(args.algo, args.env, args.seeds, out, args.timesteps, args.stop_after or None)
     parallel = args.jobs or usable_cores()
@@ -471,7 +495,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", metavar="RUN",
                        help="continue a run folder from checkpoints/latest.pt (one stopped before its first "
                             "checkpoint: start it over from its config.json), to its target or to --stop-after")
-    train.add_argument("--threads", type=int, default=0,
+    train.add_argument("--threads", type=int, default=None,
                        help="torch threads, the torch_threads setting (0: automatic; give 1 when runs share cores)")
     train.add_argument("--stop-after", type=_non_negative_steps, default=0, metavar="STEPS",
                        help="stop after STEPS, keeping the learning-rate schedule of --timesteps "
