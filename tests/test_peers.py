@@ -81,7 +81,8 @@ def test_a_peer_writes_a_run_folder_resumes_after_sigkill_and_sits_beside_disc(a
     proc.send_signal(signal.SIGKILL)  # a lost node: no graceful stop
     proc.wait()
     killed_at = read_checkpoint(latest)["num_timesteps"]
-    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    with pytest.warns(RuntimeWarning, match=f"resuming at step {killed_at} with fresh episodes"):
+        assert main(["train", "--resume", str(out), "--no-progress"]) == 0
     capsys.readouterr()
 
     config = json.loads(RunPaths(out).config.read_text())

@@ -16,6 +16,7 @@ import copy
 import io
 import pickle
 import time
+import warnings
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -171,6 +172,7 @@ class PeerTrainer(ObservedLoop):
         self._train_returns: list[float] = []
         self._losses: dict[str, Any] = {}
         self._next_row = self._row_clock = self._row_step = 0
+        self._episodes_lost = False
         self.model = self._build()
 
     # ------------------------------------------------------------------ the SB3 model
@@ -226,6 +228,11 @@ class PeerTrainer(ObservedLoop):
         self.target_timesteps = self.num_timesteps + int(total_timesteps)
         self.schedule_timesteps = max(self.schedule_timesteps, int(schedule_timesteps or 0), self.target_timesteps)
         self._stop_requested = False
+        if self._episodes_lost:
+            self._episodes_lost = False
+            warnings.warn(f"resuming at step {self.num_timesteps} with fresh episodes, because SB3's environments are "
+                          f"not saved: the run goes on, but not bit-identical to one never interrupted",
+                          RuntimeWarning, stacklevel=2)
         self._open_run_folder()
         self._observers = self._observers_for(progress_bar, callback)
         self._row_clock, self._row_step = time.perf_counter(), self.num_timesteps
@@ -323,6 +330,7 @@ class PeerTrainer(ObservedLoop):
         self.schedule_timesteps = int(state["schedule_timesteps"])
         self.evaluations.count = int(state["eval_count"])
         self._wall_offset = float(state["wall_time"])
+        self._episodes_lost = self.num_timesteps > 0  # SB3's environments are not in the checkpoint: said at learn
 
     def save(self, path: str | Path, include_replay: bool = False, previous: str | Path | None = None) -> None:
         write_checkpoint(self.state_dict(include_replay), Path(path), Path(previous) if previous else None)
