@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -359,3 +361,20 @@ def test_a_curve_s_legend_counts_its_seeds_unless_its_label_names_its_one_seed(t
     labels = [line.get_label() for line in ax.get_lines() if not line.get_label().startswith("_")]
     assert labels == ["DISC (2 seeds)", "DISC, seed 0", "DISC, seed 1 (unsmoothed: < 20 points)"]
     plt.close(fig)
+
+
+def test_a_seed_run_twice_counts_once_the_longest_and_the_others_are_named(tmp_path: Path) -> None:
+    from discrl.runs import group_by_settings
+
+    points = [(2048 * k, float(k)) for k in range(1, 13)]
+    short = _run(tmp_path / "a", "disc_s0", "disc", "Pendulum-v1", 0, points[:6], schedule=2048 * 12)
+    long = _run(tmp_path / "b", "disc_s0", "disc", "Pendulum-v1", 0, points, schedule=2048 * 12)
+    other = _run(tmp_path / "b", "disc_s1", "disc", "Pendulum-v1", 1, points, schedule=2048 * 12)
+    with pytest.warns(UserWarning, match="seed 0: 2 runs of it, counted once") as said:
+        groups = group_by_settings([short, long, other])
+    assert list(groups.values()) == [[long, other]]
+    assert len(said) == 1 and f"longest, {long} (left out: {short})" in str(said[0].message)
+    proc = subprocess.run([sys.executable, "-m", "discrl.cli", "table", str(tmp_path / "a"), str(tmp_path / "b")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and "| 2 |" in proc.stdout  # two seeds
+    assert proc.stderr.splitlines() == [f"discrl: warning: {said[0].message}"]  # the command says it, once

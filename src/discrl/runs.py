@@ -8,6 +8,7 @@ evaluator's process, the checkpoint cadence) do not split groups.
 from __future__ import annotations
 
 import json
+import warnings
 from collections import defaultdict
 from pathlib import Path
 
@@ -211,11 +212,19 @@ def group_by_settings(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
             groups.setdefault((env, f"{label} ({note})" if note else label), []).append(run)
     for key, members in groups.items():  # a seed run again (another commit, the same trajectory) counts once
         by_seed: dict[int, tuple[float, Path]] = {}
+        runs_of: dict[int, list[Path]] = {}
         for run in members:
             steps = read_eval(run)[0]
             reached = float(steps[-1]) if len(steps) else 0.0
             seed = run_seed(run)
+            runs_of.setdefault(seed, []).append(run)
             if seed not in by_seed or reached > by_seed[seed][0]:  # the longest run of the seed, the first on a tie
                 by_seed[seed] = (reached, run)
+        for seed, repeats in runs_of.items():
+            if len(repeats) > 1:
+                kept = by_seed[seed][1]
+                others = ", ".join(str(r) for r in repeats if r != kept)
+                warnings.warn(f"{key[0]} {key[1]}, seed {seed}: {len(repeats)} runs of it, counted once: the "
+                              f"longest, {kept} (left out: {others})", UserWarning, stacklevel=2)
         groups[key] = sorted(run for _, run in by_seed.values())
     return groups
