@@ -70,6 +70,11 @@ def test_parse_overrides_types() -> None:
         parse_overrides(["nope=1"], DISCSettings)
     with pytest.raises(SettingsError):
         parse_overrides(["clip_eps"], DISCSettings)
+    switches = parse_overrides(["clip_actions=0", "eval_async=1", "normalize_obs=off"], DISCSettings)
+    assert switches == {"clip_actions": False, "eval_async": True, "normalize_obs": False}  # a switch as 0 or 1
+    with pytest.raises(SettingsError, match="clip_actions"):
+        DISCSettings(**parse_overrides(["clip_actions=2"], DISCSettings))
+    assert parse_overrides(["lr=1e-3", "lr=2e-4"], DISCSettings) == {"lr": 2e-4}  # the later one, as for a base list
 
 
 # ---------------------------------------------------------------- normalisation

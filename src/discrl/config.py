@@ -273,7 +273,8 @@ def _parse_value(raw: str) -> Any:
 
 
 def parse_overrides(items: list[str], settings_cls: type[Settings]) -> dict[str, Any]:
-    """Turn ``["key=value", ...]`` into typed keyword arguments for ``settings_cls``."""
+    """Turn ``["key=value", ...]`` into typed keyword arguments for ``settings_cls``; a key given again
+    overrides the earlier value, so a script can add to a base list."""
     types = {f.name: f.type for f in fields(settings_cls)}
     out: dict[str, Any] = {}
     for item in items:
@@ -285,6 +286,8 @@ def parse_overrides(items: list[str], settings_cls: type[Settings]) -> dict[str,
         value = _parse_value(raw)
         if types[key] in ("str", str):
             value = raw.strip()
+        if types[key] in ("bool", bool) and raw.strip() in ("0", "1"):  # a switch written as a number
+            value = raw.strip() == "1"
         if types[key] in ("dict[str, Any]", dict) and not isinstance(value, dict):
             raise SettingsError(f"{key}: expected a JSON object such as '{{\"max_episode_steps\": 500}}'; got {raw!r}")
         out[key] = value
