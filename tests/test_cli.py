@@ -523,6 +523,8 @@ def test_plot_and_table_take_a_folder_that_holds_run_folders(tmp_path: Path, cap
     assert (tmp_path / "curve.png").stat().st_size > 0
     assert main(["table", str(tmp_path / "empty")]) == 2
     assert "is not a run folder (no eval.csv, no config.json) and holds none" in capsys.readouterr().err
+    assert main(["table", str(tmp_path / "nowhere")]) == 2
+    assert f"{tmp_path / 'nowhere'}: no such file or folder" in capsys.readouterr().err
 
 
 def test_the_cli_runs_in_a_folder_deleted_under_it(tmp_path: Path, monkeypatch, capsys) -> None:

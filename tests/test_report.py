@@ -378,3 +378,12 @@ def test_a_seed_run_twice_counts_once_the_longest_and_the_others_are_named(tmp_p
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and "| 2 |" in proc.stdout  # two seeds
     assert proc.stderr.splitlines() == [f"discrl: warning: {said[0].message}"]  # the command says it, once
+
+
+def test_a_report_without_a_task_of_the_paper_says_why_it_has_no_iqm(tmp_path: Path) -> None:
+    runs = [_run(tmp_path, f"s{seed}", "disc", "Pendulum-v1", seed, [(100 * k, float(k)) for k in range(1, 13)])
+            for seed in (0, 1)]
+    written = write_report(runs, tmp_path / "out")
+    aggregate = (tmp_path / "out" / "aggregate.md").read_text()
+    assert "No IQM: none of these runs is of a task of the paper's Table 1" in aggregate
+    assert "| algorithm | tasks |" not in aggregate and tmp_path / "out" / "profile.png" not in written

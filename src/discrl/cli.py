@@ -294,7 +294,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     finally:
         model.close()
     print(f"{model.settings.algo} {model.env_id} step {model.num_timesteps}: "
-          f"mean return {mean:.2f} over {len(returns)} episodes ({steps} steps)")
+          f"mean return {mean:.2f} over {len(returns)} episode{'s' if len(returns) != 1 else ''} ({steps} steps)")
     print("returns: " + " ".join(f"{r:.2f}" for r in returns))
     if args.video:
         print(f"videos: {Path(args.video) / '*-episode-*.mp4'}")
@@ -309,6 +309,8 @@ def _run_folders(paths: list[str]) -> list[Path]:
     for r in map(Path, paths):  # a run folder, or one that holds run folders (a sweep's --out, docs/results)
         is_run = RunPaths(r).eval.is_file() or RunPaths(r).config.is_file()
         below = [] if is_run or not r.is_dir() else runs_below(r, lambda p: p.config)
+        if not r.exists():
+            raise UsageError(f"{r}: no such file or folder")
         if not is_run and not below:
             raise UsageError(f"{r} is not a run folder (no eval.csv, no config.json) and holds none")
         runs += [r] if is_run else below
@@ -411,8 +413,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.backend == "ray":
         cluster = args.address or os.environ.get("RAY_ADDRESS") or "a local instance"
         where = f"as Ray tasks on {cluster}, {args.jobs or 'as many as fit'} at a time, {args.retries} retries"
-    print(f"sweep: {len(jobs)} runs, {where}, {args.threads or 'automatic'} torch thread(s) each, into {args.out}",
-          flush=True)
+    runs = f"{len(jobs)} run{'s' if len(jobs) != 1 else ''}"
+    print(f"sweep: {runs}, {where}, {args.threads or 'automatic'} torch thread(s) each, into {args.out}", flush=True)
     try:
         if args.backend == "ray":
             from discrl.cluster import run_sweep_ray
@@ -484,9 +486,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"discrl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    train = sub.add_parser("train", help="train DISC, PPO or PPO-AMBER into a run folder")
-    train.add_argument("--algo", choices=tuple(ALGORITHMS))
-    train.add_argument("--env", help="Gymnasium id with a Box action space, e.g. Hopper-v5")
+    train = sub.add_parser("train", help="train DISC, PPO, PPO-AMBER or an SB3 peer (sb3-*) into a run folder")
+    train.add_argument("--algo", choices=tuple(ALGORITHMS), help="needed unless --resume")
+    train.add_argument("--env", help="Gymnasium id with a Box action space, e.g. Hopper-v5 (needed unless --resume)")
     train.add_argument("--seed", type=_non_negative, default=None, help="(default 0)")
     train.add_argument("--timesteps", type=_positive_steps, default=None,
                        help="the schedule (default 1,000,000; 1e6, 1M and 300k are read too)")
@@ -511,7 +513,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "which stop after their iteration with a checkpoint (a second one: at once).")
     sweep.add_argument("--algo", nargs="+", choices=tuple(ALGORITHMS), required=True)
     sweep.add_argument("--env", nargs="+", required=True, metavar="ENV")
-    sweep.add_argument("--seeds", nargs="+", type=_non_negative, default=[0], metavar="SEED")
+    sweep.add_argument("--seeds", nargs="+", type=_non_negative, default=[0], metavar="SEED", help="(default 0)")
     sweep.add_argument("--timesteps", type=_positive_steps, default=None,
                        help="the schedule (default: the paper's budget for its tasks, 1M steps otherwise)")
     sweep.add_argument("--stop-after", type=_non_negative_steps, default=0, metavar="STEPS", help="as for train")
@@ -554,7 +556,7 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     """``eval``, ``plot``, ``table`` and ``report``: commands that read run folders."""
     ev = sub.add_parser("eval", help="evaluate a run folder or checkpoint deterministically")
     ev.add_argument("run", metavar="RUN_OR_CHECKPOINT")
-    ev.add_argument("--episodes", type=_positive, default=10)
+    ev.add_argument("--episodes", type=_positive, default=10, help="(default 10, the protocol's)")
     ev.add_argument("--seed", type=_non_negative, default=None,
                     help="episode i starts from reset(seed=SEED + i): runs evaluated with one SEED start alike "
                          "(default: the run's next evaluation seeds)")
@@ -565,8 +567,9 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
 
     plot = sub.add_parser("plot", help="learning curves of runs (seeds of one algorithm are averaged)")
     plot.add_argument("runs", nargs="+")
-    plot.add_argument("--output", "-o", default="curve.png")
-    plot.add_argument("--window", type=_positive, default=10, help="moving-average window in evaluation points")
+    plot.add_argument("--output", "-o", default="curve.png", help="the figure file (default curve.png)")
+    plot.add_argument("--window", type=_positive, default=10,
+                      help="moving-average window in evaluation points (default 10)")
     plot.add_argument("--title", default=None)
     plot.add_argument("--against", nargs="+", choices=("steps", "wall"), default=["steps"],
                       help="x-axes: training steps, wall-clock minutes, or both (a panel each)")
@@ -582,15 +585,17 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     report = sub.add_parser("report", help="Table 1 (sample std, full-window averages) and IQM / P(improvement) "
                                            "across tasks, as Markdown, CSV and a performance profile")
     report.add_argument("runs", nargs="+")
-    report.add_argument("--out", default="report", help="folder for table1.md/.csv, aggregate.md, profile.png")
+    report.add_argument("--out", default="report", help="folder for table1.md/.csv, aggregate.md, the figures and "
+                                                        "profile.png (for runs of the paper's tasks)")
     report.add_argument("--at-steps", type=_at_steps, default=None, metavar="N|common",
                         help=AT_STEPS_HELP + "; the figures show the whole runs")
     report.set_defaults(func=cmd_report)
 
     status = sub.add_parser("status", help="where runs stand: running, done or stopped, steps, speed, time to go",
                             description="Each run folder in RUNS (or below them): running (a process on this machine "
-                                        "holds its lock), done, stopped (a checkpoint to resume from) or "
-                                        "failed; its steps against its target, its speed over the last rows and, "
+                                        "holds its lock), done, stopped (a checkpoint to resume from), stopped (no "
+                                        "checkpoint), failed, not started, or held on HOST (another machine's "
+                                        "lock); its steps against its target, its speed over the last rows and, "
                                         "while it runs, the time to its target; its last and best evaluations.")
     status.add_argument("runs", nargs="+")
     status.add_argument("--json", action="store_true",

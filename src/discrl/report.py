@@ -222,6 +222,9 @@ def _scores_markdown(evals: Mapping[Key, Evaluations]) -> tuple[list[str], Score
              + ". IQM: the mean of the middle 50% of all runs pooled over tasks; interval: 95% stratified "
              "bootstrap (2,000 resamples, runs resampled within each task).", "",
              "| algorithm | tasks | runs | IQM of normalised final return | 95% interval |", "|---|---|---|---|---|"]
+    if not scores:  # no run of a task with a positive paper PPO figure: nothing to normalise by
+        lines[-2:] = ["No IQM: none of these runs is of a task of the paper's Table 1 with a positive PPO figure, "
+                      "the scale the scores are normalised by (so no performance profile either)."]
     for label, by_task in sorted(scores.items()):
         value, low, high = iqm_with_ci(by_task)
         runs = sum(len(v) for v in by_task.values())
