@@ -9,7 +9,9 @@ Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/result
   as far. A run restarted from nothing on a new machine so keeps its committed, longer copy until it
   passes it. Training is deterministic on the same floating-point kernels, so there the rerun repeats
   the committed rows; on a CPU with another instruction set (AVX2 against AVX512) it is another
-  trajectory from its first batch on, and the line says from which step the two differ.
+  trajectory from its first batch on, and the line says from which step the two differ. Such a
+  committed copy is not lost when the rerun passes it: it moves to ``NAME_earlier/runs/RUN`` beside
+  its folder (``NAME_earlier2`` if that is taken), so the figures quoted from it stay reproducible.
 - Every figure and table is drawn from the committed copies, so the runs whose folders are gone stay in:
   each folder's curves, diagnostics and table.md; ``TASK_all.png`` for a task whose runs sit in more than
   one campaign folder (Ant-v5 with PPO-AMBER, Humanoid-v5 with the ablations); each peers' task against
@@ -19,6 +21,7 @@ Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/result
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import re
 import shutil
@@ -55,6 +58,17 @@ def first_difference(live: Path, committed: Path) -> tuple[int, str] | None:
     return None
 
 
+def set_aside(dest: Path) -> Path:
+    """Where the committed copy ``dest`` (``FOLDER/runs/RUN``) of another trajectory goes before a live run
+    replaces it: ``FOLDER_earlier/runs/RUN``, or ``FOLDER_earlier2`` and so on where that is taken."""
+    folder = dest.parents[1]
+    for n in itertools.count(1):
+        aside = folder.with_name(f"{folder.name}_earlier{n if n > 1 else ''}") / "runs" / dest.name
+        if not aside.exists():
+            return aside
+    raise AssertionError("unreachable")
+
+
 def sync(live: list[Path], runs_dir: Path) -> list[str]:
     """Copy each live run's small files into ``runs_dir/RUN`` unless the committed copy is further along
     or another run (other settings) under the same name."""
@@ -72,6 +86,10 @@ def sync(live: list[Path], runs_dir: Path) -> list[str]:
         if kept > mine:
             lines.append(f"kept    {dest} ({kept:,} steps; the live run has {mine:,}{other})")
             continue
+        if differ_at is not None and kept:  # another trajectory: the committed one stays, beside
+            aside = set_aside(dest)
+            shutil.copytree(dest, aside)
+            other += f"; the committed copy set aside in {aside}"
         dest.mkdir(parents=True, exist_ok=True)
         for name in RUN_FILES:
             shutil.copy(run / name, dest / name)

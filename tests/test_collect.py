@@ -62,6 +62,15 @@ def test_collect_says_from_which_step_a_rerun_is_another_trajectory(tmp_path: Pa
     assert collect.first_difference(other, committed) == (4096, "kl")
     line = collect.sync([other], committed.parent)[0]
     assert line.startswith("copied") and "another trajectory: the rows differ from step 4,096 on (kl)" in line
+    aside = tmp_path / "docs_earlier" / "runs" / "disc_Humanoid-v5_s0"  # the committed trajectory, kept beside
+    assert line.endswith(f"; the committed copy set aside in {aside})")
+    assert (aside / "config.json").read_text() == '{"tag": "AVX512 machine"}'
+    assert last_step(aside / "metrics.csv") == 8192
+    assert last_step(RunPaths(committed).metrics) == 10240
+    third = _run(tmp_path / "third" / "disc_Humanoid-v5_s0", 12288, "a third machine")
+    (third / "metrics.csv").write_text((third / "metrics.csv").read_text().replace("2048,0.01,", "2048,0.5,"))
+    assert "set aside in " + str(tmp_path / "docs_earlier2" / "runs") in collect.sync([third], committed.parent)[0]
+    assert (aside / "config.json").read_text() == '{"tag": "AVX512 machine"}'  # the first one set aside stays
 
     older = _run(tmp_path / "older" / "disc_Humanoid-v5_s0", 2048, "written before a column was added")
     text = (older / "metrics.csv").read_text().replace("global_step,kl,", "global_step,").replace(",0.01,", ",")
