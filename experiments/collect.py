@@ -130,6 +130,8 @@ def main() -> None:
     for folder in sorted(p for p in campaign.iterdir() if (p / "runs").is_dir()) if campaign.is_dir() else []:
         runs = find_runs([folder / "runs"])
         draw(runs, folder)
+        if "_earlier" in folder.name:  # a trajectory set aside: its own figures, not in TASK_all.png twice
+            continue
         for task, members in by_task(runs).items():
             folders_of.setdefault(task, []).append(members)
     for task, folders in folders_of.items():
@@ -143,6 +145,9 @@ def main() -> None:
         for task, members in by_task(runs).items():
             plot_runs(members, peers / f"{file_name(task)}_steps_and_wall.png",
                       title=PEERS_TITLE.format(env=task), against=("steps", "wall"))
+    for aside in sorted(args.docs.glob("peers_earlier*")):  # peers' trajectories set aside
+        if (aside / "runs").is_dir():
+            draw(find_runs([aside / "runs"]), aside)
 
     for path in write_report(find_runs([args.docs]), args.docs / "report"):
         print(f"wrote {path}")

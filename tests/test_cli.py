@@ -443,11 +443,15 @@ def test_numbers_out_of_range_and_options_a_resume_would_ignore_are_refused_in_o
                  ["train", "--resume", str(out), "--set", "lr=1e-3"], ["train", "--resume", str(out), "--seed", "3"],
                  ["train", "--resume", str(out), "--seed", "0"], ["train", "--resume", str(out), "--threads", "0"],
                  ["train", "--algo", "ppo", "--env", "Pendulum-v1", "--timesteps", "2048", "--stop-after", "4096",
+                  "--out", str(out)],
+                 ["sweep", "--algo", "ppo", "--env", "Pendulum-v1", "--timesteps", "2048", "--stop-after", "4096",
                   "--out", str(out)]):
         capsys.readouterr()
         assert main(argv) == 2, argv
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("discrl: error: "), (argv, err)
+        if argv[:2] == ["train", "--resume"]:  # refused for the option, before the folder is looked at
+            assert f"(given: {argv[3]})" in err[0], (argv, err)
     assert not out.exists()
 
 
@@ -468,6 +472,9 @@ def test_an_output_path_that_is_a_file_or_cannot_be_made_is_one_line_exit_2(tmp_
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("discrl: error: ") and said in err[0], (argv, err)
     assert afile.read_text() == "not a folder"
+    assert main(["report", str(run), "--out", str(tmp_path / "new" / "report"), "--at-steps", "1"]) == 2
+    assert main(["plot", str(tmp_path / "nowhere"), "-o", str(tmp_path / "new" / "figs" / "c.png")]) == 2
+    assert not (tmp_path / "new").exists()  # a refused command leaves no folder it made behind
 
 
 def test_a_schedule_shorter_than_one_iteration_is_said(tmp_path: Path, capsys) -> None:

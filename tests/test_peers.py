@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
@@ -278,6 +279,9 @@ def test_a_peer_evaluates_in_process_after_learning_from_a_seed_and_on_film(algo
     assert model.evaluate(2, seed=5, video_folder=tmp_path) == plain and model.evaluations.count == count
     assert sorted(p.name for p in tmp_path.iterdir()) == [f"{algo}_Pendulum-v1_s0_step128-episode-{i}.mp4"
                                                          for i in (0, 1)]
+    assert model.predict(np.zeros(3, np.float32), deterministic=True)[0].shape == (1,)
+    with pytest.raises(ValueError, match=r"NaN or inf in entries \[2\]"):  # as our predict, not a NaN action
+        model.predict(np.array([0.0, 0.0, np.nan], np.float32))
     model.close()
 
 

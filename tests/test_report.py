@@ -7,6 +7,7 @@ import json
 import math
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -373,11 +374,16 @@ def test_a_seed_run_twice_counts_once_the_longest_and_the_others_are_named(tmp_p
     with pytest.warns(UserWarning, match="seed 0: 2 runs of it, counted once") as said:
         groups = group_by_settings([short, long, other])
     assert list(groups.values()) == [[long, other]]
-    assert len(said) == 1 and f"longest, {long} (left out: {short})" in str(said[0].message)
-    proc = subprocess.run([sys.executable, "-m", "discrl.cli", "table", str(tmp_path / "a"), str(tmp_path / "b")],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0 and "| 2 |" in proc.stdout  # two seeds
-    assert proc.stderr.splitlines() == [f"discrl: warning: {said[0].message}"]  # the command says it, once
+    assert len(said) == 1 and f"(the first on a tie), {long} (left out: {short})" in str(said[0].message)
+    with warnings.catch_warnings(record=True) as again:
+        warnings.simplefilter("always")
+        group_by_settings([short, long, other])
+    assert again == []  # said once per process, however often a report groups the runs
+    for command in (["table"], ["report", "--out", str(tmp_path / "report")]):
+        proc = subprocess.run([sys.executable, "-m", "discrl.cli", command[0], str(tmp_path / "a"),
+                               str(tmp_path / "b"), *command[1:]], capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0 and "| 2 |" in proc.stdout  # two seeds
+        assert proc.stderr.splitlines() == [f"discrl: warning: {said[0].message}"]  # the command says it, once
 
 
 def test_a_report_without_a_task_of_the_paper_says_why_it_has_no_iqm(tmp_path: Path) -> None:

@@ -299,7 +299,9 @@ class Evaluations:
     resumes included) holds seeds ``seed * 1_000_003 + k * eval_episodes + 1`` on. The protocol's
     evaluations take one slot each; an evaluation of ``n`` episodes (``evaluate(n)``, ``discrl eval``)
     takes the next ``ceil(n / eval_episodes)`` slots. So its first episodes are the ones the next
-    protocol evaluation would have run, and a run's evaluations never repeat a start.
+    protocol evaluation would have run, and a run's evaluations never repeat a start. (A checkpoint
+    written before the slots counted evaluations; for a run whose evaluations were all the protocol's
+    the count is the same.)
     With ``eval_async`` they go to a ``BackgroundEvaluator``, started on first use.
     """
 

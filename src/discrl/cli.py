@@ -17,7 +17,7 @@ import signal
 import sys
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from discrl.algorithms import ALGORITHMS, settings_class
@@ -89,6 +89,21 @@ def _writable_folder(folder: Path, what: str) -> None:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"{what} {folder} cannot be made: {exc.strerror or exc}") from None
+
+
+@contextlib.contextmanager
+def _output_folder(folder: Path, what: str) -> Iterator[None]:
+    """``_writable_folder`` for a command that may still refuse after it: the folders made for it are
+    removed again, if still empty, when the command fails."""
+    made = [p for p in (folder, *folder.parents) if not p.exists()]  # the deepest first
+    _writable_folder(folder, what)
+    try:
+        yield
+    except BaseException:
+        for path in made:
+            with contextlib.suppress(OSError):
+                path.rmdir()
+        raise
 
 
 def _default_out(algo: str, env_id: str, seed: int) -> Path:
@@ -332,10 +347,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
     kinds = FigureCanvasBase.get_supported_filetypes()
     if Path(args.output).suffix.lower().lstrip(".") not in kinds:
         raise UsageError(f"-o {args.output}: a figure file ends in one of .{', .'.join(sorted(kinds))}")
-    _writable_folder(Path(args.output).parent, "-o's folder")
     try:
-        out = plot_runs(_run_folders(args.runs), Path(args.output), window=args.window, title=args.title,
-                        against=tuple(dict.fromkeys(args.against)), each_seed=args.each_seed)
+        with _output_folder(Path(args.output).parent, "-o's folder"):
+            out = plot_runs(_run_folders(args.runs), Path(args.output), window=args.window, title=args.title,
+                            against=tuple(dict.fromkeys(args.against)), each_seed=args.each_seed)
     except ReportError as exc:
         raise UsageError(str(exc)) from None
     print(f"figure: {out}")
@@ -359,9 +374,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     runs = find_runs([Path(p) for p in args.runs])
     if not runs:
         raise UsageError(f"no run folders (with eval.csv and config.json) in {' '.join(args.runs)}")
-    _writable_folder(Path(args.out), "--out")
     try:
-        written = write_report(runs, Path(args.out), at_steps=args.at_steps)
+        with _output_folder(Path(args.out), "--out"):
+            written = write_report(runs, Path(args.out), at_steps=args.at_steps)
     except ReportError as exc:
         raise UsageError(str(exc)) from None
     for path in written:
@@ -392,6 +407,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UsageError("--jobs and --threads must be >= 0 (0: one run per core; automatic threads)")
     if args.backend == "local" and args.address:
         raise UsageError("--address is for --backend ray")
+    if args.timesteps and args.stop_after > args.timesteps:  # without --timesteps each task's budget caps it
+        raise UsageError(f"--stop-after {args.stop_after} is past the schedule of {args.timesteps} steps (--timesteps)")
     try:  # refuse bad input once, before any run starts
         for algo in args.algo:
             overrides = parse_overrides(args.set or [], settings_class(algo))
@@ -556,7 +573,7 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     """``eval``, ``plot``, ``table`` and ``report``: commands that read run folders."""
     ev = sub.add_parser("eval", help="evaluate a run folder or checkpoint deterministically")
     ev.add_argument("run", metavar="RUN_OR_CHECKPOINT")
-    ev.add_argument("--episodes", type=_positive, default=10, help="(default 10, the protocol's)")
+    ev.add_argument("--episodes", type=_positive, default=10, help="(default 10)")
     ev.add_argument("--seed", type=_non_negative, default=None,
                     help="episode i starts from reset(seed=SEED + i): runs evaluated with one SEED start alike "
                          "(default: the run's next evaluation seeds)")

@@ -27,7 +27,7 @@ from discrl.normalization import normalize_array
 from discrl.policy import NumpyActor
 
 __all__ = ["Evaluator", "summarize", "FrozenPolicy", "EvalResult", "EpisodeOutcome", "Claim", "evaluation_after",
-           "evaluator_as_built_by", "filming", "INSTALL_VIDEO"]
+           "evaluator_as_built_by", "filming", "INSTALL_VIDEO", "refuse_non_finite_observation"]
 
 INSTALL_VIDEO = 'pip install "discrl[video]"'
 
@@ -58,6 +58,16 @@ def summarize(outcomes: dict[int, EpisodeOutcome]) -> EvalResult:
     finished = [r for r, _, done in ordered if done]
     returns = finished if finished else [r for r, _, _ in ordered]
     return float(np.mean(returns)), returns, sum(steps for _, steps, _ in ordered)
+
+
+def refuse_non_finite_observation(obs: np.ndarray) -> None:
+    """``predict``'s check: ``ValueError`` naming the entries (one observation) or rows (a batch) that
+    hold NaN or inf, instead of a NaN action; training stops on such an observation too."""
+    if np.isfinite(obs).all():
+        return
+    bad = np.flatnonzero(~np.isfinite(obs)) if obs.ndim == 1 else np.flatnonzero(~np.isfinite(obs).all(axis=1))
+    where = "entries" if obs.ndim == 1 else "rows"
+    raise ValueError(f"observation: NaN or inf in {where} {bad[:10].tolist()}; no action can be computed")
 
 
 @contextlib.contextmanager

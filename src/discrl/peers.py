@@ -28,6 +28,7 @@ from discrl.callbacks import CallbackLike
 from discrl.checkpoint import write_checkpoint
 from discrl.config import SettingsError
 from discrl.envs import _make, check_task
+from discrl.evaluation import refuse_non_finite_observation
 from discrl.folder_checks import checkpoint_at
 from discrl.observers import ObservedLoop, Observer
 from discrl.peer_settings import ZOO_KEYS, PeerSettings, zoo_hyperparams
@@ -289,7 +290,9 @@ class PeerTrainer(ObservedLoop):
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: np.ndarray | None = None,
                 deterministic: bool = False) -> tuple[np.ndarray, Any]:
-        """SB3's ``predict`` on raw observations (VecNormalize's statistics applied)."""
+        """SB3's ``predict`` on raw observations (VecNormalize's statistics applied); a NaN or infinite
+        observation raises ``ValueError``, as ours does."""
+        refuse_non_finite_observation(np.asarray(observation, dtype=np.float64))
         norm = self._vec_normalize()
         obs = norm.normalize_obs(np.asarray(observation)) if norm else observation
         return self.model.predict(obs, state, episode_start, deterministic)

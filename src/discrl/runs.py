@@ -203,6 +203,15 @@ def run_seed(run: Path) -> int:
     return json.loads(RunPaths(run).config.read_text())["settings"]["seed"]
 
 
+_SAID: set[str] = set()  # the warnings already given in this process: a report groups the same runs many times
+
+
+def _warn_once(message: str) -> None:
+    if message not in _SAID:
+        _SAID.add(message)
+        warnings.warn(message, UserWarning, stacklevel=3)
+
+
 def group_by_settings(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
     """Seeds together: one task, algorithm and settings (and learning-rate schedule) per group."""
     groups: dict[tuple[str, str], list[Path]] = {}
@@ -224,7 +233,7 @@ def group_by_settings(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
             if len(repeats) > 1:
                 kept = by_seed[seed][1]
                 others = ", ".join(str(r) for r in repeats if r != kept)
-                warnings.warn(f"{key[0]} {key[1]}, seed {seed}: {len(repeats)} runs of it, counted once: the "
-                              f"longest, {kept} (left out: {others})", UserWarning, stacklevel=2)
+                _warn_once(f"{key[0]} {key[1]}, seed {seed}: {len(repeats)} runs of it, counted once: the "
+                           f"longest (the first on a tie), {kept} (left out: {others})")
         groups[key] = sorted(run for _, run in by_seed.values())
     return groups

@@ -28,7 +28,7 @@ from discrl.callbacks import CallbackLike
 from discrl.checkpoint import write_checkpoint
 from discrl.config import Settings, SettingsError
 from discrl.envs import EnvError, EnvFailure, check_task, episode_limit, make_sampler
-from discrl.evaluation import EvalResult, FrozenPolicy
+from discrl.evaluation import EvalResult, FrozenPolicy, refuse_non_finite_observation
 from discrl.folder_checks import checkpoint_at
 from discrl.normalization import ObservationNormalizer, RewardScaler
 from discrl.observers import ObservedLoop
@@ -372,10 +372,7 @@ class Trainer(ObservedLoop):
         if obs.ndim not in (1, 2) or obs.shape[-1] != self.obs_dim:
             raise ValueError(f"observation: expected shape ({self.obs_dim},) or (N, {self.obs_dim}) for {self.env_id}; "
                              f"got {obs.shape}")
-        if not np.isfinite(obs).all():
-            bad = np.flatnonzero(~np.isfinite(obs)) if obs.ndim == 1 else np.flatnonzero(~np.isfinite(obs).all(axis=1))
-            where = "entries" if obs.ndim == 1 else "rows"
-            raise ValueError(f"observation: NaN or inf in {where} {bad[:10].tolist()}; no action can be computed")
+        refuse_non_finite_observation(obs)
         single = obs.ndim == 1
         x = torch.as_tensor(self.obs_norm.normalize_np(obs.reshape(-1, self.obs_dim)), device=self.device)
         mean = self.policy.mean(x)
