@@ -163,13 +163,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError("train needs --algo and --env (or --resume RUN)")
     folder = Path(args.resume or args.out or _default_out(args.algo, args.env, args.seed or 0))
     paths = RunPaths(folder)
-    if not args.resume and folder.exists() and not folder.is_dir():
-        raise UsageError(f"output folder {folder} is a file, not a folder")
-    if not args.resume and not paths.holds_nothing():
-        raise UsageError(f"output folder {folder} exists and is not empty (use --resume to continue a run)")
     created = not folder.exists()
-    if created:
+    if not args.resume:
         _writable_folder(folder, "output folder")
+        if not paths.holds_nothing():
+            raise UsageError(f"output folder {folder} exists and is not empty (use --resume to continue a run)")
     try:
         lock = FolderLock(paths.lock, nests=True).acquire()  # the model built below trains inside this hold
     except FolderBusy as exc:
@@ -322,10 +320,10 @@ def _run_folders(paths: list[str]) -> list[Path]:
 
     runs: list[Path] = []
     for r in map(Path, paths):  # a run folder, or one that holds run folders (a sweep's --out, docs/results)
-        is_run = RunPaths(r).eval.is_file() or RunPaths(r).config.is_file()
-        below = [] if is_run or not r.is_dir() else runs_below(r, lambda p: p.config)
         if not r.exists():
             raise UsageError(f"{r}: no such file or folder")
+        is_run = RunPaths(r).eval.is_file() or RunPaths(r).config.is_file()
+        below = [] if is_run or not r.is_dir() else runs_below(r, lambda p: p.config)
         if not is_run and not below:
             raise UsageError(f"{r} is not a run folder (no eval.csv, no config.json) and holds none")
         runs += [r] if is_run else below

@@ -220,20 +220,17 @@ def group_by_settings(runs: list[Path]) -> dict[tuple[str, str], list[Path]]:
             note = _settings_note(run)
             groups.setdefault((env, f"{label} ({note})" if note else label), []).append(run)
     for key, members in groups.items():  # a seed run again (another commit, the same trajectory) counts once
-        by_seed: dict[int, tuple[float, Path]] = {}
-        runs_of: dict[int, list[Path]] = {}
+        runs_of: dict[int, list[tuple[float, Path]]] = {}  # each seed's runs and the steps they reached
         for run in members:
             steps = read_eval(run)[0]
-            reached = float(steps[-1]) if len(steps) else 0.0
-            seed = run_seed(run)
-            runs_of.setdefault(seed, []).append(run)
-            if seed not in by_seed or reached > by_seed[seed][0]:  # the longest run of the seed, the first on a tie
-                by_seed[seed] = (reached, run)
+            runs_of.setdefault(run_seed(run), []).append((float(steps[-1]) if len(steps) else 0.0, run))
+        kept: list[Path] = []
         for seed, repeats in runs_of.items():
+            longest = max(repeats, key=lambda reached_run: reached_run[0])[1]  # max keeps the first on a tie
+            kept.append(longest)
             if len(repeats) > 1:
-                kept = by_seed[seed][1]
-                others = ", ".join(str(r) for r in repeats if r != kept)
+                others = ", ".join(str(r) for _, r in repeats if r != longest)
                 _warn_once(f"{key[0]} {key[1]}, seed {seed}: {len(repeats)} runs of it, counted once: the "
-                           f"longest (the first on a tie), {kept} (left out: {others})")
-        groups[key] = sorted(run for _, run in by_seed.values())
+                           f"longest (the first on a tie), {longest} (left out: {others})")
+        groups[key] = sorted(kept)
     return groups
