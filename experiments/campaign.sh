@@ -13,6 +13,8 @@
 # whose every run has a finished committed copy (COMMITTED, default this checkout's docs/results/campaign,
 # in COMMITTED/<the sweep's folder name>/runs/) is not run again, so on a new machine, whose run folders are
 # gone, the script goes on with the sweeps still missing; a sweep with some of its runs finished runs whole.
+# A run whose committed copy holds a packed checkpoints/latest.pt (experiments/collect.py leaves one) and has got
+# further than its run folder here is first put back from it: the sweep resumes it where the copy stopped.
 set -u
 C=${CAMPAIGN:-$HOME/campaign}
 DISCRL=${DISCRL:-discrl}
@@ -41,12 +43,37 @@ committed() {  # whether every run of a sweep (its arguments) has a finished cop
   done; done; done
 }
 
+last_row_step() {  # the global_step of a metrics.csv's last row (0 without one)
+  local step
+  step=$(tail -n 1 "$1" 2>/dev/null | cut -d, -f2)
+  case $step in ''|*[!0-9]*) echo 0 ;; *) echo "$step" ;; esac
+}
+
+restore() {  # a run of a sweep (its arguments) whose committed copy holds a packed latest.pt and is further along
+  local key= arg algo env seed out= algos=() envs=() seeds=() run copy live
+  for arg in "$@"; do
+    case $arg in --*) key=$arg; continue ;; esac
+    case $key in --algo) algos+=("$arg") ;; --env) envs+=("$arg") ;; --seeds) seeds+=("$arg") ;; --out) out=$arg ;; esac
+  done
+  for algo in "${algos[@]}"; do for env in "${envs[@]}"; do for seed in "${seeds[@]}"; do
+    run=${algo}_${env}_s${seed}
+    copy="$COMMITTED/$(basename "$out")/runs/$run" live="$out/$run"
+    [ -f "$copy/checkpoints/latest.pt" ] || continue
+    [ "$(last_row_step "$copy/metrics.csv")" -gt "$(last_row_step "$live/metrics.csv")" ] || continue
+    rm -rf "$live" && mkdir -p "$live/checkpoints"  # (a rerun behind the committed copy, if any)
+    cp "$copy/config.json" "$copy/metrics.csv" "$copy/eval.csv" "$live/"
+    cp "$copy/checkpoints/latest.pt" "$live/checkpoints/latest.pt"
+    echo "$(date -u +%FT%TZ) restored $live from $copy (rows to step $(last_row_step "$copy/metrics.csv"))"
+  done; done; done
+}
+
 sweep() {  # a sweep in the background, joined by `together`; none once a stop came or if it is committed
   [ "$stopping" = 1 ] && return
   if committed "$@"; then
     echo "$(date -u +%FT%TZ) done, committed: sweep $*"
     return
   fi
+  restore "$@"
   echo "$(date -u +%FT%TZ) sweep $*"
   $DISCRL sweep --threads 1 "$@" &
   pids+=($!)

@@ -12,6 +12,9 @@ Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/result
   trajectory from its first batch on, and the line says from which step the two differ. Such a
   committed copy is not lost when the rerun passes it: it moves to ``NAME_earlier/runs/RUN`` beside
   its folder (``NAME_earlier2`` if that is taken), so the figures quoted from it stay reproducible.
+- A live run that can go on also leaves its ``latest.pt`` there, packed (``discrl pack``: without the replay
+  store's samples, which a resume samples again), in ``runs/RUN/checkpoints/``; experiments/campaign.sh
+  starts a run whose folder is gone from it, so a new machine loses no more than the steps since the stop.
 - Every figure and table is drawn from the committed copies, so the runs whose folders are gone stay in:
   each folder's curves, diagnostics and table.md; ``TASK_all.png`` for a task whose runs sit in more than
   one campaign folder (Ant-v5 with PPO-AMBER, Humanoid-v5 with the ablations); each peers' task against
@@ -29,9 +32,12 @@ from pathlib import Path
 
 from make_results import RUN_FILES, draw
 
+from discrl.checkpoint import CheckpointError
 from discrl.config import differing_settings
+from discrl.peer_settings import PEERS
 from discrl.plotting import plot_runs
 from discrl.report import write_report
+from discrl.resample import PackError, pack_run_folder
 from discrl.run_folder import TIMING_COLUMNS, RunPaths, last_step, read_rows
 from discrl.runs import find_runs, run_label
 
@@ -88,13 +94,28 @@ def sync(live: list[Path], runs_dir: Path) -> list[str]:
             continue
         if differ_at is not None and kept:  # another trajectory: the committed one stays, beside
             aside = set_aside(dest)
-            shutil.copytree(dest, aside)
+            shutil.copytree(dest, aside, ignore=shutil.ignore_patterns("checkpoints"))  # nothing to go on from
             other += f"; the committed copy set aside in {aside}"
         dest.mkdir(parents=True, exist_ok=True)
         for name in RUN_FILES:
             shutil.copy(run / name, dest / name)
-        lines.append(f"copied  {run} -> {dest} ({mine:,} steps; was {kept:,}{other})")
+        lines.append(f"copied  {run} -> {dest} ({mine:,} steps; was {kept:,}{other}){pack_into(run, dest)}")
     return lines
+
+
+def pack_into(run: Path, dest: Path) -> str:
+    """``dest``'s checkpoints/latest.pt: the live run's, packed (``discrl pack``), so that a new machine goes on
+    from it (experiments/campaign.sh restores it); none for a finished run or a peer. What was done, for the line."""
+    config = json.loads(RunPaths(run).config.read_text())
+    done = RunPaths(run).final.is_file() and last_step(RunPaths(run).metrics) >= config.get("target_timesteps", 0)
+    if done or config.get("algo") in PEERS or not RunPaths(run).latest.is_file():
+        shutil.rmtree(RunPaths(dest).checkpoints, ignore_errors=True)
+        return ""
+    try:
+        state, size = pack_run_folder(run, dest)
+    except (PackError, CheckpointError) as exc:
+        return f"; latest.pt not packed: {exc}"
+    return f"; latest.pt packed at step {state['num_timesteps']:,} ({size / 2**20:.1f} MiB)"
 
 
 def by_task(runs: list[Path]) -> dict[str, list[Path]]:

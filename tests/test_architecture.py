@@ -20,7 +20,7 @@ LAYERS: list[set[str]] = [
     {"estimators", "objectives", "normalization", "policy", "replay", "config", "signals", "statistics", "threads",
      "checkpoint", "version", "aggregate", "locks"},
     {"algorithms", "envs", "evaluation", "run_folder", "folder_checks", "callbacks", "manifest", "peer_settings"},
-    {"rollout", "prepare", "update", "background", "observers", "runs"},
+    {"rollout", "prepare", "update", "background", "observers", "runs", "resample"},
     {"trainer", "peers"},
     {"plotting", "sweep", "report", "status", "equal_steps"},
     {"cluster"},

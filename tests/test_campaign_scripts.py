@@ -94,3 +94,26 @@ def test_campaign_sh_item_6_runs_seed_1_with_clipped_and_with_raw_actions_and_pp
         assert "--algo disc --env Humanoid-v5 --seeds 1 --jobs 1" in line
         assert "--timesteps 10000000 --set eval_interval=5 --stop-after 2000000" in line
         assert f"--set {setting} --out {tmp_path / 'c' / name}" in line
+
+
+def test_campaign_sh_puts_back_a_run_from_its_committed_packed_checkpoint_when_further_along(tmp_path: Path) -> None:
+    committed, live = tmp_path / "committed", tmp_path / "c" / "humanoid10m"
+    ten_m = {"env_id": "Humanoid-v5", "schedule": 10_000_000, "target": 10_000_000}
+    for algo, steps in (("disc", 20_480), ("ppo", 8_192)):
+        copy = committed / "humanoid10m" / "runs" / f"{algo}_Humanoid-v5_s0"
+        _committed_peer(copy, algo, steps, **ten_m)
+        (copy / "checkpoints").mkdir()
+        (copy / "checkpoints" / "latest.pt").write_text(f"packed {algo}")
+    _committed_peer(live / "disc_Humanoid-v5_s0", "disc", 4_096, **ten_m)  # a rerun from nothing, behind the copy
+    _committed_peer(live / "ppo_Humanoid-v5_s0", "ppo", 12_288, **ten_m)  # a run here further than its copy
+    out = subprocess.run(["bash", str(EXPERIMENTS / "campaign.sh")], capture_output=True, text=True, timeout=120,
+                         check=True, env={**os.environ, "CAMPAIGN": str(tmp_path / "c"), "STAGES": "2",
+                                          "COMMITTED": str(committed), "DISCRL": str(_fake_discrl(tmp_path)),
+                                          "TEN_M_ENVS": "Humanoid-v5"}).stdout
+    restored = [line for line in out.splitlines() if " restored " in line]
+    assert len(restored) == 1 and "disc_Humanoid-v5_s0" in restored[0] and "rows to step 20480" in restored[0]
+    assert (live / "disc_Humanoid-v5_s0" / "checkpoints" / "latest.pt").read_text() == "packed disc"
+    assert (live / "disc_Humanoid-v5_s0" / "metrics.csv").read_text() == (
+        committed / "humanoid10m" / "runs" / "disc_Humanoid-v5_s0" / "metrics.csv").read_text()
+    assert not (live / "ppo_Humanoid-v5_s0" / "checkpoints").exists()  # left as it was
+    assert out.index(" restored ") < out.index("SWEEP")  # before the sweep that resumes it

@@ -99,3 +99,32 @@ def test_a_live_run_with_other_settings_or_a_cut_row_does_not_replace_the_commit
     with (kept / "metrics.csv").open("a") as f:
         f.write("5")  # a row cut short, before its global_step: the last whole row counts
     assert last_step(RunPaths(kept).metrics) == 8192
+
+
+def test_a_live_run_that_can_go_on_leaves_its_latest_pt_packed_beside_its_copy(tmp_path: Path) -> None:
+    """So that a new machine goes on from it (campaign.sh restores it); a finished run's copy keeps none."""
+    import os
+    import subprocess
+
+    from discrl.checkpoint import read_checkpoint
+    from discrl.resample import is_packed
+
+    collect = _collect()
+    live, committed = tmp_path / "live" / "disc_Hopper-v5_s0", tmp_path / "docs" / "runs"
+    args = [sys.executable, "-m", "discrl.cli", "train", "--algo", "disc", "--env", "Hopper-v5", "--timesteps", "768",
+            "--threads", "1", "--no-progress", "--out", str(live)]
+    small = [x for item in ("n_steps=256", "epochs=1", "grad_steps=2", "minibatch_size=32", "eval_episodes=1",
+                            "eval_max_steps=1000", "replay_batches=2") for x in ("--set", item)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    runner = Path(__file__).parent / "data" / "fault_runner.py"  # SIGTERM in iteration 2: it stops after it
+    stopped = subprocess.run([sys.executable, str(runner), "term", "300", "--", *args[3:], *small],
+                             capture_output=True, env=env, timeout=240)
+    assert stopped.returncode == 143, stopped.stderr
+    line = collect.sync([live], committed)[0]
+    assert line.startswith("copied") and "latest.pt packed at step 512" in line, line
+    packed = read_checkpoint(RunPaths(committed / live.name).latest)
+    assert is_packed(packed) and packed["num_timesteps"] == 512
+    subprocess.run([sys.executable, "-m", "discrl.cli", "train", "--resume", str(live), "--no-progress"], check=True,
+                   capture_output=True, env=env, timeout=240)
+    line = collect.sync([live], committed)[0]
+    assert "packed" not in line and not RunPaths(committed / live.name).checkpoints.exists(), line

@@ -1,4 +1,4 @@
-"""The ``discrl`` command: train, resume, sweep, evaluate, plot and tabulate runs.
+"""The ``discrl`` command: train, resume, sweep, evaluate, plot, tabulate and pack runs.
 
 This module is over 400 lines because each subcommand's checks and refusals sit beside its
 arguments, where a reader of ``--help`` looks for them; the work itself is in the modules below.
@@ -314,6 +314,27 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_pack(args: argparse.Namespace) -> int:
+    from discrl.checkpoint import CheckpointError
+    from discrl.resample import PackError, pack_run_folder
+
+    run, out = Path(args.run), Path(args.out)
+    if not RunPaths(run).latest.is_file():
+        raise UsageError(f"{run}: no {RunPaths(run).latest.relative_to(run)} to pack (a discrl run folder has one "
+                         f"while it can go on)")
+    try:
+        state, size = pack_run_folder(run, out)
+    except (PackError, CheckpointError) as exc:
+        raise UsageError(f"{run}: cannot pack: {exc}") from None
+    except OSError as exc:
+        raise UsageError(f"{out}: {exc.strerror or exc}") from None
+    stored = len(state["replay_digests"])
+    print(f"{run} at step {state['num_timesteps']:,} packed into {out} ({size / 2**20:.1f} MiB, "
+          f"{RunPaths(run).latest.stat().st_size / 2**20:.1f} MiB unpacked): `discrl train --resume {out}` samples "
+          f"its {stored} stored batch{'es' if stored != 1 else ''} again and goes on")
+    return 0
+
+
 def _run_folders(paths: list[str]) -> list[Path]:
     """The run folders named, or below a folder named; those without an evaluation yet left out with a warning."""
     from discrl.runs import read_eval
@@ -548,6 +569,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.set_defaults(func=cmd_sweep)
 
     _add_view_parsers(sub)
+    _add_pack_parser(sub)
     return parser
 
 
@@ -567,8 +589,21 @@ def _at_steps(text: str) -> int | str:
     return round(steps)
 
 
+def _add_pack_parser(sub: argparse._SubParsersAction) -> None:
+    pack = sub.add_parser(
+        "pack", help="a run folder's copy without its replay store, to go on elsewhere (sampled again on resume)",
+        description="Copy RUN's config.json, metrics.csv and eval.csv into OUT with its latest.pt packed: the "
+                    "replay store's samples left out (most of a DISC checkpoint), the policies that sampled them "
+                    "kept, with a digest of each batch. `discrl train --resume OUT` (or a sweep over OUT) samples "
+                    "the store again and checks it against the digests: the run goes on bit-identical on a machine "
+                    "with the same CPU kernels, and says so where it cannot.")
+    pack.add_argument("run", metavar="RUN")
+    pack.add_argument("out", metavar="OUT")
+    pack.set_defaults(func=cmd_pack)
+
+
 def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
-    """``eval``, ``plot``, ``table`` and ``report``: commands that read run folders."""
+    """``eval``, ``plot``, ``table``, ``report`` and ``status``: commands that read run folders."""
     ev = sub.add_parser("eval", help="evaluate a run folder or checkpoint deterministically")
     ev.add_argument("run", metavar="RUN_OR_CHECKPOINT")
     ev.add_argument("--episodes", type=_positive, default=10, help="(default 10)")
@@ -605,6 +640,7 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     report.add_argument("--at-steps", type=_at_steps, default=None, metavar="N|common",
                         help=AT_STEPS_HELP + "; the figures show the whole runs")
     report.set_defaults(func=cmd_report)
+
 
     status = sub.add_parser("status", help="where runs stand: running, done or stopped, steps, speed, time to go",
                             description="Each run folder in RUNS (or below them): running (a process on this machine "

@@ -36,6 +36,7 @@ from discrl.peer_settings import PEERS
 from discrl.policy import ActorCritic
 from discrl.prepare import Prepared, prepare
 from discrl.replay import Batch, ReplayStore
+from discrl.resample import PACKED_KEYS, SamplingLog, is_packed, resample, sampling_start
 from discrl.rollout import Rollout, collect
 from discrl.run_folder import environment_versions
 from discrl.threads import available_threads, matmul_precision, set_threads, update_thread_count
@@ -137,6 +138,8 @@ class Trainer(ObservedLoop):
         self.obs_norm = ObservationNormalizer((self.obs_dim,), s.obs_clip, s.normalize_obs)
         self.reward_scaler = RewardScaler(s.num_envs, s.gamma, s.reward_clip, s.normalize_reward)
         self.store = ReplayStore(s.replay_batches)
+        self._sampling_log = SamplingLog()  # how the stored batches were sampled, to pack a checkpoint without them
+        self._packed: dict[str, Any] | None = None  # a packed checkpoint whose store is to be sampled again
         self.alpha_is = s.alpha_is_init
         self.iteration = 0
         self.num_timesteps = 0
@@ -213,6 +216,7 @@ class Trainer(ObservedLoop):
         clock = [time.perf_counter()]
         batch, train_returns = self._collect()  # 1. sample N steps with pi_theta_i
         self.store.append(batch)  # 2. keep the newest L batches
+        self._sampling_log.prune(len(self.store))
         clock.append(time.perf_counter())
         with matmul_precision(s.matmul_precision):
             try:
@@ -278,6 +282,8 @@ class Trainer(ObservedLoop):
         """The training environments: where a loaded or closed run's episodes stood, else fresh episodes."""
         if self.rollout is not None:
             return
+        if self._packed is not None:
+            self._sample_the_store_again()
         s = self.settings
         env = make_sampler(s.sampler, self.env_id, s.num_envs, s.env_kwargs)
         seed = s.seed + 104_729 * self.iteration
@@ -289,6 +295,7 @@ class Trainer(ObservedLoop):
             raise EnvFailure(f"starting the environments: {type(exc).__name__}: {exc}") from exc
         if state is None and len(self.store):  # the stored episodes end here: V bootstraps their last step
             self.store.cut_after_current()
+            self._sampling_log.clear()  # the stored episodes cannot be sampled again past this cut
             self.reward_scaler.returns[:] = 0.0  # and the discounted returns start again with the new episodes
             warnings.warn(f"resuming at step {self.num_timesteps} with fresh episodes, because {self._rollout_note}: "
                           f"the run goes on, but not bit-identical to one never interrupted", RuntimeWarning,
@@ -300,11 +307,29 @@ class Trainer(ObservedLoop):
                           f"kernels, where the checkpoint was written on {written}: the run goes on, but not "
                           f"bit-identical to one never interrupted", RuntimeWarning, stacklevel=3)
 
+    def _sample_the_store_again(self) -> None:
+        """A packed checkpoint's store, sampled again from its log and checked against its digests."""
+        s, state, self._packed = self.settings, self._packed, None
+        assert state is not None
+        env = make_sampler(s.sampler, self.env_id, s.num_envs, s.env_kwargs)
+        scratch = (ObservationNormalizer((self.obs_dim,), s.obs_clip, s.normalize_obs),
+                   RewardScaler(s.num_envs, s.gamma, s.reward_clip, s.normalize_reward))
+        batches, differ = resample(state, env, *scratch, s.n_steps, s.clip_actions, self.device)
+        for batch in batches:
+            self.store.append(batch)
+        if differ:
+            warnings.warn(f"resuming at step {self.num_timesteps} from a packed checkpoint: {len(differ)} of its "
+                          f"{len(batches)} stored batches came out different when sampled again (other CPU kernels "
+                          f"or library versions than where it was written?): the run goes on, but not bit-identical "
+                          f"to one never interrupted", RuntimeWarning, stacklevel=4)
+
     def _collect(self) -> tuple[Batch, list[float]]:
         s = self.settings
         assert self.rollout is not None
+        actor = self.policy.numpy_actor()
+        self._sampling_log.record(actor, sampling_start(self.rollout, self.obs_norm, self.reward_scaler, self.np_rng))
         try:
-            return collect(self.rollout, self.policy.numpy_actor(), self.obs_norm, self.reward_scaler, self.np_rng,
+            return collect(self.rollout, actor, self.obs_norm, self.reward_scaler, self.np_rng,
                            s.n_steps, s.clip_actions, self.device)
         except EnvFailure as exc:
             raise EnvFailure(f"iteration {self.iteration + 1}: {exc}") from exc.__cause__
@@ -395,7 +420,7 @@ class Trainer(ObservedLoop):
 
     def state_dict(self, include_replay: bool = False) -> dict[str, Any]:
         """Everything needed to act and to continue training: weights, optimiser, statistics, counters, RNGs."""
-        return {
+        state = {
             "algo": self.settings.algo,
             "env_id": self.env_id,
             "settings": self.settings.to_dict(),
@@ -415,9 +440,13 @@ class Trainer(ObservedLoop):
             "numpy_rng": self.np_rng.bit_generator.state,
             "replay": self.store.state_dict() if include_replay else None,
             "rollout": self._rollout_state_now() if include_replay else None,  # with the store it continues
+            "sampling_log": self._sampling_log.state_dict() if include_replay else None,  # for discrl.resample.pack
             "rollout_note": self._rollout_note,
             "cpu_capability": torch.backends.cpu.get_cpu_capability(),  # the kernels its numbers came from
         }
+        if include_replay and self._packed is not None:  # loaded packed, not yet sampled again: it stays packed
+            state.update(replay=None, **{k: self._packed[k] for k in PACKED_KEYS})
+        return state
 
     def _rollout_state_now(self) -> dict[str, Any] | None:
         if self.rollout is None:
@@ -435,6 +464,8 @@ class Trainer(ObservedLoop):
             self.rollout = None
         self._rollout_state, self.store = None, ReplayStore(self.settings.replay_batches)
         self._store_kernels = None
+        self._sampling_log.load_state_dict(state.get("sampling_log"))
+        self._packed = state if is_packed(state) else None
         self.policy.load_state_dict(state["policy"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.obs_norm.load_state_dict(state["obs_norm"])
@@ -451,8 +482,9 @@ class Trainer(ObservedLoop):
             torch.cuda.set_rng_state_all(state["cuda_rng"])
         self.np_rng = np.random.default_rng()
         self.np_rng.bit_generator.state = state["numpy_rng"]
-        if state["replay"] is not None:
-            self.store.load_state_dict(state["replay"], self.device)
+        if state["replay"] is not None or self._packed is not None:
+            if self._packed is None:
+                self.store.load_state_dict(state["replay"], self.device)
             self._rollout_state, self._rollout_note = state["rollout"], state["rollout_note"]
             self._store_kernels = state.get("cpu_capability")  # said by the learn that goes on from it
 

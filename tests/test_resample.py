@@ -1,0 +1,226 @@
+"""Packed checkpoints (``discrl pack``): a run goes on bit-identical from a checkpoint without its replay
+store's samples, which sampling again rebuilds and checks against their digests."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from discrl.checkpoint import read_checkpoint, write_checkpoint
+from discrl.resample import SamplingLog, is_packed
+from discrl.run_folder import TIMING_COLUMNS, RunPaths
+
+N_STEPS, ITERATIONS, CAPACITY = 256, 9, 4
+SETTINGS = ["n_steps=256", "epochs=2", "grad_steps=4", "minibatch_size=32", "eval_episodes=2", "eval_max_steps=2000",
+            "checkpoint_interval=1", f"replay_batches={CAPACITY}"]
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.run([sys.executable, "-m", "discrl.cli", *args], capture_output=True, text=True, timeout=240,
+                          env=env)
+
+
+def _train(algo: str, out: Path, stop_after: int) -> None:  # noqa: D103
+    args = ["train", "--algo", algo, "--env", "Hopper-v5", "--seed", "5", "--timesteps", str(N_STEPS * ITERATIONS),
+            "--stop-after", str(stop_after), "--threads", "1", "--no-progress", "--out", str(out)]
+    done = _cli(*args, *[x for item in SETTINGS for x in ("--set", item)])
+    assert done.returncode == 0, done.stderr
+
+
+def _resume(out: Path, stop_after: int = N_STEPS * ITERATIONS) -> subprocess.CompletedProcess:
+    done = _cli("train", "--resume", str(out), "--stop-after", str(stop_after), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    return done
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in csv.DictReader(f)]
+
+
+def _assert_same_run(run: Path, reference: Path) -> None:
+    for name in ("metrics.csv", "eval.csv"):
+        got, want = _rows(run / name), _rows(reference / name)
+        assert len(got) == len(want) == ITERATIONS, name
+        assert got == want, name
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("uninterrupted") / "disc"
+    _train("disc", out, N_STEPS * ITERATIONS)
+    return out
+
+
+def test_a_packed_run_goes_on_bit_identical_elsewhere(uninterrupted: Path, tmp_path: Path) -> None:
+    """From the command line, after an exact resume, whose log starts at a loaded entry: sampling again begins
+    one batch before the store."""
+    run, moved = tmp_path / "run", tmp_path / "elsewhere"
+    _train("disc", run, 3 * N_STEPS)
+    _resume(run, 5 * N_STEPS)  # the log's first entry now comes from the checkpoint, the later ones from memory
+    packed = _cli("pack", str(run), str(moved))
+    assert packed.returncode == 0, packed.stderr
+    assert f"packed into {moved}" in packed.stdout
+    state = read_checkpoint(RunPaths(moved).latest)
+    assert is_packed(state) and state["replay"] is None
+    assert len(state["replay_digests"]) == CAPACITY
+    assert state["replay_extra"] == 1  # batch 1 (the log's first, loaded) is sampled again to reach batch 2
+    assert {p.name for p in moved.iterdir()} >= {"config.json", "metrics.csv", "eval.csv", "checkpoints"}
+    resumed = _resume(moved)
+    assert "not bit-identical" not in resumed.stderr
+    _assert_same_run(moved, uninterrupted)
+
+
+API = dict(n_steps=N_STEPS, epochs=2, grad_steps=4, minibatch_size=32, eval_episodes=2, eval_max_steps=2000,
+           eval_async=False, torch_threads=1, replay_batches=CAPACITY)
+
+
+def _strip(rows: list[dict]) -> list[dict]:
+    return [{k: "nan" if v != v else v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
+def _learn(model, iterations: int, rows: list[dict], first: bool = False) -> None:  # noqa: ANN001 - a Trainer
+    model.learn(N_STEPS * iterations, callback=lambda m, row: rows.append(row), reset_num_timesteps=first,
+                schedule_timesteps=N_STEPS * ITERATIONS)
+
+
+def _moved(model, tmp_path: Path, edit=None):  # noqa: ANN001, ANN202 - Trainers; edit changes the checkpoint
+    """``model`` saved, packed and loaded again, as on another machine."""
+    from discrl.resample import pack
+
+    model.save(tmp_path / "latest.pt", include_replay=True)
+    model.close()
+    state = read_checkpoint(tmp_path / "latest.pt")
+    packed = pack(edit(state) if edit else state)
+    write_checkpoint(packed, tmp_path / "packed.pt")
+    return type(model).load(tmp_path / "packed.pt")
+
+
+@pytest.fixture(scope="module")
+def straight() -> dict[str, list[dict]]:
+    from discrl import DISC, PPO
+
+    out = {}
+    for cls in (DISC, PPO):
+        rows: list[dict] = []
+        model = cls("Hopper-v5", seed=3, **API)
+        _learn(model, ITERATIONS, rows, first=True)
+        model.close()
+        out[cls.__name__] = _strip(rows)
+    return out
+
+
+@pytest.mark.parametrize("algo", ["DISC", "PPO"])
+def test_packed_through_the_python_api_bit_identical(algo: str, straight: dict, tmp_path: Path) -> None:
+    import discrl
+
+    rows: list[dict] = []
+    model = getattr(discrl, algo)("Hopper-v5", seed=3, **API)
+    _learn(model, 6, rows, first=True)
+    model = _moved(model, tmp_path)
+    _learn(model, ITERATIONS - 6, rows)
+    model.close()
+    assert _strip(rows) == straight[algo]
+
+
+def test_a_packed_checkpoint_is_much_smaller_and_stays_packed_when_saved_before_training(tmp_path: Path) -> None:
+    from discrl import DISC
+
+    model = DISC("Hopper-v5", seed=3, **API)
+    _learn(model, 5, [], first=True)
+    model = _moved(model, tmp_path)
+    model.save(tmp_path / "again.pt", include_replay=True)  # not sampled yet: the digests, not an empty store
+    model.close()
+    again, full = read_checkpoint(tmp_path / "again.pt"), read_checkpoint(tmp_path / "latest.pt")
+    assert is_packed(again) and again["replay_digests"] == read_checkpoint(tmp_path / "packed.pt")["replay_digests"]
+    store_bytes = sum(t.numel() * t.element_size() for b in full["replay"]["batches"] for t in b.values())
+    assert (tmp_path / "packed.pt").stat().st_size < (tmp_path / "latest.pt").stat().st_size - 0.9 * store_bytes
+
+
+def test_a_checkpoint_without_a_sampling_log_packs_once_the_store_has_turned_over(straight: dict,
+                                                                                 tmp_path: Path) -> None:
+    """As a checkpoint of a discrl before packing: it resumes exactly, and packs a store's length of iterations on."""
+    from discrl import DISC
+    from discrl.resample import PackError, pack
+
+    rows: list[dict] = []
+    model = DISC("Hopper-v5", seed=3, **API)
+    _learn(model, 2, rows, first=True)
+    model.save(tmp_path / "old.pt", include_replay=True)
+    model.close()
+    state = read_checkpoint(tmp_path / "old.pt")
+    del state["sampling_log"]
+    with pytest.raises(PackError, match="covers 0 of its 2 stored batches"):
+        pack(state)
+    write_checkpoint(state, tmp_path / "old.pt")
+    model = DISC.load(tmp_path / "old.pt")
+    _learn(model, CAPACITY - 1, rows)
+    model.save(tmp_path / "soon.pt", include_replay=True)
+    with pytest.raises(PackError, match=f"covers {CAPACITY - 1} of its {CAPACITY} stored batches"):
+        pack(read_checkpoint(tmp_path / "soon.pt"))
+    _learn(model, 1, rows)
+    model = _moved(model, tmp_path)
+    _learn(model, ITERATIONS - 2 - CAPACITY, rows)
+    model.close()
+    assert _strip(rows) == straight["DISC"]
+
+
+def test_a_store_that_comes_out_different_is_said_and_the_run_goes_on(tmp_path: Path) -> None:
+    from discrl import DISC
+
+    def tamper(state: dict) -> dict:  # a stored batch as another machine's kernels would sample it
+        state["replay"]["batches"][1]["rewards"][0] += 1.0
+        return state
+
+    model = DISC("Hopper-v5", seed=3, **API)
+    _learn(model, 5, [], first=True)
+    model = _moved(model, tmp_path, tamper)
+    with pytest.warns(RuntimeWarning, match=r"1 of its 4 stored batches came out different.*not bit-identical"):
+        _learn(model, 1, rows := [])
+    model.close()
+    assert [r["iteration"] for r in rows] == [6]
+
+
+def test_pack_refusals_are_one_line(uninterrupted: Path, tmp_path: Path) -> None:
+    run, other = uninterrupted, tmp_path / "other"
+    other.mkdir()
+    config = json.loads(RunPaths(run).config.read_text())
+    RunPaths(other).config.write_text(json.dumps({**config, "env_id": "Walker2d-v5"}))
+    for args, said in [
+        ((str(run), str(run)), "is the run folder itself"),
+        ((str(tmp_path / "nothing"), str(tmp_path / "out")), "no checkpoints/latest.pt to pack"),
+        ((str(run), str(other)), "holds another run"),
+    ]:
+        refused = _cli("pack", *args)
+        assert refused.returncode == 2, (args, refused.stderr)
+        assert said in refused.stderr and refused.stderr.count("\n") == 1, refused.stderr
+
+
+class _Actor:
+    weights, biases, log_std = [], [], None
+
+
+@given(st.lists(st.booleans(), min_size=1, max_size=12), st.integers(1, 6))
+def test_the_log_keeps_a_start_at_or_before_the_oldest_stored_batch(loaded: list[bool], capacity: int) -> None:
+    """Entries loaded from a file have no start but the first; recorded ones have theirs. After each batch the log's
+    first entry has a start and, once it has logged a store's worth, lies at or before the oldest stored batch."""
+    log = SamplingLog()
+    log.load_state_dict({"start": {"at": 0}, "actors": [{"i": i} for i in range(len(loaded))]})
+    stored = min(len(loaded), capacity)
+    for i in range(3 * capacity):
+        log.record(_Actor(), {"at": len(loaded) + i})  # type: ignore[arg-type]
+        stored = min(stored + 1, capacity)
+        log.prune(stored)
+        assert log.entries[0].start is not None
+        assert log.covers(stored)
+        assert len(log.entries) < stored + len(loaded) + 1
+    assert len(log.entries) == stored  # once recorded entries fill the store, nothing older is kept
