@@ -132,6 +132,30 @@ def test_packed_through_the_python_api_bit_identical(algo: str, straight: dict, 
     assert _strip(rows) == straight[algo]
 
 
+def test_a_log_of_numpy_arrays_as_ff23b79_wrote_it_still_packs_and_goes_on_bit_identical(straight: dict,
+                                                                                        tmp_path: Path) -> None:
+    import numpy as np
+
+    from discrl import DISC
+
+    def as_arrays(state: dict) -> dict:
+        for actor in state["sampling_log"]["actors"]:
+            for k, v in actor.items():
+                actor[k] = [np.asarray(a) for a in v] if isinstance(v, list) else np.asarray(v)
+        return state
+
+    rows: list[dict] = []
+    model = DISC("Hopper-v5", seed=3, **API)
+    _learn(model, 6, rows, first=True)
+    model = _moved(model, tmp_path, as_arrays)  # packed from a checkpoint whose log holds arrays
+    model.close()
+    write_checkpoint(as_arrays(read_checkpoint(tmp_path / "packed.pt")), tmp_path / "packed.pt")  # and loaded so
+    model = DISC.load(tmp_path / "packed.pt")
+    _learn(model, ITERATIONS - 6, rows)
+    model.close()
+    assert _strip(rows) == straight["DISC"]
+
+
 def test_a_packed_checkpoint_is_much_smaller_and_stays_packed_when_saved_before_training(tmp_path: Path) -> None:
     from discrl import DISC
 

@@ -52,6 +52,19 @@ def _actor_state(actor: NumpyActor) -> dict[str, Any]:
     return {"weights": actor.weights, "biases": actor.biases, "log_std": actor.log_std}
 
 
+def _as_tensors(actor: dict[str, Any]) -> dict[str, Any]:
+    """An actor's arrays as tensors sharing their memory: a checkpoint stores those as raw bytes, where NumPy
+    arrays are pickled as strings half again as large."""
+    return {k: [torch.from_numpy(np.asarray(a)) for a in v] if isinstance(v, list) else torch.from_numpy(np.asarray(v))
+            for k, v in actor.items()}
+
+
+def _actor(state: dict[str, Any]) -> NumpyActor:
+    """The NumpyActor of a logged actor (tensors or, as first written, NumPy arrays)."""
+    weights, biases = ([np.asarray(a) for a in state[k]] for k in ("weights", "biases"))
+    return NumpyActor(weights, biases, np.asarray(state["log_std"]))
+
+
 class SamplingLog:
     """How each stored batch was sampled: its actor, and the sampling state at its start.
 
@@ -88,7 +101,7 @@ class SamplingLog:
         """The first entry's start and every entry's actor (``None`` when empty)."""
         if not self.entries:
             return None
-        return {"start": self.entries[0].start, "actors": [e.actor for e in self.entries]}
+        return {"start": self.entries[0].start, "actors": [_as_tensors(e.actor) for e in self.entries]}
 
     def load_state_dict(self, state: dict[str, Any] | None) -> None:
         self.entries = deque()
@@ -148,7 +161,8 @@ def pack(state: dict[str, Any]) -> dict[str, Any]:
     actors = state["sampling_log"]["actors"]
     extra = len(actors) - stored
     # replay_extra: the batches sampled again before the oldest stored one, to reach where it began
-    return {**state, "replay": None, "replay_capacity": replay["capacity"],
+    log = {**state["sampling_log"], "actors": [_as_tensors(a) for a in actors]}
+    return {**state, "replay": None, "sampling_log": log, "replay_capacity": replay["capacity"],
             "replay_digests": [batch_digest(b) for b in replay["batches"]], "replay_extra": extra}
 
 
@@ -169,8 +183,7 @@ def resample(
     batches = []
     try:
         for i, actor in enumerate(log["actors"]):
-            batch, _ = collect(rollout, NumpyActor(actor["weights"], actor["biases"], np.asarray(actor["log_std"])),
-                               obs_norm, reward_scaler, rng, n_steps, clip_actions, device)
+            batch, _ = collect(rollout, _actor(actor), obs_norm, reward_scaler, rng, n_steps, clip_actions, device)
             if i >= extra:
                 batches.append(batch)
     finally:
