@@ -43,9 +43,11 @@ committed() {  # whether every run of a sweep (its arguments) has a finished cop
   done; done; done
 }
 
-last_row_step() {  # the global_step of a metrics.csv's last row (0 without one)
-  local step
-  step=$(tail -n 1 "$1" 2>/dev/null | cut -d, -f2)
+last_row_step() {  # the global_step of a metrics.csv's last whole row (0 without one); a row cut short is not one
+  local step rows=1
+  [ -f "$1" ] || { echo 0; return; }
+  [ -n "$(tail -c 1 "$1")" ] && rows=2  # no newline at the end: the last line is cut short, take the one before
+  step=$(tail -n "$rows" "$1" | head -n 1 | cut -d, -f2)
   case $step in ''|*[!0-9]*) echo 0 ;; *) echo "$step" ;; esac
 }
 
@@ -60,6 +62,10 @@ restore() {  # a run of a sweep (its arguments) whose committed copy holds a pac
     copy="$COMMITTED/$(basename "$out")/runs/$run" live="$out/$run"
     [ -f "$copy/checkpoints/latest.pt" ] || continue
     [ "$(last_row_step "$copy/metrics.csv")" -gt "$(last_row_step "$live/metrics.csv")" ] || continue
+    if [ -d "$live" ] && $DISCRL status --json "$live" 2>/dev/null | grep -q '"state": "\(running\|held\)'; then
+      echo "$(date -u +%FT%TZ) not restored: $live is in use"
+      continue
+    fi
     rm -rf "$live" && mkdir -p "$live/checkpoints"  # (a rerun behind the committed copy, if any)
     cp "$copy/config.json" "$copy/metrics.csv" "$copy/eval.csv" "$live/"
     cp "$copy/checkpoints/latest.pt" "$live/checkpoints/latest.pt"

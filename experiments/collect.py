@@ -95,6 +95,7 @@ def sync(live: list[Path], runs_dir: Path) -> list[str]:
         if differ_at is not None and kept:  # another trajectory: the committed one stays, beside
             aside = set_aside(dest)
             shutil.copytree(dest, aside, ignore=shutil.ignore_patterns("checkpoints"))  # nothing to go on from
+            shutil.rmtree(RunPaths(dest).checkpoints, ignore_errors=True)  # the other trajectory's
             other += f"; the committed copy set aside in {aside}"
         dest.mkdir(parents=True, exist_ok=True)
         for name in RUN_FILES:
@@ -113,7 +114,8 @@ def pack_into(run: Path, dest: Path) -> str:
         return ""
     try:
         state, size = pack_run_folder(run, dest)
-    except (PackError, CheckpointError) as exc:
+    except (PackError, CheckpointError) as exc:  # an older packed copy would not match the rows just copied
+        shutil.rmtree(RunPaths(dest).checkpoints, ignore_errors=True)
         return f"; latest.pt not packed: {exc}"
     return f"; latest.pt packed at step {state['num_timesteps']:,} ({size / 2**20:.1f} MiB)"
 

@@ -105,7 +105,9 @@ def test_campaign_sh_puts_back_a_run_from_its_committed_packed_checkpoint_when_f
         (copy / "checkpoints").mkdir()
         (copy / "checkpoints" / "latest.pt").write_text(f"packed {algo}")
     _committed_peer(live / "disc_Humanoid-v5_s0", "disc", 4_096, **ten_m)  # a rerun from nothing, behind the copy
-    _committed_peer(live / "ppo_Humanoid-v5_s0", "ppo", 12_288, **ten_m)  # a run here further than its copy
+    _committed_peer(live / "ppo_Humanoid-v5_s0", "ppo", 12_288, **ten_m)  # a run here further than its copy,
+    with (live / "ppo_Humanoid-v5_s0" / "metrics.csv").open("a") as f:
+        f.write("7,1")  # whose last row a kill cut short: the whole rows before it count
     out = subprocess.run(["bash", str(EXPERIMENTS / "campaign.sh")], capture_output=True, text=True, timeout=120,
                          check=True, env={**os.environ, "CAMPAIGN": str(tmp_path / "c"), "STAGES": "2",
                                           "COMMITTED": str(committed), "DISCRL": str(_fake_discrl(tmp_path)),
@@ -117,3 +119,24 @@ def test_campaign_sh_puts_back_a_run_from_its_committed_packed_checkpoint_when_f
         committed / "humanoid10m" / "runs" / "disc_Humanoid-v5_s0" / "metrics.csv").read_text()
     assert not (live / "ppo_Humanoid-v5_s0" / "checkpoints").exists()  # left as it was
     assert out.index(" restored ") < out.index("SWEEP")  # before the sweep that resumes it
+
+
+def test_campaign_sh_does_not_put_back_a_run_that_a_process_holds(tmp_path: Path) -> None:
+    from discrl.locks import FolderLock
+    from discrl.run_folder import RunPaths
+
+    committed, live = tmp_path / "committed", tmp_path / "c" / "humanoid10m" / "disc_Humanoid-v5_s0"
+    ten_m = {"env_id": "Humanoid-v5", "schedule": 10_000_000, "target": 10_000_000}
+    copy = committed / "humanoid10m" / "runs" / "disc_Humanoid-v5_s0"
+    _committed_peer(copy, "disc", 20_480, **ten_m)
+    (copy / "checkpoints").mkdir()
+    (copy / "checkpoints" / "latest.pt").write_text("packed")
+    _committed_peer(live, "disc", 4_096, **ten_m)
+    with FolderLock(RunPaths(live).lock):  # a run training there now
+        out = subprocess.run(["bash", str(EXPERIMENTS / "campaign.sh")], capture_output=True, text=True,
+                             timeout=120, check=True,
+                             env={**os.environ, "CAMPAIGN": str(tmp_path / "c"), "STAGES": "2",
+                                  "COMMITTED": str(committed), "DISCRL": str(_fake_discrl(tmp_path)),
+                                  "TEN_M_ENVS": "Humanoid-v5"}).stdout
+    assert f"not restored: {live} is in use" in out
+    assert not (live / "checkpoints").exists() and "4096" in (live / "metrics.csv").read_text()

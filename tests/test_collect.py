@@ -106,7 +106,7 @@ def test_a_live_run_that_can_go_on_leaves_its_latest_pt_packed_beside_its_copy(t
     import os
     import subprocess
 
-    from discrl.checkpoint import read_checkpoint
+    from discrl.checkpoint import read_checkpoint, write_checkpoint
     from discrl.resample import is_packed
 
     collect = _collect()
@@ -124,6 +124,11 @@ def test_a_live_run_that_can_go_on_leaves_its_latest_pt_packed_beside_its_copy(t
     assert line.startswith("copied") and "latest.pt packed at step 512" in line, line
     packed = read_checkpoint(RunPaths(committed / live.name).latest)
     assert is_packed(packed) and packed["num_timesteps"] == 512
+    unlogged = read_checkpoint(RunPaths(live).latest)  # as one of a discrl before the log: it cannot pack yet
+    write_checkpoint({**unlogged, "sampling_log": None}, RunPaths(live).latest)
+    line = collect.sync([live], committed)[0]
+    assert "latest.pt not packed: its sampling log covers 0" in line, line
+    assert not RunPaths(committed / live.name).checkpoints.exists()  # the older packed copy is not left behind
     subprocess.run([sys.executable, "-m", "discrl.cli", "train", "--resume", str(live), "--no-progress"], check=True,
                    capture_output=True, env=env, timeout=240)
     line = collect.sync([live], committed)[0]

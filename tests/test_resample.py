@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -215,18 +216,61 @@ def test_a_store_that_comes_out_different_is_said_and_the_run_goes_on(tmp_path: 
 
 
 def test_pack_refusals_are_one_line(uninterrupted: Path, tmp_path: Path) -> None:
-    run, other = uninterrupted, tmp_path / "other"
-    other.mkdir()
+    run, other, broken, bare = tmp_path / "run", tmp_path / "other", tmp_path / "broken", tmp_path / "bare"
+    shutil.copytree(uninterrupted, run)
     config = json.loads(RunPaths(run).config.read_text())
-    RunPaths(other).config.write_text(json.dumps({**config, "env_id": "Walker2d-v5"}))
+    for folder, text in ((other, json.dumps({**config, "env_id": "Walker2d-v5"})), (broken, "[]")):
+        folder.mkdir()
+        RunPaths(folder).config.write_text(text)
+    shutil.copytree(RunPaths(run).checkpoints, RunPaths(bare).checkpoints)  # a checkpoint without its config.json
     for args, said in [
         ((str(run), str(run)), "is the run folder itself"),
         ((str(tmp_path / "nothing"), str(tmp_path / "out")), "no checkpoints/latest.pt to pack"),
         ((str(run), str(other)), "holds another run"),
+        ((str(run), str(broken)), "is not a run's config.json"),
+        ((str(bare), str(tmp_path / "out")), "has no config.json"),
     ]:
         refused = _cli("pack", *args)
         assert refused.returncode == 2, (args, refused.stderr)
         assert said in refused.stderr and refused.stderr.count("\n") == 1, refused.stderr
+
+
+def test_a_task_whose_simulator_cannot_be_saved_is_refused_with_why() -> None:
+    from discrl import PPO
+    from discrl.resample import PackError, pack
+
+    model = PPO("Pendulum-v1", seed=0, n_steps=64, epochs=1, grad_steps=2, minibatch_size=16, eval_interval=0)
+    model.learn(128)
+    state = model.state_dict(include_replay=True)
+    model.close()
+    with pytest.raises(PackError, match="cannot be put back.*only runs on tasks whose simulator can be saved"):
+        pack(state)
+
+
+def test_a_resampling_cut_short_leaves_the_checkpoint_packed_to_try_again(straight: dict, tmp_path: Path,
+                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    import discrl.trainer
+    from discrl import DISC
+
+    rows: list[dict] = []
+    model = DISC("Hopper-v5", seed=3, **API)
+    _learn(model, 6, rows, first=True)
+    model = _moved(model, tmp_path)
+    real = discrl.trainer.resample
+
+    def interrupted(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202 - Ctrl-C half-way through sampling again
+        real(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(discrl.trainer, "resample", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _learn(model, 1, rows)
+    model.save(tmp_path / "after.pt", include_replay=True)
+    assert is_packed(read_checkpoint(tmp_path / "after.pt"))  # not a checkpoint with an empty store
+    monkeypatch.setattr(discrl.trainer, "resample", real)
+    _learn(model, ITERATIONS - 6, rows)
+    model.close()
+    assert _strip(rows) == straight["DISC"]
 
 
 class _Actor:

@@ -7,8 +7,9 @@ synced, so that a crash at any moment leaves the old or the new checkpoint whole
 with the SHA-256 of its bytes, so a file cut short or with a flipped bit is caught on reading.
 Both ways the file is streamed, never held in memory whole: a replay buffer of gigabytes costs
 its own size once, not once per copy of the file's bytes.
-Format versions: 1 (no checksum, no environment state: discrl before this module's version 2) is
-migrated on reading.
+Format versions: 1 (no checksum, no environment state: discrl before this module's version 2) and 2
+(no sampling log, and never packed: discrl before ``discrl pack``) are migrated on reading; a discrl
+that reads up to 2 refuses a format-3 file instead of taking a packed one for a run without a store.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ __all__ = [
     "newest_checkpoint",
 ]
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 FOOTER = b"\ndiscrl-sha256:"  # then 64 hex digits and a newline
 _FOOTER_LEN = len(FOOTER) + 64 + 1
 CHUNK = 1 << 22  # bytes read at a time for the checksum
@@ -47,8 +48,12 @@ def _to_v2(state: dict[str, Any]) -> dict[str, Any]:
     return {**state, "rollout": None, "rollout_note": note}
 
 
+def _to_v3(state: dict[str, Any]) -> dict[str, Any]:
+    return {**state, "sampling_log": state.get("sampling_log")}  # ff23b79 wrote format 2 with a log already
+
+
 # version -> the function that turns that version's dictionary into the next version's
-MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {1: _to_v2}
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {1: _to_v2, 2: _to_v3}
 
 
 class CheckpointError(ValueError):

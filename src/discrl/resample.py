@@ -150,10 +150,13 @@ def pack(state: dict[str, Any]) -> dict[str, Any]:
     replay = state.get("replay")
     if replay is None or not replay["batches"]:
         raise PackError("it holds no replay store (a discrl run's latest.pt has one, its final.pt not)")
+    if state.get("rollout") is None:
+        raise PackError(f"its training episodes cannot be put back ({state.get('rollout_note')}), and sampling again "
+                        f"starts from them: only runs on tasks whose simulator can be saved (MuJoCo's) pack")
     log = SamplingLog()
     log.load_state_dict(state.get("sampling_log"))
     stored = len(replay["batches"])
-    if not log.covers(stored) or state.get("rollout") is None:
+    if not log.covers(stored):
         have = len(log.entries)
         raise PackError(f"its sampling log covers {have} of its {stored} stored batches (it was written by a discrl "
                         f"without one, or the run resumed with fresh episodes since); train on for "
@@ -188,8 +191,19 @@ def resample(
                 batches.append(batch)
     finally:
         env.close()
+    if len(batches) != len(digests):  # an inconsistent file: nothing of it can be trusted to match
+        return batches, list(range(max(len(batches), len(digests))))
     differ = [i for i, (b, d) in enumerate(zip(batches, digests)) if batch_digest(b) != d]
     return batches, differ
+
+
+def _whose(config: Path) -> tuple[Any, ...]:
+    """The algorithm, task and seed a config.json names (``PackError`` for one that is not a run's)."""
+    try:
+        values = json.loads(config.read_text())
+        return values.get("algo"), values.get("env_id"), (values.get("settings") or {}).get("seed")
+    except (ValueError, AttributeError) as exc:
+        raise PackError(f"{config} is not a run's config.json ({type(exc).__name__}: {exc})") from None
 
 
 def pack_run_folder(run: Path, out: Path) -> tuple[dict[str, Any], int]:
@@ -202,12 +216,10 @@ def pack_run_folder(run: Path, out: Path) -> tuple[dict[str, Any], int]:
     src, dst = RunPaths(run), RunPaths(out)
     if out.resolve() == run.resolve():
         raise PackError(f"{out} is the run folder itself: give another folder to pack it into")
-    if dst.config.is_file():
-        mine, theirs = (json.loads(p.config.read_text()) for p in (src, dst))
-        names = ("algo", "env_id")
-        if [mine.get(k) for k in names] + [mine["settings"].get("seed")] != [theirs.get(k) for k in names] + [
-                (theirs.get("settings") or {}).get("seed")]:
-            raise PackError(f"{out} holds another run ({dst.config}): give a new folder, or this run's own copy")
+    if not src.config.is_file():
+        raise PackError(f"{run} has no {src.config.name}: it is not a run folder")
+    if dst.config.is_file() and _whose(dst.config) != _whose(src.config):
+        raise PackError(f"{out} holds another run ({dst.config}): give a new folder, or this run's own copy")
     state = pack(read_checkpoint(src.latest))
     dst.checkpoints.mkdir(parents=True, exist_ok=True)
     for name in ("config", "metrics", "eval"):

@@ -309,7 +309,7 @@ class Trainer(ObservedLoop):
 
     def _sample_the_store_again(self) -> None:
         """A packed checkpoint's store, sampled again from its log and checked against its digests."""
-        s, state, self._packed = self.settings, self._packed, None
+        s, state = self.settings, self._packed
         assert state is not None
         env = make_sampler(s.sampler, self.env_id, s.num_envs, s.env_kwargs)
         scratch = (ObservationNormalizer((self.obs_dim,), s.obs_clip, s.normalize_obs),
@@ -317,6 +317,7 @@ class Trainer(ObservedLoop):
         batches, differ = resample(state, env, *scratch, s.n_steps, s.clip_actions, self.device)
         for batch in batches:
             self.store.append(batch)
+        self._packed = None  # only now: an interrupted resampling leaves the checkpoint packed, to be tried again
         if differ:
             warnings.warn(f"resuming at step {self.num_timesteps} from a packed checkpoint: {len(differ)} of its "
                           f"{len(batches)} stored batches came out different when sampled again (other CPU kernels "
@@ -327,12 +328,14 @@ class Trainer(ObservedLoop):
         s = self.settings
         assert self.rollout is not None
         actor = self.policy.numpy_actor()
-        self._sampling_log.record(actor, sampling_start(self.rollout, self.obs_norm, self.reward_scaler, self.np_rng))
+        start = sampling_start(self.rollout, self.obs_norm, self.reward_scaler, self.np_rng)
         try:
-            return collect(self.rollout, actor, self.obs_norm, self.reward_scaler, self.np_rng,
-                           s.n_steps, s.clip_actions, self.device)
+            sampled = collect(self.rollout, actor, self.obs_norm, self.reward_scaler, self.np_rng,
+                              s.n_steps, s.clip_actions, self.device)
         except EnvFailure as exc:
             raise EnvFailure(f"iteration {self.iteration + 1}: {exc}") from exc.__cause__
+        self._sampling_log.record(actor, start)  # once the batch exists: the store takes it next
+        return sampled
 
     def _prepare(self) -> Prepared:
         p = prepare(self.settings, self.store, self.policy, self.obs_norm, self.reward_scaler, self.device,
