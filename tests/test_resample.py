@@ -99,10 +99,11 @@ def _moved(model, tmp_path: Path, edit=None):  # noqa: ANN001, ANN202 - Trainers
     from discrl.resample import pack
 
     model.save(tmp_path / "latest.pt", include_replay=True)
+    if edit is None:  # the Python API's own way
+        model.save(tmp_path / "packed.pt", include_replay=True, packed=True)
     model.close()
-    state = read_checkpoint(tmp_path / "latest.pt")
-    packed = pack(edit(state) if edit else state)
-    write_checkpoint(packed, tmp_path / "packed.pt")
+    if edit is not None:
+        write_checkpoint(pack(edit(read_checkpoint(tmp_path / "latest.pt"))), tmp_path / "packed.pt")
     return type(model).load(tmp_path / "packed.pt")
 
 

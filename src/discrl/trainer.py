@@ -36,7 +36,7 @@ from discrl.peer_settings import PEERS
 from discrl.policy import ActorCritic
 from discrl.prepare import Prepared, prepare
 from discrl.replay import Batch, ReplayStore
-from discrl.resample import PACKED_KEYS, SamplingLog, is_packed, resample, sampling_start
+from discrl.resample import PACKED_KEYS, SamplingLog, is_packed, pack, resample, sampling_start
 from discrl.rollout import Rollout, collect
 from discrl.run_folder import environment_versions
 from discrl.threads import available_threads, matmul_precision, set_threads, update_thread_count
@@ -491,12 +491,17 @@ class Trainer(ObservedLoop):
             self._rollout_state, self._rollout_note = state["rollout"], state["rollout_note"]
             self._store_kernels = state.get("cpu_capability")  # said by the learn that goes on from it
 
-    def save(self, path: str | Path, include_replay: bool = False, previous: str | Path | None = None) -> None:
+    def save(self, path: str | Path, include_replay: bool = False, previous: str | Path | None = None,
+             packed: bool = False) -> None:
         """Everything needed to act; with ``include_replay`` also the store and the episodes, to continue exactly.
 
-        ``previous``: keep the checkpoint that ``path`` replaces under this name.
+        ``previous``: keep the checkpoint that ``path`` replaces under this name. ``packed`` (with
+        ``include_replay``): the store's samples left out, to be sampled again on loading (``discrl pack``;
+        ``discrl.resample.PackError`` where that cannot be done yet, or at all).
         """
-        write_checkpoint(self.state_dict(include_replay), Path(path), Path(previous) if previous else None)
+        state = self.state_dict(include_replay)
+        write_checkpoint(pack(state) if packed and include_replay else state, Path(path),
+                         Path(previous) if previous else None)
 
     @classmethod
     def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None) -> Trainer:
