@@ -13,12 +13,14 @@
 # whose every run has a finished committed copy (COMMITTED, default this checkout's docs/results/campaign,
 # in COMMITTED/<the sweep's folder name>/runs/) is not run again, so on a new machine, whose run folders are
 # gone, the script goes on with the sweeps still missing; a sweep with some of its runs finished runs whole.
-# A run whose committed copy holds a packed checkpoints/latest.pt (experiments/collect.py leaves one) and has got
-# further than its run folder here is first put back from it: the sweep resumes it where the copy stopped.
+# RESUME (default this checkout's checkpoints/campaign) holds each run packed at the last stop (experiments/
+# collect.py writes RESUME/<the sweep's folder name>/RUN): a run whose packed folder has got further than its run
+# folder here is first put back from it, and the sweep resumes it where it stopped.
 set -u
 C=${CAMPAIGN:-$HOME/campaign}
 DISCRL=${DISCRL:-discrl}
 COMMITTED=${COMMITTED:-$(dirname "$0")/../docs/results/campaign}
+RESUME=${RESUME:-$(dirname "$0")/../checkpoints/campaign}
 export OMP_NUM_THREADS=1
 STAGES=${STAGES:-1 6 2 4 5}
 mkdir -p "$C"
@@ -51,7 +53,7 @@ last_row_step() {  # the global_step of a metrics.csv's last whole row (0 withou
   case $step in ''|*[!0-9]*) echo 0 ;; *) echo "$step" ;; esac
 }
 
-restore() {  # a run of a sweep (its arguments) whose committed copy holds a packed latest.pt and is further along
+restore() {  # a run of a sweep (its arguments) packed in RESUME further along than its folder here
   local key= arg algo env seed out= algos=() envs=() seeds=() run copy live
   for arg in "$@"; do
     case $arg in --*) key=$arg; continue ;; esac
@@ -59,7 +61,7 @@ restore() {  # a run of a sweep (its arguments) whose committed copy holds a pac
   done
   for algo in "${algos[@]}"; do for env in "${envs[@]}"; do for seed in "${seeds[@]}"; do
     run=${algo}_${env}_s${seed}
-    copy="$COMMITTED/$(basename "$out")/runs/$run" live="$out/$run"
+    copy="$RESUME/$(basename "$out")/$run" live="$out/$run"
     [ -f "$copy/checkpoints/latest.pt" ] || continue
     [ "$(last_row_step "$copy/metrics.csv")" -gt "$(last_row_step "$live/metrics.csv")" ] || continue
     if [ -d "$live" ] && $DISCRL status --json "$live" 2>/dev/null | grep -q '"state": "\(running\|held\)'; then

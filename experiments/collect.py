@@ -12,9 +12,11 @@ Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/result
   trajectory from its first batch on, and the line says from which step the two differ. Such a
   committed copy is not lost when the rerun passes it: it moves to ``NAME_earlier/runs/RUN`` beside
   its folder (``NAME_earlier2`` if that is taken), so the figures quoted from it stay reproducible.
-- A live run that can go on also leaves its ``latest.pt`` there, packed (``discrl pack``: without the replay
-  store's samples, which a resume samples again), in ``runs/RUN/checkpoints/``; experiments/campaign.sh
-  starts a run whose folder is gone from it, so a new machine loses no more than the steps since the stop.
+- A live campaign run that can go on is also packed (``discrl pack``: its CSVs and latest.pt without the replay
+  store's samples, which a resume samples again) into ``RESUME/NAME/RUN`` (default ``checkpoints/campaign``
+  in this checkout), whether or not its rows replaced the committed copy: that folder is where it stands,
+  and experiments/campaign.sh puts a run back from it when the run's own folder is gone or behind, so a new
+  machine loses no more than the steps since the stop. A finished run's, or one that cannot pack yet, is removed.
 - Every figure and table is drawn from the committed copies, so the runs whose folders are gone stay in:
   each folder's curves, diagnostics and table.md; ``TASK_all.png`` for a task whose runs sit in more than
   one campaign folder (Ant-v5 with PPO-AMBER, Humanoid-v5 with the ablations); each peers' task against
@@ -94,30 +96,29 @@ def sync(live: list[Path], runs_dir: Path) -> list[str]:
             continue
         if differ_at is not None and kept:  # another trajectory: the committed one stays, beside
             aside = set_aside(dest)
-            shutil.copytree(dest, aside, ignore=shutil.ignore_patterns("checkpoints"))  # nothing to go on from
-            shutil.rmtree(RunPaths(dest).checkpoints, ignore_errors=True)  # the other trajectory's
+            shutil.copytree(dest, aside)
             other += f"; the committed copy set aside in {aside}"
         dest.mkdir(parents=True, exist_ok=True)
         for name in RUN_FILES:
             shutil.copy(run / name, dest / name)
-        lines.append(f"copied  {run} -> {dest} ({mine:,} steps; was {kept:,}{other}){pack_into(run, dest)}")
+        lines.append(f"copied  {run} -> {dest} ({mine:,} steps; was {kept:,}{other})")
     return lines
 
 
-def pack_into(run: Path, dest: Path) -> str:
-    """``dest``'s checkpoints/latest.pt: the live run's, packed (``discrl pack``), so that a new machine goes on
-    from it (experiments/campaign.sh restores it); none for a finished run or a peer. What was done, for the line."""
+def pack_into(run: Path, dest: Path) -> str | None:
+    """``dest``: the live run packed (``discrl pack``), so that a new machine goes on from it (experiments/
+    campaign.sh restores it); removed for a finished run, a peer's or one that cannot pack yet. The line to say."""
     config = json.loads(RunPaths(run).config.read_text())
     done = RunPaths(run).final.is_file() and last_step(RunPaths(run).metrics) >= config.get("target_timesteps", 0)
     if done or config.get("algo") in PEERS or not RunPaths(run).latest.is_file():
-        shutil.rmtree(RunPaths(dest).checkpoints, ignore_errors=True)
-        return ""
+        shutil.rmtree(dest, ignore_errors=True)
+        return None
     try:
         state, size = pack_run_folder(run, dest)
-    except (PackError, CheckpointError) as exc:  # an older packed copy would not match the rows just copied
-        shutil.rmtree(RunPaths(dest).checkpoints, ignore_errors=True)
-        return f"; latest.pt not packed: {exc}"
-    return f"; latest.pt packed at step {state['num_timesteps']:,} ({size / 2**20:.1f} MiB)"
+    except (PackError, CheckpointError) as exc:  # an older packed copy would go on from further back than it says
+        shutil.rmtree(dest, ignore_errors=True)
+        return f"not packed {run}: {exc}"
+    return f"packed  {run} -> {dest} (step {state['num_timesteps']:,}, {size / 2**20:.1f} MiB)"
 
 
 def by_task(runs: list[Path]) -> dict[str, list[Path]]:
@@ -136,6 +137,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--campaign", type=Path, default=Path.home() / "campaign")
     parser.add_argument("--docs", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "results")
+    parser.add_argument("--resume", type=Path, default=Path(__file__).resolve().parents[1] / "checkpoints" / "campaign",
+                        help="where each campaign run that can go on is packed (experiments/campaign.sh's RESUME)")
     args = parser.parse_args()
     campaign, peers = args.docs / "campaign", args.docs / "peers"
 
@@ -148,6 +151,8 @@ def main() -> None:
                 print("\n".join(sync(find_runs([task]), peers / "runs")))
         else:
             print("\n".join(sync(find_runs([folder]), campaign / folder.name / "runs")))
+            packed = (pack_into(run, args.resume / folder.name / run.name) for run in find_runs([folder]))
+            print("\n".join(line for line in packed if line))
 
     folders_of: dict[str, list[list[Path]]] = {}  # a task's runs in each campaign folder
     for folder in sorted(p for p in campaign.iterdir() if (p / "runs").is_dir()) if campaign.is_dir() else []:

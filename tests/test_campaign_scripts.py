@@ -96,11 +96,11 @@ def test_campaign_sh_item_6_runs_seed_1_with_clipped_and_with_raw_actions_and_pp
         assert f"--set {setting} --out {tmp_path / 'c' / name}" in line
 
 
-def test_campaign_sh_puts_back_a_run_from_its_committed_packed_checkpoint_when_further_along(tmp_path: Path) -> None:
-    committed, live = tmp_path / "committed", tmp_path / "c" / "humanoid10m"
+def test_campaign_sh_puts_back_a_run_from_its_packed_folder_when_further_along(tmp_path: Path) -> None:
+    resume, live = tmp_path / "resume", tmp_path / "c" / "humanoid10m"
     ten_m = {"env_id": "Humanoid-v5", "schedule": 10_000_000, "target": 10_000_000}
     for algo, steps in (("disc", 20_480), ("ppo", 8_192)):
-        copy = committed / "humanoid10m" / "runs" / f"{algo}_Humanoid-v5_s0"
+        copy = resume / "humanoid10m" / f"{algo}_Humanoid-v5_s0"
         _committed_peer(copy, algo, steps, **ten_m)
         (copy / "checkpoints").mkdir()
         (copy / "checkpoints" / "latest.pt").write_text(f"packed {algo}")
@@ -110,13 +110,13 @@ def test_campaign_sh_puts_back_a_run_from_its_committed_packed_checkpoint_when_f
         f.write("7,1")  # whose last row a kill cut short: the whole rows before it count
     out = subprocess.run(["bash", str(EXPERIMENTS / "campaign.sh")], capture_output=True, text=True, timeout=120,
                          check=True, env={**os.environ, "CAMPAIGN": str(tmp_path / "c"), "STAGES": "2",
-                                          "COMMITTED": str(committed), "DISCRL": str(_fake_discrl(tmp_path)),
-                                          "TEN_M_ENVS": "Humanoid-v5"}).stdout
+                                          "COMMITTED": str(tmp_path / "none"), "RESUME": str(resume),
+                                          "DISCRL": str(_fake_discrl(tmp_path)), "TEN_M_ENVS": "Humanoid-v5"}).stdout
     restored = [line for line in out.splitlines() if " restored " in line]
     assert len(restored) == 1 and "disc_Humanoid-v5_s0" in restored[0] and "rows to step 20480" in restored[0]
     assert (live / "disc_Humanoid-v5_s0" / "checkpoints" / "latest.pt").read_text() == "packed disc"
     assert (live / "disc_Humanoid-v5_s0" / "metrics.csv").read_text() == (
-        committed / "humanoid10m" / "runs" / "disc_Humanoid-v5_s0" / "metrics.csv").read_text()
+        resume / "humanoid10m" / "disc_Humanoid-v5_s0" / "metrics.csv").read_text()
     assert not (live / "ppo_Humanoid-v5_s0" / "checkpoints").exists()  # left as it was
     assert out.index(" restored ") < out.index("SWEEP")  # before the sweep that resumes it
 
@@ -125,9 +125,9 @@ def test_campaign_sh_does_not_put_back_a_run_that_a_process_holds(tmp_path: Path
     from discrl.locks import FolderLock
     from discrl.run_folder import RunPaths
 
-    committed, live = tmp_path / "committed", tmp_path / "c" / "humanoid10m" / "disc_Humanoid-v5_s0"
+    resume, live = tmp_path / "resume", tmp_path / "c" / "humanoid10m" / "disc_Humanoid-v5_s0"
     ten_m = {"env_id": "Humanoid-v5", "schedule": 10_000_000, "target": 10_000_000}
-    copy = committed / "humanoid10m" / "runs" / "disc_Humanoid-v5_s0"
+    copy = resume / "humanoid10m" / "disc_Humanoid-v5_s0"
     _committed_peer(copy, "disc", 20_480, **ten_m)
     (copy / "checkpoints").mkdir()
     (copy / "checkpoints" / "latest.pt").write_text("packed")
@@ -136,7 +136,7 @@ def test_campaign_sh_does_not_put_back_a_run_that_a_process_holds(tmp_path: Path
         out = subprocess.run(["bash", str(EXPERIMENTS / "campaign.sh")], capture_output=True, text=True,
                              timeout=120, check=True,
                              env={**os.environ, "CAMPAIGN": str(tmp_path / "c"), "STAGES": "2",
-                                  "COMMITTED": str(committed), "DISCRL": str(_fake_discrl(tmp_path)),
-                                  "TEN_M_ENVS": "Humanoid-v5"}).stdout
+                                  "COMMITTED": str(tmp_path / "none"), "RESUME": str(resume),
+                                  "DISCRL": str(_fake_discrl(tmp_path)), "TEN_M_ENVS": "Humanoid-v5"}).stdout
     assert f"not restored: {live} is in use" in out
     assert not (live / "checkpoints").exists() and "4096" in (live / "metrics.csv").read_text()

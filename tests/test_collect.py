@@ -101,8 +101,8 @@ def test_a_live_run_with_other_settings_or_a_cut_row_does_not_replace_the_commit
     assert last_step(RunPaths(kept).metrics) == 8192
 
 
-def test_a_live_run_that_can_go_on_leaves_its_latest_pt_packed_beside_its_copy(tmp_path: Path) -> None:
-    """So that a new machine goes on from it (campaign.sh restores it); a finished run's copy keeps none."""
+def test_a_live_run_that_can_go_on_is_packed_where_campaign_sh_restores_it(tmp_path: Path) -> None:
+    """Whether or not its rows replace the committed copy; a finished run, or one that cannot pack yet, has none."""
     import os
     import subprocess
 
@@ -110,26 +110,26 @@ def test_a_live_run_that_can_go_on_leaves_its_latest_pt_packed_beside_its_copy(t
     from discrl.resample import is_packed
 
     collect = _collect()
-    live, committed = tmp_path / "live" / "disc_Hopper-v5_s0", tmp_path / "docs" / "runs"
-    args = [sys.executable, "-m", "discrl.cli", "train", "--algo", "disc", "--env", "Hopper-v5", "--timesteps", "768",
-            "--threads", "1", "--no-progress", "--out", str(live)]
+    live, resume = tmp_path / "live" / "disc_Hopper-v5_s0", tmp_path / "resume" / "disc_Hopper-v5_s0"
+    args = ["train", "--algo", "disc", "--env", "Hopper-v5", "--timesteps", "768", "--threads", "1", "--no-progress",
+            "--out", str(live)]
     small = [x for item in ("n_steps=256", "epochs=1", "grad_steps=2", "minibatch_size=32", "eval_episodes=1",
                             "eval_max_steps=1000", "replay_batches=2") for x in ("--set", item)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     runner = Path(__file__).parent / "data" / "fault_runner.py"  # SIGTERM in iteration 2: it stops after it
-    stopped = subprocess.run([sys.executable, str(runner), "term", "300", "--", *args[3:], *small],
+    stopped = subprocess.run([sys.executable, str(runner), "term", "300", "--", *args, *small],
                              capture_output=True, env=env, timeout=240)
     assert stopped.returncode == 143, stopped.stderr
-    line = collect.sync([live], committed)[0]
-    assert line.startswith("copied") and "latest.pt packed at step 512" in line, line
-    packed = read_checkpoint(RunPaths(committed / live.name).latest)
-    assert is_packed(packed) and packed["num_timesteps"] == 512
+    line = collect.pack_into(live, resume)
+    assert line is not None and line.startswith("packed") and "step 512" in line, line
+    assert is_packed(read_checkpoint(RunPaths(resume).latest))
+    assert last_step(RunPaths(resume).metrics) == 512  # its rows, to the checkpoint's step
     unlogged = read_checkpoint(RunPaths(live).latest)  # as one of a discrl before the log: it cannot pack yet
     write_checkpoint({**unlogged, "sampling_log": None}, RunPaths(live).latest)
-    line = collect.sync([live], committed)[0]
-    assert "latest.pt not packed: its sampling log covers 0" in line, line
-    assert not RunPaths(committed / live.name).checkpoints.exists()  # the older packed copy is not left behind
+    line = collect.pack_into(live, resume)
+    assert line is not None and "not packed" in line and "sampling log covers 0" in line, line
+    assert not resume.exists()  # the older packed folder is not left to go on from further back than it says
     subprocess.run([sys.executable, "-m", "discrl.cli", "train", "--resume", str(live), "--no-progress"], check=True,
                    capture_output=True, env=env, timeout=240)
-    line = collect.sync([live], committed)[0]
-    assert "packed" not in line and not RunPaths(committed / live.name).checkpoints.exists(), line
+    resume.mkdir(parents=True)
+    assert collect.pack_into(live, resume) is None and not resume.exists()  # finished: nothing to go on from
