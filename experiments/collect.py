@@ -34,7 +34,7 @@ from pathlib import Path
 
 from make_results import RUN_FILES, draw
 
-from discrl.checkpoint import CheckpointError
+from discrl.checkpoint import CheckpointError, read_checkpoint
 from discrl.config import differing_settings
 from discrl.peer_settings import PEERS
 from discrl.plotting import plot_runs
@@ -108,12 +108,12 @@ def sync(live: list[Path], runs_dir: Path) -> list[str]:
 def pack_into(run: Path, dest: Path) -> str | None:
     """``dest``: the live run packed (``discrl pack``), so that a new machine goes on from it (experiments/
     campaign.sh restores it); removed for a finished run, a peer's or one that cannot pack yet. The line to say."""
-    config = json.loads(RunPaths(run).config.read_text())
-    done = RunPaths(run).final.is_file() and last_step(RunPaths(run).metrics) >= config.get("target_timesteps", 0)
-    if done or config.get("algo") in PEERS or not RunPaths(run).latest.is_file():
-        shutil.rmtree(dest, ignore_errors=True)
-        return None
+    config, latest = json.loads(RunPaths(run).config.read_text()), RunPaths(run).latest
     try:
+        if config.get("algo") in PEERS or not latest.is_file() or (
+                read_checkpoint(latest, tensors=False)["num_timesteps"] >= config.get("target_timesteps", 0)):
+            shutil.rmtree(dest, ignore_errors=True)  # finished (its checkpoint at the target), or not ours to pack
+            return None
         state, size = pack_run_folder(run, dest)
     except (PackError, CheckpointError) as exc:  # an older packed copy would go on from further back than it says
         shutil.rmtree(dest, ignore_errors=True)

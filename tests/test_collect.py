@@ -120,6 +120,9 @@ def test_a_live_run_that_can_go_on_is_packed_where_campaign_sh_restores_it(tmp_p
     stopped = subprocess.run([sys.executable, str(runner), "term", "300", "--", *args, *small],
                              capture_output=True, env=env, timeout=240)
     assert stopped.returncode == 143, stopped.stderr
+    metrics = RunPaths(live).metrics.read_text()
+    last = metrics.splitlines()[-1].split(",")
+    RunPaths(live).metrics.write_text(metrics + ",".join(["3", "768", *last[2:]]) + "\n")  # a row past latest.pt
     line = collect.pack_into(live, resume)
     assert line is not None and line.startswith("packed") and "step 512" in line, line
     assert is_packed(read_checkpoint(RunPaths(resume).latest))

@@ -30,7 +30,7 @@ from discrl.peer_settings import PEERS
 from discrl.policy import NumpyActor
 from discrl.replay import Batch
 from discrl.rollout import Rollout, collect
-from discrl.run_folder import RunPaths
+from discrl.run_folder import RunPaths, cut_after
 
 __all__ = ["SamplingLog", "PackError", "PACKED_KEYS", "sampling_start", "batch_digest", "pack", "is_packed", "resample",
            "pack_run_folder"]
@@ -207,8 +207,9 @@ def _whose(config: Path) -> tuple[Any, ...]:
 
 
 def pack_run_folder(run: Path, out: Path) -> tuple[dict[str, Any], int]:
-    """Copy ``run``'s config.json, metrics.csv and eval.csv into ``out`` beside its latest.pt packed; the
-    checkpoint's dictionary and the packed file's size in bytes. ``discrl train --resume OUT`` goes on.
+    """Copy ``run``'s config.json, metrics.csv and eval.csv (their rows to the checkpoint's) into ``out`` beside
+    its latest.pt packed; the checkpoint's dictionary and the packed file's size in bytes. ``discrl train
+    --resume OUT`` goes on.
 
     Raises ``FileNotFoundError`` without a latest.pt, ``PackError`` (also for ``out`` holding another run),
     ``CheckpointError`` for a damaged checkpoint.
@@ -225,6 +226,8 @@ def pack_run_folder(run: Path, out: Path) -> tuple[dict[str, Any], int]:
     for name in ("config", "metrics", "eval"):
         if getattr(src, name).is_file():
             shutil.copyfile(getattr(src, name), getattr(dst, name))
+    for rows in (dst.metrics, dst.eval):  # those a run that goes on has logged past its checkpoint go
+        cut_after(rows, int(state["iteration"]))
     for stale in (dst.final, dst.previous):  # a copy's older checkpoints would be taken for this one's
         stale.unlink(missing_ok=True)
     write_checkpoint(state, dst.latest)

@@ -276,6 +276,13 @@ def config_to_start_over(paths: RunPaths) -> dict[str, Any]:
     return config
 
 
+def cut_after(path: Path, iteration: int) -> None:
+    """Keep a CSV's rows of iterations up to ``iteration`` only (a copy of a run, to its checkpoint)."""
+    header = _parse(path.read_text(encoding="utf-8-sig"))[0] if path.exists() else None
+    if header:
+        _rewrite(path, header, iteration)
+
+
 def _rewrite(path: Path, columns: tuple[str, ...] | list[str], through_iteration: int | None) -> None:
     """Give an existing CSV today's ``columns`` (new ones empty) and, with ``through_iteration``,
     only the rows of iterations up to it. A row cut short by a crash (no final newline, missing
