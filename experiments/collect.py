@@ -1,6 +1,6 @@
 """Bring the campaign's and the peers' runs into docs/results/ and redraw their figures, tables and the report.
 
-Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/results]
+Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/results] [--resume checkpoints/campaign]
 
 - ``CAMPAIGN/NAME/RUN`` goes to ``DOCS/campaign/NAME/runs/RUN``; ``CAMPAIGN/peers/TASK/RUN`` to
   ``DOCS/peers/runs/RUN`` (``CAMPAIGN/code`` is the pinned checkout, not runs).
@@ -105,18 +105,31 @@ def sync(live: list[Path], runs_dir: Path) -> list[str]:
     return lines
 
 
+def _checkpoint_step(path: Path) -> int:
+    """The step of a checkpoint (-1 where none reads)."""
+    try:
+        return int(read_checkpoint(path, tensors=False)["num_timesteps"])
+    except (OSError, CheckpointError):
+        return -1
+
+
 def pack_into(run: Path, dest: Path) -> str | None:
     """``dest``: the live run packed (``discrl pack``), so that a new machine goes on from it (experiments/
-    campaign.sh restores it); removed for a finished run, a peer's or one that cannot pack yet. The line to say."""
-    config, latest = json.loads(RunPaths(run).config.read_text()), RunPaths(run).latest
+    campaign.sh restores it), unless ``dest`` has got as far (a rerun from nothing, or a run not yet at its first
+    checkpoint, leaves it); removed once the run is finished; none for a peer's. The line to say, if any."""
+    config = json.loads(RunPaths(run).config.read_text())
+    if config.get("algo") in PEERS:
+        return None
+    mine, kept = _checkpoint_step(RunPaths(run).latest), _checkpoint_step(RunPaths(dest).latest)
+    target = config.get("target_timesteps") or config.get("schedule_timesteps")
+    if target and mine >= target:
+        shutil.rmtree(dest, ignore_errors=True)  # finished: nothing to go on from
+        return f"unpacked {dest}: {run} reached its {target:,} steps" if kept >= 0 else None
+    if kept >= mine:
+        return f"kept    {dest} (step {kept:,}; {run}'s latest.pt is at {max(mine, 0):,})" if kept >= 0 else None
     try:
-        if config.get("algo") in PEERS or not latest.is_file() or (
-                read_checkpoint(latest, tensors=False)["num_timesteps"] >= config.get("target_timesteps", 0)):
-            shutil.rmtree(dest, ignore_errors=True)  # finished (its checkpoint at the target), or not ours to pack
-            return None
         state, size = pack_run_folder(run, dest)
-    except (PackError, CheckpointError) as exc:  # an older packed copy would go on from further back than it says
-        shutil.rmtree(dest, ignore_errors=True)
+    except (PackError, CheckpointError) as exc:  # nothing written: dest, if any, stays whole as it was
         return f"not packed {run}: {exc}"
     return f"packed  {run} -> {dest} (step {state['num_timesteps']:,}, {size / 2**20:.1f} MiB)"
 
@@ -151,8 +164,10 @@ def main() -> None:
                 print("\n".join(sync(find_runs([task]), peers / "runs")))
         else:
             print("\n".join(sync(find_runs([folder]), campaign / folder.name / "runs")))
-            packed = (pack_into(run, args.resume / folder.name / run.name) for run in find_runs([folder]))
-            print("\n".join(line for line in packed if line))
+            for run in find_runs([folder]):
+                line = pack_into(run, args.resume / folder.name / run.name)
+                if line:
+                    print(line)
 
     folders_of: dict[str, list[list[Path]]] = {}  # a task's runs in each campaign folder
     for folder in sorted(p for p in campaign.iterdir() if (p / "runs").is_dir()) if campaign.is_dir() else []:

@@ -102,8 +102,10 @@ def test_a_live_run_with_other_settings_or_a_cut_row_does_not_replace_the_commit
 
 
 def test_a_live_run_that_can_go_on_is_packed_where_campaign_sh_restores_it(tmp_path: Path) -> None:
-    """Whether or not its rows replace the committed copy; a finished run, or one that cannot pack yet, has none."""
+    """Whether or not its rows replace the committed copy, unless the packed folder has got as far; removed
+    once the run is finished; left whole when the run cannot pack."""
     import os
+    import shutil
     import subprocess
 
     from discrl.checkpoint import read_checkpoint, write_checkpoint
@@ -111,15 +113,21 @@ def test_a_live_run_that_can_go_on_is_packed_where_campaign_sh_restores_it(tmp_p
 
     collect = _collect()
     live, resume = tmp_path / "live" / "disc_Hopper-v5_s0", tmp_path / "resume" / "disc_Hopper-v5_s0"
-    args = ["train", "--algo", "disc", "--env", "Hopper-v5", "--timesteps", "768", "--threads", "1", "--no-progress",
+    args = ["train", "--algo", "disc", "--env", "Hopper-v5", "--timesteps", "1024", "--threads", "1", "--no-progress",
             "--out", str(live)]
     small = [x for item in ("n_steps=256", "epochs=1", "grad_steps=2", "minibatch_size=32", "eval_episodes=1",
                             "eval_max_steps=1000", "replay_batches=2") for x in ("--set", item)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    runner = Path(__file__).parent / "data" / "fault_runner.py"  # SIGTERM in iteration 2: it stops after it
-    stopped = subprocess.run([sys.executable, str(runner), "term", "300", "--", *args, *small],
-                             capture_output=True, env=env, timeout=240)
-    assert stopped.returncode == 143, stopped.stderr
+    runner = Path(__file__).parent / "data" / "fault_runner.py"  # SIGTERM in iteration 2 (3): it stops after it
+
+    def stop_in_the_next_iteration(*train: str) -> None:
+        stopped = subprocess.run([sys.executable, str(runner), "term", "100", "--", *train], capture_output=True,
+                                 env=env, timeout=240)
+        assert stopped.returncode == 143, stopped.stderr
+
+    subprocess.run([sys.executable, "-m", "discrl.cli", *args, *small, "--stop-after", "256"], check=True,
+                   capture_output=True, env=env, timeout=240)  # stopped at 256, then on to 512:
+    stop_in_the_next_iteration("train", "--resume", str(live), "--stop-after", "1024", "--no-progress")
     metrics = RunPaths(live).metrics.read_text()
     last = metrics.splitlines()[-1].split(",")
     RunPaths(live).metrics.write_text(metrics + ",".join(["3", "768", *last[2:]]) + "\n")  # a row past latest.pt
@@ -127,12 +135,19 @@ def test_a_live_run_that_can_go_on_is_packed_where_campaign_sh_restores_it(tmp_p
     assert line is not None and line.startswith("packed") and "step 512" in line, line
     assert is_packed(read_checkpoint(RunPaths(resume).latest))
     assert last_step(RunPaths(resume).metrics) == 512  # its rows, to the checkpoint's step
+    packed_bytes = RunPaths(resume).latest.read_bytes()
+
+    behind = tmp_path / "rerun" / live.name  # a rerun from nothing, before its first checkpoint
+    behind.mkdir(parents=True)
+    shutil.copy(RunPaths(live).config, behind)
+    assert collect.pack_into(behind, resume).startswith("kept")
     unlogged = read_checkpoint(RunPaths(live).latest)  # as one of a discrl before the log: it cannot pack yet
     write_checkpoint({**unlogged, "sampling_log": None}, RunPaths(live).latest)
+    stop_in_the_next_iteration("train", "--resume", str(live), "--stop-after", "1024", "--no-progress")  # to 768
     line = collect.pack_into(live, resume)
-    assert line is not None and "not packed" in line and "sampling log covers 0" in line, line
-    assert not resume.exists()  # the older packed folder is not left to go on from further back than it says
-    subprocess.run([sys.executable, "-m", "discrl.cli", "train", "--resume", str(live), "--no-progress"], check=True,
-                   capture_output=True, env=env, timeout=240)
-    resume.mkdir(parents=True)
-    assert collect.pack_into(live, resume) is None and not resume.exists()  # finished: nothing to go on from
+    assert line is not None and "not packed" in line and "sampling log covers 1" in line, line
+    assert RunPaths(resume).latest.read_bytes() == packed_bytes  # the one at 512 stays, whole
+    subprocess.run([sys.executable, "-m", "discrl.cli", "train", "--resume", str(live), "--stop-after", "1024",
+                    "--no-progress"], check=True, capture_output=True, env=env, timeout=240)
+    line = collect.pack_into(live, resume)
+    assert line is not None and line.startswith("unpacked") and not resume.exists(), line  # finished

@@ -293,3 +293,20 @@ def test_the_log_keeps_a_start_at_or_before_the_oldest_stored_batch(loaded: list
         assert log.covers(stored)
         assert len(log.entries) < stored + len(loaded) + 1
     assert len(log.entries) == stored  # once recorded entries fill the store, nothing older is kept
+
+
+def test_cut_after_keeps_the_rows_to_the_iteration_and_leaves_a_file_without_iterations(tmp_path: Path) -> None:
+    from discrl.run_folder import cut_after
+
+    rows, other, partial = tmp_path / "eval.csv", tmp_path / "other.csv", tmp_path / "cut.csv"
+    rows.write_text("global_step,iteration,eval_return\n256,1,1.5\n512,2,2.5\n768,3,3.5\n")
+    other.write_text("global_step,eval_return\n256,1.5\n")
+    partial.write_text("global_step,iteration,eval_return\n256,1,1.5\n51")
+    cut_after(rows, 2)
+    cut_after(other, 0)
+    cut_after(partial, 5)
+    cut_after(tmp_path / "missing.csv", 1)
+    assert rows.read_text().splitlines() == ["global_step,iteration,eval_return", "256,1,1.5", "512,2,2.5"]
+    assert other.read_text() == "global_step,eval_return\n256,1.5\n"
+    assert partial.read_text().splitlines() == ["global_step,iteration,eval_return", "256,1,1.5"]
+    assert not (tmp_path / "missing.csv").exists()

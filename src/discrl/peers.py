@@ -32,6 +32,7 @@ from discrl.evaluation import refuse_non_finite_observation
 from discrl.folder_checks import checkpoint_at
 from discrl.observers import ObservedLoop, Observer
 from discrl.peer_settings import ZOO_KEYS, PeerSettings, zoo_hyperparams
+from discrl.resample import pack
 from discrl.run_folder import environment_versions
 
 __all__ = ["PeerTrainer", "FrozenSB3Policy", "PEER_COLUMNS"]
@@ -335,8 +336,11 @@ class PeerTrainer(ObservedLoop):
         self._wall_offset = float(state["wall_time"])
         self._episodes_lost = self.num_timesteps > 0  # SB3's environments are not in the checkpoint: said at learn
 
-    def save(self, path: str | Path, include_replay: bool = False, previous: str | Path | None = None) -> None:
-        write_checkpoint(self.state_dict(include_replay), Path(path), Path(previous) if previous else None)
+    def save(self, path: str | Path, include_replay: bool = False, previous: str | Path | None = None,
+             packed: bool = False) -> None:
+        """As ``Trainer.save``; ``packed`` raises ``discrl.resample.PackError`` (SB3's buffer is no sampling log)."""
+        state = self.state_dict(include_replay or packed)
+        write_checkpoint(pack(state) if packed else state, Path(path), Path(previous) if previous else None)
 
     @classmethod
     def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None) -> PeerTrainer:

@@ -277,9 +277,10 @@ def config_to_start_over(paths: RunPaths) -> dict[str, Any]:
 
 
 def cut_after(path: Path, iteration: int) -> None:
-    """Keep a CSV's rows of iterations up to ``iteration`` only (a copy of a run, to its checkpoint)."""
+    """Keep a CSV's rows of iterations up to ``iteration`` only (a copy of a run, to its checkpoint); a file
+    without an ``iteration`` column is left as it is."""
     header = _parse(path.read_text(encoding="utf-8-sig"))[0] if path.exists() else None
-    if header:
+    if header and "iteration" in header:
         _rewrite(path, header, iteration)
 
 

@@ -495,13 +495,12 @@ class Trainer(ObservedLoop):
              packed: bool = False) -> None:
         """Everything needed to act; with ``include_replay`` also the store and the episodes, to continue exactly.
 
-        ``previous``: keep the checkpoint that ``path`` replaces under this name. ``packed`` (with
-        ``include_replay``): the store's samples left out, to be sampled again on loading (``discrl pack``;
+        ``previous``: keep the checkpoint that ``path`` replaces under this name. ``packed``: the store and
+        the episodes, with the store's samples left out, to be sampled again on loading (``discrl pack``;
         ``discrl.resample.PackError`` where that cannot be done yet, or at all).
         """
-        state = self.state_dict(include_replay)
-        write_checkpoint(pack(state) if packed and include_replay else state, Path(path),
-                         Path(previous) if previous else None)
+        state = self.state_dict(include_replay or packed)
+        write_checkpoint(pack(state) if packed else state, Path(path), Path(previous) if previous else None)
 
     @classmethod
     def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None) -> Trainer:
