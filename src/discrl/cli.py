@@ -592,11 +592,12 @@ def _at_steps(text: str) -> int | str:
 def _add_pack_parser(sub: argparse._SubParsersAction) -> None:
     pack = sub.add_parser(
         "pack", help="a run folder's copy without its replay store, to go on elsewhere (sampled again on resume)",
-        description="Copy RUN's config.json, metrics.csv and eval.csv into OUT with its latest.pt packed: the "
-                    "replay store's samples left out (most of a DISC checkpoint), the policies that sampled them "
-                    "kept, with a digest of each batch. `discrl train --resume OUT` (or a sweep over OUT) samples "
-                    "the store again and checks it against the digests: the run goes on bit-identical on a machine "
-                    "with the same CPU kernels, and says so where it cannot.")
+        description="Copy RUN's config.json, metrics.csv and eval.csv (their rows to the checkpoint's) into OUT "
+                    "with its latest.pt packed: the replay store's samples left out (most of a DISC checkpoint), the "
+                    "policies that sampled them kept, with a digest of each batch. `discrl train --resume OUT` (or a "
+                    "sweep over OUT) samples the store again and checks it against the digests: the run goes on "
+                    "bit-identical on a machine with the same CPU kernels, and says so where it cannot. For runs of "
+                    "DISC, PPO and PPO-AMBER on tasks whose simulator can be saved (MuJoCo's).")
     pack.add_argument("run", metavar="RUN")
     pack.add_argument("out", metavar="OUT")
     pack.set_defaults(func=cmd_pack)
