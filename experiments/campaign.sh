@@ -33,16 +33,25 @@ on_signal() {
 }
 trap on_signal TERM INT
 
-committed() {  # whether every run of a sweep (its arguments) has a finished copy in COMMITTED
-  local key= arg algo env seed out= algos=() envs=() seeds=()
+each_run() {  # call $1 with each run's name and the --out folder of a sweep (its arguments, after $1); stop at a failure
+  local fn=$1 key= arg algo env seed out= algos=() envs=() seeds=()
+  shift
   for arg in "$@"; do
     case $arg in --*) key=$arg; continue ;; esac
     case $key in --algo) algos+=("$arg") ;; --env) envs+=("$arg") ;; --seeds) seeds+=("$arg") ;; --out) out=$arg ;; esac
   done
   for algo in "${algos[@]}"; do for env in "${envs[@]}"; do for seed in "${seeds[@]}"; do
-    local copy="$COMMITTED/$(basename "$out")/runs/${algo}_${env}_s${seed}"
-    [ -f "$copy/config.json" ] && $DISCRL status --json "$copy" 2>/dev/null | grep -q '"state": "done"' || return 1
+    "$fn" "${algo}_${env}_s${seed}" "$out" || return 1
   done; done; done
+}
+
+committed_run() {  # whether a run (name, --out) has a finished copy in COMMITTED
+  local copy="$COMMITTED/$(basename "$2")/runs/$1"
+  [ -f "$copy/config.json" ] && $DISCRL status --json "$copy" 2>/dev/null | grep -q '"state": "done"'
+}
+
+committed() {  # whether every run of a sweep (its arguments) has a finished copy in COMMITTED
+  each_run committed_run "$@"
 }
 
 last_row_step() {  # the global_step of a metrics.csv's last whole row (0 without one); a row cut short is not one
@@ -53,26 +62,22 @@ last_row_step() {  # the global_step of a metrics.csv's last whole row (0 withou
   case $step in ''|*[!0-9]*) echo 0 ;; *) echo "$step" ;; esac
 }
 
-restore() {  # a run of a sweep (its arguments) packed in RESUME further along than its folder here
-  local key= arg algo env seed out= algos=() envs=() seeds=() run copy live
-  for arg in "$@"; do
-    case $arg in --*) key=$arg; continue ;; esac
-    case $key in --algo) algos+=("$arg") ;; --env) envs+=("$arg") ;; --seeds) seeds+=("$arg") ;; --out) out=$arg ;; esac
-  done
-  for algo in "${algos[@]}"; do for env in "${envs[@]}"; do for seed in "${seeds[@]}"; do
-    run=${algo}_${env}_s${seed}
-    copy="$RESUME/$(basename "$out")/$run" live="$out/$run"
-    [ -f "$copy/checkpoints/latest.pt" ] || continue
-    [ "$(last_row_step "$copy/metrics.csv")" -gt "$(last_row_step "$live/metrics.csv")" ] || continue
-    if [ -d "$live" ] && $DISCRL status --json "$live" 2>/dev/null | grep -q '"state": "\(running\|held\)'; then
-      echo "$(date -u +%FT%TZ) not restored: $live is in use"
-      continue
-    fi
-    rm -rf "$live" && mkdir -p "$live/checkpoints"  # (a rerun behind the committed copy, if any)
-    cp "$copy/config.json" "$copy/metrics.csv" "$copy/eval.csv" "$live/"
-    cp "$copy/checkpoints/latest.pt" "$live/checkpoints/latest.pt"
-    echo "$(date -u +%FT%TZ) restored $live from $copy (rows to step $(last_row_step "$copy/metrics.csv"))"
-  done; done; done
+restore_run() {  # a run (name, --out) packed in RESUME further along than its folder here: put back from there
+  local copy="$RESUME/$(basename "$2")/$1" live="$2/$1"
+  [ -f "$copy/checkpoints/latest.pt" ] || return 0
+  [ "$(last_row_step "$copy/metrics.csv")" -gt "$(last_row_step "$live/metrics.csv")" ] || return 0
+  if [ -d "$live" ] && $DISCRL status --json "$live" 2>/dev/null | grep -q '"state": "\(running\|held\)'; then
+    echo "$(date -u +%FT%TZ) not restored: $live is in use"
+    return 0
+  fi
+  rm -rf "$live" && mkdir -p "$live/checkpoints"  # (a rerun behind the packed copy, if any)
+  cp "$copy/config.json" "$copy/metrics.csv" "$copy/eval.csv" "$live/"
+  cp "$copy/checkpoints/latest.pt" "$live/checkpoints/latest.pt"
+  echo "$(date -u +%FT%TZ) restored $live from $copy (rows to step $(last_row_step "$copy/metrics.csv"))"
+}
+
+restore() {  # every run of a sweep (its arguments) that RESUME has further along
+  each_run restore_run "$@"
 }
 
 sweep() {  # a sweep in the background, joined by `together`; none once a stop came or if it is committed

@@ -642,7 +642,6 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
                         help=AT_STEPS_HELP + "; the figures show the whole runs")
     report.set_defaults(func=cmd_report)
 
-
     status = sub.add_parser("status", help="where runs stand: running, done or stopped, steps, speed, time to go",
                             description="Each run folder in RUNS (or below them): running (a process on this machine "
                                         "holds its lock), done, stopped (a checkpoint to resume from), stopped (no "

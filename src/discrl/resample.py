@@ -78,7 +78,8 @@ class SamplingLog:
         self.entries: deque[_Entry] = deque()
 
     def record(self, actor: NumpyActor, start: dict[str, Any] | None) -> None:
-        """Before a batch is sampled; ``start=None`` (unsaveable environments) clears the log instead."""
+        """A batch just sampled by ``actor`` from ``start``; ``start=None`` (unsaveable environments) clears the
+        log instead."""
         if start is None:
             self.entries.clear()
             return

@@ -13,6 +13,7 @@ lines that hand the trainer's state to the phase functions of their own modules.
 
 from __future__ import annotations
 
+import copy
 import inspect
 import time
 import warnings
@@ -312,8 +313,7 @@ class Trainer(ObservedLoop):
         s, state = self.settings, self._packed
         assert state is not None
         env = make_sampler(s.sampler, self.env_id, s.num_envs, s.env_kwargs)
-        scratch = (ObservationNormalizer((self.obs_dim,), s.obs_clip, s.normalize_obs),
-                   RewardScaler(s.num_envs, s.gamma, s.reward_clip, s.normalize_reward))
+        scratch = copy.deepcopy(self.obs_norm), copy.deepcopy(self.reward_scaler)  # loaded with the log's start
         batches, differ = resample(state, env, *scratch, s.n_steps, s.clip_actions, self.device)
         for batch in batches:
             self.store.append(batch)
