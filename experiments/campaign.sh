@@ -27,6 +27,8 @@ mkdir -p "$C"
 
 pids=()
 stopping=0
+declare -A sweeps=()  # each sweep's arguments, by its pid
+failed=()  # the sweeps that ended with a failure (a run that failed, a command that could not start)
 on_signal() {
   stopping=1
   [ ${#pids[@]} -gt 0 ] && kill -TERM "${pids[@]}" 2>/dev/null
@@ -90,12 +92,18 @@ sweep() {  # a sweep in the background, joined by `together`; none once a stop c
   echo "$(date -u +%FT%TZ) sweep $*"
   $DISCRL sweep --threads 1 "$@" &
   pids+=($!)
+  sweeps[$!]="$*"
 }
 
-together() {  # wait for this stage's sweeps; stop the script if a signal came
-  local pid
+together() {  # wait for this stage's sweeps, noting those that failed; stop the script if a signal came
+  local pid code
   for pid in "${pids[@]}"; do
-    while kill -0 "$pid" 2>/dev/null; do wait "$pid"; done  # a trapped signal interrupts wait: wait again
+    wait "$pid"; code=$?
+    while kill -0 "$pid" 2>/dev/null; do wait "$pid"; code=$?; done  # a trapped signal interrupts wait: wait again
+    if [ "$stopping" = 0 ] && [ "$code" != 0 ]; then
+      echo "$(date -u +%FT%TZ) sweep failed (exit $code): ${sweeps[$pid]}"
+      failed+=("${sweeps[$pid]}")
+    fi
   done
   pids=()
   if [ "$stopping" = 1 ]; then
@@ -165,4 +173,8 @@ for item in $STAGES; do
   declare -F "item$item" > /dev/null || { echo "STAGES: $item is not one of 1 2 4 5 6" >&2; exit 2; }
 done
 for item in $STAGES; do "item$item"; done
+if [ ${#failed[@]} -gt 0 ]; then  # the later stages ran; running the script again retries what failed
+  echo "$(date -u +%FT%TZ) campaign ended with ${#failed[@]} failed sweep(s); see the lines above and each run's log"
+  exit 1
+fi
 echo "$(date -u +%FT%TZ) campaign complete"

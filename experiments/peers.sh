@@ -19,6 +19,7 @@ mkdir -p "$OUT"
 
 pid=
 stopping=0
+failed=0  # sweeps that ended with a failure (a run that failed, a command that could not start)
 trap '[ -n "$pid" ] && kill -TERM "$pid" 2>/dev/null; stopping=1' TERM INT
 # the on-policy runs of both tasks first (minutes each), then the off-policy ones (hours each)
 # off-policy: SAC first, TD3 last (its Hopper run had a committed 250k-step copy when a new machine lost it)
@@ -41,8 +42,13 @@ for group in ${PEERS_GROUPS:-on off}; do
       # shellcheck disable=SC2086  # $algos_now is a list of names
       $DISCRL sweep --jobs 1 --threads 1 --algo $algos_now --env "$env" --seeds 0 --timesteps 300000 --out "$OUT/$env" &
       pid=$!
-      while kill -0 "$pid" 2>/dev/null; do wait "$pid"; done  # a trapped signal interrupts wait: wait again
+      wait "$pid"; code=$?
+      while kill -0 "$pid" 2>/dev/null; do wait "$pid"; code=$?; done  # a trapped signal interrupts wait: wait again
       pid=
+      if [ "$stopping" = 0 ] && [ "$code" != 0 ]; then
+        echo "$(date -u +%FT%TZ) sweep failed (exit $code): $algos_now on $env"
+        failed=$((failed + 1))
+      fi
     fi
     if [ "$stopping" = 1 ]; then
       echo "$(date -u +%FT%TZ) stopped; run it again to go on"
@@ -50,4 +56,8 @@ for group in ${PEERS_GROUPS:-on off}; do
     fi
   done
 done
+if [ "$failed" -gt 0 ]; then  # the later sweeps ran; running the script again retries what failed
+  echo "$(date -u +%FT%TZ) peers' runs ended with $failed failed sweep(s); see the lines above and each run's log"
+  exit 1
+fi
 echo "$(date -u +%FT%TZ) peers' runs done"

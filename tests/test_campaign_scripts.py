@@ -140,3 +140,42 @@ def test_campaign_sh_does_not_put_back_a_run_that_a_process_holds(tmp_path: Path
                                   "DISCRL": str(_fake_discrl(tmp_path)), "TEN_M_ENVS": "Humanoid-v5"}).stdout
     assert f"not restored: {live} is in use" in out
     assert not (live / "checkpoints").exists() and "4096" in (live / "metrics.csv").read_text()
+
+
+def _failing_discrl(tmp_path: Path) -> Path:
+    """A `discrl` whose `status` is the real one and whose `sweep` fails on its Humanoid-v5 runs only."""
+    fake = tmp_path / "discrl"
+    fake.write_text(f'#!/usr/bin/env bash\nif [ "$1" = status ]; then exec {sys.executable} -m discrl.cli "$@"; fi\n'
+                    'echo "SWEEP $*"\ncase "$*" in *Humanoid-v5*) exit 1 ;; esac\n')
+    fake.chmod(0o755)
+    return fake
+
+
+def test_campaign_sh_says_which_sweeps_failed_goes_on_with_the_rest_and_exits_1(tmp_path: Path) -> None:
+    out = subprocess.run(["bash", str(EXPERIMENTS / "campaign.sh")], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "CAMPAIGN": str(tmp_path / "c"), "STAGES": "2 4",
+                              "COMMITTED": str(tmp_path / "none"), "DISCRL": str(_failing_discrl(tmp_path)),
+                              "TEN_M_ENVS": "Humanoid-v5"})
+    assert out.returncode == 1
+    failed = [line for line in out.stdout.splitlines() if "sweep failed" in line]
+    assert len(failed) == 1 and "(exit 1): --algo disc ppo --env Humanoid-v5" in failed[0]
+    assert sum(line.startswith("SWEEP") for line in out.stdout.splitlines()) == 2  # item 4 ran after the failure
+    assert "campaign ended with 1 failed sweep(s)" in out.stdout and "campaign complete" not in out.stdout
+
+
+def test_campaign_sh_with_a_discrl_that_is_not_a_command_does_not_say_complete(tmp_path: Path) -> None:
+    out = subprocess.run(["bash", str(EXPERIMENTS / "campaign.sh")], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "CAMPAIGN": str(tmp_path / "c"), "STAGES": "2",
+                              "COMMITTED": str(tmp_path / "none"), "DISCRL": str(tmp_path / "no-such-discrl")})
+    assert out.returncode == 1 and "sweep failed (exit 127)" in out.stdout
+    assert "campaign complete" not in out.stdout
+
+
+def test_peers_sh_says_which_sweeps_failed_goes_on_with_the_rest_and_exits_1(tmp_path: Path) -> None:
+    out = subprocess.run(["bash", str(EXPERIMENTS / "peers.sh")], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PEERS_OUT": str(tmp_path / "peers"), "PEERS_GROUPS": "off",
+                              "COMMITTED": str(tmp_path / "none"), "DISCRL": str(_failing_discrl(tmp_path))})
+    assert out.returncode == 1
+    failed = [line for line in out.stdout.splitlines() if "sweep failed" in line]
+    assert len(failed) == 1 and "(exit 1): sb3-sac sb3-ddpg sb3-td3 on Humanoid-v5" in failed[0]
+    assert "ended with 1 failed sweep(s)" in out.stdout and "peers' runs done" not in out.stdout
