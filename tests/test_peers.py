@@ -154,11 +154,14 @@ def test_a_peer_with_a_bad_setting_is_one_line_and_status_2(bad: str, said: str,
     assert said in err and err.count("\n") == 1 and not out.exists()
 
 
-def test_a_missing_peer_package_is_one_line_with_the_install_command(tmp_path: Path, capsys, monkeypatch) -> None:
-    monkeypatch.setitem(sys.modules, "sb3_contrib", None)
-    assert main(["train", "--algo", "sb3-trpo", "--env", "Hopper-v5", "--out", str(tmp_path / "x")]) == 2
+@pytest.mark.parametrize("algo, package", [("sb3-trpo", "sb3_contrib"), ("sb3-sac", "stable_baselines3")])
+def test_a_missing_peer_package_is_one_line_with_the_install_command(algo: str, package: str, tmp_path: Path, capsys,
+                                                                     monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, package, None)  # its submodules, imported already, cannot be reached either
+    assert main(["train", "--algo", algo, "--env", "Hopper-v5", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert 'pip install "discrl[peers]"' in err and err.count("\n") == 1
+    assert f"{algo} needs {package}" in err and "SettingsError" not in err  # said once, not wrapped in itself
 
 
 def test_a_peer_at_the_paper_s_budget_fills_its_column_of_table_2(tmp_path: Path) -> None:

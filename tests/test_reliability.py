@@ -521,3 +521,25 @@ def test_an_environment_state_continues_bit_identical_on_every_paper_mujoco_task
     assert sum(t or u for _, _, t, u in expected) >= 1  # the stretch crossed an episode's end
     env.close()
     fresh.close()
+
+
+def test_loading_a_run_folder_whose_latest_checkpoint_is_damaged_says_so_and_uses_the_other(tmp_path: Path) -> None:
+    from discrl import PPO, Trainer
+
+    run = tmp_path / "run"
+    model = PPO("Pendulum-v1", seed=0, n_steps=64, epochs=1, grad_steps=2, minibatch_size=16, eval_interval=0,
+                eval_async=False, run_dir=run)
+    model.learn(128)
+    model.close()
+    latest, final = run / "checkpoints" / "latest.pt", run / "checkpoints" / "final.pt"
+    assert latest.is_file() and final.is_file()
+    data = bytearray(latest.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    latest.write_bytes(bytes(data))
+    with pytest.warns(UserWarning, match=r"latest\.pt.*; using .*final\.pt"):
+        loaded = Trainer.load(run)
+    assert loaded.num_timesteps == 128
+    loaded.close()
+    shown = _run([sys.executable, "-m", "discrl.cli", "eval", str(run), "--episodes", "1"])
+    assert shown.returncode == 0, shown.stderr
+    assert sum("latest.pt" in line and "final.pt" in line for line in shown.stderr.splitlines()) == 1

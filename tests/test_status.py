@@ -99,6 +99,14 @@ def test_the_command_finds_the_runs_below_a_folder_and_refuses_an_empty_one(tmp_
     assert listed[1]["best_eval"] == 200.0 and listed[1]["algo"] == "disc" and "last_row_age_s" in listed[1]
     (tmp_path / "empty").mkdir()
     assert main(["status", str(tmp_path / "empty")]) == 2
+    copies = tmp_path / "copies" / "runs" / "ppo_Hopper-v5_s0"  # a run's CSVs committed without its checkpoints
+    copies.mkdir(parents=True)
+    for name in ("config.json", "metrics.csv", "eval.csv"):
+        (copies / name).write_bytes((tmp_path / "a" / "ppo_Hopper-v5_s0" / name).read_bytes())
+    capsys.readouterr()
+    assert main(["status", str(tmp_path / "copies")]) == 2
+    assert "checkpoints/" in capsys.readouterr().err  # the reason, not "without config.json and metrics.csv"
+    assert main(["status", str(copies)]) == 0  # named itself, a copy is still a run folder
 
 
 def test_what_a_lock_file_s_text_alone_does_not_make_running(tmp_path: Path) -> None:

@@ -20,6 +20,7 @@ import io
 import os
 import shutil
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -269,7 +270,8 @@ def first_good_checkpoint(candidates: Sequence[Path], tensors: bool = True,
 
 
 def newest_checkpoint(candidates: Sequence[Path]) -> tuple[Path, dict[str, Any]]:
-    """Of the readable ``candidates``, the one that has trained longest (``num_timesteps``), and its dictionary.
+    """Of the readable ``candidates``, the one that has trained longest (``num_timesteps``), and its dictionary;
+    one warning for each candidate that does not read, naming the file used instead.
 
     Raises ``CheckpointError`` with every reason when none reads.
     """
@@ -286,4 +288,6 @@ def newest_checkpoint(candidates: Sequence[Path]) -> tuple[Path, dict[str, Any]]
         del state
     if best is None:
         raise CheckpointError("; ".join(errors) or "no checkpoint given")
+    for error in errors:  # a damaged file beside a good one: said, not passed over in silence
+        warnings.warn(f"{error}; using {best[0]}", stacklevel=2)
     return best

@@ -409,7 +409,9 @@ def cmd_status(args: argparse.Namespace) -> int:
 
     runs = find_run_folders([Path(p) for p in args.runs])
     if not runs:
-        raise UsageError(f"no run folders (with config.json and metrics.csv) in {' '.join(args.runs)}")
+        raise UsageError(f"no run folders in {' '.join(args.runs)} (below a folder, status finds those that "
+                         f"discrl train made: config.json and checkpoints/; copies of a run's CSVs alone are "
+                         f"read by table, plot and report)")
     print((status_json if args.json else status_markdown)([run_status(r) for r in runs]))
     return 0
 

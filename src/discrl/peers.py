@@ -188,10 +188,11 @@ class PeerTrainer(ObservedLoop):
 
     def _build(self, venv: Any = None) -> Any:
         """The SB3 model with the zoo's hyperparameters (and VecNormalize if the zoo normalises)."""
+        s, hp = self.settings, dict(self.hyperparams)
+        sb3_class = type(s).sb3()  # first: a missing package is one line with the install command
         import torch
         from stable_baselines3.common.vec_env import VecNormalize
 
-        s, hp = self.settings, dict(self.hyperparams)
         if s.torch_threads:
             torch.set_num_threads(s.torch_threads)
         venv = venv or self._venv()
@@ -206,7 +207,7 @@ class PeerTrainer(ObservedLoop):
         if "policy_kwargs" in hp:
             hp["policy_kwargs"] = _policy_kwargs(hp["policy_kwargs"])
         try:
-            return type(s).sb3()("MlpPolicy", venv, seed=s.seed, device=s.device, verbose=0, **hp)
+            return sb3_class("MlpPolicy", venv, seed=s.seed, device=s.device, verbose=0, **hp)
         except (TypeError, ValueError, AssertionError) as exc:
             venv.close()
             raise SettingsError(f"{s.algo}: {type(exc).__name__}: {exc}") from None
