@@ -12,11 +12,13 @@ Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/result
   trajectory from its first batch on, and the line says from which step the two differ. Such a
   committed copy is not lost when the rerun passes it: it moves to ``NAME_earlier/runs/RUN`` beside
   its folder (``NAME_earlier2`` if that is taken), so the figures quoted from it stay reproducible.
-- A live campaign run that can go on is also packed (``discrl pack``: its CSVs and latest.pt without the replay
+- A live campaign run (a finished one too) is also packed (``discrl pack``: its CSVs and latest.pt without the replay
   store's samples, which a resume samples again) into ``RESUME/NAME/RUN`` (default ``checkpoints/campaign``
   in this checkout), whether or not its rows replaced the committed copy: that folder is where it stands,
   and experiments/campaign.sh puts a run back from it when the run's own folder is gone or behind, so a new
-  machine loses no more than the steps since the stop. A finished run's, or one that cannot pack yet, is removed.
+  machine loses no more than the steps since the stop. A finished run stays packed, so that on a new machine
+  the sweep that holds it counts it done instead of training it again from nothing; a run that cannot pack yet
+  (a discrl before the sampling log) keeps its earlier packed copy, if any.
 - Every figure and table is drawn from the committed copies, so the runs whose folders are gone stay in:
   each folder's curves, diagnostics and table.md; ``TASK_all.png`` for a task whose runs sit in more than
   one campaign folder (Ant-v5 with PPO-AMBER, Humanoid-v5 with the ablations); each peers' task against
@@ -116,15 +118,13 @@ def _checkpoint_step(path: Path) -> int:
 def pack_into(run: Path, dest: Path) -> str | None:
     """``dest``: the live run packed (``discrl pack``), so that a new machine goes on from it (experiments/
     campaign.sh restores it), unless ``dest`` has got as far (a rerun from nothing, or a run not yet at its first
-    checkpoint, leaves it); removed once the run is finished; none for a peer's. The line to say, if any."""
+    checkpoint, leaves it); none for a peer's. A finished run stays packed too: restored on a new machine, its
+    checkpoint at the target tells the sweep it is done, where a missing folder would start it over from nothing.
+    The line to say, if any."""
     config = json.loads(RunPaths(run).config.read_text())
     if config.get("algo") in PEERS:
         return None
     mine, kept = _checkpoint_step(RunPaths(run).latest), _checkpoint_step(RunPaths(dest).latest)
-    target = config.get("target_timesteps") or config.get("schedule_timesteps")
-    if target and mine >= target:
-        shutil.rmtree(dest, ignore_errors=True)  # finished: nothing to go on from
-        return f"unpacked {dest}: {run} reached its {target:,} steps" if kept >= 0 else None
     if kept >= mine:
         return f"kept    {dest} (step {kept:,}; {run}'s latest.pt is at {max(mine, 0):,})" if kept >= 0 else None
     try:
@@ -151,7 +151,7 @@ def main() -> None:
     parser.add_argument("--campaign", type=Path, default=Path.home() / "campaign")
     parser.add_argument("--docs", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "results")
     parser.add_argument("--resume", type=Path, default=Path(__file__).resolve().parents[1] / "checkpoints" / "campaign",
-                        help="where each campaign run that can go on is packed (experiments/campaign.sh's RESUME)")
+                        help="where each campaign run is packed (experiments/campaign.sh's RESUME)")
     args = parser.parse_args()
     campaign, peers = args.docs / "campaign", args.docs / "peers"
 

@@ -102,8 +102,8 @@ def test_a_live_run_with_other_settings_or_a_cut_row_does_not_replace_the_commit
 
 
 def test_a_live_run_that_can_go_on_is_packed_where_campaign_sh_restores_it(tmp_path: Path) -> None:
-    """Whether or not its rows replace the committed copy, unless the packed folder has got as far; removed
-    once the run is finished; left whole when the run cannot pack."""
+    """Whether or not its rows replace the committed copy, unless the packed folder has got as far; a finished
+    run too, so that a sweep on a new machine counts it done; left whole when the run cannot pack."""
     import os
     import shutil
     import subprocess
@@ -150,4 +150,15 @@ def test_a_live_run_that_can_go_on_is_packed_where_campaign_sh_restores_it(tmp_p
     subprocess.run([sys.executable, "-m", "discrl.cli", "train", "--resume", str(live), "--stop-after", "1024",
                     "--no-progress"], check=True, capture_output=True, env=env, timeout=240)
     line = collect.pack_into(live, resume)
-    assert line is not None and line.startswith("unpacked") and not resume.exists(), line  # finished
+    assert line is not None and line.startswith("packed") and "step 1,024" in line, line  # finished: packed too,
+    assert collect.pack_into(live, resume).startswith("kept")  # once
+    sweep = tmp_path / "new_machine" / "sweep"  # its folder gone, put back as campaign.sh does: the sweep counts it
+    restored = sweep / live.name  # done instead of training it again from nothing
+    (restored / "checkpoints").mkdir(parents=True)
+    for name in ("config.json", "metrics.csv", "eval.csv", "checkpoints/latest.pt"):
+        shutil.copy(resume / name, restored / name)
+    done = subprocess.run([sys.executable, "-m", "discrl.cli", "sweep", "--algo", "disc", "--env", "Hopper-v5",
+                           "--seeds", "0", "--timesteps", "1024", "--threads", "1", *small, "--out", str(sweep)],
+                          capture_output=True, text=True, env=env, timeout=240)
+    assert done.returncode == 0 and f"done     {live.name} (at 1,024 steps)" in done.stdout, done.stdout + done.stderr
+    assert RunPaths(restored).metrics.read_text() == RunPaths(resume).metrics.read_text()
