@@ -89,10 +89,12 @@ sweep() {  # a sweep in the background, joined by `together`; none once a stop c
     return
   fi
   restore "$@"
+  [ "$stopping" = 1 ] && return  # a stop that came during the checks above
   echo "$(date -u +%FT%TZ) sweep $*"
   $DISCRL sweep --threads 1 "$@" &
   pids+=($!)
   sweeps[$!]="$*"
+  [ "$stopping" = 1 ] && kill -TERM $! 2>/dev/null  # one that came as it started
 }
 
 together() {  # wait for this stage's sweeps, noting those that failed; stop the script if a signal came
@@ -100,14 +102,14 @@ together() {  # wait for this stage's sweeps, noting those that failed; stop the
   for pid in "${pids[@]}"; do
     wait "$pid"; code=$?
     while kill -0 "$pid" 2>/dev/null; do wait "$pid"; code=$?; done  # a trapped signal interrupts wait: wait again
-    if [ "$stopping" = 0 ] && [ "$code" != 0 ]; then
+    if [ "$code" != 0 ] && { [ "$stopping" = 0 ] || [ "$code" -le 128 ]; }; then  # 128 + N: stopped by the signal
       echo "$(date -u +%FT%TZ) sweep failed (exit $code): ${sweeps[$pid]}"
       failed+=("${sweeps[$pid]}")
     fi
   done
   pids=()
   if [ "$stopping" = 1 ]; then
-    echo "$(date -u +%FT%TZ) campaign stopped; run it again to go on"
+    echo "$(date -u +%FT%TZ) campaign stopped; run it again to go on${failed[0]+ (${#failed[@]} failed sweep(s) before the stop: see above)}"
     exit 143
   fi
 }

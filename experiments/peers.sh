@@ -42,16 +42,17 @@ for group in ${PEERS_GROUPS:-on off}; do
       # shellcheck disable=SC2086  # $algos_now is a list of names
       $DISCRL sweep --jobs 1 --threads 1 --algo $algos_now --env "$env" --seeds 0 --timesteps 300000 --out "$OUT/$env" &
       pid=$!
+      [ "$stopping" = 1 ] && kill -TERM "$pid" 2>/dev/null  # a stop that came as it started
       wait "$pid"; code=$?
       while kill -0 "$pid" 2>/dev/null; do wait "$pid"; code=$?; done  # a trapped signal interrupts wait: wait again
       pid=
-      if [ "$stopping" = 0 ] && [ "$code" != 0 ]; then
+      if [ "$code" != 0 ] && { [ "$stopping" = 0 ] || [ "$code" -le 128 ]; }; then  # 128 + N: stopped by the signal
         echo "$(date -u +%FT%TZ) sweep failed (exit $code): $algos_now on $env"
         failed=$((failed + 1))
       fi
     fi
     if [ "$stopping" = 1 ]; then
-      echo "$(date -u +%FT%TZ) stopped; run it again to go on"
+      echo "$(date -u +%FT%TZ) stopped; run it again to go on$([ "$failed" -gt 0 ] && echo " ($failed failed sweep(s) before the stop: see above)")"
       exit 143
     fi
   done

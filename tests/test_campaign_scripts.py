@@ -179,3 +179,27 @@ def test_peers_sh_says_which_sweeps_failed_goes_on_with_the_rest_and_exits_1(tmp
     failed = [line for line in out.stdout.splitlines() if "sweep failed" in line]
     assert len(failed) == 1 and "(exit 1): sb3-sac sb3-ddpg sb3-td3 on Humanoid-v5" in failed[0]
     assert "ended with 1 failed sweep(s)" in out.stdout and "peers' runs done" not in out.stdout
+
+
+def test_campaign_sh_stopped_by_sigterm_exits_143_and_still_names_a_sweep_that_failed_before(tmp_path: Path) -> None:
+    import signal
+    import time
+
+    fake = tmp_path / "discrl"  # Ant's sweep ends at once, eps_b 0.1's runs until stopped, eps_b 0.2's fails at once
+    fake.write_text(f'#!/usr/bin/env bash\nif [ "$1" = status ]; then exec {sys.executable} -m discrl.cli "$@"; fi\n'
+                    'echo "SWEEP $*"\ncase "$*" in *batch_eps=0.2*) exit 3 ;; *batch_eps=0.1*) '
+                    'trap "exit 143" TERM; sleep 60 & wait ;; esac\n')
+    fake.chmod(0o755)
+    script = subprocess.Popen(["bash", str(EXPERIMENTS / "campaign.sh")], stdout=subprocess.PIPE, text=True,
+                              env={**os.environ, "CAMPAIGN": str(tmp_path / "c"), "STAGES": "1",
+                                   "COMMITTED": str(tmp_path / "none"), "DISCRL": str(fake)})
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (tmp_path / "c").is_dir():
+        time.sleep(0.1)
+    time.sleep(3)  # both PPO-AMBER sweeps started; the second has failed
+    script.send_signal(signal.SIGTERM)
+    out, _ = script.communicate(timeout=60)
+    assert script.returncode == 143, out
+    failed = [line for line in out.splitlines() if "sweep failed" in line]
+    assert len(failed) == 1 and "(exit 3)" in failed[0] and "batch_eps=0.2" in failed[0]  # not the stopped one
+    assert "campaign stopped; run it again to go on (1 failed sweep(s) before the stop" in out

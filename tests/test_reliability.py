@@ -533,6 +533,14 @@ def test_loading_a_run_folder_whose_latest_checkpoint_is_damaged_says_so_and_use
     model.close()
     latest, final = run / "checkpoints" / "latest.pt", run / "checkpoints" / "final.pt"
     assert latest.is_file() and final.is_file()
+    import warnings
+
+    from discrl.checkpoint import newest_checkpoint
+    from discrl.run_folder import RunPaths
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a file that is not there (no previous.pt yet) is no news
+        assert newest_checkpoint(RunPaths(run).resumable)[0] == latest
     data = bytearray(latest.read_bytes())
     data[len(data) // 2] ^= 0xFF
     latest.write_bytes(bytes(data))

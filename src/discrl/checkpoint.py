@@ -271,23 +271,26 @@ def first_good_checkpoint(candidates: Sequence[Path], tensors: bool = True,
 
 def newest_checkpoint(candidates: Sequence[Path]) -> tuple[Path, dict[str, Any]]:
     """Of the readable ``candidates``, the one that has trained longest (``num_timesteps``), and its dictionary;
-    one warning for each candidate that does not read, naming the file used instead.
+    one warning for each candidate file that is there but does not read, naming the file used instead.
 
     Raises ``CheckpointError`` with every reason when none reads.
     """
     best: tuple[Path, dict[str, Any]] | None = None
-    errors = []
+    errors: list[str] = []
+    unreadable: list[str] = []  # files that are there but do not read
     for path in candidates:
         try:
             state = read_checkpoint(path)
         except (CheckpointError, FileNotFoundError) as exc:
             errors.append(str(exc))
+            if path.is_file():  # a missing one is no news (a run before its second save has no previous.pt)
+                unreadable.append(str(exc))
             continue
         if best is None or state["num_timesteps"] > best[1]["num_timesteps"]:
             best = (path, state)  # one state in memory at a time besides the one being read
         del state
     if best is None:
         raise CheckpointError("; ".join(errors) or "no checkpoint given")
-    for error in errors:  # a damaged file beside a good one: said, not passed over in silence
+    for error in unreadable:  # a damaged file beside a good one: said, not passed over in silence
         warnings.warn(f"{error}; using {best[0]}", stacklevel=2)
     return best
