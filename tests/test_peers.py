@@ -57,6 +57,14 @@ def test_the_peers_defaults_are_the_zoo_s_and_the_paper_s_protocol() -> None:
     assert zoo_hyperparams("sb3-td3", "Humanoid-v5")["policy_kwargs"] == {"net_arch": [400, 300]}
     assert zoo_hyperparams("sb3-ppo", "Hopper-v5")["learning_rate"] == pytest.approx(9.80828e-05)
     assert zoo_hyperparams("sb3-sac", "Ant-v5") == {"learning_starts": 10000}
+    # every task the zoo tuned (its -v4 entries; HumanoidStandup's is -v2), the MuJoCo defaults elsewhere
+    cheetah, walker = zoo_hyperparams("sb3-ppo", "HalfCheetah-v5"), zoo_hyperparams("sb3-ppo", "Walker2d-v5")
+    assert (cheetah["n_epochs"], cheetah["clip_range"], cheetah["policy_kwargs"]["log_std_init"]) == (20, 0.1, -2)
+    assert walker["learning_rate"] == pytest.approx(5.05041e-05) and "policy_kwargs" not in walker
+    assert zoo_hyperparams("sb3-ppo", "HumanoidStandup-v5")["learning_rate"] == pytest.approx(2.55673e-05)
+    assert zoo_hyperparams("sb3-ppo", "Ant-v5") == {"normalize": True}
+    assert zoo_hyperparams("sb3-trpo", "HalfCheetah-v5")["target_kl"] == 0.04
+    assert "target_kl" not in zoo_hyperparams("sb3-trpo", "Hopper-v5")
     with pytest.raises(SettingsError, match="^seed: must be 0 or more"):
         PEERS["sb3-sac"](seed=-1)
 
@@ -146,6 +154,7 @@ def test_a_peer_that_ends_between_two_rows_leaves_latest_pt_at_its_target(tmp_pa
     ("learning_rate=0.1", "learning_rate: unknown setting for sb3-sac; an argument of Stable-Baselines3's goes in "
                           "hyperparams"),
     ("eval_max_steps=3", "eval_max_steps: must be at least eval_episodes"),
+    ('hyperparams={"noise_type": "uniform"}', "noise_type: one of normal, ornstein-uhlenbeck (or null for none)"),
 ])
 def test_a_peer_with_a_bad_setting_is_one_line_and_status_2(bad: str, said: str, tmp_path: Path, capsys) -> None:
     out = tmp_path / "bad"
@@ -303,3 +312,29 @@ def test_only_the_schedule_s_end_gets_a_row_off_the_grid_and_it_is_always_evalua
         (6, 550)]
     assert [int(r["global_step"]) for r in _rows(RunPaths(out).eval)] == [200, 400, 550]  # the last: not due, final
     capsys.readouterr()
+
+
+@pytest.mark.parametrize("noise, kind", [("normal", "NormalActionNoise"),
+                                         ("ornstein-uhlenbeck", "OrnsteinUhlenbeckActionNoise"), (None, "NoneType")])
+def test_a_peer_s_action_noise_is_the_zoo_s_noise_type(noise: str | None, kind: str) -> None:
+    from discrl.peers import PeerTrainer
+
+    settings = PEERS["sb3-td3"](hyperparams={"noise_type": noise, "noise_std": 0.3, "learning_starts": 10})
+    model = PeerTrainer("Pendulum-v1", settings=settings)
+    try:
+        assert type(model.model.action_noise).__name__ == kind
+        if noise is not None:
+            assert model.model.action_noise._sigma.tolist() == [pytest.approx(0.3)]
+    finally:
+        model.close()
+
+
+def test_a_peer_package_that_is_installed_but_broken_shows_its_own_error(monkeypatch) -> None:
+    import importlib
+
+    def broken(name: str) -> None:
+        raise ModuleNotFoundError("No module named 'a_dependency_of_it'", name="a_dependency_of_it")
+
+    monkeypatch.setattr(importlib, "import_module", broken)
+    with pytest.raises(ModuleNotFoundError, match="a_dependency_of_it"):  # not "sb3_contrib is not installed"
+        PEERS["sb3-trpo"].sb3()

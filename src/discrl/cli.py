@@ -410,8 +410,8 @@ def cmd_status(args: argparse.Namespace) -> int:
     runs = find_run_folders([Path(p) for p in args.runs])
     if not runs:
         raise UsageError(f"no run folders in {' '.join(args.runs)} (below a folder, status finds those that "
-                         f"discrl train made: config.json and checkpoints/; copies of a run's CSVs alone are "
-                         f"read by table, plot and report)")
+                         f"discrl train made: config.json, metrics.csv and checkpoints/; copies of a run's CSVs "
+                         f"alone are read by table, plot and report)")
     print((status_json if args.json else status_markdown)([run_status(r) for r in runs]))
     return 0
 
@@ -556,7 +556,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="the schedule (default: the paper's budget for its tasks, 1M steps otherwise)")
     sweep.add_argument("--stop-after", type=_non_negative_steps, default=0, metavar="STEPS", help="as for train")
     sweep.add_argument("--set", action="append", metavar="KEY=VALUE", help="a setting for every run (repeatable)")
-    sweep.add_argument("--jobs", type=int, default=0, help="runs at a time (default: one per core)")
+    sweep.add_argument("--jobs", type=int, default=0, help="runs at a time (default: one per core; with --backend ray, "
+                                                                   "as many as the cluster fits)")
     sweep.add_argument("--threads", type=int, default=1, help="torch threads per run (default 1)")
     sweep.add_argument("--out", required=True, help="folder of the run folders (OUT/ALGO_ENV_sSEED), their logs and "
                                                     "sweep.json (on a cluster: storage every node shares)")

@@ -6,11 +6,11 @@ neither oversubscribes cores nor kills runs for memory. A task whose worker or n
 retried (``--retries``); the retry resumes from the run's ``latest.pt``, and the run folder's lock
 makes it wait for an earlier attempt's process that is still ending. A run that fails by itself
 returns a failed outcome, which Ray does not retry. SIGINT or SIGTERM to the driver reaches every
-run through a small actor that the tasks poll: each stops after its iteration with a checkpoint.
+run through ``OUT/.sweep-signals``, which the tasks watch: each stops after its iteration with a checkpoint.
 
 ``--out`` must be storage that every node sees (NFS, a parallel file system): the driver writes a
-token there, and a task that does not find it fails at once instead of training into a folder of
-its own node.
+token there, and a task that does not find it is refused at once instead of training into a folder
+of its own node.
 """
 
 from __future__ import annotations

@@ -28,6 +28,9 @@ _OFF_POLICY_MUJOCO = {"learning_starts": 10000, "noise_type": "normal", "noise_s
 _PPO_TUNED = {"normalize": True, "n_envs": 1, "n_steps": 512, "n_epochs": 5,
               "policy_kwargs": {"log_std_init": -2, "ortho_init": False, "activation_fn": "relu",
                                 "net_arch": {"pi": [256, 256], "vf": [256, 256]}}}
+_TRPO_MUJOCO = {"normalize": True, "n_envs": 2, "batch_size": 128, "n_steps": 1024, "gamma": 0.99, "gae_lambda": 0.95,
+                "sub_sampling_factor": 1, "cg_max_steps": 25, "cg_damping": 0.1, "n_critic_updates": 20,
+                "learning_rate": 1e-3}
 ZOO: dict[str, dict[str, dict[str, Any]]] = {
     "sb3-sac": {"mujoco": {"learning_starts": 10000}},
     "sb3-td3": {"mujoco": _OFF_POLICY_MUJOCO},
@@ -40,11 +43,19 @@ ZOO: dict[str, dict[str, dict[str, Any]]] = {
         "Humanoid-v5": {**_PPO_TUNED, "batch_size": 256, "gamma": 0.95, "learning_rate": 3.56987e-05,
                         "ent_coef": 0.00238306, "clip_range": 0.3, "gae_lambda": 0.9, "max_grad_norm": 2.0,
                         "vf_coef": 0.431892},
+        "HalfCheetah-v5": {**_PPO_TUNED, "batch_size": 64, "gamma": 0.98, "learning_rate": 2.0633e-05,
+                           "ent_coef": 0.000401762, "clip_range": 0.1, "n_epochs": 20, "gae_lambda": 0.92,
+                           "max_grad_norm": 0.8, "vf_coef": 0.58096},
+        "Walker2d-v5": {"normalize": True, "n_envs": 1, "n_steps": 512, "batch_size": 32, "gamma": 0.99,
+                        "learning_rate": 5.05041e-05, "ent_coef": 0.000585045, "clip_range": 0.1, "n_epochs": 20,
+                        "gae_lambda": 0.95, "max_grad_norm": 1.0, "vf_coef": 0.871923},  # no policy_kwargs there
+        "HumanoidStandup-v5": {**_PPO_TUNED, "batch_size": 32, "gamma": 0.99, "learning_rate": 2.55673e-05,
+                               "ent_coef": 3.62109e-06, "clip_range": 0.3, "n_epochs": 20, "gae_lambda": 0.9,
+                               "max_grad_norm": 0.7, "vf_coef": 0.430793},  # the zoo's HumanoidStandup-v2 entry
     },
-    "sb3-trpo": {"mujoco": {"normalize": True, "n_envs": 2, "batch_size": 128, "n_steps": 1024, "gamma": 0.99,
-                            "gae_lambda": 0.95, "sub_sampling_factor": 1, "cg_max_steps": 25, "cg_damping": 0.1,
-                            "n_critic_updates": 20, "learning_rate": 1e-3}},
+    "sb3-trpo": {"mujoco": _TRPO_MUJOCO, "HalfCheetah-v5": {**_TRPO_MUJOCO, "target_kl": 0.04}},
 }
+NOISE_TYPES = ("normal", "ornstein-uhlenbeck")  # the zoo's action noises (noise_type), as its ExperimentManager
 # The zoo's keys that are not keyword arguments of the SB3 class: discrl applies them itself.
 ZOO_KEYS = ("normalize", "n_envs", "noise_type", "noise_std")
 
@@ -104,6 +115,10 @@ class PeerSettings(SettingsDict):
         if unknown:
             raise SettingsError(f"hyperparams: {unknown[0]!r} is not an argument of {self.sb3_class} "
                                 f"({self.sb3_module}) nor one of the zoo's {', '.join(ZOO_KEYS)}")
+        noise = self.hyperparams.get("noise_type")
+        if noise is not None and noise not in NOISE_TYPES:
+            raise SettingsError(f"hyperparams: noise_type: one of {', '.join(NOISE_TYPES)} (or null for none); "
+                                f"got {noise!r}")
         for name, value in self.hyperparams.items():  # a number or a bool where SB3's default is one
             default = parameters[name].default if name in parameters else None
             kind = {int: float, float: float, bool: bool}.get(type(default))  # JSON has no schedules
@@ -127,7 +142,9 @@ class PeerSettings(SettingsDict):
 
         try:
             return getattr(importlib.import_module(cls.sb3_module), cls.sb3_class)
-        except ImportError:
+        except ModuleNotFoundError as exc:
+            if exc.name not in (cls.sb3_module, "stable_baselines3"):  # an installed package that is broken: as it is
+                raise
             raise SettingsError(f"{cls.algo} needs {cls.sb3_module}, which is not installed: {INSTALL_PEERS}") from None
 
 

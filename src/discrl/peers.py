@@ -200,10 +200,11 @@ class PeerTrainer(ObservedLoop):
             venv = VecNormalize(venv, gamma=float(hp.get("gamma", 0.99)))
         hp.pop("n_envs", None)
         noise_type, noise_std = hp.pop("noise_type", None), float(hp.pop("noise_std", 0.1))
-        if noise_type == "normal":
-            from stable_baselines3.common.noise import NormalActionNoise
+        if noise_type is not None:  # PeerSettings.validate has checked it is one of the zoo's
+            from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
-            hp["action_noise"] = NormalActionNoise(np.zeros(self.act_dim), noise_std * np.ones(self.act_dim))
+            noise = NormalActionNoise if noise_type == "normal" else OrnsteinUhlenbeckActionNoise
+            hp["action_noise"] = noise(np.zeros(self.act_dim), noise_std * np.ones(self.act_dim))
         if "policy_kwargs" in hp:
             hp["policy_kwargs"] = _policy_kwargs(hp["policy_kwargs"])
         try:
