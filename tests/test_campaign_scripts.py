@@ -11,11 +11,12 @@ from pathlib import Path
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
 
-def _fake_discrl(tmp_path: Path) -> Path:
-    """A `discrl` whose `status` is the real one and whose `sweep` only prints its arguments."""
+def _fake_discrl(tmp_path: Path, then: str = "") -> Path:
+    """A `discrl` whose `status` is the real one and whose `sweep` prints its arguments, then runs ``then``
+    (bash: e.g. a `case "$*"` that fails some sweeps)."""
     fake = tmp_path / "discrl"
     fake.write_text(f'#!/usr/bin/env bash\nif [ "$1" = status ]; then exec {sys.executable} -m discrl.cli "$@"; fi\n'
-                    'echo "SWEEP $*"\n')
+                    f'echo "SWEEP $*"\n{then}\n')
     fake.chmod(0o755)
     return fake
 
@@ -143,12 +144,8 @@ def test_campaign_sh_does_not_put_back_a_run_that_a_process_holds(tmp_path: Path
 
 
 def _failing_discrl(tmp_path: Path) -> Path:
-    """A `discrl` whose `status` is the real one and whose `sweep` fails on its Humanoid-v5 runs only."""
-    fake = tmp_path / "discrl"
-    fake.write_text(f'#!/usr/bin/env bash\nif [ "$1" = status ]; then exec {sys.executable} -m discrl.cli "$@"; fi\n'
-                    'echo "SWEEP $*"\ncase "$*" in *Humanoid-v5*) exit 1 ;; esac\n')
-    fake.chmod(0o755)
-    return fake
+    """A fake `discrl` whose `sweep` fails on its Humanoid-v5 runs only."""
+    return _fake_discrl(tmp_path, 'case "$*" in *Humanoid-v5*) exit 1 ;; esac')
 
 
 def test_campaign_sh_says_which_sweeps_failed_goes_on_with_the_rest_and_exits_1(tmp_path: Path) -> None:
@@ -185,18 +182,15 @@ def test_campaign_sh_stopped_by_sigterm_exits_143_and_still_names_a_sweep_that_f
     import signal
     import time
 
-    fake = tmp_path / "discrl"  # Ant's sweep ends at once, eps_b 0.1's runs until stopped, eps_b 0.2's fails at once
-    fake.write_text(f'#!/usr/bin/env bash\nif [ "$1" = status ]; then exec {sys.executable} -m discrl.cli "$@"; fi\n'
-                    'echo "SWEEP $*"\ncase "$*" in *batch_eps=0.2*) exit 3 ;; *batch_eps=0.1*) '
-                    'trap "exit 143" TERM; sleep 60 & wait ;; esac\n')
-    fake.chmod(0o755)
+    # Ant's sweep ends at once, eps_b 0.1's runs until it is stopped, eps_b 0.2's fails at once
+    fake = _fake_discrl(tmp_path, 'case "$*" in *batch_eps=0.2*) touch "$CAMPAIGN/failed"; exit 3 ;; '
+                        '*batch_eps=0.1*) trap "kill $!; exit 143" TERM; sleep 60 > /dev/null & wait ;; esac')
     script = subprocess.Popen(["bash", str(EXPERIMENTS / "campaign.sh")], stdout=subprocess.PIPE, text=True,
                               env={**os.environ, "CAMPAIGN": str(tmp_path / "c"), "STAGES": "1",
                                    "COMMITTED": str(tmp_path / "none"), "DISCRL": str(fake)})
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (tmp_path / "c").is_dir():
-        time.sleep(0.1)
-    time.sleep(3)  # both PPO-AMBER sweeps started; the second has failed
+    while time.monotonic() < deadline and not (tmp_path / "c" / "failed").is_file():  # both PPO-AMBER sweeps
+        time.sleep(0.1)  # started; the second has failed
     script.send_signal(signal.SIGTERM)
     out, _ = script.communicate(timeout=60)
     assert script.returncode == 143, out
