@@ -3,7 +3,7 @@
 # time on a 2-core machine (one torch thread each). Every stage is a `discrl sweep`, so running this
 # script again skips what is done and resumes the rest from checkpoints/latest.pt.
 #
-#   CAMPAIGN=~/campaign nohup bash experiments/campaign.sh > ~/campaign/campaign.log 2>&1 &
+#   mkdir -p ~/campaign && CAMPAIGN=~/campaign nohup bash experiments/campaign.sh > ~/campaign/campaign.log 2>&1 &
 #   kill -TERM PID      # every run stops after its iteration with a checkpoint; run the script again to go on
 #
 # CAMPAIGN (default ~/campaign) holds the run folders, outside the work tree so that they survive a

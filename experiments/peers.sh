@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Issue 16's runs: Hopper-v5 and Humanoid-v5, seed 0, 300k steps each, for DISC, PPO and the five SB3
 # peers, one run at a time (--jobs 1; beside the evidence campaign's two runs on a 2-core machine).
-# Each task is a `discrl sweep`, so running this script again skips what is done and resumes the rest.
+# Each algorithm group (on-policy, then off-policy) of each task is a `discrl sweep`, so running this script
+# again skips what is done and resumes the rest.
 #
-#   PEERS_OUT=~/campaign/peers nohup bash experiments/peers.sh > ~/campaign/peers.log 2>&1 &
+#   mkdir -p ~/campaign && PEERS_OUT=~/campaign/peers nohup bash experiments/peers.sh > ~/campaign/peers.log 2>&1 &
 #   kill -TERM PID      # the run stops after its row with a checkpoint; run the script again to go on
 #
 # PEERS_GROUPS (default "on off") the algorithm groups to run: "off" alone on a new machine once the

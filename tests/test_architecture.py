@@ -61,22 +61,30 @@ def test_every_module_has_a_layer() -> None:
     assert set(GRAPH) - {"__init__"} == set(LAYER)
 
 
-def test_no_import_cycle() -> None:
-    graph = {k: v - {"__init__"} for k, v in GRAPH.items() if k != "__init__"}
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle of ``graph`` (module -> the modules it imports) as a path that ends where it starts,
+    or None where there is none: a depth-first search that meets a module already on its path."""
     state: dict[str, int] = {}  # 1: on the path, 2: done
 
-    def visit(node: str, path: list[str]) -> None:
+    def visit(node: str, path: list[str]) -> list[str] | None:
         state[node] = 1
         for nxt in sorted(graph.get(node, ())):
             if state.get(nxt) == 1:
-                raise AssertionError("import cycle: " + " -> ".join([*path, node, nxt]))
-            if nxt not in state:
-                visit(nxt, [*path, node])
+                return [*path, node, nxt]
+            if nxt not in state and (cycle := visit(nxt, [*path, node])):
+                return cycle
         state[node] = 2
+        return None
 
     for node in sorted(graph):
-        if node not in state:
-            visit(node, [])
+        if node not in state and (cycle := visit(node, [])):
+            return cycle
+    return None
+
+
+def test_no_import_cycle() -> None:
+    cycle = find_cycle({k: v - {"__init__"} for k, v in GRAPH.items() if k != "__init__"})
+    assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
 
 
 @pytest.mark.parametrize("module", sorted(set(GRAPH) - {"__init__"}))
@@ -90,7 +98,11 @@ def test_dependencies_run_one_way(module: str) -> None:
 def test_the_cycle_finder_finds_a_cycle(tmp_path: Path) -> None:
     (tmp_path / "a.py").write_text("def f():\n    from discrl.b import g\n")
     (tmp_path / "b.py").write_text("from discrl.a import f\n")
-    assert imports_of(tmp_path / "a.py") == {"b"} and imports_of(tmp_path / "b.py") == {"a"}
+    graph = {"a": imports_of(tmp_path / "a.py"), "b": imports_of(tmp_path / "b.py")}
+    assert graph == {"a": {"b"}, "b": {"a"}}
+    assert find_cycle(graph) == ["a", "b", "a"]
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
+    assert find_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None  # shared, not circular
 
 
 def _says_why(doc: str | None) -> bool:

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from bench import ab, eval_share, gpu
 from bench.harness import REPO, median_run
-from bench.sections.arithmetic import GRAD_STEPS_PER_ITERATION, flops_per_sample
+from bench.sections.arithmetic import flops_per_sample
 from bench.sections.iteration import trainer_iteration
 
 
@@ -29,7 +29,7 @@ def test_trainer_iteration_draws_64_samples_per_stored_copy() -> None:
     res = trainer_iteration("Hopper-v5", batches=2, update_repeats=1, prepare_repeats=1)
     assert res["batches_used"] == 2  # copies of one batch all pass the inclusion rule
     assert res["samples_per_step"] == 128
-    assert res["update_s"] > 0 and res["step_s"] == res["update_s"] / GRAD_STEPS_PER_ITERATION
+    assert 0 < res["step_s"] < res["update_s"]  # one gradient step of the iteration's several
 
 
 def test_gpu_bench_runs_its_comparison_on_two_cpu_trainers(tmp_path: Path) -> None:

@@ -534,6 +534,8 @@ def test_disc_loss_from_log_ratios_equals_the_linear_product(m, d, seed, eps, se
     (g_linear,) = torch.autograd.grad(linear, log_ratio)
     logged = disc_policy_loss_from_log(log_ratio, adv, eps, self_normalize=self_norm)
     (g_logged,) = torch.autograd.grad(logged, log_ratio)
+    # With every advantage 0 the self-normalised loss is 0/0 in both spellings: NaN alike, elsewhere finite.
+    torch.testing.assert_close(logged, linear, rtol=1e-9, atol=1e-12, equal_nan=True)
+    torch.testing.assert_close(g_logged, g_linear, rtol=1e-9, atol=1e-12, equal_nan=True)
     if bool((adv != 0).any()) or not self_norm:
-        torch.testing.assert_close(logged, linear, rtol=1e-9, atol=1e-12)
-        torch.testing.assert_close(g_logged, g_linear, rtol=1e-9, atol=1e-12)
+        assert torch.isfinite(logged) and torch.isfinite(g_logged).all()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import os
 import random
+import re
 import shutil
 import subprocess
 import sys
@@ -287,16 +288,23 @@ def test_a_good_checkpoint_that_torch_cannot_load_is_not_skipped_for_an_older_on
     assert first_good_checkpoint([latest, previous])[0] == latest
 
 
-def test_a_sweep_whose_checkpoint_read_fails_marks_that_run_failed(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+def test_a_sweep_whose_checkpoint_read_fails_refuses_that_run_with_the_reason(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    """A disk error while reading one run's checkpoint is that run's outcome (refused, the error named), not
+    an exception that ends the sweep; the next sweep looks at the run again."""
     import discrl.sweep as sweep
-    from discrl.run_folder import RunPaths
+
+    run = tmp_path / "ppo_Hopper-v5_s0"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.json").write_text("{}")
+    (run / "checkpoints" / "latest.pt").write_bytes(b"x")
 
     def failing_disk(candidates: object, tensors: bool = True) -> None:
         raise OSError(5, "Input/output error")
 
     monkeypatch.setattr(sweep, "first_good_checkpoint", failing_disk)
-    with pytest.raises(sweep.SweepError, match="could not be read .OSError.*Input/output error"):
-        sweep._checkpoint(RunPaths(tmp_path / "run"))  # next_command turns this into a refused outcome
+    outcome = sweep.next_command(sweep.Job("ppo", "Hopper-v5", 0, 4096, 4096, run), [], 1)
+    assert isinstance(outcome, sweep.Outcome) and outcome.state == "refused"
+    assert re.search(r"could not be read .OSError.*Input/output error", outcome.error)
 
 
 @pytest.mark.skipif(not hasattr(torch.serialization, "skip_data"), reason="torch 2.5+")

@@ -109,13 +109,13 @@ def test_the_command_finds_the_runs_below_a_folder_and_refuses_an_empty_one(tmp_
     assert main(["status", str(copies)]) == 0  # named itself, a copy is still a run folder
 
 
+@pytest.mark.skipif(not Path("/proc/locks").is_file(), reason="Linux's /proc/locks")
 def test_what_a_lock_file_s_text_alone_does_not_make_running(tmp_path: Path) -> None:
     """A live pid in the text (a sweep that once took the lock and still runs) is not a holder."""
     paths = _run(tmp_path / "r", [2048], [1.0], schedule=20480)
     paths.latest.write_bytes(b"x")
     paths.lock.write_text(f"pid {os.getpid()} on {socket.gethostname()} since then\n")  # alive, holds nothing
-    if Path("/proc/locks").is_file():
-        assert run_status(paths.root).state == "stopped"
+    assert run_status(paths.root).state == "stopped"
 
 
 @pytest.mark.skipif(not Path("/proc/locks").is_file(), reason="Linux's /proc/locks")

@@ -684,15 +684,25 @@ def test_predict_refuses_a_non_finite_observation_instead_of_returning_a_nan_act
 
 
 def test_stable_baselines3_evaluate_policy_accepts_our_model(tiny) -> None:
-    sb3 = pytest.importorskip("stable_baselines3")
+    """SB3's evaluate_policy drives our predict(): its first episode's return is the one our predict gives by
+    hand on the same seed."""
+    pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.evaluation import evaluate_policy
 
     model = PPO("Pendulum-v1", seed=0, **tiny)
     model.learn(128)
-    env = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
-    mean, std = evaluate_policy(model, env, n_eval_episodes=2, deterministic=True)
-    assert sb3 is not None and -2000 < mean < 0 and std >= 0
+    returns, lengths = evaluate_policy(model, make_vec_env("Pendulum-v1", n_envs=1, seed=0), n_eval_episodes=2,
+                                       deterministic=True, return_episode_rewards=True)
+    env = gym.make("Pendulum-v1")
+    obs, _ = env.reset(seed=0)  # make_vec_env's first environment: seed + rank
+    total, done = 0.0, False
+    while not done:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        total, done = total + float(reward), terminated or truncated
+    assert lengths == [200, 200] and -2000 < returns[0] < 0
+    assert returns[0] == pytest.approx(total, rel=1e-5)
 
 
 def test_evaluation_is_deterministic_mean_policy(tiny) -> None:

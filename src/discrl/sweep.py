@@ -81,7 +81,7 @@ def _checkpoint(paths: RunPaths) -> dict:
         _, state, _ = first_good_checkpoint(paths.resumable, tensors=False)
     except CheckpointError as exc:
         raise SweepError(f"{paths.root.name}: {exc}") from None
-    except Exception as exc:  # the disk, or memory, failed: this run fails, the sweep goes on with the others
+    except Exception as exc:  # the disk, or memory, failed: this run is refused, the sweep goes on with the others
         raise SweepError(f"{paths.root.name}: its checkpoint could not be read ({type(exc).__name__}: {exc})") from None
     return state
 
