@@ -215,3 +215,31 @@ def test_the_memory_a_task_asks_for_follows_the_run_s_replay_store(tmp_path: Pat
     small = memory_request(job("sb3-td3", "Hopper-v5"), ['hyperparams={"buffer_size": 1000}'])
     assert small == BASE_BYTES + 3 * 1000 * (16 * 11 + 4 * 3 + 12)
     assert memory_request(job("sb3-ppo", "Humanoid-v5"), []) == BASE_BYTES
+
+
+def test_the_memory_request_covers_three_copies_of_the_store_as_measured(tmp_path: Path) -> None:
+    """The request's per-row counts against the bytes a real store holds: a DISC run's batches once full,
+    and SB3's replay buffer's arrays for Humanoid-v5's spaces (float64 observations, twice)."""
+    import gymnasium as gym
+
+    from discrl import DISC
+    from discrl.cluster import BASE_BYTES, memory_request
+    from discrl.sweep import Job
+
+    model = DISC("Hopper-v5", seed=0, n_steps=64, replay_batches=2, eval_interval=0, epochs=1, grad_steps=1,
+                 minibatch_size=16)
+    model.learn(3 * 64)  # the store full: its 2 newest batches
+    held = sum(t.numel() * t.element_size() for b in model.store for t in b.state_dict().values())
+    model.close()
+    asked = memory_request(Job("disc", "Hopper-v5", 0, 192, 192, tmp_path / "d"), ["n_steps=64", "replay_batches=2"])
+    assert 3 * held <= asked - BASE_BYTES <= 1.2 * 3 * held
+
+    buffers = pytest.importorskip("stable_baselines3.common.buffers")
+    env = gym.make("Humanoid-v5")
+    buffer = buffers.ReplayBuffer(1000, env.observation_space, env.action_space, device="cpu")
+    env.close()
+    arrays = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+    per_row = sum(getattr(buffer, name).nbytes for name in arrays) / 1000
+    peer = Job("sb3-sac", "Humanoid-v5", 0, 500, 500, tmp_path / "s")
+    asked = memory_request(peer, ['hyperparams={"buffer_size": 1000}'])
+    assert asked - BASE_BYTES == 3 * 500 * per_row  # the rows it fills by its target, not the buffer's size
