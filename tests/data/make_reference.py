@@ -2,16 +2,17 @@
 
 Three iterations each of DISC, PPO and PPO-AMBER on Hopper-v5 (seed 3, one torch thread, the
 paper's settings and protocol), through the command line; the clock columns are dropped. The
-machine's fingerprint (library versions and the CPU's instruction set as torch reports it) is kept
-beside the rows, since floating-point results are only bit-identical on the same kernels; each
-instruction set has its folder. Both came from commit a590bfd:
+machine's fingerprint (library versions, the CPU's instruction set as torch reports it and its maker) is
+kept beside the rows, since floating-point results are only bit-identical on the same kernels. Every
+folder came from commit a590bfd:
 
     git worktree add /tmp/a590bfd a590bfd
-    PYTHONPATH=/tmp/a590bfd/src python tests/data/make_reference.py tests/data/reference_a590bfd/AVX2
+    PYTHONPATH=/tmp/a590bfd/src python tests/data/make_reference.py tests/data/reference_a590bfd/AVX512_AuthenticAMD
 
-AVX512 where it was first recorded (and on the machines of sessions 13-18; no vendor recorded), AVX2
-on session 19's AMD EPYC (Zen 3), where the code of that session gave the same rows as a590bfd; that
-reference names its vendor, since on an Intel AVX2 CPU MKL's paths may differ (not measured).
+Each folder is named by the instruction set and the CPU's maker it was recorded on: AVX512 on a 2-core
+Intel Xeon VM, AVX2 and AVX512 on 2-core AMD EPYC VMs (Zen 3 and Zen 4). On the AMD EPYC both instruction
+sets give the same rows to the last digit; the Intel Xeon's differ from them from the 7th significant digit
+on (MKL takes other paths on another maker's CPU).
 """
 
 from __future__ import annotations
@@ -52,9 +53,14 @@ def fingerprint() -> dict[str, str]:
 
 
 def matches(recorded: dict[str, str], here: dict[str, str]) -> bool:
-    """Whether a reference recorded with ``recorded`` applies here: every key it names has this machine's
-    value (the AVX512 reference, recorded before the vendor was, names none)."""
+    """Whether a reference recorded with ``recorded`` applies here exactly: every key it names has this
+    machine's value."""
     return all(here.get(key) == value for key, value in recorded.items())
+
+
+def mismatched(recorded: dict[str, str], here: dict[str, str]) -> list[str]:
+    """The keys of ``recorded`` whose value differs here: the fewer, the closer this machine is to it."""
+    return sorted(key for key, value in recorded.items() if here.get(key) != value)
 
 
 def train(algo: str, run_dir: Path) -> None:
