@@ -91,7 +91,7 @@ sweep() {  # a sweep in the background, joined by `together`; none once a stop c
   restore "$@"
   [ "$stopping" = 1 ] && return  # a stop that came during the checks above
   echo "$(date -u +%FT%TZ) sweep $*"
-  $DISCRL sweep --threads 1 "$@" &
+  $DISCRL sweep --threads 1 --trust "$@" &  # its own run folders: those written before checkpoint format 4 hold pickles
   pids+=($!)
   sweeps[$!]="$*"
   [ "$stopping" = 1 ] && kill -TERM $! 2>/dev/null  # one that came as it started
