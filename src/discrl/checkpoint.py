@@ -7,9 +7,15 @@ synced, so that a crash at any moment leaves the old or the new checkpoint whole
 with the SHA-256 of its bytes, so a file cut short or with a flipped bit is caught on reading.
 Both ways the file is streamed, never held in memory whole: a replay buffer of gigabytes costs
 its own size once, not once per copy of the file's bytes.
-Format versions: 1 (no checksum, no environment state: discrl before this module's version 2) and 2
-(no sampling log, and never packed: discrl before ``discrl pack``) are migrated on reading; a discrl
-that reads up to 2 refuses a format-3 file instead of taking a packed one for a run without a store.
+
+Opening a file runs no code. From format 4 on a checkpoint holds only data (tensors, NumPy arrays,
+numbers, strings, lists and dicts), and every file is read with ``torch.load(weights_only=True)``,
+which builds nothing else; a file that holds anything more is refused (``UntrustedCheckpoint``)
+unless the caller says the file is trusted. Formats 1-3 held Python pickles (MuJoCo's ``MjData``,
+an SB3 model, VecNormalize), so they too are read only when trusted, and are then migrated.
+Format versions: 1 (no checksum, no environment state), 2 (no sampling log, never packed), 3 (the
+simulator and the SB3 peers' parts as pickles) are migrated on reading; a discrl that reads up to 3
+refuses a format-4 file.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import contextlib
 import hashlib
 import io
 import os
+import pickle
 import shutil
 import time
 import warnings
@@ -33,11 +40,12 @@ except ImportError:  # Windows
     fcntl = None  # type: ignore[assignment]
 
 __all__ = [
-    "FORMAT_VERSION", "CheckpointError", "write_checkpoint", "read_checkpoint", "first_good_checkpoint",
-    "newest_checkpoint",
+    "FORMAT_VERSION", "CheckpointError", "UntrustedCheckpoint", "write_checkpoint", "read_checkpoint",
+    "first_good_checkpoint", "newest_checkpoint",
 ]
 
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
+DATA_ONLY = 4  # the first format whose files hold only data
 FOOTER = b"\ndiscrl-sha256:"  # then 64 hex digits and a newline
 _FOOTER_LEN = len(FOOTER) + 64 + 1
 CHUNK = 1 << 22  # bytes read at a time for the checksum
@@ -53,12 +61,69 @@ def _to_v3(state: dict[str, Any]) -> dict[str, Any]:
     return {**state, "sampling_log": state.get("sampling_log")}  # ff23b79 wrote format 2 with a log already
 
 
+def _to_v4(state: dict[str, Any]) -> dict[str, Any]:
+    """The pickled parts as data: each MuJoCo simulator's ``MjData`` as arrays (``envs.mjdata_state``);
+    an SB3 peer's are left for ``peers`` to convert as it loads them (it needs SB3 to read them)."""
+    rollout = state.get("rollout")
+    if not rollout or not rollout.get("envs"):
+        return state
+    from discrl.envs import mjdata_state
+
+    envs = []
+    for env in rollout["envs"]:
+        if isinstance(env.get("mjdata"), bytes):
+            data = pickle.loads(env["mjdata"])  # trusted: read_checkpoint migrates only a trusted file
+            env = {**env, "mjdata": mjdata_state(data.model, data)}
+        envs.append(env)
+    return {**state, "rollout": {**rollout, "envs": envs}}
+
+
 # version -> the function that turns that version's dictionary into the next version's
-MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {1: _to_v2, 2: _to_v3}
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {1: _to_v2, 2: _to_v3, 3: _to_v4}
 
 
 class CheckpointError(ValueError):
     """A file that is not a checkpoint this discrl can read; the message says which and why."""
+
+
+class UntrustedCheckpoint(CheckpointError):
+    """A file that only Python's pickle can read (which can run any code), opened without being trusted.
+
+    Not a damaged file: a caller never falls back from it to an older checkpoint, it asks the user."""
+
+    def __init__(self, path: Path, why: str) -> None:
+        super().__init__(f"{path} {why}, which can run code when opened: open it only if you trust where it came "
+                         f"from, with --trust (trusted=True in Python)")
+
+
+def _numpy_globals() -> list[Any]:
+    """What ``torch.load(weights_only=True)`` needs, beyond tensors, to build NumPy arrays and their types:
+    the array, its dtype and dtype classes, and the function pickle rebuilds an array with (which makes an
+    empty array and fills it from bytes)."""
+    import numpy as np
+
+    core = getattr(np, "_core", None) or np.core
+    found = [np.ndarray, np.dtype, core.multiarray._reconstruct, core.multiarray.scalar, bytes]  # b"": an empty array
+    dtypes = getattr(np, "dtypes", None)  # NumPy 1.25+: a class per dtype
+    if dtypes is not None:
+        found += [getattr(dtypes, name) for name in dir(dtypes) if name.endswith("DType")]
+    return found
+
+
+def _load_data(stream: io.BufferedReader, window: _Window, trusted: bool, path: Path) -> Any:
+    """``torch.load`` of a file's payload with nothing but data built; a file that holds more is refused, or,
+    when ``trusted``, read again with pickle's full powers (a file of formats 1-3 or of another program)."""
+    try:
+        with torch.serialization.safe_globals(_numpy_globals()):
+            return torch.load(stream, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        if "weights_only" not in str(exc) and "Weights only" not in str(exc):
+            raise
+        if not trusted:
+            raise UntrustedCheckpoint(path, "holds Python objects beyond data (tensors, arrays, numbers, text)") \
+                from None
+    window.seek(0)
+    return torch.load(io.BufferedReader(window, READ_BUFFER), map_location="cpu", weights_only=False)
 
 
 def _sha256(f: BinaryIO, length: int) -> str:
@@ -206,12 +271,15 @@ def _payload_length(path: Path, f: BinaryIO) -> tuple[int, bool]:
     return size, False  # format 1, or cut short: torch.load and the version check tell
 
 
-def read_checkpoint(path: Path, tensors: bool = True) -> dict[str, Any]:
+def read_checkpoint(path: Path, tensors: bool = True, trusted: bool = False) -> dict[str, Any]:
     """The dictionary of ``path``, migrated to ``FORMAT_VERSION``.
 
     ``tensors=False`` leaves the tensors' bytes unread (their values are then undefined): for a
     caller that wants the counters and settings of a checkpoint whose replay store or buffer is
     gigabytes. The checksum is checked either way.
+
+    ``trusted``: the user trusts where the file came from. Without it, a file that holds more than data,
+    or of a format before 4 (whose parts are pickles), raises ``UntrustedCheckpoint`` and runs nothing.
 
     Raises ``FileNotFoundError`` for a missing file and ``CheckpointError`` for one that is cut
     short, damaged, not a checkpoint, or of a newer format. A file whose checksum matches is not
@@ -225,8 +293,8 @@ def read_checkpoint(path: Path, tensors: bool = True) -> dict[str, Any]:
         length, checked = _payload_length(path, f)
         window = _Window(f, length)
         try:
-            state = torch.load(io.BufferedReader(window, READ_BUFFER), map_location="cpu", weights_only=False)
-        except MemoryError:
+            state = _load_data(io.BufferedReader(window, READ_BUFFER), window, trusted, path)
+        except (MemoryError, UntrustedCheckpoint):
             raise
         except Exception as exc:  # cut short, not a torch file, unpickling failed
             if window.error is not None:  # the disk failed, not the file
@@ -244,43 +312,51 @@ def read_checkpoint(path: Path, tensors: bool = True) -> dict[str, Any]:
                               f"upgrade discrl")
     if version >= 2 and not checked:
         raise CheckpointError(f"{path} is corrupt: format {version} without its checksum (cut short?)")
+    if version < DATA_ONLY and not trusted:
+        raise UntrustedCheckpoint(path, f"has checkpoint format {version}, whose parts are Python pickles")
     while version < FORMAT_VERSION:
         state = MIGRATIONS[version](state)
         version = state["format_version"] = version + 1
     return state
 
 
-def first_good_checkpoint(candidates: Sequence[Path], tensors: bool = True,
+def first_good_checkpoint(candidates: Sequence[Path], tensors: bool = True, trusted: bool = False,
                           ) -> tuple[Path, dict[str, Any], list[str]]:
     """The first of ``candidates`` that reads, its dictionary, and one line for each one skipped
-    (``tensors`` as for ``read_checkpoint``).
+    (``tensors`` and ``trusted`` as for ``read_checkpoint``).
 
-    Raises ``CheckpointError`` listing every file tried when none reads.
+    Raises ``CheckpointError`` listing every file tried when none reads, and ``UntrustedCheckpoint`` at
+    once for a file that needs trust (an older one is no way round the user's decision).
     """
     skipped: list[str] = []
     for path in candidates:
         if not path.is_file():
             continue
         try:
-            return path, read_checkpoint(path, tensors), skipped
+            return path, read_checkpoint(path, tensors, trusted), skipped
+        except UntrustedCheckpoint:
+            raise
         except CheckpointError as exc:
             skipped.append(str(exc))
     tried = ", ".join(str(p) for p in candidates)
     raise CheckpointError(f"no readable checkpoint among {tried}" + (f": {'; '.join(skipped)}" if skipped else ""))
 
 
-def newest_checkpoint(candidates: Sequence[Path]) -> tuple[Path, dict[str, Any]]:
+def newest_checkpoint(candidates: Sequence[Path], trusted: bool = False) -> tuple[Path, dict[str, Any]]:
     """Of the readable ``candidates``, the one that has trained longest (``num_timesteps``), and its dictionary;
     one warning for each candidate file that is there but does not read, naming the file used instead.
 
-    Raises ``CheckpointError`` with every reason when none reads.
+    Raises ``CheckpointError`` with every reason when none reads, ``UntrustedCheckpoint`` at once for a file
+    that needs trust (``trusted`` as for ``read_checkpoint``).
     """
     best: tuple[Path, dict[str, Any]] | None = None
     errors: list[str] = []
     unreadable: list[str] = []  # files that are there but do not read
     for path in candidates:
         try:
-            state = read_checkpoint(path)
+            state = read_checkpoint(path, trusted=trusted)
+        except UntrustedCheckpoint:
+            raise
         except (CheckpointError, FileNotFoundError) as exc:
             errors.append(str(exc))
             if path.is_file():  # a missing one is no news (a run before its second save has no previous.pt)

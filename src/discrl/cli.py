@@ -111,7 +111,7 @@ def _default_out(algo: str, env_id: str, seed: int) -> Path:
     return Path("runs") / f"{algo}_{env_id}_s{seed}_{stamp}"
 
 
-def _open_for_resume(run_dir: Path):  # noqa: ANN202 - a Trainer, imported lazily
+def _open_for_resume(run_dir: Path, trusted: bool = False):  # noqa: ANN202 - a Trainer, imported lazily
     """The run's trainer from ``latest.pt``, or from ``previous.pt`` (with a warning) if that one is damaged."""
     from discrl.checkpoint import CheckpointError, first_good_checkpoint
     from discrl.config import SettingsError
@@ -124,7 +124,7 @@ def _open_for_resume(run_dir: Path):  # noqa: ANN202 - a Trainer, imported lazil
     for partial in paths.checkpoints.glob("*.tmp"):  # a write that a kill cut short
         partial.unlink(missing_ok=True)
     try:
-        path, state, skipped = first_good_checkpoint(paths.resumable)
+        path, state, skipped = first_good_checkpoint(paths.resumable, trusted=trusted)
     except CheckpointError as exc:
         raise UsageError(str(exc)) from None
     for line in skipped:
@@ -133,7 +133,7 @@ def _open_for_resume(run_dir: Path):  # noqa: ANN202 - a Trainer, imported lazil
         os.replace(paths.latest, paths.latest.with_name(paths.latest.name + ".damaged"))
     if paths.config.is_file():
         config = json.loads(paths.config.read_text())
-        ran, held = (config.get("algo"), config.get("env_id")), (state["algo"], state["env_id"])
+        ran, held = (config.get("algo"), config.get("env_id")), (state.get("algo"), state.get("env_id"))
         if ran != held:
             raise UsageError(f"{path} holds {held[0]} on {held[1]}, but {run_dir} is a run of {ran[0]} on {ran[1]}")
     try:
@@ -168,6 +168,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         _writable_folder(folder, "output folder")
         if not paths.holds_nothing():
             raise UsageError(f"output folder {folder} exists and is not empty (use --resume to continue a run)")
+    had_lock = paths.lock.exists()
     try:
         lock = FolderLock(paths.lock, nests=True).acquire()  # the model built below trains inside this hold
     except FolderBusy as exc:
@@ -177,6 +178,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     finally:
         if created and paths.holds_nothing():  # refused before it wrote anything: leave no folder behind
             shutil.rmtree(folder, ignore_errors=True)
+        elif not had_lock and paths.holds_nothing():  # nor a lock file in a folder that was there, empty
+            paths.lock.unlink(missing_ok=True)
         lock.release()
 
 
@@ -217,7 +220,7 @@ def _resume(args: argparse.Namespace, run_dir: Path) -> int:
             raise UsageError(f"{run_dir} has no {paths.latest.relative_to(run_dir)} to resume from, and is not "
                              f"started over: {exc}") from None
         return _start_over(args, run_dir, config)
-    model = _open_for_resume(run_dir)
+    model = _open_for_resume(run_dir, args.trust)
     target = args.stop_after or model.target_timesteps  # --stop-after moves the target along the schedule
     if target > model.schedule_timesteps:
         raise UsageError(f"--stop-after {target} is past the run's schedule of {model.schedule_timesteps} steps")
@@ -272,7 +275,7 @@ def _train(args: argparse.Namespace, out: Path, created: bool) -> int:
     return 0
 
 
-def _newest_checkpoint(path: Path) -> tuple[Path, dict]:
+def _newest_checkpoint(path: Path, trusted: bool = False) -> tuple[Path, dict]:
     """``folder_checks.checkpoint_at``: a checkpoint file, or a run folder's newest; what is missing or
     unreadable as one ``UsageError``."""
     from discrl.checkpoint import CheckpointError
@@ -281,7 +284,7 @@ def _newest_checkpoint(path: Path) -> tuple[Path, dict]:
     if not path.exists():
         raise UsageError(f"no run folder or checkpoint at {path}")
     try:
-        return checkpoint_at(path)
+        return checkpoint_at(path, trusted)
     except (CheckpointError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from None
 
@@ -291,7 +294,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from discrl.envs import EnvError, EnvFailure
     from discrl.trainer import Trainer
 
-    ckpt, state = _newest_checkpoint(Path(args.run))
+    ckpt, state = _newest_checkpoint(Path(args.run), args.trust)
     try:
         model = Trainer.from_state_dict(state, source=ckpt)
     except (SettingsError, EnvError, ValueError) as exc:
@@ -323,7 +326,7 @@ def cmd_pack(args: argparse.Namespace) -> int:
         raise UsageError(f"{run}: no {RunPaths(run).latest.relative_to(run)} to pack (a discrl run folder has one "
                          f"while it can go on)")
     try:
-        state, size = pack_run_folder(run, out)
+        state, size = pack_run_folder(run, out, trusted=args.trust)
     except (PackError, CheckpointError) as exc:
         raise UsageError(f"{run}: cannot pack: {exc}") from None
     except OSError as exc:
@@ -445,7 +448,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UsageError(f"{algo}: {exc}") from None
     _writable_folder(Path(args.out), "--out")
     out = Path(args.out).resolve() if args.backend == "ray" else Path(args.out)  # Ray's workers have other cwds
-    jobs = plan(args.algo, args.env, args.seeds, out, args.timesteps, args.stop_after or None)
+    jobs = plan(args.algo, args.env, args.seeds, out, args.timesteps, args.stop_after or None, trusted=args.trust)
     parallel = args.jobs or usable_cores()
     where = f"{parallel} at a time"
     if args.backend == "ray":
@@ -541,6 +544,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="stop after STEPS, keeping the learning-rate schedule of --timesteps "
                             "(with --resume: the new total along the run's schedule)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.add_argument("--trust", action="store_true", help="with --resume: " + TRUST_HELP)
     train.set_defaults(func=cmd_train)
 
     sweep = sub.add_parser(
@@ -569,11 +573,16 @@ def build_parser() -> argparse.ArgumentParser:
                        help="Ray: times a run is retried after its worker or node died (default 3)")
     sweep.add_argument("--retry-failed", action="store_true",
                        help="run again the runs that sweep.json says failed by themselves (default: leave them)")
+    sweep.add_argument("--trust", action="store_true", help="the runs it resumes: " + TRUST_HELP)
     sweep.set_defaults(func=cmd_sweep)
 
     _add_view_parsers(sub)
     _add_pack_parser(sub)
     return parser
+
+
+TRUST_HELP = ("open checkpoints that hold Python pickles (those of a discrl before checkpoint format 4, or made by "
+              "another program): a pickle can run any code, so give it only for files whose origin you trust")
 
 
 AT_STEPS_HELP = ("cut every run at N environment steps (1000000, 1e6, 1M, 300k) or, with 'common', at the fewest "
@@ -603,6 +612,8 @@ def _add_pack_parser(sub: argparse._SubParsersAction) -> None:
                     "DISC, PPO and PPO-AMBER on tasks whose simulator can be saved (MuJoCo's).")
     pack.add_argument("run", metavar="RUN")
     pack.add_argument("out", metavar="OUT")
+    pack.add_argument("--trust", action="store_true",
+                      help=TRUST_HELP + "; the packed copy is data only, and opens without --trust")
     pack.set_defaults(func=cmd_pack)
 
 
@@ -617,6 +628,7 @@ def _add_view_parsers(sub: argparse._SubParsersAction) -> None:
     ev.add_argument("--video", metavar="FOLDER", default=None,
                     help="also film each episode into FOLDER as an MP4 (needs discrl[video]; on Linux without a "
                          "display MuJoCo renders with EGL unless MUJOCO_GL says otherwise)")
+    ev.add_argument("--trust", action="store_true", help=TRUST_HELP)
     ev.set_defaults(func=cmd_eval)
 
     plot = sub.add_parser("plot", help="learning curves of runs (seeds of one algorithm are averaged)")

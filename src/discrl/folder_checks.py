@@ -15,21 +15,22 @@ from discrl.run_folder import RunPaths, last_step
 __all__ = ["checkpoint_at", "another_run"]
 
 
-def checkpoint_at(path: Path) -> tuple[Path, dict[str, Any]]:
+def checkpoint_at(path: Path, trusted: bool = False) -> tuple[Path, dict[str, Any]]:
     """A checkpoint file and its dictionary; for a run folder, of latest.pt, final.pt and previous.pt the
     readable one that trained longest (a run resumed after its final.pt has a newer latest.pt), the first
     of them on a tie: latest.pt holds the replay store and the episodes, to go on exactly.
 
-    Raises ``FileNotFoundError`` (nothing there) or ``CheckpointError`` (none reads)."""
+    ``trusted`` as for ``read_checkpoint``. Raises ``FileNotFoundError`` (nothing there) or ``CheckpointError``
+    (none reads; ``UntrustedCheckpoint`` for one that needs trust)."""
     from discrl.checkpoint import newest_checkpoint, read_checkpoint
 
     if not path.is_dir():
-        return path, read_checkpoint(path)
+        return path, read_checkpoint(path, trusted=trusted)
     paths = RunPaths(path)
     candidates = [c for c in (paths.latest, paths.final, paths.previous) if c.is_file()]
     if not candidates:
         raise FileNotFoundError(f"{path} holds no {paths.final.relative_to(path)} or {paths.latest.relative_to(path)}")
-    return newest_checkpoint(candidates)
+    return newest_checkpoint(candidates, trusted)
 
 
 def _whose(config: dict[str, Any]) -> dict[str, Any]:

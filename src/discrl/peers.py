@@ -101,6 +101,58 @@ def _load_replay_state(buffer: Any, state: dict[str, Any]) -> None:
     buffer.pos, buffer.full = int(state["pos"]), bool(state["full"])
 
 
+# SB3's counters that training moves on (the rest of an SB3 model is rebuilt from its settings)
+_SB3_COUNTERS = ("num_timesteps", "_n_updates", "_episode_num", "_current_progress_remaining")
+
+
+def _sb3_state(model: Any) -> dict[str, Any]:
+    """What SB3's ``save`` keeps of a model that training changes, as tensors, arrays and numbers."""
+    _, variables = model._get_torch_save_params()
+    noise = getattr(model, "action_noise", None)
+    return {"parameters": model.get_parameters(),
+            "variables": {name: _attribute(model, name).detach().clone() for name in variables},
+            "counters": {name: getattr(model, name) for name in _SB3_COUNTERS},
+            "noise": {k: v.copy() for k, v in vars(noise).items() if isinstance(v, np.ndarray)} if noise else None}
+
+
+def _load_sb3_state(model: Any, state: dict[str, Any]) -> None:
+    """The counterpart of ``_sb3_state`` on a model built with the same settings."""
+    import torch
+
+    model.set_parameters(state["parameters"], exact_match=True, device=model.device)
+    with torch.no_grad():
+        for name, value in state["variables"].items():
+            _attribute(model, name).copy_(value)
+    for name, value in state["counters"].items():
+        if name in _SB3_COUNTERS:
+            setattr(model, name, type(getattr(model, name))(value))
+    noise = getattr(model, "action_noise", None)
+    for name, value in (state["noise"] or {}).items():
+        if noise is not None and isinstance(getattr(noise, name, None), np.ndarray):
+            getattr(noise, name)[...] = value
+
+
+def _attribute(obj: Any, dotted: str) -> Any:
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _vec_normalize_state(norm: Any) -> dict[str, Any]:
+    """VecNormalize's running statistics and discounted returns (its settings come from the hyperparameters)."""
+    return {"obs_rms": {k: np.array(getattr(norm.obs_rms, k)) for k in ("mean", "var", "count")},
+            "ret_rms": {k: np.array(getattr(norm.ret_rms, k)) for k in ("mean", "var", "count")},
+            "returns": np.array(norm.returns)}
+
+
+def _load_vec_normalize_state(norm: Any, state: dict[str, Any]) -> None:
+    for name in ("obs_rms", "ret_rms"):
+        stats = getattr(norm, name)
+        stats.mean, stats.var = np.array(state[name]["mean"]), np.array(state[name]["var"])
+        stats.count = float(state[name]["count"])
+    norm.returns = np.array(state["returns"])
+
+
 def _policy_kwargs(raw: dict[str, Any]) -> dict[str, Any]:
     """The zoo's ``policy_kwargs`` with activation names (``"relu"``) made torch classes."""
     from torch import nn
@@ -308,12 +360,13 @@ class PeerTrainer(ObservedLoop):
                 "versions": environment_versions()}
 
     def state_dict(self, include_replay: bool = False) -> dict[str, Any]:
-        model = io.BytesIO()
-        self.model.save(model)
+        """The model as data, no pickle: SB3's parameters (``get_parameters``: the networks' and optimisers'
+        state dicts), its other tensors (SAC's entropy coefficient), its counters and action noise, and
+        VecNormalize's statistics; ``load_state_dict`` puts them into a model built anew from the settings."""
         replay = _replay_state(self.model.replay_buffer) if include_replay and self.settings.off_policy else None
         norm = self._vec_normalize()
         return {"algo": self.settings.algo, "env_id": self.env_id, "settings": self.settings.to_dict(),
-                "sb3_model": model.getvalue(), "vec_normalize": pickle.dumps(norm) if norm else None,
+                "sb3": _sb3_state(self.model), "vec_normalize": _vec_normalize_state(norm) if norm else None,
                 "replay_buffer": replay, "iteration": self.iteration,
                 "num_timesteps": self.num_timesteps, "target_timesteps": self.target_timesteps,
                 "schedule_timesteps": self.schedule_timesteps, "eval_count": self.evaluations.count,
@@ -321,13 +374,19 @@ class PeerTrainer(ObservedLoop):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         venv = self._venv(int(state["num_timesteps"]))
-        if state["vec_normalize"] is not None:
-            norm = pickle.loads(state["vec_normalize"])
-            norm.set_venv(venv)
-            venv = norm
         self.model.get_env().close()
-        self.model = type(self.settings).sb3().load(io.BytesIO(state["sb3_model"]), env=venv,
-                                                    device=self.settings.device)
+        if "sb3_model" in state:  # checkpoint formats before 4, read only when trusted: SB3's zip and pickles
+            if state["vec_normalize"] is not None:
+                norm = pickle.loads(state["vec_normalize"])
+                norm.set_venv(venv)
+                venv = norm
+            self.model = type(self.settings).sb3().load(io.BytesIO(state["sb3_model"]), env=venv,
+                                                        device=self.settings.device)
+        else:
+            self.model = self._build(venv)
+            _load_sb3_state(self.model, state["sb3"])
+            if state["vec_normalize"] is not None:
+                _load_vec_normalize_state(self._vec_normalize(), state["vec_normalize"])
         self.model.set_random_seed(self.settings.seed + int(state["num_timesteps"]))  # load re-seeded from the start
         if state["replay_buffer"] is not None:
             _load_replay_state(self.model.replay_buffer, state["replay_buffer"])
@@ -345,8 +404,10 @@ class PeerTrainer(ObservedLoop):
         write_checkpoint(pack(state) if packed else state, Path(path), Path(previous) if previous else None)
 
     @classmethod
-    def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None) -> PeerTrainer:
-        source, state = checkpoint_at(Path(path))
+    def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None,
+             trusted: bool = False) -> PeerTrainer:
+        """As ``Trainer.load``."""
+        source, state = checkpoint_at(Path(path), trusted)
         return cls.from_state_dict(state, device, run_dir, source=source)
 
     @classmethod

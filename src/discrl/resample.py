@@ -207,13 +207,16 @@ def _whose(config: Path) -> tuple[Any, ...]:
         raise PackError(f"{config} is not a run's config.json ({type(exc).__name__}: {exc})") from None
 
 
-def pack_run_folder(run: Path, out: Path) -> tuple[dict[str, Any], int]:
+def pack_run_folder(run: Path, out: Path, trusted: bool = False) -> tuple[dict[str, Any], int]:
     """Copy ``run``'s config.json, metrics.csv and eval.csv (their rows to the checkpoint's) into ``out`` beside
     its latest.pt packed; the checkpoint's dictionary and the packed file's size in bytes. ``discrl train
     --resume OUT`` goes on.
 
+    The packed file is of the current, data-only format: ``trusted`` lets a run of an older discrl, whose
+    checkpoint holds pickles, be converted (``read_checkpoint``).
+
     Raises ``FileNotFoundError`` without a latest.pt, ``PackError`` (also for ``out`` holding another run),
-    ``CheckpointError`` for a damaged checkpoint.
+    ``CheckpointError`` for a damaged checkpoint (``UntrustedCheckpoint`` for one that needs trust).
     """
     src, dst = RunPaths(run), RunPaths(out)
     if out.resolve() == run.resolve():
@@ -222,7 +225,7 @@ def pack_run_folder(run: Path, out: Path) -> tuple[dict[str, Any], int]:
         raise PackError(f"{run} has no {src.config.name}: it is not a run folder")
     if dst.config.is_file() and _whose(dst.config) != _whose(src.config):
         raise PackError(f"{out} holds another run ({dst.config}): give a new folder, or this run's own copy")
-    state = pack(read_checkpoint(src.latest))
+    state = pack(read_checkpoint(src.latest, trusted=trusted))
     dst.checkpoints.mkdir(parents=True, exist_ok=True)
     for name in ("config", "metrics", "eval"):
         if getattr(src, name).is_file():

@@ -48,6 +48,7 @@ class Job:
     timesteps: int  # the schedule (--timesteps)
     target: int  # where this sweep stops it (--stop-after, or the schedule)
     run_dir: Path
+    trusted: bool = False  # --trust: its checkpoint may be one that holds pickles (formats before 4)
 
     @property
     def name(self) -> str:
@@ -56,7 +57,7 @@ class Job:
 
 def plan(
     algos: Sequence[str], envs: Sequence[str], seeds: Sequence[int], out: Path,
-    timesteps: int | None = None, stop_after: int | None = None,
+    timesteps: int | None = None, stop_after: int | None = None, trusted: bool = False,
 ) -> list[Job]:
     """One job per (task, algorithm, seed), repeats dropped; budgets default to the paper's (Table 1)."""
     jobs = []
@@ -66,7 +67,7 @@ def plan(
         for algo in dict.fromkeys(algos):
             for seed in dict.fromkeys(seeds):
                 task = env_id.split(":")[-1]  # a task a module registers (module:EnvId) is named by its id
-                jobs.append(Job(algo, env_id, seed, budget, target, out / f"{algo}_{task}_s{seed}"))
+                jobs.append(Job(algo, env_id, seed, budget, target, out / f"{algo}_{task}_s{seed}", trusted))
     return jobs
 
 
@@ -75,14 +76,17 @@ def steps_done(run_dir: Path) -> int:
     return last_step(RunPaths(run_dir).metrics)
 
 
-def _checkpoint(paths: RunPaths) -> dict:
+def _checkpoint(paths: RunPaths, trusted: bool = False) -> dict:
     """The counters and settings of the checkpoint a resume would start from (its tensors left unread)."""
     try:
-        _, state, _ = first_good_checkpoint(paths.resumable, tensors=False)
+        _, state, _ = first_good_checkpoint(paths.resumable, tensors=False, trusted=trusted)
     except CheckpointError as exc:
         raise SweepError(f"{paths.root.name}: {exc}") from None
     except Exception as exc:  # the disk, or memory, failed: this run is refused, the sweep goes on with the others
         raise SweepError(f"{paths.root.name}: its checkpoint could not be read ({type(exc).__name__}: {exc})") from None
+    missing = [key for key in ("num_timesteps", "target_timesteps", "settings") if key not in state]
+    if missing:
+        raise SweepError(f"{paths.root.name}: its checkpoint holds no discrl run (no {', '.join(missing)})")
     return state
 
 
@@ -114,9 +118,9 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
     """
     base = [sys.executable, "-m", "discrl.cli", "train", "--no-progress"]
     paths = RunPaths(job.run_dir)
-    resume = [*base, "--resume", str(job.run_dir), "--stop-after", str(job.target)]
+    resume = [*base, "--resume", str(job.run_dir), "--stop-after", str(job.target), *(["--trust"] * job.trusted)]
     if paths.has_checkpoint():
-        state = _checkpoint(paths)
+        state = _checkpoint(paths, job.trusted)
         _same_run(job, int(state.get("schedule_timesteps", state["target_timesteps"])), state, overrides)
         if int(state["num_timesteps"]) >= job.target:  # the checkpoint, not metrics.csv: rows come before it
             return None

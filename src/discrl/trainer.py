@@ -503,10 +503,12 @@ class Trainer(ObservedLoop):
         write_checkpoint(pack(state) if packed else state, Path(path), Path(previous) if previous else None)
 
     @classmethod
-    def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None) -> Trainer:
+    def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None,
+             trusted: bool = False) -> Trainer:
         """Rebuild a trainer from ``save``, or from a run folder's newest checkpoint; ``DISC.load`` and friends
-        check the algorithm. It builds the task it was trained on: a task of the user's must be registered."""
-        source, state = checkpoint_at(Path(path))
+        check the algorithm. It builds the task it was trained on: a task of the user's must be registered.
+        ``trusted``: the file may hold pickles (a checkpoint of a discrl before format 4), which can run code."""
+        source, state = checkpoint_at(Path(path), trusted)
         return cls.from_state_dict(state, device, run_dir, source=source)
 
     @classmethod
@@ -514,7 +516,11 @@ class Trainer(ObservedLoop):
         cls, state: dict[str, Any], device: str | None = None, run_dir: str | Path | None = None,
         source: str | Path = "the checkpoint",
     ) -> Trainer:
-        """``load`` from a checkpoint's dictionary (``discrl.checkpoint.read_checkpoint``)."""
+        """``load`` from a checkpoint's dictionary (``discrl.checkpoint.read_checkpoint``); ``ValueError`` for a
+        dictionary that is no model's."""
+        missing = [key for key in ("algo", "env_id", "settings", "num_timesteps") if key not in state]
+        if missing:
+            raise ValueError(f"{source} holds no discrl model (no {', '.join(map(repr, missing))})")
         algo = state["algo"]
         if cls is Trainer:
             cls = trainer_class(algo)
