@@ -441,7 +441,7 @@ def test_a_format_1_checkpoint_from_commit_a590bfd_loads_and_says_it_cannot_resu
     from discrl import Trainer
 
     source = Path(__file__).parent / "data" / "checkpoint_v1_a590bfd.pt"
-    model = Trainer.load(source)
+    model = Trainer.load(source, trusted=True)  # its parts are pickles (tests/test_opening_files.py)
     assert model.settings.algo == "disc" and model.iteration == 2 and len(model.store) == 2
     with pytest.warns(RuntimeWarning, match="not bit-identical"):
         model.learn(model.settings.n_steps, reset_num_timesteps=False)

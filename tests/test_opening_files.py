@@ -1,0 +1,181 @@
+"""Opening a file runs no code: every way discrl opens a checkpoint refuses a crafted pickle in one line.
+
+A checkpoint travels (a cluster's storage, a paper's artefacts, a model somebody sends), so a file
+that holds a pickle whose ``__reduce__`` calls ``os.system`` must not run it: not as a plain file,
+not with a valid checksum footer (the footer is a checksum, not a signature), not inside a run
+folder, not claiming the newest format. Checkpoints of formats before 4 held pickles of their own
+(MuJoCo's MjData, SB3's model), so they open only with ``--trust`` (``trusted=True``), and then
+go on bit-identical to a run never interrupted.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from discrl.checkpoint import FOOTER, FORMAT_VERSION, UntrustedCheckpoint, read_checkpoint
+
+DATA = Path(__file__).parent / "data"
+OLD_RUN = DATA / "run_v3_586b735"  # a DISC run on Hopper-v5 stopped at step 128 of 256 by discrl's commit 586b735
+OLD_SETTINGS = ["n_steps=64", "epochs=1", "grad_steps=2", "minibatch_size=16", "eval_episodes=1", "eval_max_steps=100",
+                "checkpoint_interval=1", "eval_async=false"]
+CLOCK = {"wall_time", "steps_per_second", "time_sample", "time_prepare", "time_update", "time_eval",
+         "time_eval_wait"}
+
+
+class Payload:
+    """What an attacker pickles: unpickling it runs a shell command."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):  # noqa: ANN204
+        return (os.system, (f"touch {self.marker}",))
+
+
+def _with_footer(payload: bytes) -> bytes:
+    return payload + FOOTER + hashlib.sha256(payload).hexdigest().encode() + b"\n"
+
+
+def _crafted(kind: str, marker: Path) -> bytes:
+    """A crafted checkpoint's bytes: ``plain`` (format 1, no footer), ``footer`` (format 3 with a valid checksum),
+    ``newest`` (the current format, with a footer and every key a model has)."""
+    buffer = io.BytesIO()
+    if kind == "plain":
+        torch.save({"format_version": 1, "x": Payload(marker)}, buffer)
+        return buffer.getvalue()
+    version = 3 if kind == "footer" else FORMAT_VERSION
+    torch.save({"format_version": version, "algo": "disc", "env_id": "Hopper-v5", "settings": {},
+                "num_timesteps": 0, "target_timesteps": 1, "x": Payload(marker)}, buffer)
+    return _with_footer(buffer.getvalue())
+
+
+def _run_folder(where: Path, checkpoint: bytes) -> Path:
+    run = where / "disc_Hopper-v5_s0"
+    (run / "checkpoints").mkdir(parents=True)
+    shutil.copyfile(OLD_RUN / "config.json", run / "config.json")
+    shutil.copyfile(OLD_RUN / "metrics.csv", run / "metrics.csv")
+    (run / "checkpoints" / "latest.pt").write_bytes(checkpoint)
+    return run
+
+
+def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "discrl.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=300)
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    import csv
+
+    with path.open() as f:
+        return [{k: v for k, v in row.items() if k not in CLOCK} for row in csv.DictReader(f)]
+
+
+@pytest.mark.parametrize("kind", ["plain", "footer", "newest"])
+def test_a_crafted_pickle_runs_nothing_and_each_command_refuses_it_in_one_line(kind: str, tmp_path: Path) -> None:
+    marker = tmp_path / "ran"
+    file = tmp_path / "model.pt"
+    file.write_bytes(_crafted(kind, marker))
+    run = _run_folder(tmp_path / "sweep", _crafted(kind, marker))
+    commands = {
+        "eval FILE": ["eval", str(file)],
+        "eval RUN": ["eval", str(run)],
+        "train --resume": ["train", "--resume", str(run), "--no-progress"],
+        "pack": ["pack", str(run), str(tmp_path / "packed")],
+    }
+    for name, args in commands.items():
+        done = _cli(*args, cwd=tmp_path)
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2, (name, done.stderr)
+        assert len(lines) == 1 and "Traceback" not in done.stderr, (name, done.stderr)
+        assert "--trust" in lines[0] and ("model.pt" in lines[0] or "latest.pt" in lines[0]), (name, lines)
+        assert not marker.exists(), f"{name} ran the payload"
+    # the sweep's schedule check opens the run's checkpoint before it starts a process: the run is refused
+    sweep = _cli("sweep", "--algo", "disc", "--env", "Hopper-v5", "--timesteps", "256", "--out",
+                 str(tmp_path / "sweep"), *(x for s in OLD_SETTINGS for x in ("--set", s)), cwd=tmp_path)
+    refusal = [line for line in sweep.stdout.splitlines() if line.startswith("REFUSED")]
+    assert sweep.returncode != 0 and len(refusal) == 1 and "--trust" in refusal[0], sweep.stdout
+    assert "Traceback" not in sweep.stderr and not marker.exists()
+    assert not (tmp_path / "packed").exists()
+
+
+@pytest.mark.parametrize("kind", ["plain", "footer", "newest"])
+def test_the_python_api_refuses_a_crafted_pickle_without_running_it(kind: str, tmp_path: Path) -> None:
+    from discrl import DISC, Trainer
+    from discrl.checkpoint import CheckpointError
+    from discrl.peers import PeerTrainer
+
+    marker = tmp_path / "ran"
+    file = tmp_path / "model.pt"
+    file.write_bytes(_crafted(kind, marker))
+    run = _run_folder(tmp_path, _crafted(kind, marker))
+    for load in (Trainer.load, DISC.load, PeerTrainer.load):
+        for path in (file, run):
+            with pytest.raises(CheckpointError, match="--trust"):
+                load(path)
+    with pytest.raises(UntrustedCheckpoint):
+        read_checkpoint(file, tensors=False)
+    assert not marker.exists()
+
+
+def test_a_checkpoint_of_the_current_format_opens_without_trust_and_holds_only_data(tmp_path: Path) -> None:
+    """What a run writes now loads with ``torch.load(weights_only=True)``: tensors, arrays, numbers, text."""
+    run = tmp_path / "run"
+    done = _cli("train", "--algo", "disc", "--env", "Hopper-v5", "--seed", "4", "--timesteps", "128", "--threads", "1",
+                "--no-progress", "--out", str(run), *(x for s in OLD_SETTINGS for x in ("--set", s)), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    state = read_checkpoint(run / "checkpoints" / "latest.pt")
+    assert state["format_version"] == FORMAT_VERSION == 4
+    mjdata = state["rollout"]["envs"][0]["mjdata"]
+    assert set(mjdata) == {"physics", "arrays", "flags"} and "xipos" in mjdata["arrays"]
+    body = (run / "checkpoints" / "latest.pt").read_bytes()
+    unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(io.BytesIO(body[: body.rindex(FOOTER)]))
+    assert set(unsafe) <= {"numpy.ndarray", "numpy.dtype", "numpy._core.multiarray._reconstruct", "builtins.bytes",
+                           "numpy._core.multiarray.scalar"} | {n for n in unsafe if n.startswith("numpy.dtypes.")}
+
+
+def test_an_older_format_needs_trust_then_resumes_bit_identical_and_packs_into_the_current_one(
+    tmp_path: Path,
+) -> None:
+    uninterrupted = tmp_path / "uninterrupted"
+    done = _cli("train", "--algo", "disc", "--env", "Hopper-v5", "--seed", "4", "--timesteps", "256", "--threads",
+                "1", "--no-progress", "--out", str(uninterrupted), *(x for s in OLD_SETTINGS for x in ("--set", s)),
+                cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    old = tmp_path / "old"
+    shutil.copytree(OLD_RUN, old)
+    refused = _cli("train", "--resume", str(old), "--no-progress", cwd=tmp_path)
+    assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1
+    assert "format 3" in refused.stderr and "--trust" in refused.stderr
+    packed = tmp_path / "packed"
+    assert _cli("pack", str(old), str(packed), cwd=tmp_path).returncode == 2  # without --trust: refused too
+    assert not packed.exists()
+    done = _cli("pack", "--trust", str(old), str(packed), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert read_checkpoint(packed / "checkpoints" / "latest.pt")["format_version"] == FORMAT_VERSION
+    for folder, flags in ((old, ["--trust"]), (packed, [])):  # the old file trusted; its packed copy as it is
+        done = _cli("train", "--resume", str(folder), "--stop-after", "256", "--no-progress", *flags, cwd=tmp_path)
+        assert done.returncode == 0, done.stderr
+        for name in ("metrics.csv", "eval.csv"):
+            assert _rows(folder / name) == _rows(uninterrupted / name), (folder.name, name)
+    assert json.loads((old / "config.json").read_text())["algo"] == "disc"
+
+
+def test_a_format_1_file_loads_when_trusted_only(tmp_path: Path) -> None:
+    from discrl import Trainer
+
+    source = DATA / "checkpoint_v1_a590bfd.pt"
+    with pytest.raises(UntrustedCheckpoint, match="format 1"):
+        Trainer.load(source)
+    model = Trainer.load(source, trusted=True)
+    assert model.settings.algo == "disc" and model.iteration == 2
+    model.close()
