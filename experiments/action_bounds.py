@@ -24,7 +24,7 @@ from discrl.run_folder import RunPaths
 
 def action_bounds(run: Path, batches: int) -> dict[str, float]:
     """The figures above for one run folder."""
-    _, state = newest_checkpoint(RunPaths(run).resumable)
+    _, state = newest_checkpoint(RunPaths(run).resumable, trusted=True)  # the campaign's own runs
     space = gym.make(state["env_id"]).action_space
     low, high = (torch.as_tensor(b, dtype=torch.float32) for b in (space.low, space.high))
     store = state["replay"]["batches"][-batches:]

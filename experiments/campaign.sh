@@ -130,8 +130,8 @@ item1() {
 # Humanoid's runs only. The issue's order, Humanoid first, except on a CPU with AVX512: there a rerun of
 # Humanoid repeats the committed rows (made on AVX512 machines since lost) exactly, so HumanoidStandup goes
 # first; elsewhere (AVX2) Humanoid's rerun is another trajectory, and the ablations' DISC run on their kernels.
-# TEN_M_ENVS overrides the order.
-if grep -qw avx512f /proc/cpuinfo 2>/dev/null; then
+# TEN_M_ENVS overrides the order; CPUINFO (default /proc/cpuinfo) is the file that names the CPU's flags.
+if grep -qw avx512f "${CPUINFO:-/proc/cpuinfo}" 2>/dev/null; then
   TEN_M_ENVS=${TEN_M_ENVS:-HumanoidStandup-v5 Humanoid-v5}
 else
   TEN_M_ENVS=${TEN_M_ENVS:-Humanoid-v5 HumanoidStandup-v5}

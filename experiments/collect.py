@@ -110,7 +110,7 @@ def sync(live: list[Path], runs_dir: Path) -> list[str]:
 def _checkpoint_step(path: Path) -> int:
     """The step of a checkpoint (-1 where none reads)."""
     try:
-        return int(read_checkpoint(path, tensors=False)["num_timesteps"])
+        return int(read_checkpoint(path, tensors=False, trusted=True)["num_timesteps"])
     except (OSError, CheckpointError):
         return -1
 
@@ -128,7 +128,7 @@ def pack_into(run: Path, dest: Path) -> str | None:
     if kept >= mine:
         return f"kept    {dest} (step {kept:,}; {run}'s latest.pt is at {max(mine, 0):,})" if kept >= 0 else None
     try:
-        state, size = pack_run_folder(run, dest)
+        state, size = pack_run_folder(run, dest, trusted=True)  # our own runs; the pack is data only
     except (PackError, CheckpointError) as exc:  # nothing written: dest, if any, stays whole as it was
         return f"not packed {run}: {exc}"
     return f"packed  {run} -> {dest} (step {state['num_timesteps']:,}, {size / 2**20:.1f} MiB)"

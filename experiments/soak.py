@@ -54,7 +54,8 @@ def checkpoint_iteration(run: Path) -> int:
     from discrl.checkpoint import CheckpointError, first_good_checkpoint
 
     try:
-        _, state, _ = first_good_checkpoint([run / "checkpoints" / "latest.pt", run / "checkpoints" / "previous.pt"])
+        _, state, _ = first_good_checkpoint([run / "checkpoints" / "latest.pt", run / "checkpoints" / "previous.pt"],
+                                              trusted=True)  # the soak's own run
     except CheckpointError:
         return 0
     return int(state["iteration"])
