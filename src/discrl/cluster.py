@@ -24,7 +24,7 @@ import threading
 import time
 import uuid
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -57,6 +57,8 @@ BASE_BYTES = 1 << 30  # a run's two processes (trainer and evaluator): Python, t
 OBJECT_STORE_BYTES = 256 << 20  # a local instance's object store: tasks pass only small records
 POLL_S = 1.0
 EVENTS_WAIT_S = 30.0  # how long an ending task waits for its events to reach the driver's actor
+# the mark of Ray's own warning line for a token the cluster does not take; the refusal's line says it again
+TOKEN_REFUSED = b"InvalidAuthToken"
 
 
 def memory_request(job: Job, overrides: Sequence[str]) -> int:
@@ -217,16 +219,46 @@ def _import_ray(local: bool) -> Any:
     return ray
 
 
+@contextlib.contextmanager
+def _stderr_without(mark: bytes) -> Iterator[None]:
+    """Lines written to file descriptor 2 (Ray's C++ logs too) pass on to stderr as they come, except those with
+    ``mark``. Only around a join: a process started meanwhile would keep the pipe as its stderr."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    read, write = os.pipe()
+    os.dup2(write, 2)
+    os.close(write)
+
+    def pump() -> None:
+        with os.fdopen(read, "rb") as lines, contextlib.suppress(OSError):
+            for line in lines:
+                if mark not in line:
+                    os.write(saved, line)
+
+    thread = threading.Thread(target=pump, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        sys.stderr.flush()
+        os.dup2(saved, 2)  # the pipe's last writer gone: the pump reads to its end
+        thread.join(timeout=5)
+        if not thread.is_alive():
+            os.close(saved)
+
+
 def _start_ray(address: str | None) -> Any:
-    """Join the cluster at ``address``, or (``None``) start a local instance sized to this machine."""
+    """Join the cluster at ``address``, or (``None``) start a local instance sized to this machine. A cluster that
+    refuses the driver's token (or its lack of one) is one line: Ray's own warning about it is left out."""
     ray = _import_ray(local=address is None)
     common = {"log_to_driver": False, "logging_level": "warning"}
     try:
         if address is None:
             ray.init(num_cpus=usable_cores(), object_store_memory=OBJECT_STORE_BYTES, include_dashboard=False, **common)
         else:
-            ray.init(address=address, **common)
-    except (ConnectionError, ValueError, RuntimeError) as exc:
+            with _stderr_without(TOKEN_REFUSED):
+                ray.init(address=address, **common)
+    except (ConnectionError, ValueError, RuntimeError) as exc:  # ray.exceptions.AuthenticationError too
         raise SweepError(f"cannot start or join Ray at {address or 'a local instance'}: {exc}") from None
     return ray
 
