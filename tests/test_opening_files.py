@@ -179,3 +179,19 @@ def test_a_format_1_file_loads_when_trusted_only(tmp_path: Path) -> None:
     model = Trainer.load(source, trusted=True)
     assert model.settings.algo == "disc" and model.iteration == 2
     model.close()
+
+
+def test_reads_in_threads_at_once_all_see_numpy_allowed(tmp_path: Path) -> None:
+    """A sweep reads its runs' checkpoints in threads: torch's allow-list is the process's, so one read
+    leaving its ``safe_globals`` must not take NumPy off another's list in the middle of its read."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import numpy as np
+
+    from discrl.checkpoint import write_checkpoint
+
+    path = tmp_path / "latest.pt"
+    write_checkpoint({"arrays": [np.arange(1000.0) + i for i in range(200)]}, path)
+    with ThreadPoolExecutor(8) as pool:
+        states = list(pool.map(lambda _: read_checkpoint(path, trusted=False), range(64)))
+    assert all(float(s["arrays"][199][0]) == 199.0 for s in states)

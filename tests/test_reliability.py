@@ -298,7 +298,7 @@ def test_a_sweep_whose_checkpoint_read_fails_refuses_that_run_with_the_reason(tm
     (run / "config.json").write_text("{}")
     (run / "checkpoints" / "latest.pt").write_bytes(b"x")
 
-    def failing_disk(candidates: object, tensors: bool = True) -> None:
+    def failing_disk(candidates: object, tensors: bool = True, trusted: bool = False) -> None:
         raise OSError(5, "Input/output error")
 
     monkeypatch.setattr(sweep, "first_good_checkpoint", failing_disk)

@@ -26,6 +26,7 @@ import io
 import os
 import pickle
 import shutil
+import threading
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -110,11 +111,16 @@ def _numpy_globals() -> list[Any]:
     return found
 
 
+# torch's list of allowed globals is one for the process, and ``safe_globals`` puts the previous list back on
+# leaving: two threads reading at once (a sweep's) would take NumPy off each other's list in the middle of a read
+_SAFE_GLOBALS_LOCK = threading.Lock()
+
+
 def _load_data(stream: io.BufferedReader, window: _Window, trusted: bool, path: Path) -> Any:
     """``torch.load`` of a file's payload with nothing but data built; a file that holds more is refused, or,
     when ``trusted``, read again with pickle's full powers (a file of formats 1-3 or of another program)."""
     try:
-        with torch.serialization.safe_globals(_numpy_globals()):
+        with _SAFE_GLOBALS_LOCK, torch.serialization.safe_globals(_numpy_globals()):
             return torch.load(stream, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         if "weights_only" not in str(exc) and "Weights only" not in str(exc):

@@ -211,7 +211,7 @@ def _mjdata_arrays(model: Any, data: Any) -> dict[str, np.ndarray]:
     """MjData's arrays whose size the model fixes: the state and every derived quantity (body positions,
     centres of mass, contact forces), which rewards read before the next step recomputes them (Humanoid's
     centre of mass, Ant's torso position). The arrays sized by this step's contacts and constraints
-    (``efc_*``, islands) are left out: mj_step makes them anew from the state."""
+    (``efc_*``, islands: empty in a new MjData, whatever the model) are left out: mj_step makes them anew."""
     import mujoco
 
     fresh = mujoco.MjData(model)
@@ -220,7 +220,9 @@ def _mjdata_arrays(model: Any, data: Any) -> dict[str, np.ndarray]:
         if name.startswith("_"):
             continue
         value = getattr(data, name, None)
-        if isinstance(value, np.ndarray) and getattr(fresh, name).shape == value.shape:
+        model_sized = getattr(fresh, name, None)  # a new MjData has no contacts, constraints or islands yet
+        if isinstance(value, np.ndarray) and model_sized is not None and model_sized.size and (
+                model_sized.shape == value.shape):
             arrays[name] = value
     return arrays
 
