@@ -25,11 +25,21 @@ def test_median_run_keeps_a_whole_round() -> None:
     assert median_run(runs[:1])["tag"] == "a"
 
 
-def test_trainer_iteration_draws_64_samples_per_stored_copy() -> None:
+def test_trainer_iteration_draws_64_samples_per_stored_copy(monkeypatch) -> None:  # noqa: ANN001
+    import discrl.update
+
+    drawn: list[set[int]] = []  # each gradient step's minibatch sizes, over its fields
+    step = discrl.update.step
+
+    def counted(s, policy, optimizer, mb, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        drawn.append({len(v) for v in mb.values() if v.ndim})
+        return step(s, policy, optimizer, mb, *args, **kwargs)
+
+    monkeypatch.setattr(discrl.update, "step", counted)
     res = trainer_iteration("Hopper-v5", batches=2, update_repeats=1, prepare_repeats=1)
     assert res["batches_used"] == 2  # copies of one batch all pass the inclusion rule
-    assert res["samples_per_step"] == 128
-    assert 0 < res["step_s"] < res["update_s"]  # one gradient step of the iteration's several
+    assert res["samples_per_step"] == 128 and drawn == [{128}] * 320  # 10 epochs of 32 steps, 64 samples a copy
+    assert res["step_s"] == pytest.approx(res["update_s"] / len(drawn))  # the update's time per gradient step
 
 
 def test_gpu_bench_runs_its_comparison_on_two_cpu_trainers(tmp_path: Path) -> None:

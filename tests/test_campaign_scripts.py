@@ -52,12 +52,14 @@ def test_peers_sh_skips_the_runs_whose_committed_copy_reached_300k(tmp_path: Pat
 
 def test_campaign_sh_runs_the_ten_million_step_tasks_in_the_order_asked(tmp_path: Path) -> None:
     fake = str(_fake_discrl(tmp_path))
-    default = _run("campaign.sh", tmp_path, CAMPAIGN=str(tmp_path / "c"), STAGES="2", DISCRL=fake,
-                   COMMITTED=str(tmp_path / "none"))
-    avx512 = "avx512f" in Path("/proc/cpuinfo").read_text().split() if Path("/proc/cpuinfo").is_file() else False
-    first = "HumanoidStandup-v5 Humanoid-v5" if avx512 else "Humanoid-v5 HumanoidStandup-v5"
-    assert len(default) == 1 and f"--env {first} --seeds 0 --jobs 2" in default[0]
-    assert "--timesteps 10000000 --set eval_interval=5" in default[0]
+    flags = {"avx512": "flags\t\t: fpu sse4_2 avx2 avx512f avx512dq\n", "avx2": "flags\t\t: fpu sse4_2 avx2 fma\n"}
+    orders = {"avx512": "HumanoidStandup-v5 Humanoid-v5", "avx2": "Humanoid-v5 HumanoidStandup-v5"}
+    for cpu, text in flags.items():  # both branches, whatever this machine's CPU
+        (tmp_path / cpu).write_text("processor\t: 0\n" + text)
+        default = _run("campaign.sh", tmp_path, CAMPAIGN=str(tmp_path / "c"), STAGES="2", DISCRL=fake,
+                       COMMITTED=str(tmp_path / "none"), CPUINFO=str(tmp_path / cpu))
+        assert len(default) == 1 and f"--env {orders[cpu]} --seeds 0 --jobs 2" in default[0], (cpu, default)
+        assert "--timesteps 10000000 --set eval_interval=5" in default[0]
     asked = _run("campaign.sh", tmp_path, CAMPAIGN=str(tmp_path / "c"), STAGES="2", DISCRL=fake,
                  COMMITTED=str(tmp_path / "none"), TEN_M_ENVS="HumanoidStandup-v5")
     assert len(asked) == 1 and "--env HumanoidStandup-v5 --seeds 0" in asked[0]
@@ -182,8 +184,9 @@ def test_campaign_sh_stopped_by_sigterm_exits_143_and_still_names_a_sweep_that_f
     import signal
     import time
 
-    # Ant's sweep ends at once, eps_b 0.1's runs until it is stopped, eps_b 0.2's fails at once
-    fake = _fake_discrl(tmp_path, 'case "$*" in *batch_eps=0.2*) touch "$CAMPAIGN/failed"; exit 3 ;; '
+    # Ant's sweep ends at once, eps_b 0.1's runs until it is stopped, eps_b 0.2's fails at once (deaf to the stop
+    # that may come between its marker and its exit, so that it always fails rather than stops)
+    fake = _fake_discrl(tmp_path, 'case "$*" in *batch_eps=0.2*) trap "" TERM; touch "$CAMPAIGN/failed"; exit 3 ;; '
                         '*batch_eps=0.1*) trap "kill $!; exit 143" TERM; sleep 60 > /dev/null & wait ;; esac')
     script = subprocess.Popen(["bash", str(EXPERIMENTS / "campaign.sh")], stdout=subprocess.PIPE, text=True,
                               env={**os.environ, "CAMPAIGN": str(tmp_path / "c"), "STAGES": "1",

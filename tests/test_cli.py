@@ -580,3 +580,20 @@ def test_a_reader_that_leaves_the_pipe_early_ends_the_command_quietly(tmp_path: 
         err = reader.stderr.read().decode()
         assert reader.wait(timeout=120) == 128 + signal.SIGPIPE, err
         assert err == ""  # no traceback, no "Exception ignored" at exit
+
+
+def test_a_refused_train_leaves_an_existing_folder_as_it_was_lock_file_included(tmp_path: Path, capsys) -> None:
+    """An empty folder given as --out stays empty after a refusal (no ``.lock``); a lock file that was there
+    before (a run stopped before writing) stays."""
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for argv in (["train", "--algo", "disc", "--env", "NoSuchEnv-v9", "--out", str(empty)],
+                 ["train", "--algo", "disc", "--env", "Pendulum-v1", "--set", "clip_eps=7", "--out", str(empty)]):
+        assert main(argv) == 2
+        assert list(empty.iterdir()) == [], argv
+    held = tmp_path / "held"
+    held.mkdir()
+    (held / ".lock").write_text("pid 1 on elsewhere\n")
+    assert main(["train", "--algo", "disc", "--env", "NoSuchEnv-v9", "--out", str(held)]) == 2
+    assert [p.name for p in held.iterdir()] == [".lock"]
+    assert len(capsys.readouterr().err.strip().splitlines()) == 3

@@ -99,6 +99,13 @@ def test_a_live_run_with_other_settings_or_a_cut_row_does_not_replace_the_commit
     with (kept / "metrics.csv").open("a") as f:
         f.write("5")  # a row cut short, before its global_step: the last whole row counts
     assert last_step(RunPaths(kept).metrics) == 8192
+    cut = _run(tmp_path / "cut" / "disc_Hopper-v5_s0", 6144, "cut")  # killed as it wrote the row at 8,192
+    (cut / "config.json").write_text((live / "config.json").read_text())
+    with (cut / "metrics.csv").open("a") as f:
+        f.write("4,8192,0.04")
+    line = collect.sync([cut], committed)[0]
+    assert line.startswith("kept") and "8,192 steps; the live run has 6,144" in line, line
+    assert (kept / "metrics.csv").read_text().endswith("\n4,8192,0.04,16\n5")  # the committed rows as they were
 
 
 def test_a_live_run_that_can_go_on_is_packed_where_campaign_sh_restores_it(tmp_path: Path) -> None:

@@ -466,11 +466,33 @@ def test_a_mujoco_task_is_filmed_without_a_display(tmp_path, tiny, off_screen) -
     assert len(videos) == 2 and plain[2] <= sum(_frames(v) for v in videos) <= plain[2] + 2  # resets and steps
 
 
-def test_evaluate_with_a_seed_starts_every_model_alike_and_leaves_the_protocol_sequence(tiny) -> None:
+def test_evaluate_with_a_seed_starts_every_model_alike_and_leaves_the_protocol_sequence(tiny, monkeypatch) -> None:
+    from gymnasium.envs.classic_control.pendulum import PendulumEnv
+
+    starts: list[int | None] = []  # the seed of every reset, in order
+    reset = PendulumEnv.reset
+
+    def recorded_reset(self, *, seed=None, options=None):  # noqa: ANN001, ANN202
+        starts.append(seed)
+        return reset(self, seed=seed, options=options)
+
+    monkeypatch.setattr(PendulumEnv, "reset", recorded_reset)
     model = PPO("Pendulum-v1", seed=0, **tiny)
     model.learn(128)
     policy = model._frozen_policy()
     count = model.evaluations.count
+    starts.clear()
+    model.evaluate(3, seed=7)
+    assert starts == [7, 8, 9]  # episode i from reset(seed=7 + i)
+    evaluator = Evaluator("Pendulum-v1", 4, 800, slots=2)  # two episodes at a time, in two environments
+    starts.clear()
+    evaluator.run(policy, 20)
+    assert starts == [20, 21, 22, 23]
+    claims = iter([3, 1])  # episodes handed out of order, as to one of the processes that share an evaluation
+    starts.clear()
+    assert sorted(evaluator.run_episodes(policy, 20, lambda: next(claims, None))) == [1, 3]
+    assert starts == [23, 21]
+    evaluator.close()
     assert model.evaluate(2, seed=7) == Evaluator("Pendulum-v1", 2, 400).run(policy, 7) == model.evaluate(2, seed=7)
     assert model.evaluations.count == count  # the run's own evaluations go on from their next seed
     other = PPO("Pendulum-v1", seed=1, **tiny)  # another model, the same starts: Pendulum's start angles

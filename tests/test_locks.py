@@ -14,7 +14,7 @@ import pytest
 from discrl import DISC, PPO
 from discrl.cli import main
 from discrl.config import SettingsError
-from discrl.locks import EXIT_BUSY, FolderBusy, FolderLock
+from discrl.locks import FolderBusy, FolderLock
 from discrl.run_folder import RunPaths, read_rows
 
 
@@ -34,7 +34,7 @@ def test_learn_holds_the_run_folder_so_discrl_train_resume_is_refused_meanwhile(
             FolderLock(RunPaths(run).lock).acquire()
 
     model.learn(128, callback=resume_meanwhile, reset_num_timesteps=False)
-    assert seen == [EXIT_BUSY, EXIT_BUSY]
+    assert seen == [75, 75]  # EX_TEMPFAIL, the documented status of a busy folder
     err = capsys.readouterr().err
     assert f"{run} is in use by pid {os.getpid()}" in err
     assert _iterations(run) == [1, 2, 3, 4]  # the refused resumes wrote nothing
@@ -81,6 +81,17 @@ def test_a_folder_that_another_process_holds_is_refused_before_anything_is_writt
     model.learn(128)  # the kernel let the lock go with the process
     assert _iterations(run) == [1, 2]
     model.close()
+
+
+def test_discrl_train_into_a_folder_that_another_process_holds_exits_75_and_writes_nothing(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    with FolderLock(RunPaths(run).lock):  # another discrl train writes the folder
+        refused = subprocess.run([sys.executable, "-m", "discrl.cli", "train", "--algo", "ppo", "--env", "Pendulum-v1",
+                                  "--out", str(run), "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert refused.returncode == 75, refused.stderr
+    (line,) = refused.stderr.splitlines()
+    assert line.startswith(f"discrl: error: {run} is in use by pid {os.getpid()} on "), line
+    assert sorted(p.name for p in run.iterdir()) == [".lock"]
 
 
 def test_a_lent_hold_nests_and_its_nested_release_keeps_it(tmp_path: Path) -> None:

@@ -196,10 +196,20 @@ def test_a_peer_at_the_paper_s_budget_fills_its_column_of_table_2(tmp_path: Path
     assert cells[0] == "no run / 3570.4"  # DISC's column has no run here
 
 
-def test_curves_against_the_wall_clock_use_each_run_s_own_minutes(tmp_path: Path) -> None:
+def test_curves_against_the_wall_clock_use_each_run_s_own_minutes(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
     import numpy as np
+    from matplotlib.figure import Figure
 
     from discrl.plotting import _wall_minutes, plot_runs
+
+    panels: list[tuple[str, list[float]]] = []  # each panel's x label and its curve's x values
+    save = Figure.savefig
+
+    def saving(fig, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        panels.extend((ax.get_xlabel(), list(ax.get_lines()[0].get_xdata())) for ax in fig.axes)
+        return save(fig, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", saving)
 
     runs = []
     for seed, seconds_per_row in ((0, 60.0), (1, 120.0)):
@@ -216,6 +226,9 @@ def test_curves_against_the_wall_clock_use_each_run_s_own_minutes(tmp_path: Path
     assert minutes.tolist() == [1.5, 3.0]  # the mean of 1 and 2 minutes per row
     out = plot_runs(runs, tmp_path / "both.png", against=("steps", "wall"))
     assert out.is_file() and out.stat().st_size > 10_000
+    (steps_label, steps), (wall_label, minutes) = panels  # the 10-point average from the 10th evaluation on
+    assert steps_label == "training steps" and steps == [20480, 22528, 24576]
+    assert wall_label.startswith("wall-clock minutes") and minutes == pytest.approx([15.0, 16.5, 18.0])
 
 
 @pytest.mark.parametrize("as_written_before", [False, True])

@@ -36,6 +36,30 @@ def _run(root: Path, name: str, algo: str, env: str, seed: int, points: list[tup
     return run
 
 
+@pytest.fixture
+def drawn(monkeypatch) -> dict[str, list[dict]]:  # noqa: ANN001
+    """What each figure saved during the test drew, by file name: per panel its title, x label and legend,
+    and the x values of its first line."""
+    from matplotlib.figure import Figure
+
+    seen: dict[str, list[dict]] = {}
+    save = Figure.savefig
+
+    def saving(fig, fname, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        seen[Path(fname).name] = [
+            {"title": ax.get_title(), "xlabel": ax.get_xlabel(),
+             "legend": [t.get_text() for t in ax.get_legend().get_texts()] if ax.get_legend() else [],
+             "x": list(ax.get_lines()[0].get_xdata()) if ax.get_lines() else []} for ax in fig.axes]
+        return save(fig, fname, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", saving)
+    return seen
+
+
+def _is_png(path: Path) -> bool:
+    return path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_full_window_average_has_no_partial_windows() -> None:
     assert full_window_average([1.0] * 9).size == 0
     assert full_window_average(list(range(12))).tolist() == [4.5, 5.5, 6.5]
@@ -110,15 +134,24 @@ def test_groups_split_by_settings_and_a_repeated_seed_counts_once(tmp_path: Path
                                                       ("Pendulum-v1", "DISC (clip_eps=0.8; schedule 1,100)"): 1}
 
 
-def test_the_command_writes_every_file_with_the_aggregate_statistics(tmp_path: Path, capsys) -> None:
+def test_the_command_writes_every_file_with_the_aggregate_statistics(tmp_path: Path, capsys, drawn) -> None:
     for seed in range(3):
         for algo, level in (("disc", 3000.0), ("ppo", 1000.0)):
             points = [(100 * k, level + seed) for k in range(1, 21)]
             _run(tmp_path / "runs", f"{algo}_{seed}", algo, "Hopper-v5", seed, points, schedule=1_000_000)
     assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
-    for name in ("table1.md", "table1.csv", "table1_paper_layout.md", "table2_paper_layout.md", "aggregate.md",
-                 "profile.png", "curves.png", "Hopper-v5.png", "Hopper-v5_diagnostics.png"):
+    for name in ("table1.md", "table1.csv", "table1_paper_layout.md", "table2_paper_layout.md", "aggregate.md"):
         assert (tmp_path / "out" / name).stat().st_size > 0
+    assert sorted(drawn) == ["Hopper-v5.png", "Hopper-v5_diagnostics.png", "curves.png", "profile.png"]
+    assert all(_is_png(tmp_path / "out" / name) for name in drawn)
+    for name in ("curves.png", "Hopper-v5.png"):  # Fig. 5: a curve per algorithm, over its three seeds
+        (panel,) = drawn[name]
+        assert (panel["title"], panel["legend"]) == ("Hopper-v5", ["DISC (3 seeds)", "PPO (3 seeds)"])
+        assert panel["x"] == [1000 + 100 * k for k in range(11)]  # from the 10th evaluation on
+    titles = [panel["title"] for panel in drawn["Hopper-v5_diagnostics.png"]]
+    assert titles[0] == "Fig. 1 left: joint IS ratio's deviation" and titles[3] == "Fig. 3: batches used"
+    assert titles[7] == "Fig. 7b: DISC's eq. (5) statistic of B_i..B_i-3"
+    assert drawn["profile.png"][0]["legend"] == ["DISC (3 runs, 1 tasks)", "PPO (3 runs, 1 tasks)"]
     aggregate = (tmp_path / "out" / "aggregate.md").read_text()
     assert "P(DISC > PPO) over Hopper-v5: 1.000, 95% interval [1.000, 1.000]" in aggregate
     assert "| DISC | 1 | 3 | 0.840 |" in aggregate  # IQM of (3000, 3001, 3002) / 3571.22
@@ -330,7 +363,7 @@ def test_a_seed_past_its_group_s_common_steps_goes_on_as_a_thin_line_of_its_own_
     plt.close(fig)
 
 
-def test_each_seed_draws_a_curve_per_seed_and_the_command_takes_it(tmp_path: Path, capsys) -> None:
+def test_each_seed_draws_a_curve_per_seed_and_the_command_takes_it(tmp_path: Path, capsys, drawn) -> None:
     from discrl.plotting import curve_groups
 
     runs = [_run(tmp_path, f"s{seed}", "disc", "Pendulum-v1", seed, [(100 * k, float(k)) for k in range(1, 13)])
@@ -342,7 +375,10 @@ def test_each_seed_draws_a_curve_per_seed_and_the_command_takes_it(tmp_path: Pat
         (disc[0], f"{disc[1]}, seed 0"): runs[:1], (disc[0], f"{disc[1]}, seed 1"): runs[1:],
         (ppos[0], f"{ppos[1]}, seed 0"): [ppo]}
     assert main(["plot", *map(str, runs), "--each-seed", "-o", str(tmp_path / "seeds.png")]) == 0
-    assert (tmp_path / "seeds.png").stat().st_size > 0
+    assert main(["plot", *map(str, runs), "-o", str(tmp_path / "mean.png")]) == 0
+    assert drawn["seeds.png"][0]["legend"] == [f"{disc[1]}, seed 0", f"{disc[1]}, seed 1"]
+    assert drawn["mean.png"][0]["legend"] == [f"{disc[1]} (2 seeds)"]
+    assert _is_png(tmp_path / "seeds.png")
 
 
 def test_a_curve_s_legend_counts_its_seeds_unless_its_label_names_its_one_seed(tmp_path: Path) -> None:
@@ -393,3 +429,20 @@ def test_a_report_without_a_task_of_the_paper_says_why_it_has_no_iqm(tmp_path: P
     aggregate = (tmp_path / "out" / "aggregate.md").read_text()
     assert "No IQM: none of these runs is of a task of the paper's Table 1" in aggregate
     assert "| algorithm | tasks |" not in aggregate and tmp_path / "out" / "profile.png" not in written
+
+
+def test_the_report_draws_disc_s_variants_of_a_task_side_by_side_as_fig_6_does(tmp_path: Path, drawn) -> None:
+    points = [(100 * k, 3000.0) for k in range(1, 13)]
+    runs = [_run(tmp_path / "runs", f"disc_{seed}", "disc", "Hopper-v5", seed, points, 1_000_000) for seed in (0, 1)]
+    runs.append(_run(tmp_path / "runs", "ppo_0", "ppo", "Hopper-v5", 0, points, 1_000_000))
+    write_report(runs, tmp_path / "alike")
+    assert "Hopper-v5_ablations.png" not in drawn  # one DISC: no variants to compare
+    variant = _run(tmp_path / "runs", "disc_eb", "disc", "Hopper-v5", 0, points, 1_000_000)
+    config = json.loads((variant / "config.json").read_text())
+    config["settings"]["batch_eps"] = 0.3
+    (variant / "config.json").write_text(json.dumps(config))
+    figure = tmp_path / "out" / "Hopper-v5_ablations.png"
+    assert figure in write_report([*runs, variant], tmp_path / "out") and _is_png(figure)
+    (panel,) = drawn["Hopper-v5_ablations.png"]
+    assert panel["title"] == "Hopper-v5: DISC and its variants"
+    assert panel["legend"] == ["DISC (2 seeds)", "DISC (batch_eps=0.3) (1 seed)"]  # DISC's only, not PPO's

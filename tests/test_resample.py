@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from discrl.checkpoint import read_checkpoint, write_checkpoint
@@ -278,20 +278,26 @@ class _Actor:
     weights, biases, log_std = [], [], None
 
 
+@settings(deadline=None)  # a loaded machine's pauses are no failure
 @given(st.lists(st.booleans(), min_size=1, max_size=12), st.integers(1, 6))
 def test_the_log_keeps_a_start_at_or_before_the_oldest_stored_batch(loaded: list[bool], capacity: int) -> None:
-    """Entries loaded from a file have no start but the first; recorded ones have theirs. After each batch the log's
-    first entry has a start and, once it has logged a store's worth, lies at or before the oldest stored batch."""
+    """Entries loaded from a file have no start but the first; recorded ones have theirs. After each batch the log
+    holds the newest batches in order, from the newest one with a start at or before the oldest stored batch."""
     log = SamplingLog()
     log.load_state_dict({"start": {"at": 0}, "actors": [{"i": i} for i in range(len(loaded))]})
     stored = min(len(loaded), capacity)
     for i in range(3 * capacity):
-        log.record(_Actor(), {"at": len(loaded) + i})  # type: ignore[arg-type]
+        newest = len(loaded) + i  # batch k was sampled from {"at": k}; loaded batch k's actor is {"i": k}
+        log.record(_Actor(), {"at": newest})  # type: ignore[arg-type]
         stored = min(stored + 1, capacity)
         log.prune(stored)
-        assert log.entries[0].start is not None
-        assert log.covers(stored)
-        assert len(log.entries) < stored + len(loaded) + 1
+        first = newest - len(log.entries) + 1  # the batch of the log's first entry, if it holds the newest in order
+        for k, entry in enumerate(log.entries, first):
+            assert (entry.start == {"at": k}) if k >= len(loaded) or k == 0 else (entry.start is None)
+            assert k >= len(loaded) or entry.actor == {"i": k}
+        oldest_stored = newest - stored + 1
+        assert log.entries[0].start is not None and first <= oldest_stored and log.covers(stored)
+        assert not any(e.start for e in list(log.entries)[1:oldest_stored - first + 1])  # none older kept than needed
     assert len(log.entries) == stored  # once recorded entries fill the store, nothing older is kept
 
 

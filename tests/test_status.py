@@ -14,7 +14,7 @@ import pytest
 from discrl.cli import main
 from discrl.locks import FolderLock
 from discrl.run_folder import RunPaths
-from discrl.status import find_run_folders, run_status
+from discrl.status import find_run_folders, run_status, status_markdown
 
 
 def _run(folder: Path, steps: list[int], wall: list[float], schedule: int = 20480) -> RunPaths:
@@ -49,9 +49,44 @@ def test_done_stopped_failed_and_a_lock_left_by_a_process_that_ended(tmp_path: P
     failed = _run(tmp_path / "failed", [10240], [1.0])
     failed.error.write_text("Traceback ...")
     bare = _run(tmp_path / "bare", [10240], [1.0])
-    states = {p.root.name: run_status(p.root).state for p in (done, stopped, failed, bare)}
-    assert states == {"done": "done", "stopped": "stopped", "failed": "failed", "bare": "stopped (no checkpoint)"}
+    fresh = _run(tmp_path / "fresh", [], [])  # its folder made, no row written yet
+    states = {p.root.name: run_status(p.root).state for p in (done, stopped, failed, bare, fresh)}
+    assert states == {"done": "done", "stopped": "stopped", "failed": "failed", "bare": "stopped (no checkpoint)",
+                      "fresh": "not started"}
     assert run_status(stopped.root).eta_s is None  # no time to go for a run that is not running
+    assert run_status(fresh.root).last_row_age_s is None
+
+
+def test_without_proc_locks_the_pid_in_the_lock_file_tells_a_live_holder_from_one_that_ended(
+        tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    import discrl.status as status
+
+    monkeypatch.setattr(status, "_held", lambda lock, table=None: None)  # as where /proc/locks cannot be read
+    paths = _run(tmp_path / "r", [10240], [1.0])
+    paths.latest.write_bytes(b"x")
+    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    states = {}
+    for name, pid in (("ended", ended.stdout.strip()), ("this process", os.getpid()), ("init", 1)):
+        paths.lock.write_text(f"pid {pid} on {socket.gethostname()} since then\n")
+        states[name] = run_status(paths.root).state
+    assert states == {"ended": "stopped", "this process": "running", "init": "running"}  # init: alive, another's
+
+
+def test_the_table_row_of_a_running_run_and_the_age_of_its_last_row(tmp_path: Path) -> None:
+    paths = _run(tmp_path / "r", [2048, 4096, 6144], [10.0, 20.0, 30.0], schedule=20480)
+    paths.eval.write_text("global_step,iteration,eval_return,episode_returns\n"
+                          "2048,1,500.0,x\n4096,2,900.0,x\n6144,3,700.0,x\n")
+    os.utime(paths.metrics, (1_000.0, 1_000.0))  # the last row written at t = 1000 s
+    with FolderLock(paths.lock):
+        s = run_status(paths.root, now=8_200.0)
+    assert s.last_row_age_s == 7_200.0
+    assert (s.last_eval, s.best_eval) == (700.0, 900.0)
+    # 4,096 steps in 20 s: 204.8 steps/s; 14,336 steps to go: 70 s
+    assert status_markdown([s]).splitlines()[2] == (
+        f"| {paths.root.resolve()} | running | 6,144 of 20,480 (30%) | 205 | 70 s | 700.0 | 900.0 | 2.0 h ago |")
+    not_running = run_status(paths.root, now=1_030.0)
+    assert status_markdown([not_running]).splitlines()[2].endswith(
+        "| stopped (no checkpoint) | 6,144 of 20,480 (30%) | 205 | — | 700.0 | 900.0 | 30 s ago |")
 
 
 def test_a_run_stopped_at_its_own_stop_after_is_done(tmp_path: Path) -> None:

@@ -200,3 +200,80 @@ def test_a_run_whose_command_is_refused_is_refused_and_looked_at_again_as_old_fa
     assert main(_sweep_args(out)) == 1
     text = capsys.readouterr().out
     assert "REFUSED  disc_Pendulum-v1_s0" in text and "FAILED   disc_Pendulum-v1_s1 (in an earlier sweep" in text
+
+
+def test_retry_failed_runs_again_the_runs_that_failed_in_an_earlier_sweep(
+        tmp_path: Path, capsys, monkeypatch) -> None:  # noqa: ANN001
+    import discrl.sweep as sweep
+
+    exit_with = {"code": 1}  # each run's process: fails, then (mended) finishes
+    monkeypatch.setattr(sweep, "command", lambda job, overrides, threads: [
+        sys.executable, "-c", f"import sys; print('discrl: training diverged'); sys.exit({exit_with['code']})"])
+    out = tmp_path / "sweep"
+    assert main(_sweep_args(out)) == 1
+    assert capsys.readouterr().out.count("FAILED   disc_Pendulum-v1_s") == 2
+    exit_with["code"] = 0
+    assert main(_sweep_args(out)) == 1  # without the flag: left as they failed, nothing started
+    text = capsys.readouterr().out
+    assert text.count("(in an earlier sweep: exit 1: discrl: training diverged; --retry-failed runs it again)") == 2
+    assert "start " not in text
+    runs = json.loads((out / "sweep.json").read_text())["runs"]
+    assert {(r["state"], r["attempts"]) for r in runs.values()} == {("failed", 1)}
+    assert main(_sweep_args(out, "--retry-failed")) == 0
+    text = capsys.readouterr().out
+    assert text.count("(attempt 2)") == 2 and text.count("finished disc_Pendulum-v1_s") == 2, text
+    runs = json.loads((out / "sweep.json").read_text())["runs"]
+    assert {(r["state"], r["attempts"]) for r in runs.values()} == {("done", 2)}
+
+
+SLOW_ENV = '''
+import os, time
+import gymnasium as gym
+
+class _Slow(gym.Wrapper):
+    """Pendulum whose every step takes half a second: an iteration of 64 steps lasts half a minute."""
+    def step(self, action):
+        open(os.path.join(os.environ["SLOW_MARKS"], str(os.getpid())), "a").close()
+        time.sleep(0.5)
+        return self.env.step(action)
+
+if "SlowPendulum-v0" not in gym.registry:
+    gym.register("SlowPendulum-v0", entry_point=lambda **kwargs: _Slow(gym.make("Pendulum-v1", **kwargs)))
+'''
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def test_a_second_signal_to_the_sweep_stops_its_runs_at_once_without_their_checkpoint(
+        tmp_path: Path, processes) -> None:  # noqa: ANN001
+    import os
+
+    (tmp_path / "slow_env.py").write_text(SLOW_ENV)
+    marks = tmp_path / "marks"  # a file per process that has stepped its task: the runs are in an iteration
+    marks.mkdir()
+    out = tmp_path / "sweep"
+    args = ["sweep", "--algo", "disc", "--env", "slow_env:SlowPendulum-v0", "--seeds", "0", "1", "--jobs", "2",
+            "--timesteps", "6400", "--out", str(out), *[x for item in TINY for x in ("--set", item)],
+            "--set", "eval_interval=0"]  # no evaluation of the slow task after the iteration
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]),
+           "SLOW_MARKS": str(marks)}
+    proc = subprocess.Popen([sys.executable, "-m", "discrl.cli", *args], stdout=subprocess.PIPE, text=True,
+                            start_new_session=True, env=env)
+    processes.append(proc)
+    runs = [out / f"disc_SlowPendulum-v0_s{seed}" for seed in (0, 1)]
+    logs = [run.with_name(run.name + ".log") for run in runs]
+    deadline = time.monotonic() + 240
+    while len([m for m in marks.iterdir() if m.name != str(proc.pid)]) < 2:  # both runs in their first iteration
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    while not all("stopping after this iteration" in log.read_text() for log in logs):  # each run took the first
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.1)
+    time.sleep(1.0)  # past the pause within which a run takes a second signal for the same stop
+    proc.send_signal(signal.SIGTERM)
+    stdout, _ = proc.communicate(timeout=240)
+    assert proc.returncode == 128 + signal.SIGTERM, stdout
+    assert "sweep: SIGTERM: passed on: the runs stop at once" in stdout and stdout.count("stopped  ") == 2, stdout
+    for run, log in zip(runs, logs):  # the first iteration (half a minute) not finished: no row, no checkpoint
+        assert not (run / "checkpoints" / "latest.pt").exists() and _iterations(run) == [], log.read_text()
+        assert "stopped at step" not in log.read_text()
