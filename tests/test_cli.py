@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from discrl.checkpoint import read_checkpoint
 from discrl.cli import main
 
 TINY_SET = ["n_steps=64", "epochs=1", "grad_steps=2", "minibatch_size=16", "eval_episodes=2",
@@ -323,14 +324,14 @@ def test_ctrl_c_exits_130_and_removes_a_folder_with_no_rows_yet(tmp_path: Path, 
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals and process groups")
-@pytest.mark.parametrize("signum,to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)])
+@pytest.mark.parametrize("signum,to_group", [(signal.SIGTERM, False), (signal.SIGINT, True), (signal.SIGTERM, True)])
 def test_a_signal_stops_after_the_iteration_with_a_checkpoint_to_resume_from(
         signum, to_group, tmp_path: Path, start_with_ctrl_c, processes) -> None:  # noqa: ANN001
-    """SIGTERM (a cluster's warning before SIGKILL) or a terminal's Ctrl-C, which reaches the evaluator child too."""
+    """SIGTERM (a cluster's warning before SIGKILL), a terminal's Ctrl-C, which reaches the evaluator child too and
+    which it ignores, or SIGTERM to the whole process group (Slurm's way), which ends the evaluator child: the
+    trainer then runs the evaluations in flight itself, with one warning, and they come out as the child's would."""
     import os
     import time
-
-    import torch
 
     out = tmp_path / "run"
     args = [*_train_args(out, steps=64 * 100_000), "--set", "checkpoint_interval=100000"]  # none on the way
@@ -345,11 +346,21 @@ def test_a_signal_stops_after_the_iteration_with_a_checkpoint_to_resume_from(
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signum
     assert "stopping after this iteration" in stderr and f"--resume {out}" in stderr
-    assert "Traceback" not in stderr and "foreground" not in stderr  # the evaluator child kept serving
+    assert "Traceback" not in stderr
+    child_ended = signum == signal.SIGTERM and to_group
+    warned = [line for line in stderr.splitlines() if "evaluating in the foreground" in line]
+    assert len(warned) == (1 if child_ended else 0), stderr  # otherwise the evaluator child kept serving
     rows = _rows(out / "metrics.csv")
-    saved = torch.load(out / "checkpoints" / "latest.pt", weights_only=False)
+    saved = read_checkpoint(out / "checkpoints" / "latest.pt")  # data only
     assert saved["iteration"] == int(rows[-1]["iteration"]) == len(rows) and saved["replay"] is not None
-    assert len(_rows(out / "eval.csv")) == len(rows)  # every row's evaluation was collected first
+    evaluations = _rows(out / "eval.csv")
+    assert len(evaluations) == len(rows)  # every row's evaluation was collected first
+    if child_ended:  # those the trainer ran itself are those of a run that was never stopped
+        same = tmp_path / "same"
+        assert main([*_train_args(same, steps=64 * 100_000), "--set", "checkpoint_interval=100000",
+                     "--stop-after", str(64 * len(rows))]) == 0
+        assert [(r["global_step"], r["eval_return"]) for r in evaluations] == [
+            (r["global_step"], r["eval_return"]) for r in _rows(same / "eval.csv")]
     assert main(["train", "--resume", str(out), "--stop-after", str(64 * (len(rows) + 2)), "--no-progress"]) == 0
     assert [int(r["iteration"]) for r in _rows(out / "metrics.csv")] == list(range(1, len(rows) + 3))
 
