@@ -37,9 +37,9 @@ def _rss_mib() -> float:
 
 def _state(rows: int) -> dict:
     """A peer's checkpoint dictionary: the SB3 replay buffer's filled rows, as ``PeerTrainer.state_dict`` makes it."""
-    from discrl.peers import _replay_state
+    from discrl.peers.sb3_state import replay_state
 
-    class Buffer:  # the attributes of an SB3 ReplayBuffer that _replay_state reads
+    class Buffer:  # the attributes of an SB3 ReplayBuffer that replay_state reads
         buffer_size, pos, full = rows, rows, False
 
     buffer = Buffer()
@@ -50,11 +50,11 @@ def _state(rows: int) -> dict:
     for name in ("rewards", "dones", "timeouts"):
         setattr(buffer, name, np.zeros((rows, 1), dtype=np.float32))
     return {"algo": "sb3-sac", "num_timesteps": rows, "sb3_model": b"\0" * 2**20,
-            "replay_buffer": _replay_state(buffer)}
+            "replay_buffer": replay_state(buffer)}
 
 
 def _one(what: str, rows: int, path: Path) -> dict:
-    from discrl.checkpoint import read_checkpoint, write_checkpoint
+    from discrl.training.checkpoint import read_checkpoint, write_checkpoint
 
     if what == "write":
         state = _state(rows)

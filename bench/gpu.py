@@ -5,11 +5,11 @@
 writes ``OUT/gpu.md`` and ``OUT/gpu.json``. For each L in ``--batches`` two DISC workloads
 (``bench.workload``), one on the CPU and one on ``--device``, hold L copies of the same sampled
 batch (all pass the inclusion rule, so every gradient step draws 64 L samples, as in
-``bench.speed`` section 4) and the same weights. It times ``discrl.prepare.prepare`` and
-``discrl.update.update`` (10 epochs x 32 gradient steps) on each, synchronising the device around
+``bench.speed`` section 4) and the same weights. It times ``discrl.training.prepare.prepare`` and
+``discrl.training.update.update`` (10 epochs x 32 gradient steps) on each, synchronising the device around
 every timed call, and checks that the two devices compute the same thing: the recomputed
 advantages and value targets, and the weights after one epoch of gradient steps
-(``discrl.update.loss``, backward, Adam) on the same minibatch indices. Then ``learn()`` for a few
+(``discrl.training.update.loss``, backward, Adam) on the same minibatch indices. Then ``learn()`` for a few
 iterations on each device gives steps/s end to end with the phase split (sampling always runs on
 the CPU).
 
@@ -39,7 +39,7 @@ from bench.harness import N_STEPS, command_line, now, time_calls
 from bench.sections.training import discrl_run
 from bench.workload import Workload, fill, sample
 from discrl import DISC
-from discrl.update import minibatch_indices
+from discrl.training.update import minibatch_indices
 
 
 def synchronize(device: torch.device) -> None:

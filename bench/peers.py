@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.harness import command_line, fmt, git_commit, machine_info, machine_line, now, table, write_report
-from discrl.envs import PAPER_TASKS
+from discrl.training.envs import PAPER_TASKS
 
 ALGOS = ("disc", "ppo", "sb3-ppo", "sb3-trpo", "sb3-sac", "sb3-td3", "sb3-ddpg")
 OFF_POLICY_WARMUP = 10_240  # the zoo's learning_starts (10,000), rounded up to whole rows

@@ -1,8 +1,8 @@
 """The trainer's phase inputs outside ``Trainer.learn``, for sections that time one phase at a time.
 
-A ``Workload`` holds what ``discrl.prepare.prepare`` and ``discrl.update.update`` take and calls them
+A ``Workload`` holds what ``discrl.training.prepare.prepare`` and ``discrl.training.update.update`` take and calls them
 as the trainer's iteration does: the recomputation's table in the previous call's memory, the
-update's thread count from ``discrl.threads.update_thread_count``, both under the settings' matmul
+update's thread count from ``discrl.common.threads.update_thread_count``, both under the settings' matmul
 precision. Its store holds L copies of one batch, so that every copy passes the inclusion rule and
 each gradient step draws 64 L samples: the cost of an iteration with L batches included.
 """
@@ -19,15 +19,15 @@ import torch
 from torch import Tensor
 
 from discrl import DISC, DISCSettings, Trainer
-from discrl.config import Settings
-from discrl.envs import make_sampler
-from discrl.normalization import ObservationNormalizer, RewardScaler
-from discrl.policy import ActorCritic
-from discrl.prepare import Prepared, prepare
-from discrl.replay import Batch, ReplayStore
-from discrl.rollout import Rollout, collect
-from discrl.threads import available_threads, matmul_precision, set_threads, update_thread_count
-from discrl.update import adam, step, update
+from discrl.common.config import Settings
+from discrl.common.threads import available_threads, matmul_precision, set_threads, update_thread_count
+from discrl.math.normalization import ObservationNormalizer, RewardScaler
+from discrl.math.policy import ActorCritic
+from discrl.math.replay import Batch, ReplayStore
+from discrl.training.prepare import Prepared, prepare
+from discrl.training.rollout import Rollout, collect
+from discrl.training.samplers import make_sampler
+from discrl.training.update import adam, step, update
 
 
 @dataclass
@@ -55,7 +55,7 @@ class Workload:
         return self.settings.torch_threads or available_threads()
 
     def prepare(self) -> Prepared:
-        """``discrl.prepare.prepare`` on all threads; the result is valid until the next call."""
+        """``discrl.training.prepare.prepare`` on all threads; the result is valid until the next call."""
         set_threads(self.max_threads)
         with matmul_precision(self.settings.matmul_precision):
             p = prepare(self.settings, self.store, self.policy, self.obs_norm, self.reward_scaler, self.device,
@@ -64,14 +64,14 @@ class Workload:
         return p
 
     def update(self, p: Prepared) -> dict[str, float]:
-        """``discrl.update.update``: the epochs of gradient steps, on the trainer's thread count for ``p``."""
+        """``discrl.training.update.update``: the epochs of gradient steps, on the trainer's thread count for ``p``."""
         s = self.settings
         set_threads(update_thread_count(s.torch_threads, self.max_threads, s.minibatch_size * p.batches_used))
         with matmul_precision(s.matmul_precision):
             return update(s, self.policy, self.optimizer, p, self.alpha_is, self.device)
 
     def step(self, minibatch: dict[str, Tensor], use_current: bool) -> None:
-        """One gradient step on a gathered minibatch: ``discrl.update.step``, as ``update`` runs it,
+        """One gradient step on a gathered minibatch: ``discrl.training.update.step``, as ``update`` runs it,
         without the index draw, the gather and the diagnostics."""
         step(self.settings, self.policy, self.optimizer, minibatch, use_current, self.alpha_is, diagnose=False)
 
@@ -83,7 +83,8 @@ def fill(store: ReplayStore, batch: Batch, copies: int) -> None:
 
 
 def sample(model: Trainer) -> Batch:
-    """One batch of the trainer's sampling phase: ``discrl.rollout.collect`` with its policy, statistics and RNG.
+    """One batch of the trainer's sampling phase: ``discrl.training.rollout.collect`` with its policy, statistics
+    and RNG.
 
     Starts ``model.rollout`` (as ``learn`` would) if it has none; ``model.close()`` closes it.
     """

@@ -18,8 +18,8 @@ from pathlib import Path
 import gymnasium as gym
 import torch
 
-from discrl.checkpoint import newest_checkpoint
-from discrl.run_folder import RunPaths
+from discrl.training.checkpoint import newest_checkpoint
+from discrl.training.run_folder import RunPaths
 
 
 def action_bounds(run: Path, batches: int) -> dict[str, float]:

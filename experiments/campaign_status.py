@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from discrl.run_folder import read_rows
+from discrl.training.run_folder import read_rows
 
 
 def status(run: Path) -> dict | None:

@@ -36,14 +36,14 @@ from pathlib import Path
 
 from make_results import RUN_FILES, draw
 
-from discrl.checkpoint import CheckpointError, read_checkpoint
-from discrl.config import differing_settings
-from discrl.peer_settings import PEERS
-from discrl.plotting import plot_runs
-from discrl.report import write_report
-from discrl.resample import PackError, pack_run_folder
-from discrl.run_folder import TIMING_COLUMNS, RunPaths, last_step, read_rows
-from discrl.runs import find_runs, run_label
+from discrl.algorithms.sb3 import PEERS
+from discrl.analysis.plotting import plot_runs
+from discrl.analysis.report import write_report
+from discrl.analysis.runs import find_runs, run_label
+from discrl.common.config import differing_settings
+from discrl.training.checkpoint import CheckpointError, read_checkpoint
+from discrl.training.resample import PackError, pack_run_folder
+from discrl.training.run_folder import TIMING_COLUMNS, RunPaths, last_step, read_rows
 
 PEERS_TITLE = "{env}, 300k steps, seed 0: DISC, PPO and the SB3 peers"
 

@@ -12,9 +12,9 @@ import re
 import shutil
 from pathlib import Path
 
-from discrl.plotting import plot_diagnostics, plot_runs
-from discrl.report import summarize_runs
-from discrl.runs import group_runs
+from discrl.analysis.plotting import plot_diagnostics, plot_runs
+from discrl.analysis.report import summarize_runs
+from discrl.analysis.runs import group_runs
 
 RUN_FILES = ("config.json", "metrics.csv", "eval.csv")  # a run's small files: enough to re-plot it
 

@@ -51,7 +51,7 @@ def _env() -> dict[str, str]:
 
 def checkpoint_iteration(run: Path) -> int:
     """The iteration of the run's latest.pt (0 if none), read without loading the store into a trainer."""
-    from discrl.checkpoint import CheckpointError, first_good_checkpoint
+    from discrl.training.checkpoint import CheckpointError, first_good_checkpoint
 
     try:
         _, state, _ = first_good_checkpoint([run / "checkpoints" / "latest.pt", run / "checkpoints" / "previous.pt"],

@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).parents[1]))  # the repository root, for t
 from bench.sections.arithmetic import flops_per_sample  # noqa: E402
 from bench.sections.training import PHASES  # noqa: E402
 
-from discrl.envs import check_env_id  # noqa: E402
+from discrl.training.envs import check_env_id  # noqa: E402
 
 
 def analyse(run: Path, threshold: float, bench: dict) -> dict:
@@ -62,8 +62,8 @@ def plot(runs: list[Path], output: Path, threshold: float, sb3_minutes: float | 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from discrl.plotting import read_eval, read_metrics
-    from discrl.statistics import moving_average
+    from discrl.analysis.plotting import read_eval, read_metrics
+    from discrl.analysis.statistics import moving_average
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for run in runs:

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from discrl.checkpoint import write_checkpoint
-from discrl.run_folder import RunPaths
+from discrl.training.checkpoint import write_checkpoint
+from discrl.training.run_folder import RunPaths
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 

@@ -1,4 +1,4 @@
-"""discrl.aggregate against values worked out by hand and against rliable's definitions."""
+"""discrl.analysis.aggregate against values worked out by hand and against rliable's definitions."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from discrl.aggregate import (
+from discrl.analysis.aggregate import (
     iqm,
     iqm_with_ci,
     normalise,

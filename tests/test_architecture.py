@@ -1,7 +1,7 @@
-"""The package's shape (issue 13): no import cycle, dependencies one way, modules and functions short.
+"""The package's shape: a folder per layer, dependencies one way, no import cycle, modules and functions short.
 
-Imports are read from the source (``ast``), module-level and inside functions alike, so a cycle
-hidden behind a deferred import is found too. ``TYPE_CHECKING`` imports are left out: they never run.
+Imports are read from the source (``ast``): module-level, inside functions and under ``TYPE_CHECKING``
+alike, so that a cycle hidden behind a deferred import, or one that only the type checker sees, is found too.
 """
 
 from __future__ import annotations
@@ -15,50 +15,58 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "discrl"
 MAX_MODULE_LINES, MAX_FUNCTION_LINES = 400, 60
 
-# The layers, lowest first: a module may import from its own layer or below, never above.
+# The layers, lowest first, by folder: a module imports from its own folder or from a folder of a lower
+# layer, never from one of its own layer or above (``common`` and ``math`` know nothing of each other).
 LAYERS: list[set[str]] = [
-    {"estimators", "objectives", "normalization", "policy", "replay", "config", "signals", "statistics", "threads",
-     "checkpoint", "version", "aggregate", "locks"},
-    {"algorithms", "envs", "evaluation", "run_folder", "folder_checks", "callbacks", "manifest", "peer_settings"},
-    {"rollout", "prepare", "update", "background", "observers", "runs", "resample"},
-    {"trainer", "peers"},
-    {"plotting", "sweep", "report", "status", "equal_steps"},
-    {"cluster"},
-    {"cli"},
+    {"common", "math", "version"},  # shared pieces that know nothing of RL; the math as pure functions
+    {"algorithms"},  # what makes PPO, PPO-AMBER, DISC and the peers; the registry of names
+    {"training"},  # one run: environments, phases, evaluation, observers, run folder, checkpoints, the trainer
+    {"peers"},  # Stable-Baselines3's learn under the same protocol and run folder
+    {"analysis"},  # reading run folders: groups of seeds, statistics, figures and tables
+    {"sweeps"},  # many runs: the plan, the local pool, Ray, sweep.json, status
+    {"cli"},  # the discrl command
 ]
-LAYER = {name: i for i, layer in enumerate(LAYERS) for name in layer}
+LAYER = {folder: i for i, layer in enumerate(LAYERS) for folder in layer}
+MODULES = sorted(p for p in PACKAGE.rglob("*.py") if p.name != "__main__.py")
 
 
-def _is_type_checking(node: ast.If) -> bool:
-    return isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING"
+def module_name(path: Path, package: Path = PACKAGE) -> str:
+    """``discrl.training.trainer`` for ``src/discrl/training/trainer.py``; a package's ``__init__`` by its folder."""
+    parts = path.relative_to(package.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def imports_of(path: Path) -> set[str]:
-    """The ``discrl`` modules that ``path`` imports anywhere (outside ``if TYPE_CHECKING:``)."""
-    tree = ast.parse(path.read_text())
-    skipped = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If) and _is_type_checking(node)
-               for n in ast.walk(node)}
-    found = set()
-    for node in ast.walk(tree):
-        if id(node) in skipped:
-            continue
+def folder_of(name: str) -> str:
+    """The layer folder of a module name: ``training`` for ``discrl.training.trainer``, ``version`` for
+    ``discrl.version``, ``__init__`` for the package itself."""
+    parts = name.split(".")
+    return parts[1] if len(parts) > 1 else "__init__"
+
+
+def imports_of(path: Path, package: Path = PACKAGE) -> dict[str, set[str]]:
+    """The ``discrl`` modules that ``path`` imports anywhere, each with the names it takes from them."""
+    found: dict[str, set[str]] = {}
+    for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "discrl":
-            if node.module == "discrl":  # from discrl import trainer / __version__
-                found |= {a.name for a in node.names if (PACKAGE / f"{a.name}.py").exists()}
-                found.add("__init__")
-            else:
-                found.add(node.module.split(".")[1])
+            for alias in node.names:  # `from discrl.training import trainer` imports the module trainer
+                sub = f"{node.module}.{alias.name}"
+                is_module = (package.parent / Path(*sub.split("."))).with_suffix(".py").exists()
+                found.setdefault(sub if is_module else node.module, set()).add("" if is_module else alias.name)
         elif isinstance(node, ast.Import):
-            found |= {a.name.split(".")[1] for a in node.names if a.name.startswith("discrl.")}
-            found |= {"__init__" for a in node.names if a.name == "discrl"}
-    return found - {path.stem}
+            for alias in node.names:
+                if alias.name.split(".")[0] == "discrl":
+                    found.setdefault(alias.name, set()).add("")
+    found.pop(module_name(path, package), None)
+    return found
 
 
-GRAPH = {p.stem: imports_of(p) for p in PACKAGE.glob("*.py")}
+GRAPH = {module_name(p): imports_of(p) for p in MODULES}
 
 
-def test_every_module_has_a_layer() -> None:
-    assert set(GRAPH) - {"__init__"} == set(LAYER)
+def test_every_module_lies_in_a_layer_folder() -> None:
+    loose = [name for name in GRAPH if folder_of(name) not in LAYER and name != "discrl"]
+    assert not loose, f"modules outside the layer folders: {loose}"
+    assert {folder_of(name) for name in GRAPH} - {"__init__"} == set(LAYER)
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -82,43 +90,58 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
-def test_no_import_cycle() -> None:
-    cycle = find_cycle({k: v - {"__init__"} for k, v in GRAPH.items() if k != "__init__"})
+def _package_free(graph: dict[str, dict[str, set[str]]]) -> dict[str, set[str]]:
+    """The graph without the packages' ``__init__`` files, whose imports re-export their folder's names:
+    an import of a package counts as an import of the modules it re-exports from."""
+    inits = {name for name in graph if (PACKAGE.parent / Path(*name.split(".")) / "__init__.py").exists()}
+    def resolve(target: str) -> set[str]:
+        return set(graph.get(target, {})) if target in inits else {target}
+    return {name: set().union(*(resolve(t) for t in deps)) if deps else set()
+            for name, deps in graph.items() if name not in inits}
+
+
+def test_no_import_cycle_type_checking_imports_included() -> None:
+    cycle = find_cycle(_package_free(GRAPH))
     assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
 
 
-@pytest.mark.parametrize("module", sorted(set(GRAPH) - {"__init__"}))
+@pytest.mark.parametrize("module", sorted(set(GRAPH) - {"discrl"}))
 def test_dependencies_run_one_way(module: str) -> None:
-    upward = {m for m in GRAPH[module] - {"__init__"} if LAYER[m] > LAYER[module]}
-    assert not upward, f"{module} (layer {LAYER[module]}) imports {sorted(upward)} from a higher layer"
-    if module != "cli":
-        assert "__init__" not in GRAPH[module], f"{module} imports the package's __init__ (the top of the graph)"
+    here = folder_of(module)
+    other = {t for t in GRAPH[module] if folder_of(t) != here}
+    upward = sorted(t for t in other if t == "discrl" or LAYER[folder_of(t)] >= LAYER[here])
+    assert not upward, f"{module} (layer {LAYER[here]}, {here}/) imports {upward} from its own layer or above"
 
 
-def test_the_cycle_finder_finds_a_cycle(tmp_path: Path) -> None:
-    (tmp_path / "a.py").write_text("def f():\n    from discrl.b import g\n")
-    (tmp_path / "b.py").write_text("from discrl.a import f\n")
-    graph = {"a": imports_of(tmp_path / "a.py"), "b": imports_of(tmp_path / "b.py")}
-    assert graph == {"a": {"b"}, "b": {"a"}}
-    assert find_cycle(graph) == ["a", "b", "a"]
-    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
+@pytest.mark.parametrize("module", sorted(GRAPH))
+def test_no_module_imports_another_s_private_names(module: str) -> None:
+    private = sorted(f"{target}.{name}" for target, names in GRAPH[module].items() for name in names
+                     if name.startswith("_") and not name.startswith("__"))
+    assert not private, f"{module} imports private names: {private}"
+
+
+def test_the_checks_find_a_cycle_an_upward_import_and_a_private_name(tmp_path: Path) -> None:
+    package = tmp_path / "discrl"
+    (package / "math").mkdir(parents=True)
+    (package / "training").mkdir()
+    (package / "math" / "a.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                                           "    from discrl.training.b import g\n")
+    (package / "training" / "b.py").write_text("def g():\n    from discrl.math.a import _f\n")
+    graph = {module_name(p, package): imports_of(p, package) for p in sorted(package.rglob("*.py"))}
+    assert graph == {"discrl.math.a": {"discrl.training.b": {"g"}}, "discrl.training.b": {"discrl.math.a": {"_f"}}}
+    assert find_cycle({k: set(v) for k, v in graph.items()}) == ["discrl.math.a", "discrl.training.b", "discrl.math.a"]
+    assert LAYER[folder_of("discrl.training.b")] > LAYER[folder_of("discrl.math.a")]  # a's import goes upward
     assert find_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None  # shared, not circular
 
 
-def _says_why(doc: str | None) -> bool:
-    return bool(doc) and "lines because" in doc
-
-
-@pytest.mark.parametrize("path", sorted(PACKAGE.glob("*.py")), ids=lambda p: p.name)
-def test_modules_and_functions_are_short_or_say_why(path: Path) -> None:
-    tree = ast.parse(path.read_text())
-    lines = len(path.read_text().splitlines())
-    assert lines <= MAX_MODULE_LINES or _says_why(ast.get_docstring(tree)), f"{path.name}: {lines} lines"
-    for node in ast.walk(tree):
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_modules_and_functions_are_short(path: Path) -> None:
+    text = path.read_text()
+    assert len(text.splitlines()) <= MAX_MODULE_LINES, f"{path.name}: {len(text.splitlines())} lines"
+    for node in ast.walk(ast.parse(text)):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
             length = node.end_lineno - node.lineno + 1
-            assert length <= MAX_FUNCTION_LINES or _says_why(ast.get_docstring(node)), (
-                f"{path.name}: {node.name} is {length} lines")
+            assert length <= MAX_FUNCTION_LINES, f"{path.name}: {node.name} is {length} lines"
 
 
 def test_a_variant_is_a_settings_class_and_a_registry_entry(tmp_path: Path, monkeypatch, capsys) -> None:
@@ -152,11 +175,18 @@ def test_a_variant_is_a_settings_class_and_a_registry_entry(tmp_path: Path, monk
     assert "| DISC (GAE) (" in capsys.readouterr().out  # then the tiny settings
 
 
-def test_the_readme_layout_names_every_module() -> None:
-    readme = (PACKAGE.parents[1] / "README.md").read_text()
-    layout = readme[readme.index("## Layout") : readme.index("## Results")]
-    missing = [p.name for p in sorted(PACKAGE.glob("*.py")) if p.name != "__init__.py" and f" {p.name} " not in layout]
+def test_the_readme_layout_names_every_folder_and_architecture_md_every_module() -> None:
+    root = PACKAGE.parents[1]
+    readme = (root / "README.md").read_text()
+    layout = readme[readme.index("## Layout") :]
+    layout = layout[: layout.index("\n## ", 4)]
+    assert "docs/architecture.md" in layout
+    missing = [f"{folder}/" for folder in sorted(set(LAYER) - {"version"}) if f"{folder}/" not in layout]
     assert not missing, f"README's Layout section does not name {missing}"
+    architecture = (root / "docs" / "architecture.md").read_text()
+    unnamed = [str(p.relative_to(PACKAGE)) for p in MODULES if p.name != "__init__.py"
+               and f"`{p.stem}`" not in architecture and str(p.relative_to(PACKAGE)) not in architecture]
+    assert not unnamed, f"docs/architecture.md does not name {unnamed}"
 
 
 def test_the_command_line_and_the_report_load_without_torch() -> None:
@@ -164,7 +194,7 @@ def test_the_command_line_and_the_report_load_without_torch() -> None:
     import subprocess
     import sys
 
-    code = ("import sys, discrl.cli, discrl.report, discrl.plotting, discrl.status; "
+    code = ("import sys, discrl.cli, discrl.analysis.report, discrl.analysis.plotting, discrl.sweeps.status; "
             "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))")
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert loaded.strip() == "[]", loaded

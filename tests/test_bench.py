@@ -26,16 +26,16 @@ def test_median_run_keeps_a_whole_round() -> None:
 
 
 def test_trainer_iteration_draws_64_samples_per_stored_copy(monkeypatch) -> None:  # noqa: ANN001
-    import discrl.update
+    import discrl.training.update
 
     drawn: list[set[int]] = []  # each gradient step's minibatch sizes, over its fields
-    step = discrl.update.step
+    step = discrl.training.update.step
 
     def counted(s, policy, optimizer, mb, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
         drawn.append({len(v) for v in mb.values() if v.ndim})
         return step(s, policy, optimizer, mb, *args, **kwargs)
 
-    monkeypatch.setattr(discrl.update, "step", counted)
+    monkeypatch.setattr(discrl.training.update, "step", counted)
     res = trainer_iteration("Hopper-v5", batches=2, update_repeats=1, prepare_repeats=1)
     assert res["batches_used"] == 2  # copies of one batch all pass the inclusion rule
     assert res["samples_per_step"] == 128 and drawn == [{128}] * 320  # 10 epochs of 32 steps, 64 samples a copy

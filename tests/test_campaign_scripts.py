@@ -125,8 +125,8 @@ def test_campaign_sh_puts_back_a_run_from_its_packed_folder_when_further_along(t
 
 
 def test_campaign_sh_does_not_put_back_a_run_that_a_process_holds(tmp_path: Path) -> None:
-    from discrl.locks import FolderLock
-    from discrl.run_folder import RunPaths
+    from discrl.common.locks import FolderLock
+    from discrl.training.run_folder import RunPaths
 
     resume, live = tmp_path / "resume", tmp_path / "c" / "humanoid10m" / "disc_Humanoid-v5_s0"
     ten_m = {"env_id": "Humanoid-v5", "schedule": 10_000_000, "target": 10_000_000}

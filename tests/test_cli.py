@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from discrl.checkpoint import read_checkpoint
 from discrl.cli import main
+from discrl.training.checkpoint import read_checkpoint
 
 TINY_SET = ["n_steps=64", "epochs=1", "grad_steps=2", "minibatch_size=16", "eval_episodes=2",
             "eval_max_steps=400", "checkpoint_interval=1"]
@@ -36,7 +36,7 @@ def _rows(path: Path) -> list[dict[str, str]]:
 def _tiny_disc_settings(*extra: str):  # noqa: ANN202 - DISCSettings, imported lazily like the CLI does
     """TINY_SET (and ``extra`` key=value items) as DISCSettings, for runs made through the API."""
     from discrl import DISCSettings
-    from discrl.config import parse_overrides
+    from discrl.common.config import parse_overrides
 
     return DISCSettings(**parse_overrides([*TINY_SET, *extra], DISCSettings))
 
@@ -71,16 +71,16 @@ def test_bad_input_is_one_line_exit_2_and_no_folder(extra, message, tmp_path: Pa
 @pytest.mark.parametrize(("text", "steps"), [("1M", 1_000_000), ("1e6", 1_000_000), ("300k", 300_000),
                                              ("2048", 2048), ("1.005k", 1005)])
 def test_step_counts_read_suffixes_and_exponents(text: str, steps: int) -> None:
-    from discrl.cli import _positive_steps
+    from discrl.cli.common import positive_steps
 
-    assert _positive_steps(text) == steps
+    assert positive_steps(text) == steps
 
 
 def test_a_warning_is_one_line_without_a_terminal_s_colours() -> None:
-    from discrl.cli import _one_line_warning
+    from discrl.cli.main import one_line_warning
 
     coloured = "\x1b[33mWARN: Box low's precision lowered by casting to float32,\ncurrent low.dtype=float64\x1b[0m"
-    assert _one_line_warning(coloured, UserWarning) == (
+    assert one_line_warning(coloured, UserWarning) == (
         "discrl: warning: WARN: Box low's precision lowered by casting to float32, current low.dtype=float64\n")
 
 
@@ -141,7 +141,7 @@ def test_train_eval_resume_plot_table(tmp_path: Path, capsys) -> None:
     capsys.readouterr()
     assert main(["plot", str(out), "-o", str(tmp_path / "curve.txt")]) == 2  # not a figure format: one line
     assert "a figure file ends in one of" in capsys.readouterr().err and not (tmp_path / "curve.txt").exists()
-    from discrl.plotting import _episodes
+    from discrl.analysis.plotting import _episodes
 
     assert _episodes([out, out2]) == "2"  # the y-axis says the runs' own eval_episodes (TINY_SET's 2)
     assert main(["table", str(out), str(out2)]) == 0
@@ -200,7 +200,7 @@ def test_resume_with_stop_after_goes_on_along_the_schedule(tmp_path: Path, capsy
 
 
 def test_a_run_folder_from_an_older_version_gets_today_s_columns(tmp_path: Path) -> None:
-    from discrl.run_folder import METRIC_COLUMNS, RunLogger
+    from discrl.training.run_folder import METRIC_COLUMNS, RunLogger
 
     old = [c for c in METRIC_COLUMNS if not c.endswith("_update")]
     with (tmp_path / "metrics.csv").open("w", newline="") as f:
@@ -279,7 +279,7 @@ def test_a_resumed_model_that_is_closed_and_trained_again_keeps_its_rows(tmp_pat
 
 
 def test_a_row_cut_short_by_a_crash_is_dropped_on_resume(tmp_path: Path) -> None:
-    from discrl.run_folder import METRIC_COLUMNS, RunLogger
+    from discrl.training.run_folder import METRIC_COLUMNS, RunLogger
 
     cells = ["1" if c in ("iteration", "global_step") else "0.5" for c in METRIC_COLUMNS]
     whole = ",".join(cells) + "\n"
@@ -295,7 +295,7 @@ def test_the_diagnostics_figure_has_fig_7b_for_disc_runs_only(tmp_path: Path) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from discrl.plotting import _plot_batch_ages, plot_diagnostics
+    from discrl.analysis.plotting import _plot_batch_ages, plot_diagnostics
 
     disc, ppo = tmp_path / "disc", tmp_path / "ppo"
     assert main(_train_args(disc, steps=256)) == 0 and main(_train_args(ppo, algo="ppo", steps=256)) == 0
@@ -309,7 +309,7 @@ def test_the_diagnostics_figure_has_fig_7b_for_disc_runs_only(tmp_path: Path) ->
 
 
 def test_ctrl_c_exits_130_and_removes_a_folder_with_no_rows_yet(tmp_path: Path, monkeypatch) -> None:
-    from discrl.trainer import Trainer
+    from discrl.training.trainer import Trainer
 
     def interrupted(self, *args, **kwargs):
         raise KeyboardInterrupt
@@ -369,7 +369,7 @@ def test_a_signal_stops_after_the_iteration_with_a_checkpoint_to_resume_from(
 def test_a_signal_after_the_last_iteration_changes_nothing(tmp_path: Path, monkeypatch) -> None:
     import os
 
-    from discrl.trainer import Trainer
+    from discrl.training.trainer import Trainer
 
     learn = Trainer.learn
 
@@ -385,7 +385,7 @@ def test_a_signal_after_the_last_iteration_changes_nothing(tmp_path: Path, monke
 
 
 def test_a_signal_the_shell_ignores_stays_ignored() -> None:
-    from discrl.signals import GracefulStop
+    from discrl.common.signals import GracefulStop
 
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # bash starts `cmd &` in a script like this
     try:
@@ -399,7 +399,7 @@ def test_a_signal_the_shell_ignores_stays_ignored() -> None:
 
 def test_the_table_quotes_table_1_only_for_runs_with_the_paper_s_settings(tmp_path: Path) -> None:
     from discrl import DISCSettings, PPOAMBERSettings
-    from discrl.runs import paper_figure
+    from discrl.analysis.runs import paper_figure
 
     def run(name: str, algo: str, env_id: str, settings: dict) -> Path:
         folder = tmp_path / name
@@ -426,7 +426,7 @@ def test_the_table_quotes_table_1_only_for_runs_with_the_paper_s_settings(tmp_pa
 
 
 def test_a_second_signal_stops_at_once_unless_it_is_the_same_stop_delivered_twice(monkeypatch) -> None:
-    from discrl.signals import GracefulStop, Interrupted
+    from discrl.common.signals import GracefulStop, Interrupted
 
     class Model:
         stops = 0
@@ -435,7 +435,7 @@ def test_a_second_signal_stops_at_once_unless_it_is_the_same_stop_delivered_twic
             self.stops += 1
 
     clock = iter([100.0, 100.01, 101.0])  # the first, a copy 10 ms later (sweep + batch system), a real second
-    monkeypatch.setattr("discrl.cli.time.monotonic", lambda: next(clock))
+    monkeypatch.setattr("discrl.cli.train.time.monotonic", lambda: next(clock))
     model = Model()
     stop = GracefulStop(model)
     stop._handle(signal.SIGTERM, None)
@@ -608,3 +608,24 @@ def test_a_refused_train_leaves_an_existing_folder_as_it_was_lock_file_included(
     assert main(["train", "--algo", "disc", "--env", "NoSuchEnv-v9", "--out", str(held)]) == 2
     assert [p.name for p in held.iterdir()] == [".lock"]
     assert len(capsys.readouterr().err.strip().splitlines()) == 3
+
+
+def test_every_setting_is_documented_where_it_is_declared_and_docs_settings_md_is_what_the_command_prints(
+        capsys) -> None:
+    from dataclasses import fields
+
+    from discrl.algorithms import settings_class
+    from discrl.common.config import describe_settings
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "settings.md").read_text()
+    for algo in ("disc", "ppo", "ppo-amber", "sb3-sac"):
+        rows = describe_settings(settings_class(algo))
+        assert [r["setting"] for r in rows] == [f.name for f in fields(settings_class(algo))]
+        undocumented = [r["setting"] for r in rows if len(r["meaning"]) < 10]
+        assert not undocumented, f"{algo}: settings without a word where they are declared: {undocumented}"
+        assert main(["settings", "--algo", algo]) == 0
+        printed = capsys.readouterr().out
+        assert printed.strip() in page, f"docs/settings.md's table of {algo} is not what discrl settings prints"
+    disc = {r["setting"]: r for r in describe_settings(settings_class("disc"))}
+    assert (disc["clip_eps"]["default"], disc["clip_eps"]["values"]) == ("0.4", "(0.0, 1.0)")
+    assert disc["estimator"]["values"] == "gae, gae_v" and "eq. (7)" in disc["estimator"]["symbol"]

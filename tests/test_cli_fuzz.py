@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from discrl import DISCSettings, SettingsError
 from discrl.cli import main
-from discrl.config import parse_overrides
+from discrl.common.config import parse_overrides
 
 FIELDS = [f.name for f in fields(DISCSettings)]
 TINY = ["--timesteps", "64", "--set", "n_steps=64", "--no-progress"]  # before the setting under test: the last wins

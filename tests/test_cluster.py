@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from discrl.cli import main
-from discrl.locks import EXIT_BUSY, FolderLock
-from discrl.run_folder import RunPaths
+from discrl.common.locks import EXIT_BUSY, FolderLock
+from discrl.training.run_folder import RunPaths
 
 pytestmark = pytest.mark.xdist_group("ray")  # under pytest-xdist, one worker holds the module's one cluster
 
@@ -201,8 +201,8 @@ def test_sigterm_to_the_driver_stops_every_run_with_a_checkpoint_and_the_same_co
 
 
 def test_the_memory_a_task_asks_for_follows_the_run_s_replay_store(tmp_path: Path) -> None:
-    from discrl.cluster import BASE_BYTES, memory_request
-    from discrl.sweep import Job
+    from discrl.sweeps.cluster import BASE_BYTES, memory_request
+    from discrl.sweeps.sweep import Job
 
     def job(algo: str, env_id: str, target: int = 300_000) -> Job:
         return Job(algo, env_id, 0, target, target, tmp_path / algo)
@@ -223,8 +223,8 @@ def test_the_memory_request_covers_three_copies_of_the_store_as_measured(tmp_pat
     import gymnasium as gym
 
     from discrl import DISC
-    from discrl.cluster import BASE_BYTES, memory_request
-    from discrl.sweep import Job
+    from discrl.sweeps.cluster import BASE_BYTES, memory_request
+    from discrl.sweeps.sweep import Job
 
     model = DISC("Hopper-v5", seed=0, n_steps=64, replay_batches=2, eval_interval=0, epochs=1, grad_steps=1,
                  minibatch_size=16)

@@ -6,7 +6,7 @@ import importlib
 import sys
 from pathlib import Path
 
-from discrl.run_folder import RunPaths, last_step
+from discrl.training.run_folder import RunPaths, last_step
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
@@ -115,8 +115,8 @@ def test_a_live_run_that_can_go_on_is_packed_where_campaign_sh_restores_it(tmp_p
     import shutil
     import subprocess
 
-    from discrl.checkpoint import read_checkpoint, write_checkpoint
-    from discrl.resample import is_packed
+    from discrl.training.checkpoint import read_checkpoint, write_checkpoint
+    from discrl.training.resample import is_packed
 
     collect = _collect()
     live, resume = tmp_path / "live" / "disc_Hopper-v5_s0", tmp_path / "resume" / "disc_Hopper-v5_s0"

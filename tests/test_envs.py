@@ -9,7 +9,7 @@ import torch
 from gymnasium import spaces
 
 from discrl import DISC, PPO, PPOAMBER
-from discrl.envs import PAPER_TASKS, EnvError, check_env_id
+from discrl.training.envs import PAPER_TASKS, EnvError, check_env_id
 
 EXPECTED_DIMS = {
     "Hopper-v5": (11, 3),
@@ -46,7 +46,7 @@ def test_env_columns_match_gymnasium_same_step_autoreset() -> None:
     import gymnasium as gym
     from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-    from discrl.envs import EnvColumns
+    from discrl.training.samplers import EnvColumns
 
     ours = EnvColumns("InvertedPendulum-v5", 2)
     theirs = SyncVectorEnv([lambda: gym.make("InvertedPendulum-v5")] * 2, autoreset_mode=AutoresetMode.SAME_STEP)
@@ -93,7 +93,7 @@ needs_envpool = pytest.mark.skipif(envpool is None, reason="envpool is not insta
 
 @needs_envpool
 def test_envpool_columns_reset_finished_episodes_in_the_same_step() -> None:
-    from discrl.envs import EnvPoolColumns
+    from discrl.training.samplers import EnvPoolColumns
 
     env = EnvPoolColumns("Hopper-v5", 3)
     obs = env.reset(seed=1)
@@ -115,7 +115,7 @@ def test_envpool_columns_reset_finished_episodes_in_the_same_step() -> None:
 
 @needs_envpool
 def test_envpool_columns_truncate_at_the_gymnasium_time_limit() -> None:
-    from discrl.envs import EnvPoolColumns
+    from discrl.training.samplers import EnvPoolColumns
 
     env = EnvPoolColumns("HalfCheetah-v5", 2)  # never terminates
     env.reset(seed=0)
@@ -194,7 +194,7 @@ def test_env_kwargs_reach_the_training_environments_and_the_observation_size(tin
 def test_env_kwargs_reach_the_background_evaluator_s_child(tiny) -> None:
     import time
 
-    from discrl.background import BackgroundEvaluator
+    from discrl.training.background import BackgroundEvaluator
 
     model = PPO("Pendulum-v1", seed=0, **{**tiny, "eval_interval": 0})
     bg = BackgroundEvaluator("Pendulum-v1", 2, 300, env_kwargs={"max_episode_steps": 50})
@@ -258,7 +258,7 @@ def test_bad_env_kwargs_are_refused() -> None:
 def test_runs_that_differ_in_env_kwargs_are_grouped_apart(tmp_path) -> None:
     import json
 
-    from discrl.runs import group_runs
+    from discrl.analysis.runs import group_runs
 
     runs = []
     for name, kwargs in (("a", {}), ("b", {}), ("c", {"max_episode_steps": 50})):
@@ -296,7 +296,7 @@ gym.register("discrl-test/ColumnObservation-v0", entry_point=_ColumnObservation,
 
 def test_an_observation_of_another_shape_than_its_space_is_blamed_on_what_the_environment_returned(tiny) -> None:
     from discrl import PPO
-    from discrl.envs import EnvFailure
+    from discrl.training.envs import EnvFailure
 
     model = PPO("discrl-test/ColumnObservation-v0", seed=0, **tiny)
     with pytest.raises(EnvFailure, match=r"^iteration 1: step 0 of the batch: environment 0 returned an observation "
@@ -306,7 +306,7 @@ def test_an_observation_of_another_shape_than_its_space_is_blamed_on_what_the_en
 
 
 def test_a_registration_reads_alike_whatever_its_keyword_arguments_hold() -> None:
-    from discrl.envs import registration
+    from discrl.training.envs import registration
 
     gym.register("discrl-test/OddKwargs-v0", entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv",
                  kwargs={"weights": {0: 1.0, "default": 0.5}, "f": len, "a": np.arange(3)})
@@ -335,7 +335,7 @@ gym.register("discrl-test/ResetFails-v0", entry_point=_ResetFails, max_episode_s
 
 def test_a_reset_that_raises_is_the_environment_s_error(tiny) -> None:
     from discrl import PPO
-    from discrl.envs import EnvFailure
+    from discrl.training.envs import EnvFailure
 
     model = PPO("discrl-test/ResetFails-v0", seed=0, **{**tiny, "eval_interval": 0})
     _ResetFails.resets = 0  # the task's check built one

@@ -16,7 +16,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from discrl.estimators import gae, gae_v, reverse_linear_scan
+from discrl.math.estimators import gae, gae_v, reverse_linear_scan
 
 torch.set_num_threads(1)
 

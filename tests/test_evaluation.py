@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from discrl import PPO
-from discrl.background import BackgroundEvaluator, _Claims
-from discrl.evaluation import Evaluator, summarize
-from discrl.statistics import align_on_grid, max_average_return, moving_average
+from discrl.analysis.statistics import align_on_grid, max_average_return, moving_average
+from discrl.training.background import BackgroundEvaluator, _Claims
+from discrl.training.evaluation import Evaluator, summarize
 
 # how long a test waits for the evaluation process: it starts at niceness 19, so on two cores busy with
 # other work (the suite's second worker, training runs) its spawn and imports can take minutes
@@ -113,7 +113,7 @@ def test_evaluate_with_more_episodes_keeps_the_per_episode_cap(tiny) -> None:
 def test_evaluations_of_any_size_take_whole_slots_of_seeds_and_never_repeat_a_start() -> None:
     from types import SimpleNamespace
 
-    from discrl.background import Evaluations
+    from discrl.training.background import Evaluations
 
     evaluations = Evaluations("Pendulum-v1", lambda: SimpleNamespace(seed=0, eval_episodes=10))
     sizes = [10, 1, 10, 25, 2, 10, 10]  # the protocol's, then evaluate(n) of other sizes between them
@@ -320,7 +320,7 @@ IN_THE_CHILD_TOO = f"{__name__}:discrl-test/NaNInEvaluation-v0"  # the spawned e
 def test_a_non_finite_reward_in_an_evaluation_ends_the_run_as_one_in_training_does(eval_async: bool, tiny,
                                                                                    tmp_path) -> None:  # noqa: ANN001
     from discrl import PPO
-    from discrl.envs import EnvFailure
+    from discrl.training.envs import EnvFailure
 
     model = PPO(IN_THE_CHILD_TOO, seed=0, run_dir=tmp_path / "run", tensorboard=False,
                 **{**tiny, "eval_async": eval_async})
@@ -338,7 +338,7 @@ class _RaisesInEvaluation(_NaNInEvaluation):
 
 
 def test_an_environment_that_raises_in_an_evaluation_is_an_env_failure() -> None:
-    from discrl.envs import EnvFailure
+    from discrl.training.envs import EnvFailure
 
     evaluator = Evaluator("discrl-test/RaisesInEvaluation-v0", 2, 400)
     with pytest.raises(EnvFailure, match=r"^episode \d, step 2: the environment raised RuntimeError: the simulator"):
@@ -405,7 +405,7 @@ def test_discrl_train_ends_a_run_whose_evaluation_fails_with_one_line_and_error_
 
 
 def test_an_env_failure_in_the_evaluation_process_keeps_its_traceback(tiny) -> None:  # noqa: ANN001
-    from discrl.envs import EnvFailure
+    from discrl.training.envs import EnvFailure
 
     policy = _snapshot(tiny)
     bg = BackgroundEvaluator(IN_THE_CHILD_TOO, 2, 400)
@@ -502,7 +502,7 @@ def test_evaluate_with_a_seed_starts_every_model_alike_and_leaves_the_protocol_s
 
 
 def test_filming_overwrites_nothing_and_refuses_before_the_seeds_move_on(tmp_path, tiny, off_screen) -> None:
-    from discrl.envs import EnvError
+    from discrl.training.envs import EnvError
 
     model = PPO("Pendulum-v1", seed=0, **tiny)
     model.evaluate(1, video_folder=tmp_path)

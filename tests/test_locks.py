@@ -13,9 +13,9 @@ import pytest
 
 from discrl import DISC, PPO
 from discrl.cli import main
-from discrl.config import SettingsError
-from discrl.locks import FolderBusy, FolderLock
-from discrl.run_folder import RunPaths, read_rows
+from discrl.common.config import SettingsError
+from discrl.common.locks import FolderBusy, FolderLock
+from discrl.training.run_folder import RunPaths, read_rows
 
 
 def _iterations(run: Path) -> list[int]:
@@ -66,7 +66,8 @@ def test_a_folder_that_another_process_holds_is_refused_before_anything_is_writt
                                                                                       processes) -> None:
     run = tmp_path / "run"
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from pathlib import Path; from discrl.locks import FolderLock; "
+        [sys.executable, "-c", "import sys, time; from pathlib import Path; "
+         "from discrl.common.locks import FolderLock; "
                                f"FolderLock(Path({str(RunPaths(run).lock)!r})).acquire(); print('held', flush=True); "
                                "time.sleep(60)"],
         stdout=subprocess.PIPE, text=True)
@@ -99,7 +100,8 @@ def test_a_lent_hold_nests_and_its_nested_release_keeps_it(tmp_path: Path) -> No
     outer = FolderLock(path, nests=True).acquire()
     inner = FolderLock(path).acquire()  # as the model that discrl train builds
     inner.release()
-    other = subprocess.run([sys.executable, "-c", "from pathlib import Path; from discrl.locks import FolderLock; "
+    other = subprocess.run([sys.executable, "-c", "from pathlib import Path; "
+                            "from discrl.common.locks import FolderLock; "
                             f"FolderLock(Path({str(path)!r})).acquire()"], capture_output=True, text=True)
     assert other.returncode == 1 and "FolderBusy" in other.stderr  # the outer hold is still there
     outer.release()

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from torch.distributions import Normal, kl_divergence
 
 from discrl.algorithms import adapt_alpha
-from discrl.objectives import (
+from discrl.math.objectives import (
     clipped_dim_fraction,
     clipped_value_loss,
     dim_inclusion_stat,
@@ -28,7 +28,7 @@ from discrl.objectives import (
     ppo_policy_loss,
     vanishing_fraction,
 )
-from discrl.update import learning_rate, normalize_advantages
+from discrl.training.update import learning_rate, normalize_advantages
 
 torch.set_num_threads(1)
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from discrl.checkpoint import FOOTER, FORMAT_VERSION, UntrustedCheckpoint, read_checkpoint
+from discrl.training.checkpoint import FOOTER, FORMAT_VERSION, UntrustedCheckpoint, read_checkpoint
 
 DATA = Path(__file__).parent / "data"
 OLD_RUN = DATA / "run_v3_586b735"  # a DISC run on Hopper-v5 stopped at step 128 of 256 by discrl's commit 586b735
@@ -111,8 +111,8 @@ def test_a_crafted_pickle_runs_nothing_and_each_command_refuses_it_in_one_line(k
 @pytest.mark.parametrize("kind", ["plain", "footer", "newest"])
 def test_the_python_api_refuses_a_crafted_pickle_without_running_it(kind: str, tmp_path: Path) -> None:
     from discrl import DISC, Trainer
-    from discrl.checkpoint import CheckpointError
     from discrl.peers import PeerTrainer
+    from discrl.training.checkpoint import CheckpointError
 
     marker = tmp_path / "ran"
     file = tmp_path / "model.pt"
@@ -188,7 +188,7 @@ def test_reads_in_threads_at_once_all_see_numpy_allowed(tmp_path: Path) -> None:
 
     import numpy as np
 
-    from discrl.checkpoint import write_checkpoint
+    from discrl.training.checkpoint import write_checkpoint
 
     path = tmp_path / "latest.pt"
     write_checkpoint({"arrays": [np.arange(1000.0) + i for i in range(200)]}, path)

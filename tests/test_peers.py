@@ -18,11 +18,11 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("sb3_contrib")
 
-from discrl.checkpoint import read_checkpoint  # noqa: E402
+from discrl.algorithms.sb3 import PEERS, zoo_hyperparams  # noqa: E402
 from discrl.cli import main  # noqa: E402
-from discrl.config import SettingsError  # noqa: E402
-from discrl.peer_settings import PEERS, zoo_hyperparams  # noqa: E402
-from discrl.run_folder import RunPaths  # noqa: E402
+from discrl.common.config import SettingsError  # noqa: E402
+from discrl.training.checkpoint import read_checkpoint  # noqa: E402
+from discrl.training.run_folder import RunPaths  # noqa: E402
 
 ROW = 256  # environment steps per row in these tests (the protocol's 2,048 in sb3-ppo's test below)
 # small networks and batches: these tests check the run folder, the protocol and the resume, not learning
@@ -129,7 +129,7 @@ def test_a_peer_that_ends_between_two_rows_leaves_latest_pt_at_its_target(tmp_pa
     """SAC stops at its target exactly, here 50 steps after a row whose iteration is a checkpoint's: those steps
     get a row and an evaluation, and latest.pt is written at the end, or every later sweep would take the
     finished run for a stopped one."""
-    from discrl.sweep import Job, command
+    from discrl.sweeps.sweep import Job, command
 
     out = tmp_path / "sac"
     sets = ["n_steps=100", "checkpoint_interval=2", "eval_episodes=1",
@@ -174,7 +174,7 @@ def test_a_missing_peer_package_is_one_line_with_the_install_command(algo: str, 
 
 
 def test_a_peer_at_the_paper_s_budget_fills_its_column_of_table_2(tmp_path: Path) -> None:
-    from discrl.report import write_report
+    from discrl.analysis.report import write_report
 
     run = tmp_path / "sb3-sac_Hopper-v5_s0"
     run.mkdir()
@@ -200,7 +200,7 @@ def test_curves_against_the_wall_clock_use_each_run_s_own_minutes(tmp_path: Path
     import numpy as np
     from matplotlib.figure import Figure
 
-    from discrl.plotting import _wall_minutes, plot_runs
+    from discrl.analysis.plotting import _wall_minutes, plot_runs
 
     panels: list[tuple[str, list[float]]] = []  # each panel's x label and its curve's x values
     save = Figure.savefig
@@ -237,10 +237,10 @@ def test_a_replay_buffer_goes_through_a_checkpoint_as_tensors_and_old_numpy_ones
     import numpy as np
     import torch
 
-    from discrl.checkpoint import write_checkpoint
-    from discrl.peers import _load_replay_state, _replay_state
+    from discrl.peers.sb3_state import load_replay_state, replay_state
+    from discrl.training.checkpoint import write_checkpoint
 
-    class Buffer:  # what _replay_state reads of an SB3 ReplayBuffer
+    class Buffer:  # what replay_state reads of an SB3 ReplayBuffer
         def __init__(self, size: int) -> None:
             self.buffer_size, self.pos, self.full = size, 0, False
             self.observations = np.zeros((size, 1, 3))
@@ -251,14 +251,14 @@ def test_a_replay_buffer_goes_through_a_checkpoint_as_tensors_and_old_numpy_ones
     filled.pos = 7
     filled.observations[:7] = np.arange(21.0).reshape(7, 1, 3)
     filled.rewards[:7, 0] = np.arange(7)
-    state = _replay_state(filled)
+    state = replay_state(filled)
     assert all(isinstance(a, torch.Tensor) and len(a) == 7 for a in state["arrays"].values())
     assert np.shares_memory(state["arrays"]["observations"].numpy(), filled.observations)  # no copy until written
     if as_written_before:  # discrl before streamed checkpoints pickled the NumPy views
         state["arrays"] = {k: v.numpy() for k, v in state["arrays"].items()}
     write_checkpoint({"replay_buffer": state}, tmp_path / "latest.pt")
     loaded = Buffer(10)
-    _load_replay_state(loaded, read_checkpoint(tmp_path / "latest.pt")["replay_buffer"])
+    load_replay_state(loaded, read_checkpoint(tmp_path / "latest.pt")["replay_buffer"])
     assert loaded.pos == 7 and not loaded.full
     assert np.array_equal(loaded.observations, filled.observations) and np.array_equal(loaded.rewards, filled.rewards)
 
@@ -268,8 +268,8 @@ def test_a_memory_optimised_replay_buffer_keeps_its_last_next_observation_throug
     import numpy as np
     from stable_baselines3.common.buffers import ReplayBuffer
 
-    from discrl.checkpoint import write_checkpoint
-    from discrl.peers import _load_replay_state, _replay_state
+    from discrl.peers.sb3_state import load_replay_state, replay_state
+    from discrl.training.checkpoint import write_checkpoint
 
     space = gymnasium.spaces.Box(-10, 10, (3,))
 
@@ -279,9 +279,9 @@ def test_a_memory_optimised_replay_buffer_keeps_its_last_next_observation_throug
     filled = buffer()
     for t in range(7):
         filled.add(np.full((1, 3), t), np.full((1, 3), t + 1), np.zeros((1, 3)), np.zeros(1), np.zeros(1), [{}])
-    write_checkpoint({"replay_buffer": _replay_state(filled)}, tmp_path / "latest.pt")
+    write_checkpoint({"replay_buffer": replay_state(filled)}, tmp_path / "latest.pt")
     loaded = buffer()
-    _load_replay_state(loaded, read_checkpoint(tmp_path / "latest.pt")["replay_buffer"])
+    load_replay_state(loaded, read_checkpoint(tmp_path / "latest.pt")["replay_buffer"])
     assert loaded.pos == 7
     assert np.array_equal(loaded._get_samples(np.arange(7)).next_observations.numpy(),  # the last one included: 7
                           np.repeat(np.arange(1.0, 8.0)[:, None], 3, axis=1))
@@ -291,8 +291,7 @@ def test_a_memory_optimised_replay_buffer_keeps_its_last_next_observation_throug
 def test_a_peer_evaluates_in_process_after_learning_from_a_seed_and_on_film(algo: str, tmp_path: Path) -> None:
     """After ``learn`` SB3's PPO keeps its last distribution, whose tensors deepcopy refused: the frozen
     policy leaves it behind. A seed and filming work for the peers as for ours."""
-    from discrl.algorithms import settings_class
-    from discrl.trainer import trainer_class
+    from discrl.algorithms import settings_class, trainer_class
 
     hyperparams = {"n_steps": 64} if algo == "sb3-ppo" else {"learning_starts": 10}
     settings = settings_class(algo)(n_steps=64, eval_episodes=2, eval_max_steps=400, eval_async=False,

@@ -22,8 +22,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from discrl.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
-from discrl.run_folder import TIMING_COLUMNS
+from discrl.training.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
+from discrl.training.run_folder import TIMING_COLUMNS
 
 RUNNER = Path(__file__).parent / "data" / "fault_runner.py"
 N_STEPS, ITERATIONS = 256, 6
@@ -165,9 +165,9 @@ def test_a_checkpoint_cut_short_anywhere_is_caught(checkpoint_bytes: bytes, tmp_
 def test_a_csv_cut_at_any_byte_gives_every_reader_the_whole_rows_before_the_cut(tmp_path: Path) -> None:
     """A run's CSV read while its writer is mid-row, or after a crash there: each reader (plots, tables,
     status, sweep, collect) takes exactly the rows whose line ended before the cut, never a number cut short."""
-    from discrl.run_folder import RunPaths, last_step, read_rows
-    from discrl.runs import read_eval
-    from discrl.sweep import steps_done
+    from discrl.analysis.runs import read_eval
+    from discrl.sweeps.sweep import steps_done
+    from discrl.training.run_folder import RunPaths, last_step, read_rows
 
     lines = ["global_step,iteration,eval_return,episode_returns"] + [
         f"{2048 * i},{i},{-1.5 + 1000.25 * i},{' '.join(f'{r:.3f}' for r in (3.0 * i, 4.0 * i))}" for i in range(1, 5)]
@@ -194,7 +194,7 @@ def test_a_csv_cut_at_any_byte_gives_every_reader_the_whole_rows_before_the_cut(
 
 @pytest.mark.parametrize("content", ["", "iteration,global_st", "iteration,global_step,wall"])
 def test_a_resume_over_an_empty_csv_or_a_header_cut_short_writes_the_header(content: str, tmp_path: Path) -> None:
-    from discrl.run_folder import METRIC_COLUMNS, RunLogger, read_rows
+    from discrl.training.run_folder import METRIC_COLUMNS, RunLogger, read_rows
 
     (tmp_path / "metrics.csv").write_text(content)
     logger = RunLogger(tmp_path, {"algo": "disc"}, tensorboard=False, resume_at=(0, 0))
@@ -226,7 +226,7 @@ def test_the_window_that_torch_load_reads_through_is_the_bytes_before_the_checks
     """Seeks and reads through ``_Window`` (behind a small read buffer) are those of the payload's own bytes."""
     import io
 
-    from discrl.checkpoint import _Window
+    from discrl.training.checkpoint import _Window
 
     length = cut % (len(data) + 1)  # anywhere in the data, its end included
     window, payload = io.BufferedReader(_Window(io.BytesIO(data), length), 16), io.BytesIO(data[:length])
@@ -242,7 +242,7 @@ def test_the_window_that_torch_load_reads_through_is_the_bytes_before_the_checks
 
 def test_a_disk_that_fails_while_reading_is_not_taken_for_a_damaged_checkpoint(
         checkpoint_bytes: bytes, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import discrl.checkpoint as checkpoint
+    import discrl.training.checkpoint as checkpoint
 
     path = tmp_path / "latest.pt"
     path.write_bytes(checkpoint_bytes)
@@ -271,8 +271,8 @@ def test_a_disk_that_fails_while_reading_is_not_taken_for_a_damaged_checkpoint(
 
 def test_a_good_checkpoint_that_torch_cannot_load_is_not_skipped_for_an_older_one(
         checkpoint_bytes: bytes, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import discrl.checkpoint as checkpoint
-    from discrl.checkpoint import first_good_checkpoint
+    import discrl.training.checkpoint as checkpoint
+    from discrl.training.checkpoint import first_good_checkpoint
 
     latest, previous = tmp_path / "latest.pt", tmp_path / "previous.pt"
     latest.write_bytes(checkpoint_bytes)
@@ -291,7 +291,7 @@ def test_a_good_checkpoint_that_torch_cannot_load_is_not_skipped_for_an_older_on
 def test_a_sweep_whose_checkpoint_read_fails_refuses_that_run_with_the_reason(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
     """A disk error while reading one run's checkpoint is that run's outcome (refused, the error named), not
     an exception that ends the sweep; the next sweep looks at the run again."""
-    import discrl.sweep as sweep
+    import discrl.sweeps.sweep as sweep
 
     run = tmp_path / "ppo_Hopper-v5_s0"
     (run / "checkpoints").mkdir(parents=True)
@@ -311,7 +311,7 @@ def test_a_sweep_whose_checkpoint_read_fails_refuses_that_run_with_the_reason(tm
 def test_the_sweep_reads_a_checkpoint_s_counters_without_its_tensors_bytes(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
     """A sweep deciding whether to resume reads counters and settings; a replay buffer of gigabytes stays on
     the disk (the checksum still reads every byte, a chunk at a time, and still catches damage)."""
-    import discrl.checkpoint as checkpoint
+    import discrl.training.checkpoint as checkpoint
 
     path = tmp_path / "latest.pt"
     write_checkpoint({"num_timesteps": 4096, "replay": torch.ones(2_000_000)}, path)  # 8 MB of tensor
@@ -336,7 +336,7 @@ def test_on_macos_a_checkpoint_reaches_the_disk_with_f_fullfsync(refused: bool, 
     """macOS's fsync leaves data in the drive's cache: F_FULLFSYNC there, fsync where a file system refuses it."""
     import types
 
-    import discrl.checkpoint as checkpoint
+    import discrl.training.checkpoint as checkpoint
 
     calls: list[str] = []
 
@@ -364,7 +364,7 @@ def test_a_write_over_a_previous_that_is_the_same_file_leaves_no_temporary_link(
 
 def test_on_windows_a_rename_refused_while_a_reader_has_the_file_open_is_tried_again(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import discrl.checkpoint as checkpoint
+    import discrl.training.checkpoint as checkpoint
 
     refusals, real_replace = [], os.replace
 
@@ -415,13 +415,13 @@ def test_a_newer_format_or_another_task_is_refused_in_one_line(
 ) -> None:
     import json
 
-    import discrl.checkpoint
+    import discrl.training.checkpoint
 
     out = tmp_path / "run"
     shutil.copytree(uninterrupted, out)
     state = read_checkpoint(out / "checkpoints" / "latest.pt")
     with monkeypatch.context() as patch:  # as a later discrl would write it
-        patch.setattr(discrl.checkpoint, "FORMAT_VERSION", 99)
+        patch.setattr(discrl.training.checkpoint, "FORMAT_VERSION", 99)
         for name in ("latest.pt", "previous.pt"):
             write_checkpoint(state, out / "checkpoints" / name)
     with pytest.raises(CheckpointError, match="format 99; this discrl reads up to"):
@@ -505,7 +505,7 @@ def test_an_environment_state_continues_bit_identical_on_every_paper_mujoco_task
     episode ends after it, across resets (the RNG) and time limits (the wrappers' counters)."""
     import gymnasium as gym
 
-    from discrl.envs import env_state, restore_env_state
+    from discrl.training.env_state import env_state, restore_env_state
 
     def run(env: gym.Env, actions: np.ndarray) -> list:
         out = []
@@ -543,8 +543,8 @@ def test_loading_a_run_folder_whose_latest_checkpoint_is_damaged_says_so_and_use
     assert latest.is_file() and final.is_file()
     import warnings
 
-    from discrl.checkpoint import newest_checkpoint
-    from discrl.run_folder import RunPaths
+    from discrl.training.checkpoint import newest_checkpoint
+    from discrl.training.run_folder import RunPaths
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a file that is not there (no previous.pt yet) is no news

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from discrl.analysis.report import full_window_average, group_by_settings, summarize_group, write_report
 from discrl.cli import main
-from discrl.report import full_window_average, group_by_settings, summarize_group, write_report
 
 
 def _run(root: Path, name: str, algo: str, env: str, seed: int, points: list[tuple[int, float]],
@@ -160,8 +160,8 @@ def test_the_command_writes_every_file_with_the_aggregate_statistics(tmp_path: P
 
 
 def test_the_paper_layout_fills_a_cell_only_for_the_paper_s_settings_at_its_budget(tmp_path: Path) -> None:
-    from discrl.report import TABLE1_COLUMNS, paper_layout
-    from discrl.runs import PAPER_TABLE1
+    from discrl.analysis.report import TABLE1_COLUMNS, paper_layout
+    from discrl.analysis.runs import PAPER_TABLE1
 
     steps = [(2048 * k, 3000.0) for k in range(1, 490)]  # Hopper's 1M steps
     full = _run(tmp_path, "full", "disc", "Hopper-v5", 0, steps, schedule=1_000_000)
@@ -172,8 +172,8 @@ def test_the_paper_layout_fills_a_cell_only_for_the_paper_s_settings_at_its_budg
 
 
 def test_schedules_batch_eps_and_empty_runs_do_not_mix_and_a_negative_reference_is_left_out(tmp_path: Path) -> None:
-    from discrl.report import aggregate_markdown
-    from discrl.runs import find_runs
+    from discrl.analysis.report import aggregate_markdown
+    from discrl.analysis.runs import find_runs
 
     steps = [(2048 * k, 100.0) for k in range(1, 30)]
     a = _run(tmp_path, "a", "ppo", "Hopper-v5", 0, steps, schedule=1_000_000)
@@ -199,7 +199,7 @@ def test_schedules_batch_eps_and_empty_runs_do_not_mix_and_a_negative_reference_
 
 
 def test_the_aggregate_says_where_the_runs_of_each_task_and_schedule_stopped() -> None:
-    from discrl.report import _steps_markdown
+    from discrl.analysis.report import _steps_markdown
 
     lines = _steps_markdown({("Hopper-v5", "1M", 999_424): [(1_001_472, 2048), (1_001_472, 2048)],
                              ("Hopper-v5", "0.3M", 300_000): [(301_056, 2048)],  # a peer's schedule, reached
@@ -252,7 +252,7 @@ def test_runs_stopped_at_different_steps_also_compare_at_the_common_steps_and_at
 
 
 def test_the_common_steps_respect_sparser_grids(tmp_path: Path, capsys) -> None:
-    from discrl.report import aggregate_markdown
+    from discrl.analysis.report import aggregate_markdown
 
     # every run at the budget, PPO evaluated every 5th iteration: its last point 8,192 steps before DISC's
     disc = _run(tmp_path, "disc", "disc", "Hopper-v5", 0, [(2048 * k, 3000.0) for k in range(1, 490)], 1_000_000)
@@ -293,19 +293,19 @@ def test_the_common_steps_respect_sparser_grids(tmp_path: Path, capsys) -> None:
 @pytest.mark.parametrize(("text", "steps"), [("1M", 1_000_000), ("300k", 300_000), ("1e6", 1_000_000),
                                              ("1.005k", 1005), (" Common ", "common"), ("2048", 2048)])
 def test_at_steps_reads_suffixes_and_rounds(text: str, steps: int | str) -> None:
-    from discrl.cli import _at_steps
+    from discrl.cli.common import at_steps
 
-    assert _at_steps(text) == steps
+    assert at_steps(text) == steps
 
 
 @pytest.mark.parametrize("text", ["0", "-5", "0.4", "inf", "nan", "k", "soon", "1e400"])
 def test_at_steps_refuses_what_is_not_a_number_of_steps(text: str) -> None:
     import argparse
 
-    from discrl.cli import _at_steps
+    from discrl.cli.common import at_steps
 
     with pytest.raises(argparse.ArgumentTypeError):
-        _at_steps(text)
+        at_steps(text)
 
 
 def test_seeds_of_one_group_that_share_no_steps_are_one_line_not_a_traceback(tmp_path: Path, capsys) -> None:
@@ -343,7 +343,7 @@ def test_a_seed_past_its_group_s_common_steps_goes_on_as_a_thin_line_of_its_own_
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from discrl.plotting import _curve
+    from discrl.analysis.plotting import _curve
 
     short = _run(tmp_path, "s0", "disc", "Pendulum-v1", 0, [(100 * k, float(k)) for k in range(1, 16)])
     long = _run(tmp_path, "s1", "disc", "Pendulum-v1", 1, [(100 * k, 2.0 * k) for k in range(1, 31)])
@@ -364,7 +364,7 @@ def test_a_seed_past_its_group_s_common_steps_goes_on_as_a_thin_line_of_its_own_
 
 
 def test_each_seed_draws_a_curve_per_seed_and_the_command_takes_it(tmp_path: Path, capsys, drawn) -> None:
-    from discrl.plotting import curve_groups
+    from discrl.analysis.plotting import curve_groups
 
     runs = [_run(tmp_path, f"s{seed}", "disc", "Pendulum-v1", seed, [(100 * k, float(k)) for k in range(1, 13)])
             for seed in (0, 1)]
@@ -387,7 +387,7 @@ def test_a_curve_s_legend_counts_its_seeds_unless_its_label_names_its_one_seed(t
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from discrl.plotting import _curve
+    from discrl.analysis.plotting import _curve
 
     runs = [_run(tmp_path, f"s{seed}", "disc", "Pendulum-v1", seed, [(100 * k, float(k)) for k in range(1, 13)])
             for seed in (0, 1)]
@@ -401,7 +401,7 @@ def test_a_curve_s_legend_counts_its_seeds_unless_its_label_names_its_one_seed(t
 
 
 def test_a_seed_run_twice_counts_once_the_longest_and_the_others_are_named(tmp_path: Path) -> None:
-    from discrl.runs import group_by_settings
+    from discrl.analysis.runs import group_by_settings
 
     points = [(2048 * k, float(k)) for k in range(1, 13)]
     short = _run(tmp_path / "a", "disc_s0", "disc", "Pendulum-v1", 0, points[:6], schedule=2048 * 12)

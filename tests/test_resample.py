@@ -15,9 +15,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from discrl.checkpoint import read_checkpoint, write_checkpoint
-from discrl.resample import SamplingLog, is_packed
-from discrl.run_folder import TIMING_COLUMNS, RunPaths
+from discrl.training.checkpoint import read_checkpoint, write_checkpoint
+from discrl.training.resample import SamplingLog, is_packed
+from discrl.training.run_folder import TIMING_COLUMNS, RunPaths
 
 N_STEPS, ITERATIONS, CAPACITY = 256, 9, 4
 SETTINGS = ["n_steps=256", "epochs=2", "grad_steps=4", "minibatch_size=32", "eval_episodes=2", "eval_max_steps=2000",
@@ -96,7 +96,7 @@ def _learn(model, iterations: int, rows: list[dict], first: bool = False) -> Non
 
 def _moved(model, tmp_path: Path, edit=None):  # noqa: ANN001, ANN202 - Trainers; edit changes the checkpoint
     """``model`` saved, packed and loaded again, as on another machine."""
-    from discrl.resample import pack
+    from discrl.training.resample import pack
 
     model.save(tmp_path / "latest.pt", include_replay=True)
     if edit is None:  # the Python API's own way
@@ -176,7 +176,7 @@ def test_a_checkpoint_without_a_sampling_log_packs_once_the_store_has_turned_ove
                                                                                  tmp_path: Path) -> None:
     """As a checkpoint of a discrl before packing: it resumes exactly, and packs a store's length of iterations on."""
     from discrl import DISC
-    from discrl.resample import PackError, pack
+    from discrl.training.resample import PackError, pack
 
     rows: list[dict] = []
     model = DISC("Hopper-v5", seed=3, **API)
@@ -238,7 +238,7 @@ def test_pack_refusals_are_one_line(uninterrupted: Path, tmp_path: Path) -> None
 
 def test_a_task_whose_simulator_cannot_be_saved_is_refused_with_why() -> None:
     from discrl import PPO
-    from discrl.resample import PackError, pack
+    from discrl.training.resample import PackError, pack
 
     model = PPO("Pendulum-v1", seed=0, n_steps=64, epochs=1, grad_steps=2, minibatch_size=16, eval_interval=0)
     model.learn(128)
@@ -250,25 +250,25 @@ def test_a_task_whose_simulator_cannot_be_saved_is_refused_with_why() -> None:
 
 def test_a_resampling_cut_short_leaves_the_checkpoint_packed_to_try_again(straight: dict, tmp_path: Path,
                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
-    import discrl.trainer
+    import discrl.training.trainer
     from discrl import DISC
 
     rows: list[dict] = []
     model = DISC("Hopper-v5", seed=3, **API)
     _learn(model, 6, rows, first=True)
     model = _moved(model, tmp_path)
-    real = discrl.trainer.resample
+    real = discrl.training.trainer.resample
 
     def interrupted(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202 - Ctrl-C half-way through sampling again
         real(*args, **kwargs)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(discrl.trainer, "resample", interrupted)
+    monkeypatch.setattr(discrl.training.trainer, "resample", interrupted)
     with pytest.raises(KeyboardInterrupt):
         _learn(model, 1, rows)
     model.save(tmp_path / "after.pt", include_replay=True)
     assert is_packed(read_checkpoint(tmp_path / "after.pt"))  # not a checkpoint with an empty store
-    monkeypatch.setattr(discrl.trainer, "resample", real)
+    monkeypatch.setattr(discrl.training.trainer, "resample", real)
     _learn(model, ITERATIONS - 6, rows)
     model.close()
     assert _strip(rows) == straight["DISC"]
@@ -302,7 +302,7 @@ def test_the_log_keeps_a_start_at_or_before_the_oldest_stored_batch(loaded: list
 
 
 def test_cut_after_keeps_the_rows_to_the_iteration_and_leaves_a_file_without_iterations(tmp_path: Path) -> None:
-    from discrl.run_folder import cut_after
+    from discrl.training.run_folder import cut_after
 
     rows, other, partial = tmp_path / "eval.csv", tmp_path / "other.csv", tmp_path / "cut.csv"
     rows.write_text("global_step,iteration,eval_return\n256,1,1.5\n512,2,2.5\n768,3,3.5\n")

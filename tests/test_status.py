@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 
 from discrl.cli import main
-from discrl.locks import FolderLock
-from discrl.run_folder import RunPaths
-from discrl.status import find_run_folders, run_status, status_markdown
+from discrl.common.locks import FolderLock
+from discrl.sweeps.status import find_run_folders, run_status, status_markdown
+from discrl.training.run_folder import RunPaths
 
 
 def _run(folder: Path, steps: list[int], wall: list[float], schedule: int = 20480) -> RunPaths:
@@ -59,7 +59,7 @@ def test_done_stopped_failed_and_a_lock_left_by_a_process_that_ended(tmp_path: P
 
 def test_without_proc_locks_the_pid_in_the_lock_file_tells_a_live_holder_from_one_that_ended(
         tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
-    import discrl.status as status
+    import discrl.sweeps.status as status
 
     monkeypatch.setattr(status, "_held", lambda lock, table=None: None)  # as where /proc/locks cannot be read
     paths = _run(tmp_path / "r", [10240], [1.0])
@@ -157,7 +157,7 @@ def test_what_a_lock_file_s_text_alone_does_not_make_running(tmp_path: Path) -> 
 def test_a_lock_whose_device_proc_locks_names_otherwise_as_btrfs_does(tmp_path: Path) -> None:
     """On btrfs /proc/locks gives another device number than stat: the file's inode and the pid that the
     lock file names then tell the holder; the inode alone, with another pid, does not."""
-    from discrl.status import _held
+    from discrl.sweeps.status import _held
 
     paths = _run(tmp_path / "r", [2048], [1.0])
     with FolderLock(paths.lock):

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from discrl.checkpoint import read_checkpoint, write_checkpoint
 from discrl.cli import main
-from discrl.sweep import Job, SweepError, command, plan
+from discrl.sweeps.sweep import Job, SweepError, command, plan
+from discrl.training.checkpoint import read_checkpoint, write_checkpoint
 
 TINY = ["n_steps=64", "epochs=1", "grad_steps=2", "minibatch_size=16", "eval_episodes=2", "eval_max_steps=400"]
 
@@ -183,7 +183,7 @@ def test_a_run_whose_command_is_refused_is_refused_and_looked_at_again_as_old_fa
     """discrl train exits 2 when it refuses its command (the folder and the arguments as they stand); that is
     no failure of the run: the next sweep looks again. A sweep.json from before the refused state has
     such runs as failed with 'exit 2: ...'; they are looked at again too, where other failures stay."""
-    import discrl.sweep as sweep
+    import discrl.sweeps.sweep as sweep
 
     refuse = [sys.executable, "-c", "import sys; print('discrl: error: refused for a test', file=sys.stderr); "
                                     "sys.exit(2)"]
@@ -204,7 +204,7 @@ def test_a_run_whose_command_is_refused_is_refused_and_looked_at_again_as_old_fa
 
 def test_retry_failed_runs_again_the_runs_that_failed_in_an_earlier_sweep(
         tmp_path: Path, capsys, monkeypatch) -> None:  # noqa: ANN001
-    import discrl.sweep as sweep
+    import discrl.sweeps.sweep as sweep
 
     exit_with = {"code": 1}  # each run's process: fails, then (mended) finishes
     monkeypatch.setattr(sweep, "command", lambda job, overrides, threads: [

@@ -12,10 +12,10 @@ import pytest
 import torch
 
 from discrl import DISC, PPO, PPOAMBER, DISCSettings, PPOAMBERSettings, PPOSettings, SettingsError
-from discrl.config import parse_overrides
-from discrl.normalization import ObservationNormalizer, RewardScaler
-from discrl.run_folder import METRIC_COLUMNS, TIMING_COLUMNS
-from discrl.update import minibatch_indices
+from discrl.common.config import parse_overrides
+from discrl.math.normalization import ObservationNormalizer, RewardScaler
+from discrl.training.run_folder import METRIC_COLUMNS, TIMING_COLUMNS
+from discrl.training.update import minibatch_indices
 
 ALGOS = [DISC, PPO, PPOAMBER]
 
@@ -154,7 +154,7 @@ def test_disc_reuses_batches_and_adapts_alpha(tiny) -> None:
 @pytest.mark.parametrize("cls,penalty", [(DISC, "is"), (DISC, "kl"), (PPO, "none")])
 def test_only_the_penalty_term_is_computed_in_every_step(cls, penalty, tiny, monkeypatch) -> None:
     """J_IS and J_KL: the penalty in all steps (its mean is what alpha adapts to), the other only in the last epoch."""
-    import discrl.objectives as objectives  # algorithms.penalties imports them from here at each call
+    import discrl.math.objectives as objectives  # algorithms.penalties imports them from here at each call
 
     calls = {"is": 0, "kl": 0}
 
@@ -333,8 +333,8 @@ def test_prepare_equals_the_spec_formulas_per_environment_column(cls, num_envs, 
 
     A Hopper with a 20-step limit puts terminations and truncations in every 64-step batch.
     """
-    from discrl.estimators import gae, gae_v
-    from discrl.objectives import gaussian_log_prob_per_dim
+    from discrl.math.estimators import gae, gae_v
+    from discrl.math.objectives import gaussian_log_prob_per_dim
 
     model = cls("HopperShort-v5", seed=0, num_envs=num_envs, batch_eps=0.5, **tiny)
     model.learn(64 * num_envs * 3)  # three stored batches, each from a different policy
@@ -394,7 +394,8 @@ def test_per_age_deviation_in_the_update_is_over_each_batch_s_samples(tiny, monk
         group["lr"] = 1e-30  # Adam's steps round to nothing
     p = model._prepare()
     rows = len(model.store) * 64
-    monkeypatch.setattr("discrl.update.minibatch_indices", lambda s, p, device: [torch.arange(rows)] * s.grad_steps)
+    monkeypatch.setattr("discrl.training.update.minibatch_indices",
+                        lambda s, p, device: [torch.arange(rows)] * s.grad_steps)
     before = [x.detach().clone() for x in model.policy.parameters()]
     out = model._update(p)
     assert all(torch.equal(a, b) for a, b in zip(before, model.policy.parameters()))
@@ -519,7 +520,7 @@ def test_learn_with_eval_yield_threads_leaves_the_thread_count_as_it_found_it(ti
 
 
 def test_matmul_precision_applies_to_the_update_only(tiny, monkeypatch) -> None:
-    from discrl import trainer as trainer_module
+    from discrl.training import trainer as trainer_module
 
     seen: list[str] = []
     update = trainer_module.Trainer._update
@@ -605,7 +606,7 @@ def test_a_resume_on_other_cpu_kernels_says_it_is_not_bit_identical(tiny, tmp_pa
     assert state["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     model.close()
     elsewhere = tmp_path / "elsewhere.pt"
-    from discrl.checkpoint import write_checkpoint
+    from discrl.training.checkpoint import write_checkpoint
 
     write_checkpoint({**state, "cpu_capability": "ELSEWHERE"}, elsewhere)
     obs = np.zeros((1, 3), dtype=np.float32)
@@ -723,7 +724,7 @@ def test_evaluation_is_deterministic_mean_policy(tiny) -> None:
 
 
 def test_packed_columns_gather_reuses_one_buffer_per_size_and_autograd_guards_it() -> None:
-    from discrl.replay import PackedColumns
+    from discrl.math.replay import PackedColumns
 
     cols = PackedColumns(10, {"obs": 3, "values": 0}, "cpu")
     cols.table.copy_(torch.arange(40.0).reshape(10, 4))
@@ -744,7 +745,7 @@ def test_packed_columns_gather_reuses_one_buffer_per_size_and_autograd_guards_it
 
 
 def test_packed_columns_reuse_memory_when_it_fits() -> None:
-    from discrl.replay import PackedColumns
+    from discrl.math.replay import PackedColumns
 
     widths = {"obs": 3, "values": 0}
     big = PackedColumns(10, widths, "cpu")
@@ -789,7 +790,7 @@ def test_env_kwargs_none_is_no_keyword_arguments() -> None:
 
 
 def test_load_takes_a_run_folder_and_says_that_it_builds_the_task(tmp_path, tiny) -> None:  # noqa: ANN001
-    from discrl.envs import EnvError
+    from discrl.training.envs import EnvError
 
     run = tmp_path / "run"
     gym.register("discrl-test/ShortLived-v0", entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv",

@@ -1,6 +1,6 @@
 """Section 4's gradient step alone, against the machine's sgemm rate (the floor of its arithmetic).
 
-The step is ``bench.workload.Workload.step`` (``discrl.update.loss``, backward, the trainer's fused
+The step is ``bench.workload.Workload.step`` (``discrl.training.update.loss``, backward, the trainer's fused
 Adam) on a minibatch of a real ``Prepared`` table, gathered once by ``PackedColumns.gather``, so
 that it stays in the caches: the arithmetic without the update's index draws and diagnostics.
 Two variants isolate parts of it: the networks alone (the GEMM-shaped part) and the step with a
@@ -19,10 +19,10 @@ from torch import Tensor
 
 from bench.harness import time_calls
 from bench.workload import Workload, prepared
-from discrl.policy import ActorCritic
-from discrl.prepare import Prepared
-from discrl.threads import matmul_precision, set_threads
-from discrl.update import minibatch_indices
+from discrl.common.threads import matmul_precision, set_threads
+from discrl.math.policy import ActorCritic
+from discrl.training.prepare import Prepared
+from discrl.training.update import minibatch_indices
 
 TASK_DIMS = {"Hopper": (11, 3), "Humanoid": (348, 17)}  # (obs_dim, act_dim)
 BATCHES = (1, 8, 64)  # n (grad step on 64 * n samples) and L (stored batches)
@@ -99,7 +99,7 @@ def isolated_step(env_id: str, copies: int, repeats: int) -> dict[str, Any]:
 
 
 def step_variants(env_id: str, copies: int, repeats: int) -> dict[str, dict[str, Any]]:
-    """The cached step under each of ``VARIANTS``: torch threads and ``discrl.threads.matmul_precision``."""
+    """The cached step under each of ``VARIANTS``: torch threads and ``discrl.common.threads.matmul_precision``."""
     out = {}
     with prepared(env_id, copies) as (w, p):
         mb = fixed_minibatch(w, p)

@@ -1,4 +1,5 @@
-"""Section 7: the sampling phase (``discrl.rollout.collect``) with the optional EnvPool sampler against Gymnasium."""
+"""Section 7: the sampling phase (``discrl.training.rollout.collect``) with the optional EnvPool sampler
+against Gymnasium."""
 
 from __future__ import annotations
 
@@ -53,7 +54,7 @@ def section_envpool(raw: dict[str, Any], repeats: int) -> Section:
     md = [
         "## 7. Sampling with EnvPool",
         "",
-        "The trainer's sampling phase (`discrl.rollout.collect` with the policy, statistics and generator of "
+        "The trainer's sampling phase (`discrl.training.rollout.collect` with the policy, statistics and generator of "
         f"`PPO(env, sampler=..., num_envs=E, n_steps={N_STEPS} // E)`: policy forward, observation and reward "
         f"statistics, stepping, storing) for 2,048 steps, median of {repeats} alternating repeats. EnvPool steps "
         "its E environments in a C++ thread pool; a finished one is reset in the same step.",

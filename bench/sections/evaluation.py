@@ -17,10 +17,9 @@ from typing import Any
 from bench.harness import N_STEPS, Section, fmt, table, verdict
 from bench.workload import fill, sample
 from discrl import Trainer
-from discrl.algorithms import settings_class
-from discrl.background import BackgroundEvaluator
-from discrl.checkpoint import read_checkpoint
-from discrl.trainer import trainer_class
+from discrl.algorithms import settings_class, trainer_class
+from discrl.training.background import BackgroundEvaluator
+from discrl.training.checkpoint import read_checkpoint
 
 EVAL_CHECKPOINTS = ("docs/results/checkpoints/ppo_Hopper-v5_s0.pt", "docs/results/checkpoints/disc_Hopper-v5_s0.pt")
 MODES = (("off", {"eval_interval": 0}), ("foreground", {"eval_async": False}), ("background", {"eval_async": True}))

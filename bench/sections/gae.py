@@ -1,4 +1,4 @@
-"""Section 5: ``discrl.estimators.gae_v`` alone over a full store of 64 x 2048 steps."""
+"""Section 5: ``discrl.math.estimators.gae_v`` alone over a full store of 64 x 2048 steps."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import statistics
 import torch
 
 from bench.harness import N_STEPS, Section, fmt, table, time_calls, verdict
-from discrl.estimators import gae_v
+from discrl.math.estimators import gae_v
 
 TARGET_GAE_V_MS = 20.0
 
@@ -26,7 +26,7 @@ def section_gae_v(calls: int = 20) -> Section:
     md = [
         "## 5. GAE-V alone",
         "",
-        f"`discrl.estimators.gae_v` on [{t:,}, 1] float32 tensors (64 x 2048 steps), median of {calls} calls, "
+        f"`discrl.math.estimators.gae_v` on [{t:,}, 1] float32 tensors (64 x 2048 steps), median of {calls} calls, "
         "one thread.",
         "",
         *table(

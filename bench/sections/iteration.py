@@ -1,4 +1,5 @@
-"""Section 4's per-iteration costs: ``discrl.prepare.prepare`` and ``discrl.update.update`` with L stored batches.
+"""Section 4's per-iteration costs: ``discrl.training.prepare.prepare`` and ``discrl.training.update.update``
+with L stored batches.
 
 The trainer's own recomputation and update as ``Trainer.learn`` calls them (``bench.workload``),
 on one thread, with L copies of one sampled batch in the store, so that all pass the inclusion

@@ -15,7 +15,7 @@ import torch
 from bench.harness import N_STEPS, NO_TARGET, Section, fmt, median_run, table, verdict
 from bench.sections.sb3 import TRAIN_ENVS, sb3_run
 from discrl import DISC, PPO, Trainer
-from discrl.trainer import PHASES as TRAINER_PHASES
+from discrl.training.trainer import PHASES as TRAINER_PHASES
 
 PHASES = tuple(f"time_{phase}" for phase in TRAINER_PHASES)  # the metrics rows' timing columns
 TARGET_SPEEDUP = 2.0  # ours / SB3 steps per second

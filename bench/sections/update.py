@@ -122,10 +122,11 @@ def section_update(quick: bool) -> Section:
 
 
 STEP_TEXT = (
-    "One DISC gradient step (`bench.workload.Workload.step`: `discrl.update.loss` at DISC's defaults, i.e. "
+    "One DISC gradient step (`bench.workload.Workload.step`: `discrl.training.update.loss` at DISC's defaults, i.e. "
     "the dimension-wise clipped loss from log-ratios (eps 0.4, self-normalised) + alpha_IS x `is_loss` on the "
-    "first 64 samples + `clipped_value_loss`, backward, the trainer's fused Adam (`discrl.update.adam`)) on "
-    "M = 64 n samples of a real recomputed table (`discrl.prepare.prepare` over n copies of one sampled batch), "
+    "first 64 samples + `clipped_value_loss`, backward, the trainer's fused Adam (`discrl.training.update.adam`)) on "
+    "M = 64 n samples of a real recomputed table (`discrl.training.prepare.prepare` over n copies of one sampled "
+    "batch), "
     "gathered once by `PackedColumns.gather` (index draws and gather excluded), one thread. "
     "FLOPs per sample = 3 x (forward) with 2 in out FLOPs (one multiply-add = 2 FLOPs) per Linear, both "
     "networks (the backward is counted as 2x forward, although the first layer needs no input gradient). "
@@ -137,7 +138,8 @@ STEP_TEXT = (
     "n stored batches' table, as training meets it, instead of one minibatch that stays in the caches."
 )
 TRAINER_TEXT = (
-    "DISC's own recomputation (`discrl.prepare.prepare`) and update (`discrl.update.update`, 10 x 32 gradient "
+    "DISC's own recomputation (`discrl.training.prepare.prepare`) and update (`discrl.training.update.update`, "
+    "10 x 32 gradient "
     "steps), called as `Trainer.learn` calls them (`bench.workload`), on one thread, with the store holding L "
     "copies of one sampled batch, so that all L pass the inclusion rule and every step draws M = 64 L samples: "
     "the per-iteration cost as training meets it, index gathering, advantage normalisation and the last epoch's "
@@ -146,20 +148,20 @@ TRAINER_TEXT = (
 )
 DIMS_TEXT = (
     "Per-iteration cost against the action dimension D at Humanoid's observation size ({obs_dim}): 320 x the "
-    "isolated step above on M = 64 n samples, plus `discrl.prepare.prepare` over n x 2,048 stored steps, one "
+    "isolated step above on M = 64 n samples, plus `discrl.training.prepare.prepare` over n x 2,048 stored steps, one "
     "thread, on a made-up task (`bench.workload.synthetic`: random observations, actions from the policy itself) "
     "with n batches stored and included; {rounds} round(s) over all D in turn, medians over the rounds' repeats. "
     "D enters the FLOPs only through the mean head; it enters DISC's dimension-wise ratios, clipping and "
     "product as M x D elementwise work."
 )
 VARIANTS_TEXT = (
-    "The Humanoid n = 64 step again, with two threads and under `discrl.threads.matmul_precision(\"medium\")` "
+    "The Humanoid n = 64 step again, with two threads and under `discrl.common.threads.matmul_precision(\"medium\")` "
     '(what `matmul_precision="medium"` sets: oneDNN multiplies in bfloat16 on CPUs with AMX; '
     "not the float32 arithmetic the target is about), against the float32 floor at one thread and at the "
     "row's thread count:"
 )
 RECOMPUTE_TEXT = (
-    "Per-iteration recomputation over L x 2048 stored steps (`discrl.prepare.prepare`, the trainer's table "
+    "Per-iteration recomputation over L x 2048 stored steps (`discrl.training.prepare.prepare`, the trainer's table "
     "reused between calls: the copy of each stored batch into the table, observation normalisation, mean and "
     "value forward, per-dimension log-ratios, bootstrap values, `gae_v`, the inclusion rule), one thread; the "
     "same timings as the \"prepare s\" column above:"

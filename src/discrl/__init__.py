@@ -1,6 +1,6 @@
 """discrl: DISC, PPO and PPO-AMBER for continuous control (Han & Sung, ICML 2019).
 
-The names below load on first use (PEP 562), so that the command line and ``import discrl.report``
+The names below load on first use (PEP 562), so that the command line and ``import discrl.analysis.report``
 do not import torch until something trains.
 """
 
@@ -13,17 +13,18 @@ from discrl.version import __version__
 
 if TYPE_CHECKING:
     from discrl.algorithms import DISCSettings, PPOAMBERSettings, PPOSettings
-    from discrl.callbacks import Callback
-    from discrl.checkpoint import CheckpointError
-    from discrl.config import Settings, SettingsError
-    from discrl.envs import EnvFailure
-    from discrl.trainer import DISC, PPO, PPOAMBER, Trainer, TrainingDiverged
+    from discrl.common.config import Settings, SettingsError
+    from discrl.training.callbacks import Callback
+    from discrl.training.checkpoint import CheckpointError
+    from discrl.training.envs import EnvFailure
+    from discrl.training.trainer import DISC, PPO, PPOAMBER, Trainer, TrainingDiverged
 
 _WHERE = {
-    "DISC": "trainer", "PPO": "trainer", "PPOAMBER": "trainer", "Trainer": "trainer", "TrainingDiverged": "trainer",
-    "Callback": "callbacks", "Settings": "config", "SettingsError": "config", "DISCSettings": "algorithms",
-    "PPOSettings": "algorithms", "PPOAMBERSettings": "algorithms", "EnvFailure": "envs",
-    "CheckpointError": "checkpoint",
+    "DISC": "training.trainer", "PPO": "training.trainer", "PPOAMBER": "training.trainer",
+    "Trainer": "training.trainer", "TrainingDiverged": "training.trainer", "Callback": "training.callbacks",
+    "Settings": "common.config", "SettingsError": "common.config", "DISCSettings": "algorithms",
+    "PPOSettings": "algorithms", "PPOAMBERSettings": "algorithms", "EnvFailure": "training.envs",
+    "CheckpointError": "training.checkpoint",
 }
 
 __all__ = [

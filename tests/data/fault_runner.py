@@ -33,11 +33,11 @@ def _kill() -> None:
 
 
 def install(phase: str, count: int) -> None:
-    import discrl.background as background
-    import discrl.checkpoint as checkpoint
-    import discrl.envs as envs
-    import discrl.trainer as trainer
-    import discrl.update as update
+    import discrl.training.background as background
+    import discrl.training.checkpoint as checkpoint
+    import discrl.training.samplers as samplers
+    import discrl.training.trainer as trainer
+    import discrl.training.update as update
 
     def wrap(owner, name: str, before: bool, action=_kill) -> None:  # noqa: ANN001
         original, tick = getattr(owner, name), _after(count, action)
@@ -53,9 +53,9 @@ def install(phase: str, count: int) -> None:
         setattr(owner, name, patched)
 
     if phase == "sample":
-        wrap(envs.EnvColumns, "step", before=True)
+        wrap(samplers.EnvColumns, "step", before=True)
     elif phase == "term":
-        wrap(envs.EnvColumns, "step", before=True, action=lambda: os.kill(os.getpid(), signal.SIGTERM))
+        wrap(samplers.EnvColumns, "step", before=True, action=lambda: os.kill(os.getpid(), signal.SIGTERM))
     elif phase == "prepare":
         wrap(trainer, "prepare", before=False)
     elif phase == "update":

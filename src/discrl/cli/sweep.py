@@ -1,0 +1,96 @@
+"""``discrl sweep``: every algorithm x task x seed as runs of ``discrl train``, here or on Ray."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from discrl.algorithms import ALGORITHMS, settings_class
+from discrl.cli.common import TRUST_HELP, UsageError, non_negative, non_negative_steps, positive_steps, writable_folder
+from discrl.training.run_folder import RunPaths
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from discrl.analysis.report import summarize_runs
+    from discrl.analysis.runs import read_eval
+    from discrl.common.config import SettingsError, parse_overrides
+    from discrl.common.threads import usable_cores
+    from discrl.sweeps.sweep import SweepError, plan, run_sweep
+    from discrl.training.envs import EnvError, check_task
+
+    if args.jobs < 0 or args.threads < 0:
+        raise UsageError("--jobs and --threads must be >= 0 (0: one run per core; automatic threads)")
+    if args.backend == "local" and args.address:
+        raise UsageError("--address is for --backend ray")
+    if args.timesteps and args.stop_after > args.timesteps:  # without --timesteps each task's budget caps it
+        raise UsageError(f"--stop-after {args.stop_after} is past the schedule of {args.timesteps} steps (--timesteps)")
+    try:  # refuse bad input once, before any run starts
+        for algo in args.algo:
+            overrides = parse_overrides(args.set or [], settings_class(algo))
+            for key, flag in (("seed", "--seeds"), ("torch_threads", "--threads")):
+                if key in overrides:
+                    raise SettingsError(f"{key}: give it as {flag}")
+            settings = settings_class(algo)(**overrides)
+            if hasattr(settings, "sb3"):  # a peer: its package must be there before any run starts
+                settings.sb3()
+            for env_id in args.env:
+                check_task(env_id, settings)  # as discrl train's trainer will
+    except (SettingsError, EnvError) as exc:
+        raise UsageError(f"{algo}: {exc}") from None
+    writable_folder(Path(args.out), "--out")
+    out = Path(args.out).resolve() if args.backend == "ray" else Path(args.out)  # Ray's workers have other cwds
+    jobs = plan(args.algo, args.env, args.seeds, out, args.timesteps, args.stop_after or None, trusted=args.trust)
+    parallel = args.jobs or usable_cores()
+    where = f"{parallel} at a time"
+    if args.backend == "ray":
+        cluster = args.address or os.environ.get("RAY_ADDRESS") or "a local instance"
+        where = f"as Ray tasks on {cluster}, {args.jobs or 'as many as fit'} at a time, {args.retries} retries"
+    runs = f"{len(jobs)} run{'s' if len(jobs) != 1 else ''}"
+    print(f"sweep: {runs}, {where}, {args.threads or 'automatic'} torch thread(s) each, into {args.out}", flush=True)
+    try:
+        if args.backend == "ray":
+            from discrl.sweeps.cluster import run_sweep_ray
+
+            code = run_sweep_ray(jobs, args.set or [], threads=args.threads, out=out, address=args.address,
+                                 retries=args.retries, parallel=args.jobs, retry_failed=args.retry_failed)
+        else:
+            code = run_sweep(jobs, args.set or [], parallel=parallel, threads=args.threads, out=Path(args.out),
+                             retry_failed=args.retry_failed)
+    except SweepError as exc:
+        raise UsageError(str(exc)) from None
+    finished = [job.run_dir for job in jobs if RunPaths(job.run_dir).eval.is_file() and len(read_eval(job.run_dir)[0])]
+    if finished:
+        print(summarize_runs(finished))
+    return code
+
+
+def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
+    sweep = sub.add_parser(
+        "sweep", help="train every algorithm x task x seed, a few runs at a time; the same command again goes on",
+        description="Every (algorithm, task, seed) as a discrl train into OUT/ALGO_ENV_sSEED, logged to "
+                    "OUT/ALGO_ENV_sSEED.log. Again with the same arguments, runs at their target are skipped and "
+                    "the others resumed from checkpoints/latest.pt. Ctrl-C or SIGTERM is passed on to the runs, "
+                    "which stop after their iteration with a checkpoint (a second one: at once).")
+    sweep.add_argument("--algo", nargs="+", choices=tuple(ALGORITHMS), required=True)
+    sweep.add_argument("--env", nargs="+", required=True, metavar="ENV")
+    sweep.add_argument("--seeds", nargs="+", type=non_negative, default=[0], metavar="SEED", help="(default 0)")
+    sweep.add_argument("--timesteps", type=positive_steps, default=None,
+                       help="the schedule (default: the paper's budget for its tasks, 1M steps otherwise)")
+    sweep.add_argument("--stop-after", type=non_negative_steps, default=0, metavar="STEPS", help="as for train")
+    sweep.add_argument("--set", action="append", metavar="KEY=VALUE", help="a setting for every run (repeatable)")
+    sweep.add_argument("--jobs", type=int, default=0, help="runs at a time (default: one per core; with --backend ray, "
+                                                                   "as many as the cluster fits)")
+    sweep.add_argument("--threads", type=int, default=1, help="torch threads per run (default 1)")
+    sweep.add_argument("--out", required=True, help="folder of the run folders (OUT/ALGO_ENV_sSEED), their logs and "
+                                                    "sweep.json (on a cluster: storage every node shares)")
+    sweep.add_argument("--backend", choices=("local", "ray"), default="local",
+                       help="local: a pool of processes on this machine (default); ray: one Ray task per run")
+    sweep.add_argument("--address", default=None,
+                       help="Ray cluster to join (host:port, or auto; default $RAY_ADDRESS, else a local instance)")
+    sweep.add_argument("--retries", type=non_negative, default=3,
+                       help="Ray: times a run is retried after its worker or node died (default 3)")
+    sweep.add_argument("--retry-failed", action="store_true",
+                       help="run again the runs that sweep.json says failed by themselves (default: leave them)")
+    sweep.add_argument("--trust", action="store_true", help="the runs it resumes: " + TRUST_HELP)
+    sweep.set_defaults(func=cmd_sweep)

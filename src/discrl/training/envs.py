@@ -1,0 +1,158 @@
+"""Environment construction and checks: Gymnasium tasks with flat Box observations and actions."""
+
+from __future__ import annotations
+
+import importlib
+import json
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from discrl.common.config import Settings, SettingsError
+
+__all__ = [
+    "EnvError", "EnvFailure", "make_env", "check_env_id", "check_envpool", "check_task", "TaskSpaces", "episode_limit",
+    "registration", "PAPER_TASKS",
+]
+
+# The paper's tasks in today's versions (SPEC section 5), with the paper's budgets.
+PAPER_TASKS: dict[str, int] = {
+    "Hopper-v5": 1_000_000,
+    "Walker2d-v5": 1_000_000,
+    "HalfCheetah-v5": 3_000_000,
+    "Ant-v5": 3_000_000,
+    "Humanoid-v5": 10_000_000,
+    "HumanoidStandup-v5": 10_000_000,
+    "BipedalWalker-v3": 3_000_000,
+    "BipedalWalkerHardcore-v3": 3_000_000,
+}
+
+
+# Ids that Gymnasium no longer registers, built from a registered id with keyword arguments.
+_ALIASES: dict[str, tuple[str, dict[str, Any]]] = {"BipedalWalkerHardcore-v3": ("BipedalWalker-v3", {"hardcore": True})}
+
+
+class EnvError(ValueError):
+    """The environment id is unknown or its spaces are not supported."""
+
+
+class EnvFailure(RuntimeError):
+    """An environment raised in ``step`` or ``reset``, or gave a non-finite observation or reward."""
+
+
+def _registered(env_id: str) -> tuple[str, dict[str, Any]]:
+    """The registered id that builds ``env_id``, and the keyword arguments it needs.
+
+    ``module:EnvId`` (Gymnasium's form) imports ``module`` first, which registers ``EnvId``.
+    """
+    if ":" in env_id:
+        module, env_id = env_id.split(":", 1)
+        try:
+            importlib.import_module(module)
+        except Exception as exc:
+            raise EnvError(f"cannot import {module!r} (which should register {env_id!r}): "
+                           f"{type(exc).__name__}: {exc}") from None
+    return _ALIASES.get(env_id, (env_id, {}))
+
+
+def make_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> gym.Env:
+    """``gymnasium.make(env_id, **env_kwargs)``, aliases resolved."""
+    base, kwargs = _registered(env_id)
+    return gym.make(base, **{**kwargs, **(env_kwargs or {})})
+
+
+class TaskSpaces(NamedTuple):
+    """What a trainer reads off a task's spaces: the flat sizes and the action bounds (for predict)."""
+
+    obs_dim: int
+    act_dim: int
+    low: np.ndarray
+    high: np.ndarray
+
+
+def _checked_spaces(env_id: str, env_kwargs: Mapping[str, Any] | None) -> TaskSpaces:
+    """Build one instance and check its spaces, or raise ``EnvError``."""
+    if _registered(env_id)[0] not in gym.registry:
+        raise EnvError(f"unknown environment id {env_id!r} (not registered with Gymnasium)")
+    try:
+        env = make_env(env_id, env_kwargs)
+    except Exception as exc:  # a registered id whose dependencies are missing, or a bad keyword
+        with_kwargs = f" with env_kwargs {dict(env_kwargs)}" if env_kwargs else ""
+        raise EnvError(f"cannot build {env_id!r}{with_kwargs}: {type(exc).__name__}: {exc}") from None
+    try:
+        act, obs = env.action_space, env.observation_space
+        if not isinstance(act, spaces.Box):
+            raise EnvError(f"{env_id}: action space {act} is not continuous (need gymnasium.spaces.Box)")
+        if len(act.shape) != 1:
+            raise EnvError(f"{env_id}: action space must be flat, got shape {act.shape}")
+        if not np.issubdtype(act.dtype, np.floating):
+            raise EnvError(f"{env_id}: action space {act} holds {act.dtype} numbers; the Gaussian policy's actions "
+                           f"are real numbers (need a float Box)")
+        if not isinstance(obs, spaces.Box) or len(obs.shape) != 1:
+            raise EnvError(f"{env_id}: observation space {obs} is not a flat Box")
+        return TaskSpaces(int(obs.shape[0]), int(act.shape[0]), act.low, act.high)
+    finally:
+        env.close()
+
+
+def check_env_id(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tuple[int, int]:
+    """Build one instance and check it; return ``(obs_dim, act_dim)`` or raise ``EnvError``."""
+    task = _checked_spaces(env_id, env_kwargs)
+    return task.obs_dim, task.act_dim
+
+
+def check_task(env_id: str, settings: Settings) -> TaskSpaces:
+    """What a trainer needs before it can run ``env_id`` with ``settings``: its spaces, checked.
+
+    Raises ``EnvError`` (task, EnvPool) or ``SettingsError`` (CUDA asked for but absent).
+    """
+    import torch
+
+    if settings.device.startswith("cuda") and not torch.cuda.is_available():
+        raise SettingsError(f"device: {settings.device!r} requested but CUDA is not available")
+    task = _checked_spaces(env_id, settings.env_kwargs)
+    if settings.sampler == "envpool":
+        check_envpool(env_id)
+    return task
+
+
+def episode_limit(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> int | None:
+    """The time limit that ``gymnasium.make(env_id, **env_kwargs)`` gives (``None``: none)."""
+    if env_kwargs and env_kwargs.get("max_episode_steps") is not None:  # None: gymnasium.make uses the spec's
+        return env_kwargs["max_episode_steps"]
+    return gym.spec(_registered(env_id)[0]).max_episode_steps
+
+
+def registration(env_id: str) -> str:
+    """How this process's registry builds ``env_id`` (entry point, keyword arguments, time limit), as text
+    that another process compares: one that imported the user's script without running its
+    ``if __name__ == "__main__":`` block may hold another registration, or none."""
+    base, kwargs = _registered(env_id)
+    spec = gym.spec(base)
+    entry = spec.entry_point
+    if not isinstance(entry, str):  # a class or function; the script it lives in is __mp_main__ in a spawned child
+        module = getattr(entry, "__module__", "?")
+        entry = f"{'__main__' if module == '__mp_main__' else module}.{getattr(entry, '__qualname__', '?')}"
+    arguments = sorted(((str(k), _as_text(v)) for k, v in {**spec.kwargs, **kwargs}.items()), key=lambda kv: kv[0])
+    return f"entry point {entry}, kwargs {dict(arguments)}, max_episode_steps {spec.max_episode_steps}"
+
+
+def _as_text(value: Any) -> str:
+    """``value`` as text that two processes write alike (objects by their type, not their address)."""
+    try:
+        return json.dumps(value, sort_keys=True, default=lambda o: type(o).__qualname__)
+    except (TypeError, ValueError):  # keys of mixed types, a circular structure
+        return f"<{type(value).__qualname__}>"
+
+
+def check_envpool(env_id: str) -> None:
+    """Raise ``EnvError`` unless EnvPool is installed and provides ``env_id``."""
+    try:
+        import envpool
+    except ImportError:
+        raise EnvError("sampler 'envpool' needs the envpool package: pip install 'discrl[envpool]'") from None
+    if env_id not in envpool.list_all_envs():
+        raise EnvError(f"envpool has no task {env_id!r}; use sampler=gymnasium")
