@@ -10,7 +10,7 @@ TORCH_SPEC ?= torch==2.13.0
 DEMO_STEPS ?= 100000
 DEMO_DIR ?= runs/demo
 
-.PHONY: install demo test test-all lint bench clean FORCE
+.PHONY: install demo test test-all lint bench mutation clean FORCE
 
 # the torch spec the venv was installed with: rewritten (and so reinstalled) only when TORCH_SPEC changes;
 # a venv from before this file takes the current spec as its own (dated 1970, so nothing is reinstalled)
@@ -53,5 +53,12 @@ bench: install
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[bench]"
 	OMP_NUM_THREADS=1 $(BIN)/python -m bench.speed
 
+# mutation testing (mutmut, [tool.mutmut] in pyproject.toml) of the math, the files that keep data safe and the
+# run-folder reader, each module against its own tests (bench/mutation.py): not part of `make test`.
+# MUTATION_MODULES=estimators for one; mutants/ keeps the results, so a second run tries only what changed.
+MUTATION_MODULES ?=
+mutation: install
+	OMP_NUM_THREADS=1 $(BIN)/python -m bench.mutation $(MUTATION_MODULES)
+
 clean:
-	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .ruff_cache
+	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .ruff_cache mutants

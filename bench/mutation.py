@@ -1,0 +1,164 @@
+"""Mutation testing of the modules whose mistakes cost most, each against its own tests (mutmut).
+
+    python -m bench.mutation [MODULE ...]      # make mutation: every module below, one after another
+
+For each module, mutmut changes the code one small edit at a time (an operator, a constant, a
+comparison, a returned value) and runs the tests of that module that call the changed function; a
+change that no test fails "survives". The shared settings are ``[tool.mutmut]`` in pyproject.toml;
+this script gives each module its own test files and its own folder, ``mutants/MODULE/`` (git-ignored,
+kept between runs, so a second run tries only what changed), because one mutmut configuration has one
+test selection for every module. The tests run in one process (no xdist), stop at the first failure,
+on one thread, without the tests marked slow. At the end, a table: per module the mutants killed
+(or timed out), survived, and those that no selected test reaches.
+
+``python -m mutmut results`` and ``python -m mutmut show NAME`` work from inside ``mutants/MODULE``'s
+parent with that module's settings: ``python -m bench.mutation --mutmut MODULE show NAME``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+# module (src/discrl/NAME.py) -> the test files that check it
+MODULES: dict[str, list[str]] = {
+    # the math
+    "estimators": ["tests/test_estimators.py"],
+    "objectives": ["tests/test_objectives.py"],
+    # the files that keep data safe (without the end-to-end runs of the discrl command, minutes a mutant)
+    "checkpoint": ["tests/test_opening_files.py::test_the_python_api_refuses_a_crafted_pickle_without_running_it",
+                   "tests/test_opening_files.py::test_a_checkpoint_of_the_current_format_opens_without_trust_and_holds_only_data",
+                   "tests/test_opening_files.py::test_a_format_1_file_loads_when_trusted_only",
+                   "tests/test_opening_files.py::test_reads_in_threads_at_once_all_see_numpy_allowed",
+                   *(f"tests/test_reliability.py::test_{name}" for name in (
+                       "a_checkpoint_cut_short_anywhere_is_caught",
+                       "a_checkpoint_with_a_flipped_byte_is_caught",
+                       "the_window_that_torch_load_reads_through_is_the_bytes_before_the_checksum",
+                       "a_disk_that_fails_while_reading_is_not_taken_for_a_damaged_checkpoint",
+                       "a_good_checkpoint_that_torch_cannot_load_is_not_skipped_for_an_older_one",
+                       "on_macos_a_checkpoint_reaches_the_disk_with_f_fullfsync",
+                       "a_write_over_a_previous_that_is_the_same_file_leaves_no_temporary_link",
+                       "on_windows_a_rename_refused_while_a_reader_has_the_file_open_is_tried_again",
+                       "a_newer_format_or_another_task_is_refused_in_one_line"))],
+    "locks": ["tests/test_locks.py", "tests/test_status.py"],
+    "manifest": ["tests/test_manifest.py"],
+    "resample": ["tests/test_resample.py",
+                 "--deselect", "tests/test_resample.py::test_a_packed_run_goes_on_bit_identical_elsewhere",
+                 "--deselect", "tests/test_resample.py::test_pack_refusals_are_one_line"],
+    # the run-folder reader
+    "runs": ["tests/test_report.py"],
+    "statistics": ["tests/test_evaluation.py"],
+    "aggregate": ["tests/test_aggregate.py"],
+}
+
+# mutmut's exit codes (mutmut.stats.status_by_exit_code), grouped as the table shows them
+KILLED = {1, 3, 36, 24, -24, 152, 255, -11, -9}  # a test failed, pytest broke, or the tests ran past the time limit
+SURVIVED = {0}
+NO_TESTS = {5, 33}
+
+
+def mutants_dir(module: str) -> Path:
+    return Path("mutants") / module
+
+
+def configure(module: str) -> None:
+    """mutmut's settings from pyproject.toml, with this module's file, tests and folder."""
+    from mutmut import configuration
+
+    base = configuration._load_config()
+    folder = mutants_dir(module)
+    configuration._config = dataclasses.replace(
+        base,
+        only_mutate=[f"src/discrl/{module}.py"],
+        pytest_add_cli_args_test_selection=list(MODULES[module]),
+        mutants_dir=folder,
+        resolved_mutated_source_paths=[(Path.cwd() / folder / p).resolve() for p in base.source_paths],
+    )
+
+
+def run_mutmut(module: str, args: list[str]) -> None:
+    """``mutmut ARGS`` for one module, in this process (called through ``--mutmut``)."""
+    os.chdir(REPO)
+    configure(module)
+    # a process that a test starts (the discrl command) imports the mutated copy too; set here, not before
+    # this process starts, as a folder on the path that does not exist yet is never looked at again
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(REPO / mutants_dir(module) / "src"),
+                                                *filter(None, [os.environ.get("PYTHONPATH")])])
+    from mutmut.__main__ import cli
+
+    cli(args, standalone_mode=True)
+
+
+def counts(module: str) -> Counter:
+    """Killed, survived and unreached mutants of one module, from mutmut's records in its folder."""
+    meta = mutants_dir(module) / "src" / "discrl" / f"{module}.py.meta"
+    if not meta.exists():
+        return Counter()
+    exit_codes = json.loads(meta.read_text())["exit_code_by_key"].values()
+    tally: Counter = Counter()
+    for code in exit_codes:
+        if code in KILLED:
+            tally["killed"] += 1
+        elif code in SURVIVED:
+            tally["survived"] += 1
+        elif code in NO_TESTS:
+            tally["no tests"] += 1
+        else:
+            tally["not checked" if code is None else f"other ({code})"] += 1
+    return tally
+
+
+def survivors(module: str) -> list[str]:
+    meta = mutants_dir(module) / "src" / "discrl" / f"{module}.py.meta"
+    if not meta.exists():
+        return []
+    codes = json.loads(meta.read_text())["exit_code_by_key"]
+    return sorted(name for name, code in codes.items() if code in SURVIVED | NO_TESTS)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("modules", nargs="*", metavar="MODULE", help=f"some of {', '.join(MODULES)} (default all)")
+    parser.add_argument("--max-children", type=int, default=2, help="mutants tried at once (default 2)")
+    parser.add_argument("--mutmut", nargs=argparse.REMAINDER, metavar="MODULE ARGS",
+                        help="run one mutmut command with MODULE's settings, e.g. --mutmut locks show NAME")
+    args = parser.parse_args(argv)
+    if args.mutmut:
+        module, *rest = args.mutmut
+        run_mutmut(module, rest)
+        return 0
+
+    unknown = [m for m in args.modules if m not in MODULES]
+    if unknown:
+        parser.error(f"no such module: {' '.join(unknown)} (one of {', '.join(MODULES)})")
+    args.modules = args.modules or list(MODULES)
+    os.chdir(REPO)
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    failed = []
+    for module in args.modules:
+        print(f"== {module}: src/discrl/{module}.py against {' '.join(MODULES[module])}", flush=True)
+        done = subprocess.run([sys.executable, "-m", "bench.mutation", "--mutmut", module, "run",
+                               "--max-children", str(args.max_children)], env=env, cwd=REPO)
+        if done.returncode != 0:
+            failed.append(module)
+    print(f"\n{'module':<12} {'killed':>7} {'survived':>9} {'no tests':>9}  survivors")
+    for module in args.modules:
+        tally = counts(module)
+        left = survivors(module)
+        print(f"{module:<12} {tally['killed']:>7} {tally['survived']:>9} {tally['no tests']:>9}  "
+              + (" ".join(name.split(".", 2)[-1] for name in left) or "-"))
+    if failed:
+        print(f"mutmut failed for: {' '.join(failed)}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
