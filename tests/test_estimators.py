@@ -232,6 +232,19 @@ def test_gae_v_hand_computed_small_case():
     torch.testing.assert_close(target, torch.tensor([0.671875, 1.375, 3.0], dtype=DTYPE), rtol=0, atol=1e-15)
 
 
+def test_gae_v_returns_the_dtype_of_the_values_whatever_the_dtype_of_rho():
+    """rho comes from the policy (float64 in a test, float32 in training); the targets keep the critic's dtype."""
+    rewards = torch.tensor([1.0, 2.0, 3.0])
+    values = torch.tensor([0.5, 0.25, 0.0])
+    ends = torch.tensor([False, False, True])
+    rho = torch.tensor([0.5, 2.0, 0.75], dtype=torch.float64)
+    adv, target = gae_v(rewards, values, torch.zeros(3), ends, rho, 0.5, 0.5)
+    assert adv.dtype == target.dtype == torch.float32
+    adv32, target32 = gae_v(rewards, values, torch.zeros(3), ends, rho.float(), 0.5, 0.5)
+    torch.testing.assert_close(target, target32, rtol=0, atol=0)
+    torch.testing.assert_close(adv, adv32, rtol=0, atol=0)
+
+
 def test_gae_v_episode_end_cuts_trace():
     gamma, lam = 0.9, 0.8
     rewards = torch.tensor([1.0, 10.0, 100.0], dtype=DTYPE)
@@ -349,8 +362,8 @@ def test_reverse_linear_scan_length_one():
     torch.testing.assert_close(out, torch.tensor([4.25], dtype=DTYPE), rtol=0, atol=0)
 
 
-def test_reverse_linear_scan_rejects_mismatched_shapes():
-    with pytest.raises(ValueError):
+def test_reverse_linear_scan_rejects_mismatched_shapes_and_names_both():
+    with pytest.raises(ValueError, match=r"\(3,\).*\(4,\)"):
         reverse_linear_scan(torch.zeros(3, dtype=DTYPE), torch.zeros(4, dtype=DTYPE))
 
 

@@ -449,6 +449,55 @@ def test_vanishing_fraction_hand_values():
     assert float(clipped_dim_fraction(ratio, adv, eps)) == pytest.approx(7 / 15)
 
 
+# rows at the clip bounds (exact in binary with eps = 0.25), beyond them and inside: A > 0, then A < 0
+BOUNDS_EPS = 0.25
+BOUNDS_RATIO = [[1.25, 1.0], [1.25, 1.25], [1.5, 1.0], [1.5, 1.5], [1.0, 1.0],
+                [0.75, 1.0], [0.75, 0.75], [0.5, 1.0], [0.5, 0.5], [1.0, 1.0]]
+BOUNDS_ADV = [1.0] * 5 + [-1.0] * 5
+
+
+def _zero_gradient_rows(loss_of_ratio) -> torch.Tensor:  # noqa: ANN001
+    """Which samples get no policy gradient at all, by autograd (a mean loss: one row's gradient is its own)."""
+    ratio = torch.tensor(BOUNDS_RATIO, dtype=DTYPE, requires_grad=True)
+    loss_of_ratio(ratio, torch.tensor(BOUNDS_ADV, dtype=DTYPE)).backward()
+    return (ratio.grad == 0).all(dim=-1)
+
+
+def test_vanishing_fraction_counts_the_samples_without_gradient_also_exactly_at_the_clip_bounds():
+    """A ratio exactly at 1 +- eps still passes the gradient (torch.clamp's bounds are inside): not vanishing."""
+    ratio, adv = torch.tensor(BOUNDS_RATIO, dtype=DTYPE), torch.tensor(BOUNDS_ADV, dtype=DTYPE)
+    joint = _zero_gradient_rows(lambda r, a: ppo_policy_loss(r.prod(dim=-1), a, BOUNDS_EPS))
+    dim_wise = _zero_gradient_rows(lambda r, a: disc_policy_loss(r, a, BOUNDS_EPS, self_normalize=False))
+    assert joint.tolist() == [False, True, True, True, False, False, True, True, True, False]
+    assert dim_wise.tolist() == [False, False, False, True, False, False, False, False, True, False]
+    assert float(vanishing_fraction(ratio, adv, BOUNDS_EPS, dimension_wise=False)) == pytest.approx(
+        float(joint.double().mean()), abs=1e-7)
+    assert float(vanishing_fraction(ratio, adv, BOUNDS_EPS, dimension_wise=True)) == pytest.approx(
+        float(dim_wise.double().mean()), abs=1e-7)
+    # pairs: clipped only strictly beyond a bound (1.5 with A > 0, 0.5 with A < 0)
+    assert float(clipped_dim_fraction(ratio, adv, BOUNDS_EPS)) == pytest.approx(6 / 20, abs=1e-7)
+
+
+def test_disc_loss_from_log_ratios_has_the_linear_product_s_gradient_exactly_at_the_clip_bounds():
+    """On a bound, the linear form's clamp passes the gradient, so the log form must not count it clipped."""
+    adv = torch.tensor(BOUNDS_ADV, dtype=DTYPE)
+    ratio = torch.tensor(BOUNDS_RATIO, dtype=DTYPE, requires_grad=True)
+    disc_policy_loss(ratio, adv, BOUNDS_EPS, self_normalize=False).backward()
+    log_ratio = torch.log(torch.tensor(BOUNDS_RATIO, dtype=DTYPE)).requires_grad_(True)
+    disc_policy_loss_from_log(log_ratio, adv, BOUNDS_EPS, self_normalize=False).backward()
+    # d/d log(rho) = rho * d/d rho
+    torch.testing.assert_close(log_ratio.grad, ratio.grad * ratio.detach(), **TOL)
+    assert (log_ratio.grad[[0, 1, 5, 6]] != 0).all()  # the rows with a dimension on a bound
+
+
+def test_disc_loss_from_log_ratios_default_is_self_normalized_as_the_linear_one():
+    ratio_per_dim, adv = make_batch(32, 6, seed=11)
+    default = disc_policy_loss_from_log(torch.log(ratio_per_dim), adv, 0.4)
+    expected = ref_disc(ratio_per_dim.tolist(), adv.tolist(), 0.4, self_normalize=True)
+    torch.testing.assert_close(default, torch.tensor(expected, dtype=DTYPE), **TOL)
+    assert abs(float(default) - ref_disc(ratio_per_dim.tolist(), adv.tolist(), 0.4, self_normalize=False)) > 1e-6
+
+
 # ---------------------------------------------------------------------------------------------
 # trainer helpers: adapt_alpha, learning_rate, normalize_advantages
 # ---------------------------------------------------------------------------------------------
