@@ -14,7 +14,7 @@ import pytest
 from discrl import DISC, PPO
 from discrl.cli import main
 from discrl.config import SettingsError
-from discrl.locks import FolderBusy, FolderLock
+from discrl.locks import FolderBusy, FolderLock, wait_for_lock
 from discrl.run_folder import RunPaths, read_rows
 
 
@@ -196,3 +196,129 @@ def test_a_refusal_through_the_cli_is_one_line_and_status_2(tmp_path: Path, tiny
     assert err[-1].startswith("discrl: error: ") and "holds a run of ppo on Pendulum-v1 (seed 5)" in err[-1], err
     assert not any("Traceback" in line for line in err)
     assert not RunPaths(run).error.exists()
+
+
+# ---------------------------------------------------------------- the lock itself, without a model
+
+
+def test_a_refusal_names_the_folder_and_its_holder_or_another_process_when_none_is_written() -> None:
+    path = Path("/data/runs/disc_s0/.lock")
+    named = FolderBusy(path, "pid 12 on node7 since 2026-12-24T10:00:00+0000")
+    assert str(named) == "/data/runs/disc_s0 is in use by pid 12 on node7 since 2026-12-24T10:00:00+0000"
+    assert (named.path, named.holder) == (path, "pid 12 on node7 since 2026-12-24T10:00:00+0000")
+    unnamed = FolderBusy(path, "")  # a holder that has not written its line yet
+    assert str(unnamed) == "/data/runs/disc_s0 is in use by another process"
+    assert unnamed.holder == ""
+
+
+def test_the_lock_file_is_one_line_naming_pid_host_and_since_when_and_another_process_is_told_it(
+        tmp_path: Path) -> None:
+    import datetime
+    import socket
+
+    path = tmp_path / "run" / ".lock"
+    with FolderLock(path) as lock:
+        assert path.read_text() == lock.holder + "\n"
+        *words, when = lock.holder.split(" ")
+        assert words == ["pid", str(os.getpid()), "on", socket.gethostname(), "since"]
+        started = datetime.datetime.strptime(when, "%Y-%m-%dT%H:%M:%S%z")
+        assert abs(started.timestamp() - datetime.datetime.now().timestamp()) < 3600
+        other = subprocess.run([sys.executable, "-c", "from pathlib import Path; from discrl.locks import FolderLock, "
+                                f"FolderBusy\ntry: FolderLock(Path({str(path)!r})).acquire()\n"
+                                "except FolderBusy as exc: print(exc.holder)"], capture_output=True, text=True)
+        assert other.stdout == lock.holder + "\n"
+
+
+def test_a_lock_in_folders_that_do_not_exist_yet_creates_them(tmp_path: Path) -> None:
+    path = tmp_path / "sweep" / "disc_s0" / ".lock"
+    with FolderLock(path):
+        assert path.is_file()
+
+
+def test_two_folders_are_held_at_once_by_one_process(tmp_path: Path) -> None:
+    with FolderLock(tmp_path / "a" / ".lock"), FolderLock(tmp_path / "b" / ".lock"), pytest.raises(FolderBusy):
+        FolderLock(tmp_path / "a" / ".lock").acquire()
+
+
+def test_a_release_of_a_lock_never_held_or_released_twice_does_nothing(tmp_path: Path) -> None:
+    path = tmp_path / "run" / ".lock"
+    FolderLock(path).release()
+    lock = FolderLock(path).acquire()
+    lock.release()
+    lock.release()
+    FolderLock(path).acquire().release()
+
+
+def test_a_lock_lent_a_nested_hold_can_later_hold_the_folder_itself_and_let_it_go(tmp_path: Path) -> None:
+    path = tmp_path / "run" / ".lock"
+    outer = FolderLock(path, nests=True).acquire()
+    model_lock = FolderLock(path)  # a model's, across two learn calls
+    model_lock.acquire()
+    model_lock.release()
+    outer.release()
+    model_lock.acquire()  # now nobody else holds it
+    model_lock.release()
+    with FolderLock(path):  # let go: free for anyone
+        pass
+
+
+def test_a_lock_whose_file_fails_to_close_is_still_let_go(tmp_path: Path) -> None:
+    path = tmp_path / "run" / ".lock"
+    lock = FolderLock(path).acquire()
+    real = lock._handle
+
+    class Failing:
+        def close(self) -> None:
+            real.close()
+            raise OSError("stale file handle")
+
+    lock._handle = Failing()
+    lock.release()
+    FolderLock(path).acquire().release()
+
+
+def test_without_fcntl_the_holds_of_this_process_still_exclude_each_other(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    monkeypatch.setitem(sys.modules, "fcntl", None)  # `import fcntl` fails, as on Windows
+    path = tmp_path / "run" / ".lock"
+    lock = FolderLock(path).acquire()
+    with pytest.raises(FolderBusy, match="in use by another process$"):
+        FolderLock(path).acquire()
+    lock.release()
+    FolderLock(path).acquire().release()
+
+
+def test_wait_for_lock_takes_a_free_lock_at_once_and_a_held_one_once_it_is_let_go(tmp_path: Path) -> None:
+    import threading
+    import time
+
+    path = tmp_path / "run" / ".lock"
+    free = wait_for_lock(path, time.monotonic() + 60, 0.01)
+    assert isinstance(free, FolderLock) and free.path == path
+    timer = threading.Timer(0.3, free.release)
+    timer.start()
+    waited = wait_for_lock(path, time.monotonic() + 60, 0.01)
+    timer.join()
+    assert waited is not None
+    with pytest.raises(FolderBusy):
+        FolderLock(path).acquire()  # the waiter holds it now
+    waited.release()
+
+
+def test_wait_for_lock_gives_up_at_the_deadline_or_when_asked_without_another_wait(tmp_path: Path,
+                                                                                   monkeypatch) -> None:  # noqa: ANN001
+    import discrl.locks as locks
+
+    path = tmp_path / "run" / ".lock"
+    held = FolderLock(path).acquire()
+    sleeps: list[float] = []
+    monkeypatch.setattr(locks.time, "sleep", sleeps.append)
+    clock = iter([100.0, 100.0, 100.5, 101.0, 200.0])
+    monkeypatch.setattr(locks.time, "monotonic", lambda: next(clock))
+    assert wait_for_lock(path, deadline=100.0, poll_s=0.5) is None  # the clock reads the deadline itself
+    assert sleeps == []
+    asked: list[bool] = []
+    assert wait_for_lock(path, deadline=150.0, poll_s=0.5, give_up=lambda: asked.append(True) or True) is None
+    assert (asked, sleeps) == ([True], [])
+    assert wait_for_lock(path, deadline=100.8, poll_s=0.5) is None  # 100.5: one wait of poll_s, then 101.0
+    assert sleeps == [0.5]
+    held.release()

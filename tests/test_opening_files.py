@@ -195,3 +195,91 @@ def test_reads_in_threads_at_once_all_see_numpy_allowed(tmp_path: Path) -> None:
     with ThreadPoolExecutor(8) as pool:
         states = list(pool.map(lambda _: read_checkpoint(path, trusted=False), range(64)))
     assert all(float(s["arrays"][199][0]) == 199.0 for s in states)
+
+
+# ---------------------------------------------------------------- which checkpoint a resume, a load and a sweep use
+
+
+def _old_format(path: Path, version: int, **state) -> Path:  # noqa: ANN003
+    buffer = io.BytesIO()
+    torch.save({"format_version": version, **state}, buffer)
+    path.write_bytes(buffer.getvalue() if version == 1 else _with_footer(buffer.getvalue()))
+    return path
+
+
+def test_older_formats_are_migrated_step_by_step_to_the_current_one_when_trusted(tmp_path: Path) -> None:
+    v1 = read_checkpoint(_old_format(tmp_path / "v1.pt", 1, num_timesteps=5, rollout={"envs": []}), trusted=True)
+    assert v1["format_version"] == FORMAT_VERSION
+    assert v1["rollout"] is None and "before checkpoint format 2" in v1["rollout_note"]  # no environments' state
+    assert v1["sampling_log"] is None and v1["num_timesteps"] == 5
+    v2 = read_checkpoint(_old_format(tmp_path / "v2.pt", 2, rollout=None, sampling_log={"kept": [1, 2]}),
+                         trusted=True)
+    assert v2["format_version"] == FORMAT_VERSION
+    assert v2["sampling_log"] == {"kept": [1, 2]} and "rollout_note" not in v2  # the log ff23b79 wrote is kept
+    v3 = read_checkpoint(_old_format(tmp_path / "v3.pt", 3, rollout={"envs": [], "other": 1}), trusted=True)
+    assert v3["rollout"] == {"envs": [], "other": 1}
+    v2_without_log = read_checkpoint(_old_format(tmp_path / "v2b.pt", 2, rollout=None), trusted=True)
+    assert "sampling_log" in v2_without_log and v2_without_log["sampling_log"] is None
+
+
+def test_first_good_checkpoint_passes_over_missing_and_damaged_files_and_says_why(tmp_path: Path) -> None:
+    from discrl.checkpoint import CheckpointError, first_good_checkpoint, write_checkpoint
+
+    damaged, good, older = tmp_path / "latest.pt", tmp_path / "previous.pt", tmp_path / "older.pt"
+    write_checkpoint({"num_timesteps": 20}, damaged)
+    damaged.write_bytes(damaged.read_bytes()[:-70])  # cut short
+    write_checkpoint({"num_timesteps": 10}, good)
+    write_checkpoint({"num_timesteps": 5}, older)
+    path, state, skipped = first_good_checkpoint([tmp_path / "missing.pt", damaged, good, older])
+    assert (path, state["num_timesteps"]) == (good, 10)
+    assert len(skipped) == 1 and str(damaged) in skipped[0]  # the missing one is no news
+    with pytest.raises(CheckpointError) as refused:
+        first_good_checkpoint([damaged, tmp_path / "missing.pt"])
+    message = str(refused.value)
+    assert message.startswith(f"no readable checkpoint among {damaged}, {tmp_path / 'missing.pt'}: {damaged} ")
+    with pytest.raises(CheckpointError) as none_there:
+        first_good_checkpoint([tmp_path / "missing.pt"])
+    assert str(none_there.value) == f"no readable checkpoint among {tmp_path / 'missing.pt'}"
+
+
+def test_first_good_and_newest_checkpoint_stop_at_a_file_that_needs_trust_instead_of_passing_over_it(
+        tmp_path: Path) -> None:
+    from discrl.checkpoint import first_good_checkpoint, newest_checkpoint, write_checkpoint
+
+    untrusted = _old_format(tmp_path / "latest.pt", 3, num_timesteps=20, rollout=None)
+    good = tmp_path / "previous.pt"
+    write_checkpoint({"num_timesteps": 10}, good)
+    with pytest.raises(UntrustedCheckpoint):
+        first_good_checkpoint([untrusted, good])
+    with pytest.raises(UntrustedCheckpoint):
+        newest_checkpoint([good, untrusted])
+    assert first_good_checkpoint([untrusted, good], trusted=True)[0] == untrusted
+    assert newest_checkpoint([good, untrusted], trusted=True)[0] == untrusted
+
+
+def test_newest_checkpoint_takes_the_longest_trained_in_any_order_and_warns_of_each_damaged_file(
+        tmp_path: Path) -> None:
+    import warnings
+
+    from discrl.checkpoint import CheckpointError, newest_checkpoint, write_checkpoint
+
+    a, b, c, damaged = (tmp_path / n for n in ("a.pt", "b.pt", "c.pt", "damaged.pt"))
+    for path, steps in ((a, 10), (b, 30), (c, 20)):
+        write_checkpoint({"num_timesteps": steps}, path)
+    write_checkpoint({"num_timesteps": 40}, damaged)
+    damaged.write_bytes(damaged.read_bytes()[:200])  # cut short
+    for order in ([a, b, c], [c, b, a], [b, a, c]):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # a missing file is no news
+            path, state = newest_checkpoint([*order, tmp_path / "missing.pt"])
+        assert (path, state["num_timesteps"]) == (b, 30)
+    write_checkpoint({"num_timesteps": 30}, c)  # a tie: the first of them
+    assert newest_checkpoint([a, b, c])[0] == b
+    with pytest.warns(UserWarning) as said:
+        assert newest_checkpoint([damaged, a, tmp_path / "missing.pt"])[0] == a
+    assert len(said) == 1 and str(damaged) in str(said[0].message) and str(said[0].message).endswith(f"; using {a}")
+    with pytest.raises(CheckpointError) as none:
+        newest_checkpoint([damaged, tmp_path / "missing.pt"])
+    assert str(damaged) in str(none.value) and f"no checkpoint at {tmp_path / 'missing.pt'}" in str(none.value)
+    with pytest.raises(CheckpointError, match="^no checkpoint given$"):
+        newest_checkpoint([])
