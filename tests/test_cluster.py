@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from discrl.cli import main
-from discrl.locks import EXIT_BUSY, FolderLock
+from discrl.locks import FolderLock
 from discrl.run_folder import RunPaths
 
 pytestmark = pytest.mark.xdist_group("ray")  # under pytest-xdist, one worker holds the module's one cluster
@@ -140,12 +140,15 @@ def test_a_run_that_fails_by_itself_is_not_retried_and_a_rerun_skips_the_finishe
     assert hopper["state"] == "done" and hopper["last_step"] == 512
     assert "1 of 2 failed: disc_FaultyHopper-v0_s0" in first.stdout
 
-    started = time.monotonic()
+    def written() -> dict[str, bytes]:  # every file of the runs, their logs included, but the sweep's own
+        return {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
+                if p.is_file() and p.name not in ("sweep.json", ".sweep.lock")}
+
+    before = written()
     again = subprocess.run(args, capture_output=True, text=True, timeout=120)
-    took = time.monotonic() - started
     assert again.returncode == 1 and "done     disc_Hopper-v5_s0 (at 512 steps)" in again.stdout, again.stdout
     assert "FAILED   disc_FaultyHopper-v0_s0 (in an earlier sweep" in again.stdout
-    assert took < 30, took  # nothing to run: no task, no process started
+    assert written() == before  # nothing to run: no process started, no log line, no row
     assert _manifest(out)["disc_FaultyHopper-v0_s0"]["attempts"] == 1
 
 
@@ -156,15 +159,22 @@ def test_without_ray_the_ray_backend_is_one_line_and_status_2(tmp_path: Path, ca
     assert err.count("\n") == 1 and 'pip install "discrl[ray]"' in err
 
 
-def test_a_run_folder_has_one_writer_and_the_sweep_waits_for_it(tmp_path: Path, capsys) -> None:
+def test_a_run_folder_has_one_writer_and_the_sweep_waits_for_it(tmp_path: Path, capsys, monkeypatch) -> None:  # noqa: ANN001
+    import discrl.sweep
     out = tmp_path / "sweep"
     assert main([*_sweep_args(out, ["ppo"], ["Hopper-v5"], ["0"], 2), "--stop-after", "256"]) == 0
     run = out / "ppo_Hopper-v5_s0"
     held = FolderLock(RunPaths(run).lock).acquire()  # another discrl train writes the folder
-    assert main(["train", "--resume", str(run), "--stop-after", "512", "--no-progress"]) == EXIT_BUSY
+    assert main(["train", "--resume", str(run), "--stop-after", "512", "--no-progress"]) == 75  # EX_TEMPFAIL
     err = capsys.readouterr().err
     assert f"{run} is in use by pid {os.getpid()}" in err and err.count("\n") == 1
-    threading.Timer(3.0, held.release).start()  # which ends a few seconds later
+    wait_for_lock = discrl.sweep._wait_for_lock
+
+    def ends_meanwhile(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        threading.Timer(1.0, held.release).start()  # the other writer ends once the sweep waits, however late
+        return wait_for_lock(*args, **kwargs)
+
+    monkeypatch.setattr(discrl.sweep, "_wait_for_lock", ends_meanwhile)
     assert main(_sweep_args(out, ["ppo"], ["Hopper-v5"], ["0"], 2)) == 0
     text = capsys.readouterr().out
     assert "waiting  ppo_Hopper-v5_s0" in text and "finished ppo_Hopper-v5_s0" in text
