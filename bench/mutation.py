@@ -28,7 +28,12 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
-# module (src/discrl/NAME.py) -> the test files that check it
+# where each module lies, under src/discrl/
+FOLDERS = {"estimators": "math", "objectives": "math", "checkpoint": "training", "locks": "common",
+           "manifest": "sweeps", "resample": "training", "runs": "analysis", "statistics": "analysis",
+           "aggregate": "analysis"}
+
+# module (src/discrl/FOLDER/NAME.py) -> the test files that check it
 MODULES: dict[str, list[str]] = {
     # the math
     "estimators": ["tests/test_estimators.py"],
@@ -77,7 +82,7 @@ def configure(module: str) -> None:
     folder = mutants_dir(module)
     configuration._config = dataclasses.replace(
         base,
-        only_mutate=[f"src/discrl/{module}.py"],
+        only_mutate=[f"src/discrl/{FOLDERS[module]}/{module}.py"],
         pytest_add_cli_args_test_selection=list(MODULES[module]),
         mutants_dir=folder,
         resolved_mutated_source_paths=[(Path.cwd() / folder / p).resolve() for p in base.source_paths],
@@ -99,7 +104,7 @@ def run_mutmut(module: str, args: list[str]) -> None:
 
 def counts(module: str) -> Counter:
     """Killed, survived and unreached mutants of one module, from mutmut's records in its folder."""
-    meta = mutants_dir(module) / "src" / "discrl" / f"{module}.py.meta"
+    meta = mutants_dir(module) / "src" / "discrl" / FOLDERS[module] / f"{module}.py.meta"
     if not meta.exists():
         return Counter()
     exit_codes = json.loads(meta.read_text())["exit_code_by_key"].values()
@@ -117,7 +122,7 @@ def counts(module: str) -> Counter:
 
 
 def survivors(module: str) -> list[str]:
-    meta = mutants_dir(module) / "src" / "discrl" / f"{module}.py.meta"
+    meta = mutants_dir(module) / "src" / "discrl" / FOLDERS[module] / f"{module}.py.meta"
     if not meta.exists():
         return []
     codes = json.loads(meta.read_text())["exit_code_by_key"]
