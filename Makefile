@@ -10,7 +10,7 @@ TORCH_SPEC ?= torch==2.13.0
 DEMO_STEPS ?= 100000
 DEMO_DIR ?= runs/demo
 
-.PHONY: install demo test test-all lint bench mutation clean FORCE
+.PHONY: install demo test test-all lint bench mutation docs clean FORCE
 
 # the torch spec the venv was installed with: rewritten (and so reinstalled) only when TORCH_SPEC changes;
 # a venv from before this file takes the current spec as its own (dated 1970, so nothing is reinstalled)
@@ -60,5 +60,11 @@ MUTATION_MODULES ?=
 mutation: install
 	OMP_NUM_THREADS=1 $(BIN)/python -m bench.mutation $(MUTATION_MODULES)
 
+# the documentation site (mkdocs.yml, docs/) into site/; --strict: a broken link, a page left out of the nav or a
+# docstring reference that does not resolve fails the build (tests/test_docs.py builds it the same way)
+docs: install
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[docs]"
+	$(BIN)/mkdocs build --strict --site-dir site
+
 clean:
-	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .ruff_cache mutants
+	rm -rf $(VENV) build dist site src/*.egg-info .pytest_cache .ruff_cache mutants
