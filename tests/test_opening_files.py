@@ -283,3 +283,20 @@ def test_newest_checkpoint_takes_the_longest_trained_in_any_order_and_warns_of_e
     assert str(damaged) in str(none.value) and f"no checkpoint at {tmp_path / 'missing.pt'}" in str(none.value)
     with pytest.raises(CheckpointError, match="^no checkpoint given$"):
         newest_checkpoint([])
+
+
+def test_a_file_of_random_bytes_is_damaged_not_untrusted_and_the_previous_checkpoint_is_used(tmp_path: Path) -> None:
+    """A file without a checksum that is no pickle at all asks for no object: it is damaged (the fallback to
+    previous.pt goes on), not refused for trust."""
+    from discrl.training.checkpoint import CheckpointError, first_good_checkpoint, newest_checkpoint, write_checkpoint
+
+    garbage, good = tmp_path / "latest.pt", tmp_path / "previous.pt"
+    garbage.write_bytes(os.urandom(4096))
+    write_checkpoint({"format": FORMAT_VERSION, "num_timesteps": 10}, good)
+    with pytest.raises(CheckpointError) as damaged:
+        read_checkpoint(garbage)
+    assert not isinstance(damaged.value, UntrustedCheckpoint) and "cannot be read as a checkpoint" in str(damaged.value)
+    found, state, skipped = first_good_checkpoint([garbage, good])
+    assert (found, state["num_timesteps"]) == (good, 10) and len(skipped) == 1 and str(garbage) in skipped[0]
+    with pytest.warns(UserWarning, match="using"):
+        assert newest_checkpoint([garbage, good])[0] == good

@@ -123,8 +123,9 @@ def _load_data(stream: io.BufferedReader, window: _Window, trusted: bool, path: 
         with _SAFE_GLOBALS_LOCK, torch.serialization.safe_globals(_numpy_globals()):
             return torch.load(stream, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        if "weights_only" not in str(exc) and "Weights only" not in str(exc):
-            raise
+        refused = "weights_only" in str(exc) or "Weights only" in str(exc)
+        if not refused or (not trusted and "GLOBAL" not in str(exc)):
+            raise  # no pickle that asks for an object (random bytes, a damaged file): read as damaged, by the caller
         if not trusted:
             raise UntrustedCheckpoint(path, "holds Python objects beyond data (tensors, arrays, numbers, text)") \
                 from None
