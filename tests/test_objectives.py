@@ -483,7 +483,10 @@ def test_disc_loss_from_log_ratios_has_the_linear_product_s_gradient_exactly_at_
     adv = torch.tensor(BOUNDS_ADV, dtype=DTYPE)
     ratio = torch.tensor(BOUNDS_RATIO, dtype=DTYPE, requires_grad=True)
     disc_policy_loss(ratio, adv, BOUNDS_EPS, self_normalize=False).backward()
-    log_ratio = torch.log(torch.tensor(BOUNDS_RATIO, dtype=DTYPE)).requires_grad_(True)
+    # the bounds through log1p, as the log form takes them (log(0.75) may differ from log1p(-0.25) in the last bit)
+    exact = {1.25: math.log1p(BOUNDS_EPS), 0.75: math.log1p(-BOUNDS_EPS)}
+    log_ratio = torch.tensor([[exact.get(r, math.log(r)) for r in row] for row in BOUNDS_RATIO], dtype=DTYPE,
+                             requires_grad=True)
     disc_policy_loss_from_log(log_ratio, adv, BOUNDS_EPS, self_normalize=False).backward()
     # d/d log(rho) = rho * d/d rho
     torch.testing.assert_close(log_ratio.grad, ratio.grad * ratio.detach(), **TOL)
