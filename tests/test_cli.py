@@ -629,3 +629,11 @@ def test_every_setting_is_documented_where_it_is_declared_and_docs_settings_md_i
     disc = {r["setting"]: r for r in describe_settings(settings_class("disc"))}
     assert (disc["clip_eps"]["default"], disc["clip_eps"]["values"]) == ("0.4", "(0.0, 1.0)")
     assert disc["estimator"]["values"] == "gae, gae_v" and "eq. (7)" in disc["estimator"]["symbol"]
+
+
+def test_trust_without_resume_is_refused_in_one_line_and_makes_no_folder(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "run"
+    assert main([*_train_args(out), "--trust"]) == 2
+    assert not out.exists()
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--trust opens the checkpoint of --resume RUN" in err

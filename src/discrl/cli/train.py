@@ -111,6 +111,8 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise UsageError(f"{args.resume} has no {RunPaths(Path('.')).latest} to resume from (no such folder)")
     elif args.algo is None or args.env is None:
         raise UsageError("train needs --algo and --env (or --resume RUN)")
+    elif args.trust:
+        raise UsageError("--trust opens the checkpoint of --resume RUN; a new run opens none")
     folder = Path(args.resume or args.out or _default_out(args.algo, args.env, args.seed or 0))
     paths = RunPaths(folder)
     created = not folder.exists()
