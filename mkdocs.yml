@@ -99,6 +99,7 @@ nav:
       - Implementation spec: SPEC.md
       - Architecture: architecture.md
       - Reliability: reliability.md
+      - Promises and their tests: promises.md
       - Performance: performance.md
       - Benchmarks: benchmarks.md
       - Peers' speed: peers_speed.md
