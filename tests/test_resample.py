@@ -250,25 +250,25 @@ def test_a_task_whose_simulator_cannot_be_saved_is_refused_with_why() -> None:
 
 def test_a_resampling_cut_short_leaves_the_checkpoint_packed_to_try_again(straight: dict, tmp_path: Path,
                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
-    import discrl.training.trainer
+    import discrl.training.persistence
     from discrl import DISC
 
     rows: list[dict] = []
     model = DISC("Hopper-v5", seed=3, **API)
     _learn(model, 6, rows, first=True)
     model = _moved(model, tmp_path)
-    real = discrl.training.trainer.resample
+    real = discrl.training.persistence.resample
 
     def interrupted(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202 - Ctrl-C half-way through sampling again
         real(*args, **kwargs)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(discrl.training.trainer, "resample", interrupted)
+    monkeypatch.setattr(discrl.training.persistence, "resample", interrupted)
     with pytest.raises(KeyboardInterrupt):
         _learn(model, 1, rows)
     model.save(tmp_path / "after.pt", include_replay=True)
     assert is_packed(read_checkpoint(tmp_path / "after.pt"))  # not a checkpoint with an empty store
-    monkeypatch.setattr(discrl.training.trainer, "resample", real)
+    monkeypatch.setattr(discrl.training.persistence, "resample", real)
     _learn(model, ITERATIONS - 6, rows)
     model.close()
     assert _strip(rows) == straight["DISC"]
