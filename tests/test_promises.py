@@ -339,8 +339,6 @@ def test_sweep_json_is_rewritten_atomically_a_failed_write_leaves_the_old_file_w
     assert manifest.Manifest.read(tmp_path)["ppo_Pendulum-v1_s0"]["state"] == "pending"
 
 
-@pytest.mark.xfail(strict=True, reason="Manifest._write leaves its .sweep.json.PID.tmp behind when the write fails "
-                                       "(write_checkpoint removes its partial file; the manifest does not)")
 def test_a_failed_write_of_sweep_json_leaves_no_temporary_file(tmp_path: Path, monkeypatch) -> None:
     from discrl.sweeps import manifest
 

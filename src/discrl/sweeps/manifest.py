@@ -68,12 +68,16 @@ class Manifest:
         """Write to a temporary file, flush it to disk, rename it over the old one: never half a file."""
         data = {"format": MANIFEST_FORMAT, "backend": self.backend, "runs": self.runs}
         tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
-        with tmp.open("w") as f:
-            json.dump(data, f, indent=1, sort_keys=True)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.path)
+        try:
+            with tmp.open("w") as f:
+                json.dump(data, f, indent=1, sort_keys=True)
+                f.write("\n")
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path)
+        except BaseException:  # a full disk, an interrupt: the old file stays, and no partial one beside it
+            tmp.unlink(missing_ok=True)
+            raise
 
 
 def refused_by_an_old_sweep(entry: dict[str, Any]) -> bool:
