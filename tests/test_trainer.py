@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 
 import gymnasium as gym
@@ -630,6 +631,23 @@ def test_a_resume_on_other_cpu_kernels_says_it_is_not_bit_identical(tiny, tmp_pa
         resumed.learn(64, reset_num_timesteps=False)
     assert resumed.iteration == 3
     resumed.close()
+    maker = state["cpu_vendor"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        warnings.filterwarnings("ignore", "resuming at step .* with fresh episodes")
+        for vendor in (maker, None):  # this CPU's maker, or a checkpoint that does not know its own
+            same = DISC("Pendulum-v1", seed=0, **tiny)
+            same.load_state_dict({**state, "cpu_vendor": vendor})
+            same.learn(64, reset_num_timesteps=False)
+            same.close()
+    other = DISC("Pendulum-v1", seed=0, **tiny)  # the same kernels on another maker's CPU: other numbers
+    other.load_state_dict({**state, "cpu_vendor": "OtherMaker"})
+    here = f"{state['cpu_capability']} ({maker})" if maker else state["cpu_capability"]
+    written = re.escape(f"{state['cpu_capability']} (OtherMaker)")
+    expected = f"on {re.escape(here)} kernels, where the checkpoint was written on {written}"
+    with pytest.warns(RuntimeWarning, match=expected):
+        other.learn(64, reset_num_timesteps=False)
+    other.close()
 
 
 def test_a_resumed_run_continues_exactly_as_the_run_itself_after_restarting_its_environments(tiny, tmp_path) -> None:

@@ -54,3 +54,14 @@ def matmul_precision(precision: str) -> Iterator[None]:
         yield
     finally:
         torch.set_float32_matmul_precision(previous)
+
+
+def cpu_vendor() -> str | None:
+    """The CPU's maker as Linux names it (``GenuineIntel``, ``AuthenticAMD``), ``None`` where unknown. With the
+    same torch kernels, Intel and AMD CPUs still give other numbers (the math libraries pick their code paths by
+    maker), so a run repeats exactly only on both alike."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((line.split(":", 1)[1].strip() for line in f if line.startswith("vendor_id")), None)
+    except OSError:
+        return None

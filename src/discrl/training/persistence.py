@@ -16,6 +16,7 @@ import torch
 
 from discrl.algorithms import settings_class, trainer_class
 from discrl.common.config import Settings
+from discrl.common.threads import cpu_vendor
 from discrl.math.replay import ReplayStore
 from discrl.training.checkpoint import write_checkpoint
 from discrl.training.envs import EnvError, EnvFailure
@@ -27,6 +28,11 @@ from discrl.training.run_folder import environment_versions
 from discrl.training.samplers import make_sampler
 
 __all__ = ["TrainerState"]
+
+
+def _kernels(where: tuple[str, str | None]) -> str:
+    """``AVX512 (AuthenticAMD)``: torch's kernels and, where known, the CPU's maker."""
+    return f"{where[0]} ({where[1]})" if where[1] else where[0]
 
 
 class TrainerState:
@@ -68,6 +74,7 @@ class TrainerState:
             "sampling_log": self._sampling_log.state_dict() if include_replay else None,  # for resample.pack
             "rollout_note": self._rollout_note,
             "cpu_capability": torch.backends.cpu.get_cpu_capability(),  # the kernels its numbers came from
+            "cpu_vendor": cpu_vendor(),  # and the CPU's maker, whose math libraries pick other code paths
         }
         if include_replay and self._packed is not None:  # loaded packed, not yet sampled again: it stays packed
             state.update(replay=None, **{k: self._packed[k] for k in PACKED_KEYS})
@@ -111,7 +118,8 @@ class TrainerState:
             if self._packed is None:
                 self.store.load_state_dict(state["replay"], self.device)
             self._rollout_state, self._rollout_note = state["rollout"], state["rollout_note"]
-            self._store_kernels = state.get("cpu_capability")  # said by the learn that goes on from it
+            kernels = state.get("cpu_capability")  # said by the learn that goes on from it
+            self._store_kernels = (kernels, state.get("cpu_vendor")) if kernels else None
 
     def save(self, path: str | Path, include_replay: bool = False, previous: str | Path | None = None,
              packed: bool = False) -> None:
@@ -183,11 +191,12 @@ class TrainerState:
                           f"the run goes on, but not bit-identical to one never interrupted", RuntimeWarning,
                           stacklevel=3)
         written, self._store_kernels = self._store_kernels, None
-        here = torch.backends.cpu.get_cpu_capability()
-        if len(self.store) and written not in (None, here):
-            warnings.warn(f"resuming at step {self.num_timesteps} on {here} "
-                          f"kernels, where the checkpoint was written on {written}: the run goes on, but not "
-                          f"bit-identical to one never interrupted", RuntimeWarning, stacklevel=3)
+        here = (torch.backends.cpu.get_cpu_capability(), cpu_vendor())
+        other_maker = written is not None and None not in (written[1], here[1]) and written[1] != here[1]
+        if len(self.store) and written is not None and (written[0] != here[0] or other_maker):
+            warnings.warn(f"resuming at step {self.num_timesteps} on {_kernels(here)} "
+                          f"kernels, where the checkpoint was written on {_kernels(written)}: the run goes on, but "
+                          f"not bit-identical to one never interrupted", RuntimeWarning, stacklevel=3)
 
     def _sample_the_store_again(self) -> None:
         """A packed checkpoint's store, sampled again from its log and checked against its digests."""

@@ -109,7 +109,7 @@ class Trainer(TrainerState, ObservedLoop):
         self.rollout: Rollout | None = None  # the training environments and where they stand
         self._rollout_state: dict[str, Any] | None = None  # where a loaded or closed run's episodes stood
         self._rollout_note = "its environments cannot be saved"  # why there is no such state, if none
-        self._store_kernels: str | None = None  # the CPU kernels a loaded store was made on, if known
+        self._store_kernels: tuple[str, str | None] | None = None  # the kernels and maker a loaded store came from
         self.evaluations = Evaluations(env, lambda: self.settings)
         self._init_loop()  # the run folder's observers, the rows waiting for evaluations, the clock, the stop
         self._table_memory: torch.Tensor | None = None  # the recomputation's table, reused every iteration
