@@ -637,3 +637,69 @@ def test_trust_without_resume_is_refused_in_one_line_and_makes_no_folder(tmp_pat
     assert not out.exists()
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--trust opens the checkpoint of --resume RUN" in err
+
+
+def _metrics_without_clocks(run: Path) -> list[dict[str, str]]:
+    return [{k: v for k, v in row.items() if k not in ("wall_time", "steps_per_second") and not k.startswith("time_")}
+            for row in _rows(run / "metrics.csv")]
+
+
+def test_a_config_file_trains_the_run_its_options_would_and_the_command_line_wins(tmp_path: Path, capsys) -> None:
+    flags = tmp_path / "flags"
+    assert main(["train", "--algo", "disc", "--env", "Pendulum-v1", "--seed", "3", "--timesteps", "256",
+                 "--out", str(flags), "--no-progress", *(x for s in TINY_SET for x in ("--set", s))]) == 0
+    settings = "\n".join(f"{k} = {v}" for k, v in (s.split("=") for s in TINY_SET))
+    config = tmp_path / "run.toml"
+    config.write_text(f'algo = "disc"\nenv = "Pendulum-v1"\nseed = 3\ntimesteps = "256"\nout = "{tmp_path / "x"}"\n'
+                      f"[settings]\n{settings}\nclip_eps = 0.3\n")
+    from_file = tmp_path / "from_file"  # --out and --set clip_eps on the command line win over the file's
+    assert main(["train", "--config", str(config), "--out", str(from_file), "--set", "clip_eps=0.4",
+                 "--no-progress"]) == 0
+    assert not (tmp_path / "x").exists()
+    assert json.loads((from_file / "config.json").read_text())["settings"] == json.loads(
+        (flags / "config.json").read_text())["settings"]
+    assert _metrics_without_clocks(from_file) == _metrics_without_clocks(flags)
+    again = tmp_path / "again"  # a run's own config.json makes the same run again
+    assert main(["train", "--config", str(flags / "config.json"), "--out", str(again), "--no-progress"]) == 0
+    assert _metrics_without_clocks(again) == _metrics_without_clocks(flags)
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize(("text", "says"), [
+    ('algo = "disc"\nenv = ', "--config"),  # TOML syntax
+    ('algo = "disc"\nenv = "Pendulum-v1"\nlearning_rate = 3e-4\n', "unknown key 'learning_rate'"),
+    ('algo = "dics"\nenv = "Pendulum-v1"\n', "algo: unknown algorithm 'dics'"),
+    ('algo = "disc"\nenv = "Pendulum-v1"\ntimesteps = "many"\n', "timesteps:"),
+    ('algo = "disc"\nenv = "Pendulum-v1"\n[settings]\nclip_eps = 7\n', "clip_eps: must be in"),
+    ('algo = "disc"\nenv = "Pendulum-v1"\nsettings = 3\n', "settings must be a table"),
+])
+def test_a_bad_config_file_is_refused_in_one_line_and_leaves_no_folder(text: str, says: str, tmp_path: Path,
+                                                                        capsys) -> None:
+    config = tmp_path / "run.toml"
+    config.write_text(text)
+    out = tmp_path / "run"
+    assert main(["train", "--config", str(config), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and says in err, err
+    assert not out.exists()
+
+
+def test_a_sweep_takes_its_grid_from_a_config_file(tmp_path: Path, capsys, monkeypatch) -> None:
+    import discrl.sweeps.sweep as sweep
+
+    planned: list[tuple] = []
+    real_plan = sweep.plan
+
+    def recorded(algos, envs, seeds, out, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        planned.append((list(algos), list(envs), list(seeds), Path(out)))
+        return []  # nothing to run: the grid is what is checked
+
+    monkeypatch.setattr(sweep, "plan", recorded)
+    config = tmp_path / "grid.toml"
+    config.write_text(f'algo = ["disc", "ppo"]\nenv = "Pendulum-v1"\nseeds = [0, 1]\nout = "{tmp_path / "grid"}"\n'
+                      '[settings]\nn_steps = 64\n')
+    assert main(["sweep", "--config", str(config), "--seeds", "2"]) == 0
+    assert planned == [(["disc", "ppo"], ["Pendulum-v1"], [2], tmp_path / "grid")]  # --seeds wins over the file's
+    assert real_plan is not recorded
+    assert main(["sweep", "--algo", "disc"]) == 2
+    assert "sweep needs --env, --out" in capsys.readouterr().err

@@ -118,6 +118,10 @@ TRUST_HELP = ("open checkpoints that hold Python pickles (those of a discrl befo
               "another program): a pickle can run any code, so give it only for files whose origin you trust")
 
 
+CONFIG_HELP = ("options from a TOML file (algo, env, seed, timesteps, stop_after, threads, out and a [settings] "
+               "table), or a run's config.json; options given here win")
+
+
 AT_STEPS_HELP = ("cut every run at N environment steps (1000000, 1e6, 1M, 300k) or, with 'common', at the fewest "
                  "steps any run of its task and learning-rate schedule reached, so runs still going compare on one "
                  "budget")

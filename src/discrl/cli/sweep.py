@@ -7,7 +7,16 @@ import os
 from pathlib import Path
 
 from discrl.algorithms import ALGORITHMS, settings_class
-from discrl.cli.common import TRUST_HELP, UsageError, non_negative, non_negative_steps, positive_steps, writable_folder
+from discrl.cli.common import (
+    CONFIG_HELP,
+    TRUST_HELP,
+    UsageError,
+    non_negative,
+    non_negative_steps,
+    positive_steps,
+    writable_folder,
+)
+from discrl.cli.config_file import apply_config
 from discrl.training.run_folder import RunPaths
 
 
@@ -19,6 +28,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from discrl.sweeps.sweep import SweepError, plan, run_sweep
     from discrl.training.envs import EnvError, check_task
 
+    apply_config(args, sweep=True)
+    missing = [flag for flag, value in (("--algo", args.algo), ("--env", args.env), ("--out", args.out)) if not value]
+    if missing:
+        raise UsageError(f"sweep needs {', '.join(missing)} (on the command line or in --config FILE)")
+    defaults = {"seeds": [0], "threads": 1, "jobs": 0, "stop_after": 0, "backend": "local", "retries": 3}
+    for name, value in defaults.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
     if args.jobs < 0 or args.threads < 0:
         raise UsageError("--jobs and --threads must be >= 0 (0: one run per core; automatic threads)")
     if args.backend == "local" and args.address:
@@ -72,25 +89,27 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
                     "OUT/ALGO_ENV_sSEED.log. Again with the same arguments, runs at their target are skipped and "
                     "the others resumed from checkpoints/latest.pt. Ctrl-C or SIGTERM is passed on to the runs, "
                     "which stop after their iteration with a checkpoint (a second one: at once).")
-    sweep.add_argument("--algo", nargs="+", choices=tuple(ALGORITHMS), required=True)
-    sweep.add_argument("--env", nargs="+", required=True, metavar="ENV")
-    sweep.add_argument("--seeds", nargs="+", type=non_negative, default=[0], metavar="SEED", help="(default 0)")
+    sweep.add_argument("--algo", nargs="+", choices=tuple(ALGORITHMS), help="needed unless --config names them")
+    sweep.add_argument("--env", nargs="+", metavar="ENV", help="needed unless --config names them")
+    sweep.add_argument("--seeds", nargs="+", type=non_negative, default=None, metavar="SEED", help="(default 0)")
     sweep.add_argument("--timesteps", type=positive_steps, default=None,
                        help="the schedule (default: the paper's budget for its tasks, 1M steps otherwise)")
     sweep.add_argument("--stop-after", type=non_negative_steps, default=0, metavar="STEPS", help="as for train")
     sweep.add_argument("--set", action="append", metavar="KEY=VALUE", help="a setting for every run (repeatable)")
     sweep.add_argument("--jobs", type=int, default=0, help="runs at a time (default: one per core; with --backend ray, "
                                                                    "as many as the cluster fits)")
-    sweep.add_argument("--threads", type=int, default=1, help="torch threads per run (default 1)")
-    sweep.add_argument("--out", required=True, help="folder of the run folders (OUT/ALGO_ENV_sSEED), their logs and "
-                                                    "sweep.json (on a cluster: storage every node shares)")
-    sweep.add_argument("--backend", choices=("local", "ray"), default="local",
+    sweep.add_argument("--threads", type=int, default=None, help="torch threads per run (default 1)")
+    sweep.add_argument("--out", help="(needed unless --config names it) folder of the run folders "
+                                     "(OUT/ALGO_ENV_sSEED), their logs and sweep.json (on a cluster: storage "
+                                     "every node shares)")
+    sweep.add_argument("--backend", choices=("local", "ray"), default=None,
                        help="local: a pool of processes on this machine (default); ray: one Ray task per run")
     sweep.add_argument("--address", default=None,
                        help="Ray cluster to join (host:port, or auto; default $RAY_ADDRESS, else a local instance)")
-    sweep.add_argument("--retries", type=non_negative, default=3,
+    sweep.add_argument("--retries", type=non_negative, default=None,
                        help="Ray: times a run is retried after its worker or node died (default 3)")
     sweep.add_argument("--retry-failed", action="store_true",
                        help="run again the runs that sweep.json says failed by themselves (default: leave them)")
     sweep.add_argument("--trust", action="store_true", help="the runs it resumes: " + TRUST_HELP)
+    sweep.add_argument("--config", metavar="FILE", help=CONFIG_HELP.replace("(algo, env, seed,", "(algo, env, seeds,"))
     sweep.set_defaults(func=cmd_sweep)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from discrl.algorithms import ALGORITHMS, settings_class
 from discrl.cli.common import (
+    CONFIG_HELP,
     TRUST_HELP,
     FolderInUse,
     RunFailed,
@@ -22,6 +23,7 @@ from discrl.cli.common import (
     positive_steps,
     writable_folder,
 )
+from discrl.cli.config_file import apply_config
 from discrl.common.signals import GracefulStop
 from discrl.training.run_folder import RunPaths, config_to_start_over, last_step, write_error
 
@@ -103,15 +105,17 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.resume:
         given = [flag for flag, value in (("--algo", args.algo), ("--env", args.env), ("--seed", args.seed),
                                           ("--timesteps", args.timesteps), ("--set", args.set),
-                                          ("--threads", args.threads), ("--out", args.out)) if value is not None]
+                                          ("--threads", args.threads), ("--out", args.out),
+                                          ("--config", args.config)) if value is not None]
         if given:
             raise UsageError(f"--resume keeps the run's own settings; it takes --stop-after and --no-progress only "
                              f"(given: {' '.join(given)})")
         if not Path(args.resume).is_dir():
             raise UsageError(f"{args.resume} has no {RunPaths(Path('.')).latest} to resume from (no such folder)")
-    elif args.algo is None or args.env is None:
-        raise UsageError("train needs --algo and --env (or --resume RUN)")
-    elif args.trust:
+    apply_config(args, sweep=False)
+    if not args.resume and (args.algo is None or args.env is None):
+        raise UsageError("train needs --algo and --env (or --resume RUN, or --config FILE that names them)")
+    if not args.resume and args.trust:
         raise UsageError("--trust opens the checkpoint of --resume RUN; a new run opens none")
     folder = Path(args.resume or args.out or _default_out(args.algo, args.env, args.seed or 0))
     paths = RunPaths(folder)
@@ -325,6 +329,7 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
     train.add_argument("--stop-after", type=non_negative_steps, default=0, metavar="STEPS",
                        help="stop after STEPS, keeping the learning-rate schedule of --timesteps "
                             "(with --resume: the new total along the run's schedule)")
+    train.add_argument("--config", metavar="FILE", help=CONFIG_HELP)
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.add_argument("--trust", action="store_true", help="with --resume: " + TRUST_HELP)
     train.set_defaults(func=cmd_train)
