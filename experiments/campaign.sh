@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The evidence campaign (issue 18): the paper's decisive runs, in its order of priority, two runs at a
+# The evidence campaign: the paper's decisive runs, in its order of priority, two runs at a
 # time on a 2-core machine (one torch thread each). Every stage is a `discrl sweep`, so running this
 # script again skips what is done and resumes the rest from checkpoints/latest.pt.
 #
@@ -127,7 +127,7 @@ item1() {
 
 # 2-3. Humanoid-v5 and HumanoidStandup-v5, the 10M schedule to the end: DISC and PPO, seed 0. One sweep, so
 # that one task's runs start as the other's free a core; the folder keeps the name it had when it held
-# Humanoid's runs only. The issue's order, Humanoid first, except on a CPU with AVX512: there a rerun of
+# Humanoid's runs only. The priority order, Humanoid first, except on a CPU with AVX512: there a rerun of
 # Humanoid repeats the committed rows (made on AVX512 machines since lost) exactly, so HumanoidStandup goes
 # first; elsewhere (AVX2) Humanoid's rerun is another trajectory, and the ablations' DISC run on their kernels.
 # TEN_M_ENVS overrides the order; CPUINFO (default /proc/cpuinfo) is the file that names the CPU's flags.
@@ -171,8 +171,8 @@ item6() {
   ablation ppo_rawactions clip_actions=false 0 ppo
   together
 }
-# 7-9. Three seeds everywhere (issue 48): seeds 1 and 2 of DISC and PPO at the paper's budgets, in the issue's
-# order: the 10M-step tasks first (Humanoid-v5, the headline, before HumanoidStandup-v5), into the folder that
+# 7-9. Three seeds everywhere: seeds 1 and 2 of DISC and PPO at the paper's budgets, in order of
+# priority: the 10M-step tasks first (Humanoid-v5, the headline, before HumanoidStandup-v5), into the folder that
 # holds their seed 0 so that the report pools them; then the BipedalWalkers; then seed 2 of the three tasks that
 # have seeds 0 and 1 elsewhere (docs/results/runs, docs/results/cheetah, campaign/ant). One sweep a stage, so that
 # a run starts as another frees a core.

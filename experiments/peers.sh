@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 16's runs: Hopper-v5 and Humanoid-v5, seed 0, 300k steps each, for DISC, PPO and the five SB3
+# The peers' runs: Hopper-v5 and Humanoid-v5, seed 0, 300k steps each, for DISC, PPO and the five SB3
 # peers, one run at a time (--jobs 1; beside the evidence campaign's two runs on a 2-core machine).
 # Each algorithm group (on-policy, then off-policy) of each task is a `discrl sweep`, so running this script
 # again skips what is done and resumes the rest.
