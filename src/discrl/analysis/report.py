@@ -1,5 +1,5 @@
 """``discrl report``: the paper's Table 1 and aggregate statistics from any folder of runs, with the
-statistics said (issue 17; figures of the diagnostics and docs/results.md's regeneration to follow).
+statistics said.
 
 Per group of runs (one task, algorithm and settings; the seeds):
 - the steps: where the seeds' common grid ends (the shortest seed's last evaluation), and the longest
@@ -12,7 +12,7 @@ Per group of runs (one task, algorithm and settings; the seeds):
 - the final return: each seed's mean of its last 10 evaluations, averaged, with the sample std;
 - the first step at which the seeds' mean 10-point average reached the paper's PPO figure;
 - beside the table, for each task with DISC and PPO: the first step at which DISC's reached PPO's
-  max average return (issue 18's "steps at which DISC first passed PPO's best").
+  max average return (the steps at which DISC first passed PPO's best).
 Across tasks, per algorithm: the interquartile mean of each run's final return normalised by the
 paper's PPO figure for its task, with a 95% stratified bootstrap interval, and the probability
 that a DISC run improves on a PPO run with its interval (``discrl.analysis.aggregate``), and per task the steps

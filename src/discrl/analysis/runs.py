@@ -25,7 +25,7 @@ __all__ = [
     "paper_figure", "wall_time", "paper_ppo", "schedule_of", "schedule_label",
 ]
 
-# The paper's Table 1 (max average return, v1 tasks, 5 seeds, the budgets of envs.PAPER_TASKS), by today's id.
+# The paper's Table 1 (max average return, v1 tasks, 5 seeds, the budgets of envs.PAPER_TASKS), by the current task id.
 _TABLE1_COLUMNS = ("DISC", "PPO", "PPO-AMBER (eps_b=0.1)", "PPO-AMBER (eps_b=0.2)")
 PAPER_TABLE1: dict[str, dict[str, str]] = {
     env: dict(zip(_TABLE1_COLUMNS, values, strict=True))
@@ -42,7 +42,7 @@ PAPER_TABLE1: dict[str, dict[str, str]] = {
 }
 
 
-# The paper's Table 2 (max average return, v1 tasks), by today's id; ACKTR, Trust-PCL and SQL have no maintained
+# The paper's Table 2 (max average return, v1 tasks), by the current task id; ACKTR, Trust-PCL and SQL have no maintained
 # PyTorch implementation to run, so their columns can only ever hold the paper's figures.
 TABLE2_COLUMNS = ("DISC", "DDPG", "TRPO", "ACKTR", "Trust-PCL", "SQL", "TD3", "SAC")
 PAPER_TABLE2: dict[str, dict[str, float]] = {

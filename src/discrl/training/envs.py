@@ -18,7 +18,7 @@ __all__ = [
     "registration", "PAPER_TASKS",
 ]
 
-# The paper's tasks in today's versions (SPEC section 5), with the paper's budgets.
+# The paper's tasks in their current versions (SPEC section 5), with the paper's budgets.
 PAPER_TASKS: dict[str, int] = {
     "Hopper-v5": 1_000_000,
     "Walker2d-v5": 1_000_000,
