@@ -132,8 +132,9 @@ def run_status(run: Path, now: float | None = None) -> RunStatus:
     steps = int(float(rows[-1]["global_step"])) if rows else 0
     # where the sweep, or train's --stop-after (config.json's target; older folders have none), stops it
     target = _sweep_target(run) or config.get("target_timesteps") or config.get("schedule_timesteps")
-    # a peer (SB3's learn) stops at its target exactly (ours overshoot to a whole iteration); one made before
-    # the final partial row existed has no row for the steps after its last whole row: done at that row, as one with the row
+    # a peer (SB3's learn) stops at its target exactly (ours overshoot to a whole iteration); one made
+    # before the final partial row existed has no row for the steps after its last whole row: done at that row, as one
+    # with the row
     n_steps = config.get("settings", {}).get("n_steps") or (rows[0]["global_step"] if rows else 0)
     spacing = int(float(n_steps)) if str(config.get("algo", "")).startswith("sb3-") else 0
     last_row_due = target - target % spacing if target and spacing else target
