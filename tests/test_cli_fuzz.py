@@ -1,4 +1,4 @@
-"""Property-based tests of the command line's refusals (issue 14): random invalid ``--set`` values,
+"""Property-based tests of the command line's refusals: random invalid ``--set`` values,
 env ids and argument lists always give one line on stderr, exit status 2, no traceback and no run
 folder left behind."""
 

@@ -1,4 +1,4 @@
-"""The peers (issue 16): each SB3 algorithm through ``discrl train`` writes a complete run folder under
+"""The peers: each SB3 algorithm through ``discrl train`` writes a complete run folder under
 the paper's protocol, resumes after SIGKILL (the off-policy replay buffer included), and sits in
 ``discrl table`` beside a DISC run; a bad setting is one line and exit status 2."""
 

@@ -1,4 +1,4 @@
-"""Issue 14: a run killed at any moment resumes bit-identical to one never interrupted; damaged
+"""Reliability: a run killed at any moment resumes bit-identical to one never interrupted; damaged
 checkpoints are caught; environment faults end a run with the error written down.
 
 The kill points are drawn at random on every run of the suite; the seed is printed (and named in
