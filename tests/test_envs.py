@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -344,3 +346,52 @@ def test_a_reset_that_raises_is_the_environment_s_error(tiny) -> None:
         model.learn(64)
     assert isinstance(caught.value.__cause__, ValueError)
     model.close()
+
+
+def test_a_dict_observation_task_trains_flattened_and_predict_takes_its_dict_observations(
+        tiny, tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    """A Dict observation space is flattened for the normaliser and the networks (Gymnasium's FlattenObservation),
+    in training, evaluation and checkpoints alike; ``predict`` takes the observation as the task gives it."""
+    import os
+    import sys
+
+    from discrl.training.envs import check_task
+
+    data = str(Path(__file__).parent / "data")
+    monkeypatch.syspath_prepend(data)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([data, os.environ.get("PYTHONPATH", "")]))  # the evaluator
+    import dict_env  # noqa: F401 - registers DictPendulum-v0
+
+    model = DISC("dict_env:DictPendulum-v0", seed=0, run_dir=tmp_path / "run", **tiny)
+    assert (model.obs_dim, model.act_dim) == (3, 1)
+    model.learn(128)
+    env = gym.make("DictPendulum-v0")
+    obs, _ = env.reset(seed=1)
+    assert isinstance(obs, dict)
+    flat = np.concatenate([obs["angle"], obs["velocity"]])
+    by_dict = model.predict(obs, deterministic=True)[0]
+    assert by_dict.shape == (1,) and np.array_equal(by_dict, model.predict(flat, deterministic=True)[0])
+    batch = {k: np.stack([v, v]) for k, v in obs.items()}  # as a vectorised environment gives it
+    assert np.array_equal(model.predict(batch, deterministic=True)[0], np.stack([by_dict, by_dict]))
+    assert np.isfinite(model.evaluate(1)[0])
+    model.save(tmp_path / "dict.pt")
+    model.close()
+    loaded = DISC.load(tmp_path / "dict.pt")
+    assert np.array_equal(loaded.predict(obs, deterministic=True)[0], by_dict)
+    loaded.close()
+    assert sys.modules["dict_env"].DictObservation  # the task's module, as the user's would be
+
+    class ImageObservation(gym.ObservationWrapper):
+        def __init__(self, env: gym.Env) -> None:
+            super().__init__(env)
+            self.observation_space = spaces.Box(0.0, 1.0, (4, 4), np.float32)
+
+        def observation(self, observation):  # noqa: ANN001, ANN201
+            return np.zeros((4, 4), np.float32)
+
+    gym.register("ImagePendulum-v0", entry_point=lambda **kw: ImageObservation(gym.make("Pendulum-v1", **kw)))
+    try:
+        with pytest.raises(EnvError, match=r"is not a flat Box \(a Box of shape \(n,\), or a Dict or Tuple"):
+            check_task("ImagePendulum-v0", model.settings)
+    finally:
+        del gym.registry["ImagePendulum-v0"]

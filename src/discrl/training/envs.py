@@ -14,8 +14,8 @@ from gymnasium import spaces
 from discrl.common.config import Settings, SettingsError
 
 __all__ = [
-    "EnvError", "EnvFailure", "make_env", "check_env_id", "check_envpool", "check_task", "TaskSpaces", "episode_limit",
-    "registration", "PAPER_TASKS",
+    "EnvError", "EnvFailure", "make_env", "flat_observation", "FLATTENED", "check_env_id", "check_envpool",
+    "check_task", "TaskSpaces", "episode_limit", "registration", "PAPER_TASKS",
 ]
 
 # The paper's tasks in their current versions (SPEC section 5), with the paper's budgets.
@@ -58,10 +58,34 @@ def _registered(env_id: str) -> tuple[str, dict[str, Any]]:
     return _ALIASES.get(env_id, (env_id, {}))
 
 
+FLATTENED = (spaces.Dict, spaces.Tuple)  # observation spaces the networks see flattened (FlattenObservation)
+
+
 def make_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> gym.Env:
-    """``gymnasium.make(env_id, **env_kwargs)``, aliases resolved."""
+    """``gymnasium.make(env_id, **env_kwargs)``, aliases resolved; a Dict or Tuple observation space flattened
+    into one vector by Gymnasium's ``FlattenObservation`` (the normaliser and the networks work on it)."""
     base, kwargs = _registered(env_id)
-    return gym.make(base, **{**kwargs, **(env_kwargs or {})})
+    env = gym.make(base, **{**kwargs, **(env_kwargs or {})})
+    if isinstance(env.observation_space, FLATTENED):
+        env = gym.wrappers.FlattenObservation(env)
+    return env
+
+
+def flat_observation(space: spaces.Space | None, observation: Any) -> Any:
+    """An observation as the networks see it: one of a Dict or Tuple ``space`` (or a batch of them, as a
+    vectorised environment gives a Dict: each entry with a leading axis) flattened as ``FlattenObservation``
+    does; anything else as it is."""
+    if space is None or not isinstance(observation, (Mapping, tuple, list)):
+        return observation
+    if isinstance(space, spaces.Dict) and isinstance(observation, Mapping):
+        first = next(iter(space.spaces))
+        leaf = np.asarray(observation[first])
+        if leaf.ndim == len(space[first].shape or ()) + 1:  # a batch
+            return np.stack([spaces.flatten(space, {k: np.asarray(v)[i] for k, v in observation.items()})
+                             for i in range(leaf.shape[0])])
+    if isinstance(observation, list) and not isinstance(space, spaces.Tuple):  # a list of observations
+        return np.stack([spaces.flatten(space, o) for o in observation])
+    return spaces.flatten(space, observation)
 
 
 class TaskSpaces(NamedTuple):
@@ -71,6 +95,7 @@ class TaskSpaces(NamedTuple):
     act_dim: int
     low: np.ndarray
     high: np.ndarray
+    raw_observation: spaces.Space | None = None  # a Dict or Tuple space that the networks see flattened
 
 
 def _checked_spaces(env_id: str, env_kwargs: Mapping[str, Any] | None) -> TaskSpaces:
@@ -92,8 +117,10 @@ def _checked_spaces(env_id: str, env_kwargs: Mapping[str, Any] | None) -> TaskSp
             raise EnvError(f"{env_id}: action space {act} holds {act.dtype} numbers; the Gaussian policy's actions "
                            f"are real numbers (need a float Box)")
         if not isinstance(obs, spaces.Box) or len(obs.shape) != 1:
-            raise EnvError(f"{env_id}: observation space {obs} is not a flat Box")
-        return TaskSpaces(int(obs.shape[0]), int(act.shape[0]), act.low, act.high)
+            raise EnvError(f"{env_id}: observation space {obs} is not a flat Box (a Box of shape (n,), or a Dict or "
+                           f"Tuple of spaces, which is flattened; wrap an image task in your own encoder)")
+        raw = env.env.observation_space if isinstance(env, gym.wrappers.FlattenObservation) else None
+        return TaskSpaces(int(obs.shape[0]), int(act.shape[0]), act.low, act.high, raw)
     finally:
         env.close()
 

@@ -35,7 +35,7 @@ from discrl.training.checks import (
     warn_of_a_one_sided_action_space,
     warn_of_the_evaluation_cap,
 )
-from discrl.training.envs import EnvFailure, check_task
+from discrl.training.envs import EnvFailure, check_task, flat_observation
 from discrl.training.evaluation import EvalResult, FrozenPolicy, refuse_non_finite_observation
 from discrl.training.observers import ObservedLoop
 from discrl.training.persistence import TrainerState
@@ -85,6 +85,7 @@ class Trainer(TrainerState, ObservedLoop):
         self.obs_dim, self.act_dim = task.obs_dim, task.act_dim
         warn_of_the_evaluation_cap(env, s)
         self._action_bounds = task.low, task.high  # for predict
+        self._raw_observation = task.raw_observation  # a Dict or Tuple space: predict flattens its observations
         warn_of_a_one_sided_action_space(env, *self._action_bounds)
         self.device = torch.device(s.device)
         self._max_threads = s.torch_threads or available_threads()
@@ -308,8 +309,9 @@ class Trainer(TrainerState, ObservedLoop):
     ) -> tuple[np.ndarray, Any]:
         """Stable-Baselines3's ``predict``: raw observation(s) in, clipped action(s) and ``state`` out.
 
-        A non-finite observation raises ``ValueError``, as training stops on one, instead of a NaN action."""
-        obs = np.asarray(observation, dtype=np.float32)
+        A Dict or Tuple observation is taken as the environment gives it. A non-finite observation raises
+        ``ValueError``, as training stops on one, instead of a NaN action."""
+        obs = np.asarray(flat_observation(self._raw_observation, observation), dtype=np.float32)
         if obs.ndim not in (1, 2) or obs.shape[-1] != self.obs_dim:
             raise ValueError(f"observation: expected shape ({self.obs_dim},) or (N, {self.obs_dim}) for {self.env_id}; "
                              f"got {obs.shape}")
