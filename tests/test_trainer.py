@@ -210,8 +210,9 @@ def test_what_the_constructor_cannot_use_is_said_in_one_clear_error(tiny) -> Non
         PPO("Pendulum-v1", wat=1)
     with pytest.raises(SettingsError, match="PPOSettings are ppo's, not disc's"):
         DISC("Pendulum-v1", settings=PPOSettings())
-    with pytest.raises(TypeError, match="a Gymnasium id such as 'Hopper-v5', not a TimeLimit"):
-        PPO(gym.make("Pendulum-v1"), **tiny)
+    with pytest.raises(TypeError, match="a Gymnasium id such as 'Hopper-v5', a gymnasium.Env, or a callable that "
+                                        "returns one; not a dict"):
+        PPO({"id": "Pendulum-v1"}, **tiny)
     with pytest.raises(TypeError, match="use DISC, PPO or PPOAMBER, or give settings="):
         Trainer("Pendulum-v1")
     model = PPO("Pendulum-v1", seed=0, **tiny)

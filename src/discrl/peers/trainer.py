@@ -36,6 +36,7 @@ from discrl.peers.sb3_state import (
 from discrl.training.background import Evaluations, refuse_training_in_a_spawned_import
 from discrl.training.callbacks import CallbackLike
 from discrl.training.checkpoint import write_checkpoint
+from discrl.training.env_objects import as_env_id
 from discrl.training.envs import check_task, make_env
 from discrl.training.evaluation import refuse_non_finite_observation
 from discrl.training.folder_checks import checkpoint_at
@@ -136,13 +137,13 @@ class PeerTrainer(ObservedLoop):
 
     settings_cls: ClassVar[type[PeerSettings]] = PeerSettings
 
-    def __init__(self, env: str, seed: int | None = None, settings: PeerSettings | None = None,
+    def __init__(self, env: Any, seed: int | None = None, settings: PeerSettings | None = None,
                  run_dir: str | Path | None = None, tensorboard: bool = True, **overrides: Any) -> None:
         if settings is None:
             raise SettingsError("a peer is built from its settings: PeerTrainer(env, settings=...)")
         settings = settings.replace(**overrides) if overrides else settings
         self.settings = settings.replace(seed=seed) if seed is not None else settings
-        self.env_id = env
+        self.env_id = env = as_env_id(env)  # an environment object or factory: an id of its own
         task = check_task(env, self.settings)
         self.obs_dim, self.act_dim = task.obs_dim, task.act_dim
         self.hyperparams = {**zoo_hyperparams(self.settings.algo, env), **self.settings.hyperparams}

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from discrl.common.signals import sigint_ignored
+from discrl.training.env_objects import factory_blob, register_blob
 from discrl.training.envs import EnvFailure, registration
 from discrl.training.evaluation import (
     EpisodeOutcome,
@@ -69,7 +70,7 @@ def child_slots(episodes: int) -> int:
 
 
 def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int, claims: _Claims,
-            env_kwargs: dict[str, Any], parents: str) -> None:
+            env_kwargs: dict[str, Any], parents: str, factory: bytes | None = None) -> None:
     """Child process: for each ``(ticket, slot, policy, seed)`` received, run the episodes it can claim
     and send ``(ticket, {episode: outcome}, error)`` back; ``(None, None, why)`` first, and end, where
     it cannot build the task as the parent does (``parents``: the parent's ``registration``).
@@ -82,6 +83,8 @@ def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int
         with contextlib.suppress(OSError):
             os.nice(niceness)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C is the trainer's to handle; EOF ends us
+    if factory is not None:  # an environment object or factory of the trainer's: registered here as there
+        register_blob(env_id, factory)
     evaluator, why = evaluator_as_built_by(parents, env_id, episodes, max_steps, child_slots(episodes), env_kwargs)
     if evaluator is None:
         with contextlib.suppress(OSError):
@@ -153,7 +156,7 @@ class BackgroundEvaluator:
         self._claims = _Claims(ctx, MAX_IN_FLIGHT)
         self._conn, child = ctx.Pipe()
         self._process = ctx.Process(target=_worker, daemon=True, args=(
-            *self._args, child, niceness, self._claims, self._env_kwargs, registration(env_id)))
+            *self._args, child, niceness, self._claims, self._env_kwargs, registration(env_id), factory_blob(env_id)))
         with sigint_ignored():  # inherited through exec, so the child's start-up is covered too
             self._process.start()
         child.close()

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from discrl.common.config import Settings, SettingsError
+from discrl.training.env_objects import as_env_id
 from discrl.training.envs import episode_limit
 
 __all__ = ["SB3_POLICY_NAMES", "warn_of_the_evaluation_cap", "warn_of_a_one_sided_action_space",
@@ -49,11 +50,9 @@ def refuse_a_policy_name(model: str, env: Any, seed: Any) -> None:
                             f"{model}({seed if isinstance(seed, str) else 'Hopper-v5'!r}, seed=0)")
 
 
-def check_env_argument(model: str, env: Any, seed: Any) -> None:
-    """``env`` names a Gymnasium task: an environment object, or Stable-Baselines3's policy name before the
-    task, is refused with what to give instead."""
+def check_env_argument(model: str, env: Any, seed: Any) -> str:
+    """The id of the task ``env`` names: a Gymnasium id, or an environment object or a factory of one
+    (registered under an id of its own, ``env_objects.as_env_id``); Stable-Baselines3's policy name before the
+    task is refused with what to give instead, anything else with a ``TypeError``."""
     refuse_a_policy_name(model, env, seed)
-    if not isinstance(env, str):
-        raise TypeError(f"env: a Gymnasium id such as 'Hopper-v5', not a {type(env).__name__}: discrl makes its "
-                        f"own training and evaluation environments from it (env_kwargs=... for gymnasium.make's "
-                        f"options; a task of your own: register it, or give 'module:EnvId')")
+    return as_env_id(env)

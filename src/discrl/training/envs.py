@@ -12,6 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from discrl.common.config import Settings, SettingsError
+from discrl.training.env_objects import digest
 
 __all__ = [
     "EnvError", "EnvFailure", "make_env", "flat_observation", "FLATTENED", "check_env_id", "check_envpool",
@@ -157,6 +158,8 @@ def registration(env_id: str) -> str:
     """How this process's registry builds ``env_id`` (entry point, keyword arguments, time limit), as text
     that another process compares: one that imported the user's script without running its
     ``if __name__ == "__main__":`` block may hold another registration, or none."""
+    if (fingerprint := digest(env_id)) is not None:
+        return f"an environment object or factory, cloudpickled {fingerprint}"
     base, kwargs = _registered(env_id)
     spec = gym.spec(base)
     entry = spec.entry_point

@@ -68,14 +68,14 @@ class Trainer(TrainerState, ObservedLoop):
 
     def __init__(
         self,
-        env: str,
+        env: Any,
         seed: int | None = None,
         settings: Settings | None = None,
         run_dir: str | Path | None = None,
         tensorboard: bool = True,
         **overrides: Any,
     ) -> None:
-        check_env_argument(type(self).__name__, env, seed)
+        env = check_env_argument(type(self).__name__, env, seed)
         settings = self._settings_to_train(settings, overrides)
         if seed is not None:
             settings = settings.replace(seed=seed)
