@@ -420,6 +420,7 @@ def test_every_committed_campaign_checkpoint_opens_without_trust_as_format_4(pat
     assert (state["algo"], state["env_id"], f"s{state['settings']['seed']}") == (algo, env_id, seed)
 
 
-def test_the_campaign_s_four_committed_policies_are_there() -> None:
-    assert [p.parent.parent.name for p in CAMPAIGN] == ["disc_Humanoid-v5_s0", "disc_HumanoidStandup-v5_s0",
-                                                         "ppo_Humanoid-v5_s0", "ppo_HumanoidStandup-v5_s0"]
+def test_the_campaign_s_ten_million_step_seed_0_policies_are_committed() -> None:
+    names = {p.parent.parent.name for p in CAMPAIGN}  # more seeds join as the campaign goes on
+    assert {"disc_Humanoid-v5_s0", "disc_HumanoidStandup-v5_s0", "ppo_Humanoid-v5_s0",
+            "ppo_HumanoidStandup-v5_s0"} <= names
