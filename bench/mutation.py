@@ -58,9 +58,20 @@ MODULES: dict[str, list[str]] = {
     "resample": ["tests/test_resample.py",
                  "--deselect", "tests/test_resample.py::test_a_packed_run_goes_on_bit_identical_elsewhere",
                  "--deselect", "tests/test_resample.py::test_pack_refusals_are_one_line"],
-    # the run-folder reader
-    "runs": ["tests/test_report.py"],
-    "statistics": ["tests/test_evaluation.py"],
+    # the run-folder reader (without the tests that draw the report's figures, seconds a mutant each)
+    "runs": ["tests/test_report.py", *(arg for name in (
+        "seeds_that_stopped_at_different_steps_name_the_longest_beside_the_common_grid",
+        "the_report_draws_disc_s_variants_of_a_task_side_by_side_as_fig_6_does",
+        "runs_stopped_at_different_steps_also_compare_at_the_common_steps_and_at_any_steps",
+        "the_command_writes_every_file_with_the_aggregate_statistics",
+        "a_seed_run_twice_counts_once_the_longest_and_the_others_are_named",
+        "one_seed_has_no_spread_and_a_maximum_at_the_first_evaluations_is_flagged",
+        "the_common_steps_respect_sparser_grids",
+        "a_report_without_a_task_of_the_paper_says_why_it_has_no_iqm")
+        for arg in ("--deselect", f"tests/test_report.py::test_{name}"))],
+    # its own tests and those of test_evaluation.py that call it (the rest start evaluation processes, minutes)
+    "statistics": ["tests/test_statistics.py", "tests/test_evaluation.py::test_moving_average_is_trailing",
+                   "tests/test_evaluation.py::test_max_average_return_on_a_common_grid"],
     "aggregate": ["tests/test_aggregate.py"],
 }
 
