@@ -136,6 +136,40 @@ def test_the_new_file_reaches_the_disk_before_it_replaces_the_old_one_and_leaves
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.json"]
 
 
+@pytest.mark.parametrize("failure", [OSError(28, "No space left on device"), KeyboardInterrupt()],
+                         ids=["full disk", "interrupt"])
+def test_a_write_that_fails_halfway_keeps_the_old_file_raises_and_leaves_no_temporary(
+        failure: BaseException, tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    m = Manifest(tmp_path, "local")
+    m.add("a")
+    before = (tmp_path / "sweep.json").read_text()
+
+    def dump_half_then_fail(obj, f, **kwargs) -> None:  # noqa: ANN001, ANN003
+        f.write(json.dumps(obj, **kwargs)[:20])
+        raise failure
+
+    monkeypatch.setattr(manifest_module.json, "dump", dump_half_then_fail)
+    with pytest.raises(type(failure)):
+        m.update("a", state="running")
+    assert (tmp_path / "sweep.json").read_text() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.json"]
+
+
+def test_a_temporary_file_that_cannot_be_created_is_reported_as_such(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    m = Manifest(tmp_path, "local")
+    m.add("a")
+
+    def refuse(self: Path, *args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "open", refuse)
+    with pytest.raises(PermissionError):  # not the FileNotFoundError of removing a file never made
+        m.update("a", state="running")
+    monkeypatch.undo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.json"]
+    assert Manifest.read(tmp_path)["a"]["state"] == "pending"
+
+
 def test_updates_from_many_threads_at_once_are_all_kept(tmp_path: Path) -> None:
     m = Manifest(tmp_path, "local")
     names = [f"run{i}" for i in range(8)]
