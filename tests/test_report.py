@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from discrl.analysis import runs as runs_module
 from discrl.analysis.report import full_window_average, group_by_settings, summarize_group, write_report
 from discrl.cli import main
 
@@ -446,3 +447,248 @@ def test_the_report_draws_disc_s_variants_of_a_task_side_by_side_as_fig_6_does(t
     (panel,) = drawn["Hopper-v5_ablations.png"]
     assert panel["title"] == "Hopper-v5: DISC and its variants"
     assert panel["legend"] == ["DISC (2 seeds)", "DISC (batch_eps=0.3) (1 seed)"]  # DISC's only, not PPO's
+
+
+def _run_before_schedules_were_recorded(root: Path, lrs: list[float | str], env: str = "Hopper-v5",
+                                        **settings: float) -> Path:
+    """A run folder whose config.json has no schedule_timesteps, with the lr of each metrics row."""
+    run = root / "old"
+    run.mkdir(parents=True)
+    settings = {"seed": 0, "n_steps": 2048, "num_envs": 1, "lr": 3e-4, **settings}
+    (run / "config.json").write_text(json.dumps({"algo": "disc", "env_id": env, "settings": settings}))
+    with (run / "metrics.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["iteration", "global_step", "wall_time", "lr"])
+        for i, lr in enumerate(lrs, 1):
+            writer.writerow([i, i * 2048, float(i), lr])
+    return run
+
+
+@pytest.mark.parametrize(("n_steps", "num_envs"), [(2048, 1), (512, 4)])
+def test_the_schedule_of_a_run_that_did_not_record_it_is_read_off_its_second_lr(tmp_path: Path, n_steps: int,
+                                                                                num_envs: int) -> None:
+    from discrl.analysis.runs import schedule_label, schedule_of
+
+    # the lr anneals linearly to zero over K iterations: after one, lr (1 - 1/K); K = 73 here
+    run = _run_before_schedules_were_recorded(tmp_path, [3e-4, 3e-4 * (1 - 1 / 73), 3e-4 * (1 - 2 / 73)],
+                                              n_steps=n_steps, num_envs=num_envs)
+    assert schedule_of(run) == 73 * 2048
+    assert schedule_label(run) == "0.15M"
+
+
+@pytest.mark.parametrize("lrs", [[3e-4], [3e-4, ""], [3e-4, 3e-4], [3e-4, 1e-4], [3e-4, 0.5e-4], [3e-4, 4e-4]],
+                         ids=["one row", "no lr", "constant lr", "at the floor", "below the floor", "rising lr"])
+def test_a_schedule_that_cannot_be_read_off_the_lr_is_the_task_s_budget(tmp_path: Path, lrs: list) -> None:
+    from discrl.analysis.runs import schedule_of
+
+    assert schedule_of(_run_before_schedules_were_recorded(tmp_path, lrs)) == 1_000_000  # Hopper's budget
+    assert schedule_of(_run_before_schedules_were_recorded(tmp_path / "other", lrs, env="Pendulum-v1")) == 1_000_000
+
+
+def test_the_lr_floor_a_run_set_is_the_one_its_schedule_is_read_above(tmp_path: Path) -> None:
+    from discrl.analysis.runs import schedule_of
+
+    lrs = [1.05e-4, 1.05e-4 * (1 - 1 / 20)]  # K = 20, its second lr below the default floor of 1e-4
+    assert schedule_of(_run_before_schedules_were_recorded(tmp_path / "own", lrs, lr=1.05e-4, lr_min=1e-5)) \
+        == 20 * 2048
+    assert schedule_of(_run_before_schedules_were_recorded(tmp_path / "default", lrs, lr=1.05e-4)) == 1_000_000
+    # K = 3 over a floor of 2e-4: its second lr is at the floor already
+    run = _run_before_schedules_were_recorded(tmp_path / "floor", [3e-4, 2e-4], lr_min=2e-4)
+    assert schedule_of(run) == 1_000_000
+
+
+def test_a_peer_run_without_an_lr_setting_has_the_task_s_budget(tmp_path: Path) -> None:
+    from discrl.analysis.runs import schedule_of
+
+    run = _run_before_schedules_were_recorded(tmp_path, [3e-4, 2e-4])
+    config = json.loads((run / "config.json").read_text())
+    del config["settings"]["lr"]
+    (run / "config.json").write_text(json.dumps(config))
+    assert schedule_of(run) == 1_000_000
+
+
+def _configured(root: Path, name: str, algo: str, env: str, schedule: int | None = 1_000_000, seed: int = 0,
+                points: list[tuple[int, float]] | None = None, **settings: object) -> Path:
+    """A run folder of ``algo``'s default settings but ``settings``, with its schedule recorded unless None."""
+    from discrl.algorithms import ALGORITHMS
+
+    run = _run(root, name, algo, env, seed, points or [(100 * k, float(k)) for k in range(1, 4)])
+    config = json.loads((run / "config.json").read_text())
+    defaults = ALGORITHMS[algo]().to_dict() if algo in ALGORITHMS else {}
+    config["settings"] = {**defaults, "seed": seed, **settings}
+    if schedule is None:
+        del config["schedule_timesteps"]
+    else:
+        config["schedule_timesteps"] = schedule
+    (run / "config.json").write_text(json.dumps(config))
+    return run
+
+
+def test_a_run_s_label_names_amber_s_eps_b_and_its_task_s_keyword_arguments_in_key_order(tmp_path: Path) -> None:
+    from discrl.analysis.runs import run_label
+
+    amber = _configured(tmp_path, "amber", "ppo-amber", "Hopper-v5", batch_eps=0.2,
+                        env_kwargs={"reset_noise_scale": 0.1, "ctrl_cost_weight": 0.01})
+    assert run_label(amber) == ('Hopper-v5 {"ctrl_cost_weight": 0.01, "reset_noise_scale": 0.1}',
+                                "PPO-AMBER (eps_b=0.2)")
+    assert run_label(_configured(tmp_path, "disc", "disc", "Hopper-v5", env_kwargs={})) == ("Hopper-v5", "DISC")
+    assert run_label(_configured(tmp_path, "other", "my-algo", "Hopper-v5")) == ("Hopper-v5", "my-algo")
+
+
+def test_a_group_s_note_leaves_out_what_its_label_shows_and_the_evaluation_cadence(tmp_path: Path) -> None:
+    amber = _configured(tmp_path, "amber", "ppo-amber", "Hopper-v5", batch_eps=0.2, eval_interval=7,
+                        env_kwargs={"ctrl_cost_weight": 0.01})
+    disc = _configured(tmp_path, "disc", "disc", "Hopper-v5", batch_eps=0.3, eval_interval=7)
+    other = _configured(tmp_path, "other", "my-algo", "Hopper-v5")  # an algorithm this discrl does not know
+    pendulum = _configured(tmp_path, "pendulum", "ppo", "Pendulum-v1")  # 1M: the budget of a task outside the paper
+    assert set(group_by_settings([amber, disc, other, pendulum])) == {
+        ('Hopper-v5 {"ctrl_cost_weight": 0.01}', "PPO-AMBER (eps_b=0.2)"), ("Hopper-v5", "DISC (batch_eps=0.3)"),
+        ("Hopper-v5", "my-algo"), ("Pendulum-v1", "PPO")}
+
+
+def test_a_group_of_a_run_that_did_not_record_its_schedule_names_the_one_read_off_its_lr(tmp_path: Path) -> None:
+    run = _run_before_schedules_were_recorded(tmp_path, [3e-4, 3e-4 * (1 - 1 / 73)])
+    with (run / "eval.csv").open("w") as f:
+        f.write("global_step,iteration,eval_return,episode_returns\n2048,1,5.0,5.0\n")
+    assert set(group_by_settings([run])) == {("Hopper-v5", "DISC (schedule 0.15M)")}
+
+
+@pytest.mark.parametrize(("env", "settings", "recorded", "schedule"), [
+    ("Hopper-v5", {"n_steps": 2048, "num_envs": 1}, 999_500, 1_000_000),  # 488 iterations, as 1M has
+    ("Hopper-v5", {}, 999_500, 1_000_000),  # a peer's: 2,048 steps an iteration
+    ("Hopper-v5", {}, 1_002_000, 1_002_000),  # 489 iterations
+    ("Hopper-v5", {"n_steps": 1024, "num_envs": 1}, 1_000_900, 1_000_900),  # 977 iterations of 1,024, not 976
+    ("Hopper-v5", {"n_steps": 2048, "num_envs": 2}, 1_002_000, 1_000_000),  # 244 iterations of 4,096
+    ("HalfCheetah-v5", {}, 2_999_500, 3_000_000),  # its budget is 3M
+    ("Pendulum-v1", {"n_steps": 101, "num_envs": 1}, 999_950, 1_000_000),  # 9,900 iterations, as 1M has
+], ids=["paper settings", "peer", "one more iteration", "half the steps", "two envs", "3M budget", "other task"])
+def test_a_recorded_schedule_that_anneals_as_the_task_s_budget_is_the_budget(tmp_path: Path, env: str,
+                                                                             settings: dict, recorded: int,
+                                                                             schedule: int) -> None:
+    from discrl.analysis.runs import schedule_of
+
+    run = _run(tmp_path, "r", "sb3-sac", env, 0, [(100, 1.0)], schedule=recorded)
+    config = json.loads((run / "config.json").read_text())
+    config["settings"] = {"seed": 0, **settings}
+    (run / "config.json").write_text(json.dumps(config))
+    assert schedule_of(run) == schedule
+
+
+@pytest.mark.parametrize(("schedule", "label"), [(99_999, "99,999"), (100_000, "0.1M"), (1_050_001, "1.1M"),
+                                                 (2_000_000, "2M")])
+def test_a_schedule_is_spelt_to_two_significant_digits_from_100_000_steps(tmp_path: Path, schedule: int,
+                                                                           label: str) -> None:
+    from discrl.analysis.runs import schedule_label
+
+    assert schedule_label(_configured(tmp_path, "r", "ppo", "Pendulum-v1", schedule=schedule)) == label
+
+
+def test_the_paper_s_figure_is_given_for_its_settings_at_its_budget_only(tmp_path: Path) -> None:
+    from discrl.analysis.runs import paper_figure
+
+    def figure(algo: str, schedule: int | None = 1_000_000, env: str = "Hopper-v5", **settings: object) -> str | None:
+        return paper_figure(_configured(tmp_path / str(len(list(tmp_path.iterdir()))), "r", algo, env, schedule,
+                                        **settings))
+
+    assert figure("disc") == "3570.40 ± 227.53 (1M)"
+    assert figure("disc", eval_interval=7) == "3570.40 ± 227.53 (1M)"  # evaluated more sparsely: the same curve
+    assert figure("disc", schedule=None) == "3570.40 ± 227.53 (1M)"  # from before schedules were recorded
+    assert figure("disc", schedule=500_000) is None
+    assert figure("disc", batch_eps=0.3) is None  # DISC's batch_eps is one of its settings
+    assert figure("disc", clip_eps=0.8) is None
+    assert figure("ppo-amber", batch_eps=0.2) == "2445.57 (1M)"  # Table 1 has eps_b = 0.1 and 0.2
+    assert figure("sb3-sac") == "3322.59 (1M)"  # a peer's figure is in Table 2
+    assert figure("sb3-sac", env="HalfCheetah-v5", schedule=3_000_000) == "14817.63 (3M)"
+    assert figure("sb3-ppo") is None  # PPO (SB3) has no column of its own
+    assert figure("my-algo") is None
+
+
+def test_a_peer_s_paper_column_is_its_algorithm_s_and_ours_are_their_labels() -> None:
+    from discrl.analysis.runs import paper_column
+
+    assert [paper_column(label) for label in ("SAC (SB3)", "TRPO (sb3-contrib)", "DISC", "PPO (SB3)", "other")] \
+        == ["SAC", "TRPO", "DISC", "PPO (SB3)", "other"]
+
+
+def test_wall_time_is_that_of_the_last_metrics_row_at_or_before_the_steps(tmp_path: Path) -> None:
+    from discrl.analysis.runs import wall_time
+
+    run = _run(tmp_path, "r", "disc", "Pendulum-v1", 0, [(100, 1.0), (200, 2.0), (300, 3.0)])
+    with (run / "metrics.csv").open("w", newline="") as f:
+        f.write("iteration,global_step,wall_time,lr\n1,100,10.5,3e-4\n2,200,20.5,3e-4\n3,300,,3e-4\n4,400,40.5,\n")
+    assert wall_time(run) == 40.5
+    assert wall_time(run, at_steps=200) == 20.5
+    assert wall_time(run, at_steps=350) == 20.5  # the row at 300 has no wall time
+    assert math.isnan(wall_time(run, at_steps=50))
+
+
+def test_rows_with_an_empty_cell_in_a_column_read_are_skipped(tmp_path: Path) -> None:
+    from discrl.analysis.runs import read_eval, read_metrics
+
+    run = _run(tmp_path, "r", "disc", "Pendulum-v1", 0, [(100, 1.0)])
+    (run / "eval.csv").write_text("global_step,iteration,eval_return,episode_returns\n"
+                                  "100,1,1.5,1.5\n200,2,,\n300,3,3.5,3.5\n")
+    steps, returns = read_eval(run)
+    assert steps.tolist() == [100.0, 300.0] and returns.tolist() == [1.5, 3.5]
+    (run / "metrics.csv").write_text("iteration,global_step,wall_time,lr\n1,100,1.0,\n2,200,2.0,3e-4\n")
+    steps, lrs = read_metrics(run, "lr")
+    assert steps.tolist() == [200.0] and lrs.tolist() == [3e-4]
+
+
+def test_find_runs_takes_every_path_and_a_run_folder_given_is_that_run_alone(tmp_path: Path) -> None:
+    from discrl.analysis.runs import find_runs
+
+    a = _run(tmp_path, "a", "disc", "Pendulum-v1", 0, [(100, 1.0)])
+    b = _run(tmp_path, "b", "disc", "Pendulum-v1", 1, [(100, 1.0)])
+    _run(a, "copy", "disc", "Pendulum-v1", 2, [(100, 1.0)])  # a run folder kept inside another
+    assert find_runs([a, b]) == [a, b]
+    assert find_runs([b, a]) == [b, a]
+    assert find_runs([tmp_path]) == [a, a / "copy", b]
+
+
+def test_a_seed_run_again_counts_once_the_longest_the_first_on_a_tie_with_one_warning(tmp_path: Path) -> None:
+    def seed_run(name: str, seed: int, steps: list[int], returns: list[float] | None = None) -> Path:
+        returns = returns or [float(len(steps) - i) for i in range(len(steps))]  # falling: the longest ends lowest
+        return _configured(tmp_path, name, "disc", "Pendulum-v1", seed=seed, points=list(zip(steps, returns)))
+
+    # seed 0: b and c reach step 500, b first; a's second evaluation is its latest but not its furthest
+    runs = [seed_run("a", 0, [100, 400, 300]), seed_run("b", 0, [100, 200, 500]), seed_run("c", 0, [500]),
+            seed_run("d", 1, [100, 200, 300]), seed_run("e", 1, [100, 200, 600]), seed_run("f", 2, [100])]
+    with pytest.warns(UserWarning) as caught:
+        groups = group_by_settings(runs)
+        assert group_by_settings(runs) == groups  # a report groups the same runs many times: said once
+    assert groups == {("Pendulum-v1", "DISC"): sorted([runs[1], runs[4], runs[5]])}
+    assert [str(w.message) for w in caught] == [
+        f"Pendulum-v1 DISC, seed 0: 3 runs of it, counted once: the longest (the first on a tie), {runs[1]} "
+        f"(left out: {runs[0]}, {runs[2]})",
+        f"Pendulum-v1 DISC, seed 1: 2 runs of it, counted once: the longest (the first on a tie), {runs[4]} "
+        f"(left out: {runs[3]})"]
+
+
+@pytest.mark.skipif(hasattr(runs_module, "x__warn_once__mutmut_orig"),
+                    reason="mutmut's copy of runs.py calls through trampolines, frames that stacklevel counts")
+def test_the_warning_of_a_seed_run_again_points_at_the_caller_of_group_by_settings(tmp_path: Path) -> None:
+    runs = [_configured(tmp_path, name, "disc", "Pendulum-v1", seed=5) for name in ("a", "b")]
+    with pytest.warns(UserWarning, match="2 runs of it") as caught:
+        group_by_settings(runs)
+    assert [w.filename for w in caught] == [__file__]
+
+
+def test_a_seed_s_run_without_evaluations_counts_as_none_reached(tmp_path: Path) -> None:
+    at_zero = _configured(tmp_path, "a", "disc", "Pendulum-v1", points=[(0, 1.0)])  # evaluated before training
+    empty = _configured(tmp_path, "b", "disc", "Pendulum-v1")
+    (empty / "eval.csv").write_text("global_step,iteration,eval_return,episode_returns\n")
+    with pytest.warns(UserWarning, match="2 runs of it"):
+        assert group_by_settings([at_zero, empty]) == {("Pendulum-v1", "DISC"): [at_zero]}
+    later = _configured(tmp_path, "c", "disc", "Pendulum-v1", seed=1)
+    empty_first = _configured(tmp_path, "d", "disc", "Pendulum-v1", seed=1)
+    (empty_first / "eval.csv").write_text("global_step,iteration,eval_return,episode_returns\n")
+    with pytest.warns(UserWarning, match="2 runs of it"):
+        assert group_by_settings([empty_first, later]) == {("Pendulum-v1", "DISC"): [later]}
+
+
+def test_the_warning_of_a_seed_run_again_points_outside_runs_py(tmp_path: Path) -> None:
+    runs = [_configured(tmp_path, name, "disc", "Pendulum-v1", seed=6) for name in ("a", "b")]
+    with pytest.warns(UserWarning, match="2 runs of it") as caught:
+        group_by_settings(runs)
+    assert [Path(w.filename) == Path(runs_module.__file__) for w in caught] == [False]
