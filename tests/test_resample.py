@@ -316,3 +316,56 @@ def test_cut_after_keeps_the_rows_to_the_iteration_and_leaves_a_file_without_ite
     assert other.read_text() == "global_step,eval_return\n256,1.5\n"
     assert partial.read_text().splitlines() == ["global_step,iteration,eval_return", "256,1,1.5"]
     assert not (tmp_path / "missing.csv").exists()
+
+
+@pytest.mark.parametrize(("state", "packed"), [
+    ({"replay": None, "replay_digests": ["ab"]}, True),
+    ({"replay_digests": ["ab"]}, True),  # no store at all, its digests instead
+    ({"replay": {"capacity": 4, "batches": []}, "replay_digests": ["ab"]}, False),  # a store: sampled already
+    ({"replay": None, "replay_digests": []}, False),  # nothing to sample again
+    ({"replay": None}, False),  # a final.pt: no store, no digests
+], ids=["digests", "no store", "store and digests", "no digests", "final"])
+def test_a_checkpoint_is_packed_when_it_has_digests_in_place_of_a_store(state: dict, packed: bool) -> None:
+    assert is_packed(state) is packed
+
+
+@pytest.mark.parametrize("state", [{"replay": None, "replay_digests": ["ab"]}, {"replay_digests": ["ab"], "algo": "x"}])
+def test_packing_a_packed_checkpoint_gives_it_back_as_it_is(state: dict) -> None:
+    from discrl.training.resample import pack
+
+    assert pack(state) is state
+
+
+def test_a_peer_s_checkpoint_is_refused_for_its_replay_buffer_and_one_without_a_store_for_its_lack() -> None:
+    from discrl.training.resample import PackError, pack
+
+    store = {"capacity": 4, "batches": [{}]}
+    with pytest.raises(PackError, match="sb3-sac is a Stable-Baselines3 peer"):
+        pack({"algo": "sb3-sac", "replay": store})
+    for replay in (None, {"capacity": 4, "batches": []}):
+        with pytest.raises(PackError, match="^it holds no replay store"):
+            pack({"algo": "disc", "replay": replay})
+
+
+def test_a_checkpoint_whose_episodes_cannot_be_put_back_or_whose_log_falls_short_is_refused_with_why() -> None:
+    from discrl.training.resample import PackError, pack
+
+    store = {"capacity": 4, "batches": [{}, {}, {}]}
+    with pytest.raises(PackError, match=r"cannot be put back \(Box2D's world cannot be saved\)"):
+        pack({"algo": "disc", "replay": store, "rollout": None, "rollout_note": "Box2D's world cannot be saved"})
+    with pytest.raises(PackError, match="covers 1 of its 3 stored batches.*train on for 2 more iterations"):
+        pack({"algo": "disc", "replay": store, "rollout": {}, "sampling_log": {"start": {}, "actors": [{}]}})
+
+
+def test_a_logged_actor_is_saved_as_tensors_one_for_its_log_std() -> None:
+    import numpy as np
+    import torch
+
+    from discrl.math.policy import NumpyActor
+
+    actor = NumpyActor([np.ones((3, 2), np.float32)], [np.zeros(2, np.float32)], np.array([-0.5, 0.5]))
+    log = SamplingLog()
+    log.record(actor, start={"rollout": {}})
+    saved = log.state_dict()["actors"][0]
+    assert isinstance(saved["log_std"], torch.Tensor) and saved["log_std"].tolist() == [-0.5, 0.5]
+    assert [w.shape for w in saved["weights"]] == [(3, 2)] and [b.tolist() for b in saved["biases"]] == [[0.0, 0.0]]
