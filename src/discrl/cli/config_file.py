@@ -39,9 +39,9 @@ def _from_run_config(data: dict[str, Any], path: Path) -> dict[str, Any]:
     out: dict[str, Any] = {"algo": data["algo"], "env": data["env_id"], "settings": settings}
     if "seed" in settings:
         out["seed"] = settings.pop("seed")
-    if settings.get("torch_threads"):
-        out["threads"] = settings.pop("torch_threads")
-    settings.pop("torch_threads", None)
+    threads = settings.pop("torch_threads", 0)  # 0: automatic, as when --threads is not given
+    if threads:
+        out["threads"] = threads
     schedule, target = data.get("schedule_timesteps"), data.get("target_timesteps")
     if schedule:
         out["timesteps"] = schedule
