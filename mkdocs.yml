@@ -86,6 +86,7 @@ nav:
       - Ray cluster and Slurm: how-to/cluster.md
       - Make the report: how-to/report.md
       - Film the policy: how-to/videos.md
+      - Track runs in MLflow or W&B: how-to/tracking.md
   - Reference:
       - Command line: reference/cli.md
       - Settings: settings.md

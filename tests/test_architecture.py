@@ -23,6 +23,7 @@ LAYERS: list[set[str]] = [
     {"training"},  # one run: environments, phases, evaluation, observers, run folder, checkpoints, the trainer
     {"peers"},  # Stable-Baselines3's learn under the same protocol and run folder
     {"analysis"},  # reading run folders: groups of seeds, statistics, figures and tables
+    {"trackers"},  # MLflow and W&B as training callbacks
     {"sweeps"},  # many runs: the plan, the local pool, Ray, sweep.json, status
     {"cli"},  # the discrl command
 ]

@@ -3,6 +3,10 @@ background process (the factory travels by cloudpickle), saved and loaded again 
 
 from __future__ import annotations
 
+import csv
+import json
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -88,3 +92,72 @@ def test_a_factory_that_fails_or_gives_no_env_is_refused_in_one_line(env, says: 
     with pytest.raises((EnvError, TypeError), match=says) as refused:
         DISC(env, seed=0, **tiny)
     assert "\n" not in str(refused.value)
+
+
+MODULE = '''
+import gymnasium as gym
+
+BUILT = []
+
+
+def short_pendulum(**kwargs):
+    BUILT.append(1)
+    return gym.wrappers.TimeLimit(gym.make("Pendulum-v1", **kwargs).unwrapped, max_episode_steps=100)
+
+
+class Robot(gym.Wrapper):
+    def __init__(self):
+        super().__init__(gym.make("Pendulum-v1"))
+
+
+def broken():
+    raise RuntimeError("no such robot")
+
+
+def not_an_env():
+    return 3
+'''
+CLI_TINY = ["--set", "n_steps=64", "--set", "epochs=1", "--set", "grad_steps=2", "--set", "minibatch_size=16",
+            "--set", "eval_episodes=2", "--set", "eval_max_steps=400", "--set", "checkpoint_interval=1",
+            "--no-progress"]
+
+
+def _train(cwd: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "discrl.cli", "train", *args], capture_output=True, text=True,
+                          timeout=300, cwd=cwd)
+
+
+def test_env_module_callable_names_a_factory_trained_evaluated_in_the_background_and_resumed(tmp_path: Path) -> None:
+    (tmp_path / "user_tasks.py").write_text(MODULE)
+    done = _train(tmp_path, "--algo", "ppo", "--env", "user_tasks:short_pendulum", "--timesteps", "256",
+                  "--stop-after", "128", "--out", "run", *CLI_TINY, "--set", "eval_async=true")
+    assert done.returncode == 0, done.stderr
+    assert "time limit" not in done.stderr  # the factory's own TimeLimit of 100 steps is read from what it builds
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["env_id"] == "user_tasks:short_pendulum"
+    with (tmp_path / "run" / "eval.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["global_step"] for r in rows] == ["64", "128"]
+    assert all(len(r["episode_returns"].split()) == 2 for r in rows)
+    resumed = _train(tmp_path, "--resume", "run", "--stop-after", "256")
+    assert resumed.returncode == 0, resumed.stderr
+    with (tmp_path / "run" / "metrics.csv").open() as f:
+        assert [r["global_step"] for r in csv.DictReader(f)] == ["64", "128", "192", "256"]
+    klass = _train(tmp_path, "--algo", "disc", "--env", "user_tasks:Robot", "--timesteps", "64", "--out", "robot",
+                   *CLI_TINY)
+    assert klass.returncode == 0, klass.stderr
+
+
+@pytest.mark.parametrize(("name", "says"), [
+    ("broken", "cannot build 'user_tasks:broken': RuntimeError: no such robot"),
+    ("not_an_env", "the factory user_tasks.not_an_env gave a int, not a gymnasium.Env"),
+    ("missing", "'user_tasks' neither registers an environment id 'missing' nor defines a function or class"),
+])
+def test_env_module_callable_that_fails_is_one_line_and_leaves_no_folder(tmp_path: Path, name: str,
+                                                                         says: str) -> None:
+    (tmp_path / "user_tasks.py").write_text(MODULE)
+    done = _train(tmp_path, "--algo", "ppo", "--env", f"user_tasks:{name}", "--out", "run", *CLI_TINY)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("discrl: error: ") and says in lines[0]
+    assert not (tmp_path / "run").exists()

@@ -1,10 +1,10 @@
 """``--config FILE`` for ``train`` and ``sweep``: a run's options kept in a file beside the code, under the
 command line's (an option given on the command line wins; its ``--set`` items come after the file's settings).
 
-A TOML file has the top-level keys ``algo``, ``env``, ``seed``, ``timesteps``, ``stop_after``, ``threads`` and
-``out`` (a sweep's also ``seeds``, ``jobs``, ``backend``, ``address``, ``retries``; its ``algo`` and ``env``
-may be lists), and a ``[settings]`` table with the names of ``--set``. A run's own config.json is read too,
-so a run can be made again from its folder.
+A TOML file has the top-level keys ``algo``, ``env``, ``seed``, ``timesteps``, ``stop_after``, ``threads``,
+``out`` and ``track`` (a tracker's name or a list of them; a sweep's also ``seeds``, ``jobs``, ``backend``,
+``address``, ``retries``; its ``algo`` and ``env`` may be lists), and a ``[settings]`` table with the names
+of ``--set``. A run's own config.json is read too, so a run can be made again from its folder.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ else:  # Python 3.10: the same parser, as a package
 
 __all__ = ["read_config", "apply_config", "TRAIN_KEYS", "SWEEP_KEYS"]
 
-TRAIN_KEYS = ("algo", "env", "seed", "timesteps", "stop_after", "threads", "out", "settings")
+TRAIN_KEYS = ("algo", "env", "seed", "timesteps", "stop_after", "threads", "out", "track", "settings")
 SWEEP_KEYS = (*TRAIN_KEYS, "seeds", "jobs", "backend", "address", "retries")
 _RUN_CONFIG_KEYS = {"algo", "env_id", "settings", "schedule_timesteps", "target_timesteps", "versions"}
 
@@ -84,6 +84,12 @@ def _checked(path: Path, key: str, value: Any) -> Any:
             return readers[key](str(value))
         if key == "seeds":
             return [non_negative(str(v)) for v in (value if isinstance(value, list) else [value])]
+        if key == "track":
+            names = value if isinstance(value, list) else [value]
+            unknown = [v for v in names if v not in ("mlflow", "wandb")]
+            if unknown:
+                raise argparse.ArgumentTypeError(f"unknown tracker {unknown[0]!r} (known: mlflow, wandb)")
+            return [str(v) for v in names]
         if key == "algo":
             from discrl.algorithms import ALGORITHMS
 

@@ -20,13 +20,38 @@ from discrl.cli.config_file import apply_config
 from discrl.training.run_folder import RunPaths
 
 
+def _refuse_bad_input(args: argparse.Namespace) -> None:
+    """Bad settings, a task that cannot be built or a tracker's missing package: refused once, before any run."""
+    from discrl.common.config import SettingsError, parse_overrides
+    from discrl.training.envs import EnvError, check_task
+
+    try:  # refuse bad input once, before any run starts
+        for algo in args.algo:
+            overrides = parse_overrides(args.set or [], settings_class(algo))
+            for key, flag in (("seed", "--seeds"), ("torch_threads", "--threads")):
+                if key in overrides:
+                    raise SettingsError(f"{key}: give it as {flag}")
+            settings = settings_class(algo)(**overrides)
+            if hasattr(settings, "sb3"):  # a peer: its package must be there before any run starts
+                settings.sb3()
+            for env_id in args.env:
+                check_task(env_id, settings)  # as discrl train's trainer will
+    except (SettingsError, EnvError) as exc:
+        raise UsageError(f"{algo}: {exc}") from None
+    if args.track:  # a tracker's package must be there before any run starts
+        from discrl.trackers import TrackerMissing, make_trackers
+
+        try:
+            make_trackers(args.track)
+        except TrackerMissing as exc:
+            raise UsageError(str(exc)) from None
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from discrl.analysis.report import summarize_runs
     from discrl.analysis.runs import read_eval
-    from discrl.common.config import SettingsError, parse_overrides
     from discrl.common.threads import usable_cores
     from discrl.sweeps.sweep import SweepError, plan, run_sweep
-    from discrl.training.envs import EnvError, check_task
 
     apply_config(args, sweep=True)
     missing = [flag for flag, value in (("--algo", args.algo), ("--env", args.env), ("--out", args.out)) if not value]
@@ -42,22 +67,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UsageError("--address is for --backend ray")
     if args.timesteps and args.stop_after > args.timesteps:  # without --timesteps each task's budget caps it
         raise UsageError(f"--stop-after {args.stop_after} is past the schedule of {args.timesteps} steps (--timesteps)")
-    try:  # refuse bad input once, before any run starts
-        for algo in args.algo:
-            overrides = parse_overrides(args.set or [], settings_class(algo))
-            for key, flag in (("seed", "--seeds"), ("torch_threads", "--threads")):
-                if key in overrides:
-                    raise SettingsError(f"{key}: give it as {flag}")
-            settings = settings_class(algo)(**overrides)
-            if hasattr(settings, "sb3"):  # a peer: its package must be there before any run starts
-                settings.sb3()
-            for env_id in args.env:
-                check_task(env_id, settings)  # as discrl train's trainer will
-    except (SettingsError, EnvError) as exc:
-        raise UsageError(f"{algo}: {exc}") from None
+    _refuse_bad_input(args)
     writable_folder(Path(args.out), "--out")
     out = Path(args.out).resolve() if args.backend == "ray" else Path(args.out)  # Ray's workers have other cwds
-    jobs = plan(args.algo, args.env, args.seeds, out, args.timesteps, args.stop_after or None, trusted=args.trust)
+    jobs = plan(args.algo, args.env, args.seeds, out, args.timesteps, args.stop_after or None, trusted=args.trust,
+                track=args.track or ())
     parallel = args.jobs or usable_cores()
     where = f"{parallel} at a time"
     if args.backend == "ray":
@@ -111,5 +125,7 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
     sweep.add_argument("--retry-failed", action="store_true",
                        help="run again the runs that sweep.json says failed by themselves (default: leave them)")
     sweep.add_argument("--trust", action="store_true", help="the runs it resumes: " + TRUST_HELP)
+    sweep.add_argument("--track", action="append", choices=("mlflow", "wandb"), metavar="TRACKER",
+                       help="each run also logs to mlflow or wandb, as with train --track (repeatable)")
     sweep.add_argument("--config", metavar="FILE", help=CONFIG_HELP.replace("(algo, env, seed,", "(algo, env, seeds,"))
     sweep.set_defaults(func=cmd_sweep)

@@ -28,6 +28,19 @@ from discrl.common.signals import GracefulStop
 from discrl.training.run_folder import RunPaths, config_to_start_over, last_step, write_error
 
 
+def _trackers(names: list[str] | None, run_dir: Path | None = None) -> list:
+    """``--track``'s trackers, and on a resume also those that the run folder's tracking.json names, so that
+    the run goes on logging to the same tracker runs; a tracker whose package is missing is one line."""
+    from discrl.trackers import TRACKERS, TrackerMissing, make_trackers
+    from discrl.trackers.base import read_record
+
+    kept = [name for name in read_record(run_dir) if name in TRACKERS] if run_dir is not None else []
+    try:
+        return make_trackers([*(names or []), *kept])
+    except TrackerMissing as exc:
+        raise UsageError(str(exc)) from None
+
+
 def _learn(model, steps: int, **kwargs) -> int | None:  # noqa: ANN001 - a Trainer, imported lazily
     """Train, closing the model in any case; the signal number if a signal ended it before its target."""
     from discrl.common.config import SettingsError
@@ -149,6 +162,7 @@ def _start_over(args: argparse.Namespace, run_dir: Path, config: dict) -> int:
     from discrl.training.envs import EnvError
 
     paths = RunPaths(run_dir)
+    trackers = _trackers(args.track, run_dir)
     schedule = int(config["schedule_timesteps"])
     target = args.stop_after or int(config.get("target_timesteps") or schedule)  # its own --stop-after, if said
     if target > schedule:
@@ -163,7 +177,8 @@ def _start_over(args: argparse.Namespace, run_dir: Path, config: dict) -> int:
     for item in (paths.metrics, paths.eval, paths.error):
         item.unlink(missing_ok=True)
     shutil.rmtree(paths.tensorboard, ignore_errors=True)
-    signum = _learn(model, target, progress_bar=not args.no_progress, schedule_timesteps=schedule)
+    signum = _learn(model, target, progress_bar=not args.no_progress, schedule_timesteps=schedule,
+                    callback=trackers)
     return _stopped(model, run_dir, signum) if signum else 0
 
 
@@ -176,6 +191,7 @@ def _resume(args: argparse.Namespace, run_dir: Path) -> int:
             raise UsageError(f"{run_dir} has no {paths.latest.relative_to(run_dir)} to resume from, and is not "
                              f"started over: {exc}") from None
         return _start_over(args, run_dir, config)
+    trackers = _trackers(args.track, run_dir)
     model = _open_for_resume(run_dir, args.trust)
     target = args.stop_after or model.target_timesteps  # --stop-after moves the target along the schedule
     if target > model.schedule_timesteps:
@@ -186,7 +202,8 @@ def _resume(args: argparse.Namespace, run_dir: Path) -> int:
         hint = f" (--stop-after up to {model.schedule_timesteps} goes on along its schedule)" if more else ""
         raise UsageError(f"{run_dir} already reached {model.num_timesteps} steps{hint}")
     print(f"resuming {run_dir} at step {model.num_timesteps} of {target}", file=sys.stderr)
-    signum = _learn(model, remaining, progress_bar=not args.no_progress, reset_num_timesteps=False)
+    signum = _learn(model, remaining, progress_bar=not args.no_progress, reset_num_timesteps=False,
+                    callback=trackers)
     return _stopped(model, run_dir, signum) if signum else 0
 
 
@@ -203,6 +220,7 @@ def _train(args: argparse.Namespace, out: Path, created: bool) -> int:
         raise UsageError(f"--stop-after {args.stop_after} is past the run's schedule of {args.timesteps} steps "
                          f"(--timesteps)")
     settings_cls = settings_class(args.algo)
+    trackers = _trackers(args.track)
     try:
         overrides = parse_overrides(args.set or [], settings_cls)
         if "seed" in overrides:  # it would be overwritten by --seed (default 0) without a word
@@ -220,7 +238,8 @@ def _train(args: argparse.Namespace, out: Path, created: bool) -> int:
         print(f"discrl: warning: --timesteps {args.timesteps} is less than one iteration ({iteration:,} steps: "
               f"n_steps x num_envs); the run trains one whole iteration", file=sys.stderr)
     try:
-        signum = _learn(model, steps, progress_bar=not args.no_progress, schedule_timesteps=args.timesteps)
+        signum = _learn(model, steps, progress_bar=not args.no_progress, schedule_timesteps=args.timesteps,
+                        callback=trackers)
     except BaseException:
         if created and not RunPaths(out).metrics.exists():  # it ended before its first row: nothing to resume
             shutil.rmtree(out, ignore_errors=True)
@@ -315,7 +334,9 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
                            epilog="every setting, its default and meaning: discrl settings --algo ALGO "
                                   "(docs/settings.md)")
     train.add_argument("--algo", choices=tuple(ALGORITHMS), help="needed unless --resume")
-    train.add_argument("--env", help="Gymnasium id with a Box action space, e.g. Hopper-v5 (needed unless --resume)")
+    train.add_argument("--env", help="Gymnasium id with a Box action space, e.g. Hopper-v5, or module:EnvId (a module "
+                                     "that registers it), or module:callable (a function or class that returns a "
+                                     "gymnasium.Env); needed unless --resume")
     train.add_argument("--seed", type=non_negative, default=None, help="(default 0)")
     train.add_argument("--timesteps", type=positive_steps, default=None,
                        help="the schedule (default 1,000,000; 1e6, 1M and 300k are read too)")
@@ -330,6 +351,10 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
                        help="stop after STEPS, keeping the learning-rate schedule of --timesteps "
                             "(with --resume: the new total along the run's schedule)")
     train.add_argument("--config", metavar="FILE", help=CONFIG_HELP)
+    train.add_argument("--track", action="append", choices=("mlflow", "wandb"), metavar="TRACKER",
+                       help="also log the run to mlflow or wandb (repeatable; needs discrl[mlflow] or discrl[wandb]; "
+                            "MLFLOW_TRACKING_URI, WANDB_PROJECT, WANDB_MODE apply); a resume goes on logging to "
+                            "the tracker runs the folder's tracking.json names")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.add_argument("--trust", action="store_true", help="with --resume: " + TRUST_HELP)
     train.set_defaults(func=cmd_train)

@@ -49,6 +49,7 @@ class Job:
     target: int  # where this sweep stops it (--stop-after, or the schedule)
     run_dir: Path
     trusted: bool = False  # --trust: its checkpoint may be one that holds pickles (formats before 4)
+    track: tuple[str, ...] = ()  # --track: the trackers a new run logs to (a resume finds them in tracking.json)
 
     @property
     def name(self) -> str:
@@ -57,7 +58,7 @@ class Job:
 
 def plan(
     algos: Sequence[str], envs: Sequence[str], seeds: Sequence[int], out: Path,
-    timesteps: int | None = None, stop_after: int | None = None, trusted: bool = False,
+    timesteps: int | None = None, stop_after: int | None = None, trusted: bool = False, track: Sequence[str] = (),
 ) -> list[Job]:
     """One job per (task, algorithm, seed), repeats dropped; budgets default to the paper's (Table 1)."""
     jobs = []
@@ -67,7 +68,7 @@ def plan(
         for algo in dict.fromkeys(algos):
             for seed in dict.fromkeys(seeds):
                 task = env_id.split(":")[-1]  # a task a module registers (module:EnvId) is named by its id
-                jobs.append(Job(algo, env_id, seed, budget, target, out / f"{algo}_{task}_s{seed}", trusted))
+                jobs.append(Job(algo, env_id, seed, budget, target, out / f"{algo}_{task}_s{seed}", trusted, (*track,)))
     return jobs
 
 
@@ -141,6 +142,8 @@ def command(job: Job, overrides: Sequence[str], threads: int) -> list[str] | Non
         args += ["--stop-after", str(job.target)]
     for item in overrides:
         args += ["--set", item]
+    for name in job.track:
+        args += ["--track", name]
     return args
 
 

@@ -20,7 +20,8 @@ from typing import Any
 import cloudpickle
 import gymnasium as gym
 
-__all__ = ["as_env_id", "factory_blob", "register_blob", "is_env_object_id", "ENV_OBJECT_NAMESPACE"]
+__all__ = ["as_env_id", "factory_blob", "register_blob", "register_factory", "is_env_object_id",
+           "ENV_OBJECT_NAMESPACE"]
 
 ENV_OBJECT_NAMESPACE = "discrl"
 _BLOBS: dict[str, bytes | None] = {}  # id -> its factory, cloudpickled (None: it cannot be pickled)
@@ -95,6 +96,15 @@ def as_env_id(env: Any) -> str:
         _BLOBS[env_id] = cloudpickle.dumps(entry)
     except Exception:  # a task that cannot be pickled: evaluated in this process (one warning says why)
         _BLOBS[env_id] = None
+    return env_id
+
+
+def register_factory(name: str, factory: Callable[..., Any]) -> str:
+    """A factory that a module defines (``--env module:callable``), registered once under ``discrl-module/NAME``:
+    every process that imports the module gets the same id, so nothing is pickled for the evaluator."""
+    env_id = f"{ENV_OBJECT_NAMESPACE}-module/{name}"
+    if env_id not in gym.registry:
+        gym.register(env_id, entry_point=_checked_factory(factory, name), disable_env_checker=True)
     return env_id
 
 

@@ -12,7 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from discrl.common.config import Settings, SettingsError
-from discrl.training.env_objects import digest
+from discrl.training.env_objects import ENV_OBJECT_NAMESPACE, digest, register_factory
 
 __all__ = [
     "EnvError", "EnvFailure", "make_env", "flat_observation", "FLATTENED", "check_env_id", "check_envpool",
@@ -48,14 +48,22 @@ def _registered(env_id: str) -> tuple[str, dict[str, Any]]:
     """The registered id that builds ``env_id``, and the keyword arguments it needs.
 
     ``module:EnvId`` (Gymnasium's form) imports ``module`` first, which registers ``EnvId``.
+    ``module:callable`` names a factory instead: a function or class of ``module`` that returns a
+    ``gymnasium.Env``, registered under an id of its own (the same in every process that imports it).
     """
     if ":" in env_id:
-        module, env_id = env_id.split(":", 1)
+        module_name, env_id = env_id.split(":", 1)
         try:
-            importlib.import_module(module)
+            module = importlib.import_module(module_name)
         except Exception as exc:
-            raise EnvError(f"cannot import {module!r} (which should register {env_id!r}): "
+            raise EnvError(f"cannot import {module_name!r} (which should register {env_id!r} or define it): "
                            f"{type(exc).__name__}: {exc}") from None
+        if env_id not in gym.registry and env_id not in _ALIASES:
+            factory = getattr(module, env_id, None)
+            if not callable(factory):
+                raise EnvError(f"{module_name!r} neither registers an environment id {env_id!r} nor defines a "
+                               f"function or class {env_id!r} that returns a gymnasium.Env")
+            return register_factory(f"{module_name}.{env_id}", factory), {}
     return _ALIASES.get(env_id, (env_id, {}))
 
 
@@ -148,10 +156,22 @@ def check_task(env_id: str, settings: Settings) -> TaskSpaces:
 
 
 def episode_limit(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> int | None:
-    """The time limit that ``gymnasium.make(env_id, **env_kwargs)`` gives (``None``: none)."""
+    """The time limit that ``gymnasium.make(env_id, **env_kwargs)`` gives (``None``: none). For an environment
+    object or factory, whose registration has none, the ``TimeLimit`` that the environment it builds holds."""
     if env_kwargs and env_kwargs.get("max_episode_steps") is not None:  # None: gymnasium.make uses the spec's
         return env_kwargs["max_episode_steps"]
-    return gym.spec(_registered(env_id)[0]).max_episode_steps
+    base = _registered(env_id)[0]
+    limit = gym.spec(base).max_episode_steps
+    if limit is None and base.startswith(ENV_OBJECT_NAMESPACE):
+        env = make_env(env_id, env_kwargs)
+        try:
+            inner: Any = env
+            while isinstance(inner, gym.Wrapper) and limit is None:
+                limit = inner._max_episode_steps if isinstance(inner, gym.wrappers.TimeLimit) else None
+                inner = inner.env
+        finally:
+            env.close()
+    return limit
 
 
 def registration(env_id: str) -> str:

@@ -79,6 +79,11 @@ class RunPaths:
         return self.root / "error.txt"
 
     @property
+    def tracking(self) -> Path:
+        """The experiment trackers' runs this run logs to (``--track``): each one's id, for a resume."""
+        return self.root / "tracking.json"
+
+    @property
     def lock(self) -> Path:
         """Held by the model that trains in the folder and the ``discrl train`` around it (``locks.FolderLock``)."""
         return self.root / ".lock"
