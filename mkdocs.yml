@@ -22,8 +22,10 @@ theme:
 hooks:
   - docs/hooks.py
 
+# docs/results/notes/: the results page's prose, included into results.md by discrl report --page
 exclude_docs: |
   hooks.py
+  results/notes/
 
 # docs/results/ holds the report's generated tables, linked from results.md but not pages of the nav
 not_in_nav: |

@@ -83,8 +83,11 @@ def test_seeds_that_stopped_at_different_steps_name_the_longest_beside_the_commo
     row = summarize_group("Pendulum-v1", "DISC", [short, long])
     assert row["steps"] == 1000 and row["longest_seed_steps"] == 3000
     assert row["max_average_return"] == pytest.approx(10.0)  # on the common grid: nothing past 1000 steps
-    write_report([short, long], tmp_path / "report")
-    assert "| 2 | 1,000 (longest seed 3,000) |" in (tmp_path / "report" / "table1.md").read_text()
+    assert main(["table", str(short), str(long)]) == 0  # discrl table pools a sweep's seeds as they stand
+    write_report([short, long], tmp_path / "report")  # the report pools the seed at its schedule's end only
+    table = (tmp_path / "report" / "table1.md").read_text()
+    assert "| Pendulum-v1 | DISC (schedule 3,000) | 1 | 3,000 |" in table and "(longest seed" not in table
+    assert "| Pendulum-v1 | DISC (schedule 3,000) (stopped at 1,000 of 3,000) | 1 | 1,000 |" in table
     write_report([long], tmp_path / "alone")
     assert "| 1 | 3,000 |" in (tmp_path / "alone" / "table1.md").read_text()
 
@@ -138,7 +141,7 @@ def test_groups_split_by_settings_and_a_repeated_seed_counts_once(tmp_path: Path
 def test_the_command_writes_every_file_with_the_aggregate_statistics(tmp_path: Path, capsys, drawn) -> None:
     for seed in range(3):
         for algo, level in (("disc", 3000.0), ("ppo", 1000.0)):
-            points = [(100 * k, level + seed) for k in range(1, 21)]
+            points = [(50_000 * k, level + seed) for k in range(1, 21)]  # to the 1M budget
             _run(tmp_path / "runs", f"{algo}_{seed}", algo, "Hopper-v5", seed, points, schedule=1_000_000)
     assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
     for name in ("table1.md", "table1.csv", "table1_paper_layout.md", "table2_paper_layout.md", "aggregate.md"):
@@ -148,7 +151,7 @@ def test_the_command_writes_every_file_with_the_aggregate_statistics(tmp_path: P
     for name in ("curves.png", "Hopper-v5.png"):  # Fig. 5: a curve per algorithm, over its three seeds
         (panel,) = drawn[name]
         assert (panel["title"], panel["legend"]) == ("Hopper-v5", ["DISC (3 seeds)", "PPO (3 seeds)"])
-        assert panel["x"] == [1000 + 100 * k for k in range(11)]  # from the 10th evaluation on
+        assert panel["x"] == [500_000 + 50_000 * k for k in range(11)]  # from the 10th evaluation on
     titles = [panel["title"] for panel in drawn["Hopper-v5_diagnostics.png"]]
     assert titles[0] == "Fig. 1 left: joint IS ratio's deviation" and titles[3] == "Fig. 3: batches used"
     assert titles[7] == "Fig. 7b: DISC's eq. (5) statistic of B_i..B_i-3"
@@ -156,7 +159,7 @@ def test_the_command_writes_every_file_with_the_aggregate_statistics(tmp_path: P
     aggregate = (tmp_path / "out" / "aggregate.md").read_text()
     assert "P(DISC > PPO) over Hopper-v5: 1.000, 95% interval [1.000, 1.000]" in aggregate
     assert "| DISC | 1 | 3 | 0.840 |" in aggregate  # IQM of (3000, 3001, 3002) / 3571.22
-    assert "| Hopper-v5 | 1M (not every run reached it) | 6 | 2,000 | 1,000,000 |" in aggregate  # where the finals are
+    assert "| Hopper-v5 | 1M | 6 | 1,000,000 | 1,000,000 |" in aggregate  # where the finals are
     assert main(["report", str(tmp_path / "nothing-here")]) == 2
 
 
@@ -223,11 +226,9 @@ def test_runs_stopped_at_different_steps_also_compare_at_the_common_steps_and_at
     disc = _run(tmp_path / "runs", "disc", "disc", "Hopper-v5", 0,
                 [(100 * k, 500.0 if k <= 20 else 5000.0) for k in range(1, 41)], 1_000_000)
     assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
-    aggregate = (tmp_path / "out" / "aggregate.md").read_text()
-    whole, common = aggregate.split("At common steps:")
-    assert "P(DISC > PPO) over Hopper-v5: 1.000" in whole and "| DISC | 1 | 1 | 1.400 |" in whole  # 5000 / 3571.22
-    assert "P(DISC > PPO) over Hopper-v5: 0.000" in common and "| DISC | 1 | 1 | 0.140 |" in common  # 500 / 3571.22
-    assert "| PPO | 1 | 1 | 0.280 |" in common and "(Hopper-v5 (1M schedule) at 2,000 steps)" in common
+    aggregate = (tmp_path / "out" / "aggregate.md").read_text()  # both short of the 1M budget: no aggregate
+    assert "No IQM" in aggregate and "P(DISC > PPO)" not in aggregate and "At common steps:" not in aggregate
+    assert "| Hopper-v5 | — | DISC: 1 (4,000 steps), PPO: 1 (2,000 steps) | — |" in aggregate
 
     capsys.readouterr()
     assert main(["table", str(ppo), str(disc), "--at-steps", "common"]) == 0
@@ -428,7 +429,7 @@ def test_a_report_without_a_task_of_the_paper_says_why_it_has_no_iqm(tmp_path: P
             for seed in (0, 1)]
     written = write_report(runs, tmp_path / "out")
     aggregate = (tmp_path / "out" / "aggregate.md").read_text()
-    assert "No IQM: none of these runs is of a task of the paper's Table 1" in aggregate
+    assert "No IQM: none of the runs that reached their schedule is of a task of the paper's Table 1" in aggregate
     assert "| algorithm | tasks |" not in aggregate and tmp_path / "out" / "profile.png" not in written
 
 

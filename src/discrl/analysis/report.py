@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import csv
 import math
-import re
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -39,6 +38,8 @@ import discrl.analysis.equal_steps as equal_steps
 from discrl.analysis.aggregate import iqm_with_ci, performance_profile, probability_of_improvement_with_ci, sample_std
 from discrl.analysis.equal_steps import AtSteps, Evaluations, Key, ReportError, common_steps
 from discrl.analysis.plotting import plot_diagnostics, plot_profile, plot_runs
+from discrl.analysis.pooling import MAIN_LABELS, base_label, contributions_markdown, pooled_groups, split_stopped_short
+from discrl.analysis.results_page import at_step_cell, figure_name, interval_cell, pm, results_page
 from discrl.analysis.runs import (
     PAPER_TABLE1,
     PAPER_TABLE2,
@@ -50,7 +51,12 @@ from discrl.analysis.runs import (
     schedule_of,
     wall_time,
 )
-from discrl.analysis.statistics import align_on_grid, full_window_average
+from discrl.analysis.statistics import (
+    align_on_grid,
+    early_maximum,
+    full_window_average,
+    max_average_return_interval,
+)
 from discrl.training.envs import PAPER_TASKS
 
 __all__ = ["GroupSummary", "summarize_group", "summarize_runs", "table1_markdown", "write_report",
@@ -83,9 +89,13 @@ def summarize_group(env_id: str, label: str, runs: list[Path], at_steps: float |
     at_budget = budget is not None and steps >= budget - max(int(data[0][0][0]), 1)  # within one iteration
     figures = {paper_figure(r) for r in runs}
     paper = figures.pop() if at_budget and len(figures) == 1 else None  # every seed the paper's, or no cell
+    interval = max_average_return_interval(matrix)
     row = GroupSummary(
         env=env_id, algorithm=label, seeds=len(runs), steps=steps, longest_seed_steps=longest,
-        max_average_return=float(mean[best]), std=sample_std(matrix[:, best]), at_step=float(grid[best]),
+        max_average_return=float(mean[best]), std=sample_std(matrix[:, best]),
+        low=interval[0] if interval else math.nan, high=interval[1] if interval else math.nan,
+        at_step=float(grid[best]), evaluation=best + 1,
+        max_at_start=early_maximum(best, float(grid[best]), schedule_of(runs[0])),
         max_ma10=float(mean_smooth.max()) if len(mean_smooth) else math.nan,
         ma10_at_first_evaluations=bool(len(mean_smooth)) and int(np.argmax(mean_smooth)) == 0,
         final=float(np.mean(finals)), final_std=sample_std(finals),
@@ -152,22 +162,18 @@ def disc_against_ppo_markdown(pairs: list[dict], cut: bool = False) -> str:
     return "\n".join(lines)
 
 
-def _pm(value: float, std: float) -> str:
-    return f"{value:.1f}" if math.isnan(std) else f"{value:.1f} ± {std:.1f}"
-
-
 def table1_markdown(rows: list[GroupSummary]) -> str:
-    lines = ["| task | algorithm | seeds | steps | max average return | at step | max 10-point average (full "
-             "windows) | final (last 10) | first reached the paper's PPO figure | paper (Table 1) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| task | algorithm | seeds | steps | max average return | 95% interval (seeds resampled) | at step | "
+             "max 10-point average (full windows) | final (last 10) | first reached the paper's PPO figure | "
+             "paper (Table 1) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         flag = " (at the first evaluations)" if r["ma10_at_first_evaluations"] else ""
         reached = "—" if math.isnan(r["reached_paper_ppo_at"]) else f"{r['reached_paper_ppo_at']:,.0f}"
         ma = "—" if math.isnan(r["max_ma10"]) else f"{r['max_ma10']:.1f}{flag}"
         longer = f" (longest seed {r['longest_seed_steps']:,})" if r["longest_seed_steps"] > r["steps"] else ""
         lines.append(f"| {r['env']} | {r['algorithm']} | {r['seeds']} | {r['steps']:,}{longer} | "
-                     f"{_pm(r['max_average_return'], r['std'])} | {r['at_step']:,.0f} | {ma} | "
-                     f"{_pm(r['final'], r['final_std'])} | {reached} | {r['paper'] or '—'} |")
+                     f"{pm(r['max_average_return'], r['std'])} | {interval_cell(r)} | {at_step_cell(r)} | {ma} | "
+                     f"{pm(r['final'], r['final_std'])} | {reached} | {r['paper'] or '—'} |")
     return "\n".join(lines)
 
 
@@ -177,14 +183,19 @@ def aggregate_markdown(groups: dict[Key, list[Path]], cut: Mapping[Key, float] |
     P(DISC > PPO) on the raw final returns (a probability needs no common scale) over the tasks both ran;
     then, where the runs of a task and learning-rate schedule stopped at different steps, the same with
     them cut at the fewest. ``cut``: per group, the steps its runs were cut at first (``--at-steps``,
-    said by ``note``). The scores are the first's."""
-    evals = {key: equal_steps.evaluations(runs, cut[key] if cut else None) for key, runs in groups.items()}
+    said by ``note``). Only the groups of runs that reached their schedule (``pooling.pooled_groups``) enter the
+    scores; ``groups`` are ``pooling.split_stopped_short``'s. The scores are the first's."""
+    every = {key: equal_steps.evaluations(runs, cut[key] if cut else None) for key, runs in groups.items()}
+    pooled = pooled_groups(groups)
+    evals = {key: every[key] for key in pooled}
     lines, scores = _scores_markdown(evals)
     sets = equal_steps.comparisons(groups)
     schedules = {key: (*sets[key], schedule_of(runs[0])) for key, runs in groups.items()}
-    lines = ([note, ""] if note else []) + lines + ["", *_steps_markdown(equal_steps.ends(evals, schedules),
-                                                                          cut is not None)]
-    common, short = equal_steps.common(evals, sets)
+    lines = ([note, ""] if note else []) + lines + [
+        "", "The runs each task contributes: the main rows pool the runs of the paper's settings that reached its "
+        "budget; a run stopped short is a row of its own, with its steps, outside the aggregate.", "",
+        contributions_markdown(groups), "", *_steps_markdown(equal_steps.ends(evals, schedules), cut is not None)]
+    common, short = equal_steps.common(evals, {key: sets[key] for key in pooled})
     if short:
         at_common: dict[Key, Evaluations] = {}
         missing = []
@@ -223,8 +234,8 @@ def _scores_markdown(evals: Mapping[Key, Evaluations]) -> tuple[list[str], Score
              "bootstrap (2,000 resamples, runs resampled within each task).", "",
              "| algorithm | tasks | runs | IQM of normalised final return | 95% interval |", "|---|---|---|---|---|"]
     if not scores:  # no run of a task with a positive paper PPO figure: nothing to normalise by
-        lines[-2:] = ["No IQM: none of these runs is of a task of the paper's Table 1 with a positive PPO figure, "
-                      "the scale the scores are normalised by (so no performance profile either)."]
+        lines[-2:] = ["No IQM: none of the runs that reached their schedule is of a task of the paper's Table 1 with a "
+                      "positive PPO figure, the scale the scores are normalised by (so no performance profile either)."]
     for label, by_task in sorted(scores.items()):
         value, low, high = iqm_with_ci(by_task)
         runs = sum(len(v) for v in by_task.values())
@@ -242,7 +253,7 @@ def _steps_markdown(steps: dict[tuple[str, str, int], list[tuple[float, float]]]
     reached. ``steps``: per (task, schedule label, schedule), each run's (last, first) evaluation step; a run within
     its grid's spacing of its schedule reached it, as in Table 1. ``cut``: the runs were cut first
     (``--at-steps``), so short of their schedule by choice."""
-    lines = ["The runs' steps per task and schedule (their final returns are taken there):", "",
+    lines = ["The pooled runs' steps per task and schedule (their final returns are taken there):", "",
              "| task | schedule | runs | steps of the runs | the paper's budget |", "|---|---|---|---|---|"]
     for (env, label, schedule), pairs in sorted(steps.items(), key=lambda item: (item[0][0], item[0][2])):
         values = [last for last, _ in pairs]
@@ -260,7 +271,7 @@ TABLE1_COLUMNS = ("DISC", "PPO", "PPO-AMBER (eps_b=0.1)", "PPO-AMBER (eps_b=0.2)
 
 
 def _cell(ours: GroupSummary | None, paper: str | float | None) -> str:
-    mine = _pm(ours["max_average_return"], ours["std"]) + f" ({ours['seeds']})" if ours else "no run"
+    mine = pm(ours["max_average_return"], ours["std"]) + f" ({ours['seeds']})" if ours else "no run"
     return f"{mine} / {paper}" if paper is not None else mine
 
 
@@ -304,11 +315,13 @@ def _table1_with_wall_times(groups: dict[Key, list[Path]], rows: list[GroupSumma
     return text + ("\n\n" + disc_against_ppo_markdown(pairs, cut is not None) if pairs else "")
 
 
-def write_report(runs: list[Path], out: Path, at_steps: AtSteps = None) -> list[Path]:
+def write_report(runs: list[Path], out: Path, at_steps: AtSteps = None, page: Path | None = None,
+                 notes: Path | None = None, figures: bool = True) -> list[Path]:
     """Write Table 1 (Markdown, CSV), the aggregate statistics, the curves of every task with their
-    diagnostics, and the performance profile into ``out``; the files written. ``at_steps``: the runs
-    cut first (the tables and statistics; the figures show the whole runs)."""
-    groups = group_by_settings(runs)
+    diagnostics, and the performance profile into ``out``; with ``page``, the results on one page there
+    (``results_page``, with ``notes``' prose); the files written. ``at_steps``: the runs cut first (the
+    tables and statistics; the figures show the whole runs). ``figures=False`` draws none (the tables alone)."""
+    groups = split_stopped_short(group_by_settings(runs))
     cut, note = equal_steps.resolve(groups, at_steps)
     rows = _rows(groups, cut)
     out.mkdir(parents=True, exist_ok=True)
@@ -321,21 +334,45 @@ def write_report(runs: list[Path], out: Path, at_steps: AtSteps = None) -> list[
               "that reached its budget (evaluation every k-th iteration allowed: a sparser grid of the same "
               "curve).\n\n")
     (out / "table1_paper_layout.md").write_text(layout + paper_layout(rows, TABLE1_COLUMNS, PAPER_TABLE1) + "\n")
-    table2 = paper_layout(rows, TABLE2_COLUMNS, PAPER_TABLE2)
-    (out / "table2_paper_layout.md").write_text(layout + table2 + "\n\nACKTR, Trust-PCL and SQL: the paper's figures "
-                                                "only (no maintained PyTorch implementation to run).\n")
+    table2 = layout + paper_layout(rows, TABLE2_COLUMNS, PAPER_TABLE2) + ("\n\nACKTR, Trust-PCL and SQL: the paper's "
+                                                                          "figures only (no maintained PyTorch "
+                                                                          "implementation to run).\n")
+    (out / "table2_paper_layout.md").write_text(table2)
     text, scores = aggregate_markdown(groups, cut, note)
     (out / "aggregate.md").write_text(text + "\n")
     written = [out / "table1.md", out / "table1.csv", out / "table1_paper_layout.md", out / "table2_paper_layout.md",
                out / "aggregate.md"]
-    written.append(plot_runs(runs, out / "curves.png"))  # Fig. 5: every task side by side
+    if figures:
+        written += _draw(groups, out, scores)
+    if page is not None:
+        page.parent.mkdir(parents=True, exist_ok=True)
+        page.write_text(results_page(rows, groups, out, page, {"table2": table2, "aggregate": text}, notes))
+        written.append(page)
+    return written
+
+
+def _main_runs(groups: Mapping[Key, list[Path]], env: str | None = None) -> list[Path]:
+    """The runs of the main rows (the paper's settings at its budget) of ``env`` (every task without one);
+    of every row of the task where it has no main row."""
+    of_env = {key: rs for key, rs in groups.items() if env is None or key[0] == env}
+    main = [r for (_, label), rs in of_env.items() if label in MAIN_LABELS for r in rs]
+    return main or [r for rs in of_env.values() for r in rs]
+
+
+def _draw(groups: Mapping[Key, list[Path]], out: Path, scores: Scores) -> list[Path]:
+    """Fig. 5 (every task's main rows), each task's curves (its main rows, with the seeds' band) and
+    diagnostics, Fig. 6's DISC variants where a task has them, and the performance profile."""
+    written = [plot_runs(_main_runs(groups), out / "curves.png")]
     for env in sorted({env for env, _ in groups}):
-        members = [r for (e, _), rs in groups.items() if e == env for r in rs]
-        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", env).strip("_")  # a task label may carry env_kwargs as JSON
-        written.append(plot_runs(members, out / f"{name}.png"))
-        written.append(plot_diagnostics(members, out / f"{name}_diagnostics.png"))
-        disc = [r for (e, label), rs in groups.items() if e == env and label.startswith("DISC") for r in rs]
-        if len({label for (e, label) in groups if e == env and label.startswith("DISC")}) > 1:  # Fig. 6's panels
+        name = figure_name(env)
+        written.append(plot_runs(_main_runs(groups, env), out / f"{name}.png"))
+        written.append(plot_diagnostics(_main_runs(groups, env), out / f"{name}_diagnostics.png"))
+        variants = {label for (e, label) in groups if e == env and label.startswith("DISC")
+                    and base_label(label) != "DISC"}
+        if variants:  # Fig. 6's panels: DISC beside its variants (DISC's runs stopped short only without others)
+            plain = [rs for (e, label), rs in sorted(groups.items()) if e == env and base_label(label) == "DISC"]
+            disc = [r for rs in ([groups[(env, "DISC")]] if (env, "DISC") in groups else plain) for r in rs]
+            disc += [r for (e, label), rs in groups.items() if e == env and label in variants for r in rs]
             written.append(plot_runs(disc, out / f"{name}_ablations.png", title=f"{env}: DISC and its variants"))
     if scores:
         written.append(plot_profile(_profiles(scores), out / "profile.png"))

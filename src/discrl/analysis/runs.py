@@ -20,15 +20,15 @@ from discrl.training.envs import PAPER_TASKS
 from discrl.training.run_folder import RunPaths, read_rows, runs_below
 
 __all__ = [
-    "PAPER_TABLE1", "PAPER_TABLE2", "TABLE2_COLUMNS", "paper_column",
+    "PAPER_TABLE1", "PAPER_TABLE2", "TABLE1_COLUMNS", "TABLE2_COLUMNS", "paper_column",
     "read_eval", "read_metrics", "run_label", "group_runs", "group_by_settings", "find_runs",
     "paper_figure", "wall_time", "paper_ppo", "schedule_of", "schedule_label",
 ]
 
 # The paper's Table 1 (max average return, v1 tasks, 5 seeds, the budgets of envs.PAPER_TASKS), by the current task id.
-_TABLE1_COLUMNS = ("DISC", "PPO", "PPO-AMBER (eps_b=0.1)", "PPO-AMBER (eps_b=0.2)")
+TABLE1_COLUMNS = ("DISC", "PPO", "PPO-AMBER (eps_b=0.1)", "PPO-AMBER (eps_b=0.2)")
 PAPER_TABLE1: dict[str, dict[str, str]] = {
-    env: dict(zip(_TABLE1_COLUMNS, values, strict=True))
+    env: dict(zip(TABLE1_COLUMNS, values, strict=True))
     for env, values in {
         "Ant-v5": ("5469.04 ± 283.62", "1628.96", "1935.02", "831.09"),
         "BipedalWalker-v3": ("314.29 ± 5.16", "302.90", "297.24", "294.20"),

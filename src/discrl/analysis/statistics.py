@@ -6,7 +6,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["moving_average", "full_window_average", "align_on_grid", "max_average_return"]
+__all__ = ["moving_average", "full_window_average", "align_on_grid", "max_average_return",
+           "max_average_return_interval", "early_maximum", "FIRST_EVALUATIONS", "EARLY_SHARE"]
+
+FIRST_EVALUATIONS = 10  # a maximum at one of a run's first 10 evaluations is its untrained policy's, or nearly
+EARLY_SHARE = 0.05  # or within the first 5% of its schedule's steps
 
 
 def moving_average(values: np.ndarray, window: int = 10) -> np.ndarray:
@@ -60,3 +64,31 @@ def full_window_average(values: np.ndarray, window: int = 10) -> np.ndarray:
         return np.empty(0)
     csum = np.cumsum(np.insert(values, 0, 0.0))
     return (csum[window:] - csum[:-window]) / window
+
+
+def max_average_return_interval(matrix: np.ndarray, confidence: float = 0.95, resamples: int = 2000,
+                                seed: int = 0) -> tuple[float, float] | None:
+    """The percentile bootstrap interval of the max average return: the seeds (``matrix``'s rows, on one grid)
+    resampled with replacement (SciPy's ``bootstrap``), the max over the grid of their mean each time.
+
+    None for one seed: resampling it gives it back, an interval of one point that would say nothing.
+    """
+    from scipy.stats import bootstrap
+
+    matrix = np.asarray(matrix, dtype=np.float64)
+    if len(matrix) < 2:
+        return None
+
+    def statistic(index: np.ndarray) -> float:
+        return float(matrix[index.astype(int)].mean(axis=0).max())
+
+    result = bootstrap((np.arange(len(matrix)),), statistic, n_resamples=resamples, confidence_level=confidence,
+                       method="percentile", vectorized=False, random_state=np.random.default_rng(seed))
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def early_maximum(index: int, step: float, schedule: float, first: int = FIRST_EVALUATIONS,
+                  share: float = EARLY_SHARE) -> bool:
+    """Whether a maximum at grid point ``index`` (step ``step``) lies in a run's first ``first`` evaluations
+    or its first ``share`` of ``schedule``'s steps: a policy barely trained (Ant's standing still scores ~1,000)."""
+    return index < first or step <= share * schedule

@@ -68,15 +68,23 @@ def cmd_report(args: argparse.Namespace) -> int:
     runs = find_runs([Path(p) for p in args.runs])
     if not runs:
         raise UsageError(f"no run folders (with eval.csv and config.json) in {' '.join(args.runs)}")
+    notes = Path(args.notes) if args.notes else _notes_beside(args.runs)
     try:
         with output_folder(Path(args.out), "--out"):
-            written = write_report(runs, Path(args.out), at_steps=args.at_steps)
+            written = write_report(runs, Path(args.out), at_steps=args.at_steps,
+                                   page=Path(args.page) if args.page else None, notes=notes)
     except ReportError as exc:
         raise UsageError(str(exc)) from None
     for path in written:
         print(f"wrote {path}")
     print((Path(args.out) / "table1.md").read_text(), end="")
     return 0
+
+
+def _notes_beside(paths: list[str]) -> Path | None:
+    """``RUNS/notes`` where one folder of runs is named and holds it: the prose of the results page."""
+    notes = Path(paths[0]) / "notes"
+    return notes if len(paths) == 1 and notes.is_dir() else None
 
 
 def cmd_status(args: argparse.Namespace) -> int:
@@ -117,6 +125,14 @@ def add_view_parsers(sub: argparse._SubParsersAction) -> None:
                                                         "profile.png (for runs of the paper's tasks)")
     report.add_argument("--at-steps", type=at_steps, default=None, metavar="N|common",
                         help=AT_STEPS_HELP + "; the figures show the whole runs")
+    report.add_argument("--page", default=None, metavar="FILE",
+                        help="also the results on one page, as Markdown: per task the paper's claim, the verdict "
+                             "with its numbers, the rows, flags, figure and notes; Tables 1 and 2; the aggregate; "
+                             "each run's cost and machine (docs/results.md: --out docs/results/report --page "
+                             "docs/results.md)")
+    report.add_argument("--notes", default=None, metavar="DIR",
+                        help="the page's prose: intro.md, TASK.md, closing.md and machines.toml (default: RUNS/notes "
+                             "where one folder RUNS holds it)")
     report.set_defaults(func=cmd_report)
 
     status = sub.add_parser("status", help="where runs stand: running, done or stopped, steps, speed, time to go",
