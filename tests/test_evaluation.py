@@ -146,8 +146,8 @@ def test_a_waiting_trainer_runs_queued_episodes_itself(tiny) -> None:
             assert time.monotonic() < deadline
             time.sleep(0.01)
         bg.collect(block=False)
-        for ticket, seed in enumerate((31, 32, 33), start=1):
-            bg.submit(ticket, policy, seed)
+        for iteration, seed in enumerate((31, 32, 33), start=1):
+            bg.submit(iteration, policy, seed)
         got = []
         while bg.in_flight:
             got += bg.collect(block=True)
@@ -157,7 +157,7 @@ def test_a_waiting_trainer_runs_queued_episodes_itself(tiny) -> None:
         bg.close()
 
 
-def test_an_interrupted_episode_here_is_run_again_and_tickets_are_unique(tiny, monkeypatch) -> None:
+def test_an_interrupted_episode_here_is_run_again_and_evaluation_numbers_are_unique(tiny, monkeypatch) -> None:
     policy = _snapshot(tiny)
     expected = Evaluator("Pendulum-v1", 4, 4000).run(policy, 41)
     bg = BackgroundEvaluator("Pendulum-v1", 4, 4000)

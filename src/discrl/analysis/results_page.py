@@ -116,8 +116,7 @@ def results_page(rows: Sequence[Row], groups: Mapping[tuple[str, str], list[Path
     """The page's Markdown: ``rows`` (the report's Table 1 rows, of ``groups``), the figures in ``report``
     linked relative to ``page``, ``texts``: the report's ``table2`` and ``aggregate`` Markdown."""
     tasks = sorted({r["env"] for r in rows})
-    link = {t: os.path.relpath(report / f"{figure_name(t)}.png", page.parent) for t in tasks
-            if (report / f"{figure_name(t)}.png").is_file()}
+    link = {t: os.path.relpath(report / f"{figure_name(t)}.png", page.parent) for t in tasks}  # write_report draws
     sections, verdicts = [], []
     for task in tasks:
         lines, said = _task_section(task, [r for r in rows if r["env"] == task], link.get(task), notes)

@@ -36,7 +36,7 @@ def load_replay_state(buffer: Any, state: dict[str, Any]) -> None:
     if int(state["buffer_size"]) != buffer.buffer_size:
         raise SettingsError(f"the checkpoint's replay buffer holds {state['buffer_size']} rows, the model's "
                             f"{buffer.buffer_size}")
-    for name, rows in state["arrays"].items():  # tensors, or NumPy arrays in checkpoints written before 2026-12-15
+    for name, rows in state["arrays"].items():  # tensors, or NumPy arrays in checkpoints of an older format
         getattr(buffer, name)[: len(rows)] = np.asarray(rows)
     buffer.pos, buffer.full = int(state["pos"]), bool(state["full"])
 
