@@ -22,7 +22,8 @@ Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/result
 - Every figure and table is drawn from the committed copies, so the runs whose folders are gone stay in:
   each folder's curves, diagnostics and table.md; ``TASK_all.png`` for a task whose runs sit in more than
   one campaign folder (Ant-v5 with PPO-AMBER, Humanoid-v5 with the ablations); each peers' task against
-  steps and wall-clock time; and ``discrl report`` over all of DOCS into ``DOCS/report``.
+  steps and wall-clock time; and ``discrl report`` over all of DOCS into ``DOCS/report``, with the results
+  page ``DOCS.md`` (docs/results.md) and its prose from ``DOCS/notes``.
 """
 
 from __future__ import annotations
@@ -192,7 +193,8 @@ def main() -> None:
         if (aside / "runs").is_dir():
             draw(find_runs([aside / "runs"]), aside)
 
-    for path in write_report(find_runs([args.docs]), args.docs / "report"):
+    page = args.docs.parent / f"{args.docs.name}.md"  # docs/results.md, the results page
+    for path in write_report(find_runs([args.docs]), args.docs / "report", page=page, notes=args.docs / "notes"):
         print(f"wrote {path}")
 
 
