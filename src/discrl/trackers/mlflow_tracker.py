@@ -16,12 +16,12 @@ __all__ = ["MLflow"]
 _PARAMS_PER_CALL = 100  # MLflow's limit on parameters in one log_batch
 
 
-def _client(tracking_uri: str | None) -> Any:
+def _client_class() -> Any:
     try:
         from mlflow.tracking import MlflowClient
     except ImportError:
         raise TrackerMissing("MLflow tracking needs MLflow: pip install 'discrl[mlflow]'") from None
-    return MlflowClient(tracking_uri=tracking_uri)
+    return MlflowClient
 
 
 class MLflow(Tracker):
@@ -45,7 +45,7 @@ class MLflow(Tracker):
         super().__init__()
         import os
 
-        _client(None)  # the package is there, or TrackerMissing now rather than mid-run
+        _client_class()  # the package is there, or TrackerMissing now rather than mid-run (no store opened yet)
         self.tracking_uri = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI")
         self.experiment = experiment or os.environ.get("MLFLOW_EXPERIMENT_NAME") or "discrl"
         self.run_name, self.tags = run_name, dict(tags or {})
@@ -53,7 +53,7 @@ class MLflow(Tracker):
         self.run_id: str | None = None
 
     def start(self, model: Model, record: dict[str, Any] | None) -> dict[str, Any]:
-        self.client = _client(self.tracking_uri)
+        self.client = _client_class()(tracking_uri=self.tracking_uri)
         if record and record.get("run_id"):
             self.client.update_run(record["run_id"], status="RUNNING")
             self.run_id = record["run_id"]
