@@ -1,4 +1,4 @@
-"""The ``discrl`` command: train, resume, sweep, evaluate, plot, tabulate and pack runs."""
+"""The ``discrl`` command: train, resume, sweep, tune, evaluate, plot, tabulate and pack runs."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import warnings
 from discrl.cli.common import FolderInUse, Parser, RunFailed, UsageError, fail, one_line
 from discrl.cli.sweep import add_sweep_parser
 from discrl.cli.train import add_eval_parser, add_pack_parser, add_train_parser
+from discrl.cli.tune import add_tune_parser
 from discrl.cli.views import add_settings_parser, add_view_parsers
 from discrl.common.locks import EXIT_BUSY
 from discrl.common.signals import end_with_parent
@@ -29,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_train_parser(sub)
     add_sweep_parser(sub)
+    add_tune_parser(sub)
     add_eval_parser(sub)
     add_view_parsers(sub)
     add_settings_parser(sub)

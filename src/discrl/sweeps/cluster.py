@@ -48,7 +48,8 @@ from discrl.sweeps.sweep import (
 )
 from discrl.training.run_folder import RunPaths
 
-__all__ = ["run_sweep_ray", "memory_request", "INSTALL_RAY"]
+__all__ = ["run_sweep_ray", "memory_request", "INSTALL_RAY", "RemoteRuns", "DriverSignals", "start_ray", "write_token",
+           "SWEEP_ID", "SIGNALS"]
 
 INSTALL_RAY = 'pip install "discrl[ray]"'
 SWEEP_ID = ".sweep-id"  # the driver's token in --out: proof that a node sees the same folder
@@ -101,7 +102,7 @@ class SweepEvents:
         return self.events[index:]
 
 
-class _RemoteRuns(Processes):
+class RemoteRuns(Processes):
     """On a worker: the attempt's process, sent each signal the driver wrote to ``OUT/.sweep-signals``."""
 
     def __init__(self, signals: Path) -> None:
@@ -125,7 +126,7 @@ class _RemoteRuns(Processes):
         while not self._done.wait(POLL_S):
             self.poll()
 
-    def __enter__(self) -> _RemoteRuns:
+    def __enter__(self) -> RemoteRuns:
         self.poll()  # a task that starts after a stop does not start its run
         threading.Thread(target=self._watch, daemon=True).start()
         return self
@@ -174,7 +175,7 @@ def remote_attempt(job: Job, overrides: Sequence[str], threads: int, events: Any
     def on_event(kind: str, detail: str) -> None:  # fire and forget: the task does not wait on Ray while it runs
         told.append(events.event.remote(job.name, kind, detail, node, node_id, os.getpid()))
 
-    with _RemoteRuns(out / SIGNALS) as runs:
+    with RemoteRuns(out / SIGNALS) as runs:
         try:
             return attempt(job, overrides, threads, runs, on_event)
         except KeyboardInterrupt:  # SIGINT to the worker (a terminal's Ctrl-C): its run has stopped
@@ -192,7 +193,7 @@ def _settle_events(ray: Any, told: list[Any]) -> None:
         ray.wait(told, num_returns=len(told), timeout=EVENTS_WAIT_S)
 
 
-class _DriverSignals(SignalScope):
+class DriverSignals(SignalScope):
     """SIGINT and SIGTERM to the driver, noted here and written to ``OUT/.sweep-signals`` by the driver's loop."""
 
     def __init__(self) -> None:
@@ -247,7 +248,7 @@ def _stderr_without(mark: bytes) -> Iterator[None]:
             os.close(saved)
 
 
-def _start_ray(address: str | None) -> Any:
+def start_ray(address: str | None) -> Any:
     """Join the cluster at ``address``, or (``None``) start a local instance sized to this machine. A cluster that
     refuses the driver's token (or its lack of one) is one line: Ray's own warning about it is left out."""
     ray = _import_ray(local=address is None)
@@ -263,7 +264,7 @@ def _start_ray(address: str | None) -> Any:
     return ray
 
 
-def _write_token(out: Path) -> str:
+def write_token(out: Path) -> str:
     """A new token in ``OUT/.sweep-id`` and no signals yet in ``OUT/.sweep-signals``: the check that --out is
     writable, and what a task reads to know it sees the driver's folder."""
     token = uuid.uuid4().hex
@@ -301,9 +302,9 @@ def run_sweep_ray(
     todo = _to_start(report.to_run(jobs, retry_failed), overrides, threads, report)
     signum = None
     if todo:
-        token = _write_token(out)
+        token = write_token(out)
         address = address or os.environ.get("RAY_ADDRESS") or None
-        ray = _start_ray(address)
+        ray = start_ray(address)
         try:
             signum = _drive(ray, todo, overrides, threads, token, retries, parallel or len(todo), report, out,
                             local=address is None)
@@ -383,7 +384,7 @@ def _drive(ray: Any, todo: Sequence[Job], overrides: Sequence[str], threads: int
     queue = deque(todo)
     sent = 0
     refreshed = time.monotonic()
-    with _DriverSignals() as signals:
+    with DriverSignals() as signals:
         while queue or driver.running:
             if signals.signals[sent:]:
                 driver.pass_on(signals.signals[sent:])
