@@ -9,6 +9,7 @@ import csv
 import json
 import math
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -157,7 +158,8 @@ def write_figures(study: Any, out: Path) -> list[str]:
             notes.append(f"{name}.png left out: it needs {needs}")
             continue
         try:
-            with quiet_optuna():
+            with quiet_optuna(), warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # matplotlib on a slice of one value
                 axes = draw()
         except Exception as exc:  # too little variation for an importance, a plot Optuna cannot draw
             notes.append(f"{name}.png left out: {' '.join(str(exc).split())}")

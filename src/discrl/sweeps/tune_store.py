@@ -16,6 +16,7 @@ import threading
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from discrl.sweeps.tune_space import TuneInputError
@@ -119,12 +120,17 @@ def fail_for_retry(storage: Any, study: Any, frozen: Any, why: str) -> bool:
 
 
 def _alive(pid: int) -> bool:
+    """Whether process ``pid`` of this machine runs: not gone, and not a zombie that nobody reaped yet (a
+    container's first process may never reap an orphan)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:  # another user's process: it exists
         return True
+    with contextlib.suppress(OSError, IndexError):
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return stat[stat.rindex(")") + 2] not in "ZX"
     return True
 
 
