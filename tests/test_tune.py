@@ -37,7 +37,9 @@ def tune_args(out: Path, trials: int, *extra: str, steps: int = STEPS, sets: lis
 
 
 def load(out: Path, storage: str | None = None):  # noqa: ANN201 - an optuna.Study
-    return optuna.load_study(study_name="discrl", storage=storage or f"sqlite:///{out / 'tune.db'}")
+    from discrl.sweeps.tune_store import with_driver
+
+    return optuna.load_study(study_name="discrl", storage=with_driver(storage or f"sqlite:///{out / 'tune.db'}"))
 
 
 def states(out: Path, storage: str | None = None) -> list[str]:
@@ -231,3 +233,61 @@ def test_without_optuna_it_names_the_extra(tmp_path: Path, capsys, monkeypatch) 
     assert main(tune_args(tmp_path / "o", 1)) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "pip install 'discrl[tune]'" in err, err
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def postgres():  # noqa: ANN201 - the server's URL
+    """A throwaway PostgreSQL server on 127.0.0.1 (a free port), run as an unprivileged user, stopped at the end."""
+    import tempfile
+
+    tools = {name: shutil.which(name) or f"/usr/local/bin/{name}" for name in ("initdb", "pg_ctl")}
+    if not all(os.access(path, os.X_OK) for path in tools.values()):
+        pytest.skip("no PostgreSQL here (initdb and pg_ctl not found)")
+    pytest.importorskip("psycopg2", reason="no PostgreSQL driver (pip install psycopg2-binary, in discrl[tune])")
+    as_user: list[str] = []
+    data = Path(tempfile.mkdtemp(prefix="discrl-pg-"))
+    if os.geteuid() == 0:  # PostgreSQL refuses to run as root
+        if not shutil.which("runuser"):
+            pytest.skip("running as root without runuser to start PostgreSQL as another user")
+        as_user = ["runuser", "-u", "nobody", "--"]
+        os.chown(data, 65534, 65534)
+    port = _free_port()
+    try:
+        subprocess.run([*as_user, tools["initdb"], "-D", str(data / "db"), "-U", "tune", "--auth=trust"],
+                       check=True, capture_output=True, timeout=120)
+        subprocess.run([*as_user, tools["pg_ctl"], "-D", str(data / "db"), "-l", str(data / "log"), "-w", "-t", "60",
+                        "-o", f"-p {port} -h 127.0.0.1 -k {data}", "start"], check=True, capture_output=True,
+                       timeout=120)
+        yield f"postgresql://tune@127.0.0.1:{port}/postgres"
+    finally:
+        subprocess.run([*as_user, tools["pg_ctl"], "-D", str(data / "db"), "-m", "immediate", "stop"],
+                       capture_output=True, timeout=60)
+        shutil.rmtree(data, ignore_errors=True)
+
+
+def test_two_drivers_share_one_postgresql_study(postgres: str, tmp_path: Path, processes) -> None:  # noqa: ANN001
+    """Two drivers (as on two machines, each its own --out) on one study: the budget is met once, not twice."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    drivers = []
+    for name in ("a", "b"):
+        args = tune_args(tmp_path / name, 2, "--storage", postgres)
+        drivers.append(subprocess.Popen([sys.executable, "-m", "discrl.cli", *args], stdout=subprocess.PIPE,
+                                        stderr=subprocess.STDOUT, text=True, env=env))
+        processes.append(drivers[-1])
+    said = [d.communicate(timeout=300)[0] for d in drivers]
+    assert [d.returncode for d in drivers] == [0, 0], said
+    trials = load(tmp_path, postgres).get_trials()
+    assert [t.state.name for t in trials] == ["COMPLETE", "COMPLETE"], said
+    ran = [name for t in trials for name in ("a", "b") if (tmp_path / name / t.user_attrs["run_dir"]).is_dir()]
+    assert len(ran) == 2, said  # each trial ran once, in one driver's folder
+    for name in ("a", "b"):  # each driver's table is the study's: both trials (the other's perhaps still running)
+        table = (tmp_path / name / "trials.md").read_text()
+        assert "| trial_0000 |" in table and "| trial_0001 |" in table

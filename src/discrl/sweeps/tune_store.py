@@ -21,7 +21,8 @@ from typing import Any
 
 from discrl.sweeps.tune_space import TuneInputError
 
-__all__ = ["INSTALL_OPTUNA", "HEARTBEAT_S", "GRACE_S", "MAX_ATTEMPTS", "import_optuna", "open_storage", "hide_password",
+__all__ = ["INSTALL_OPTUNA", "HEARTBEAT_S", "GRACE_S", "MAX_ATTEMPTS", "import_optuna", "open_storage", "with_driver",
+           "hide_password",
            "make_pruner", "trial_id", "fail_for_retry", "recover_dead_trials", "Tally", "tally", "heartbeat",
            "quiet_optuna"]
 
@@ -62,9 +63,21 @@ def hide_password(url: str) -> str:
         return url
 
 
+def with_driver(url: str) -> str:
+    """``postgresql://...`` with the driver that is installed: SQLAlchemy 2.1 takes psycopg 3 for a URL that names
+    none, ``discrl[tune]`` brings psycopg2; a URL that names its driver is left as it is."""
+    import importlib.util
+
+    if url.startswith("postgresql://") and importlib.util.find_spec("psycopg") is None:
+        if importlib.util.find_spec("psycopg2") is not None:
+            return "postgresql+psycopg2://" + url[len("postgresql://"):]
+    return url
+
+
 def open_storage(url: str) -> Any:
     """The RDB storage at ``url`` with heartbeats on; ``TuneInputError`` in one line if it cannot be opened."""
     optuna = import_optuna()
+    url = with_driver(url)
     engine: dict[str, Any] = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {"pool_pre_ping": True}
     try:
         with quiet_optuna():
