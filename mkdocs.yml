@@ -83,6 +83,7 @@ nav:
   - How-to guides:
       - Resume and move a run: how-to/resume.md
       - Run a sweep: how-to/sweeps.md
+      - Tuning DISC on your task: how-to/tune.md
       - Ray cluster and Slurm: how-to/cluster.md
       - Make the report: how-to/report.md
       - Film the policy: how-to/videos.md

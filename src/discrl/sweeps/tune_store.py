@@ -22,8 +22,7 @@ from typing import Any
 from discrl.sweeps.tune_space import TuneInputError
 
 __all__ = ["INSTALL_OPTUNA", "HEARTBEAT_S", "GRACE_S", "MAX_ATTEMPTS", "import_optuna", "open_storage", "with_driver",
-           "hide_password",
-           "make_pruner", "trial_id", "fail_for_retry", "recover_dead_trials", "Tally", "tally", "heartbeat",
+           "hide_password", "make_pruner", "trial_id", "fail_for_retry", "recover_dead_trials", "Tally", "tally", "heartbeat",
            "quiet_optuna"]
 
 INSTALL_OPTUNA = "pip install 'discrl[tune]'"
@@ -68,9 +67,9 @@ def with_driver(url: str) -> str:
     none, ``discrl[tune]`` brings psycopg2; a URL that names its driver is left as it is."""
     import importlib.util
 
-    if url.startswith("postgresql://") and importlib.util.find_spec("psycopg") is None:
-        if importlib.util.find_spec("psycopg2") is not None:
-            return "postgresql+psycopg2://" + url[len("postgresql://"):]
+    bare = url.startswith("postgresql://") and importlib.util.find_spec("psycopg") is None
+    if bare and importlib.util.find_spec("psycopg2") is not None:
+        return "postgresql+psycopg2://" + url[len("postgresql://"):]
     return url
 
 
