@@ -22,8 +22,8 @@ from typing import Any
 from discrl.sweeps.tune_space import TuneInputError
 
 __all__ = ["INSTALL_OPTUNA", "HEARTBEAT_S", "GRACE_S", "MAX_ATTEMPTS", "import_optuna", "open_storage", "with_driver",
-           "hide_password", "make_pruner", "trial_id", "fail_for_retry", "recover_dead_trials", "Tally", "tally", "heartbeat",
-           "quiet_optuna"]
+           "hide_password", "make_pruner", "trial_id", "fail_for_retry", "recover_dead_trials", "Tally", "tally",
+           "heartbeat", "quiet_optuna"]
 
 INSTALL_OPTUNA = "pip install 'discrl[tune]'"
 HEARTBEAT_S = 10  # how often a trial's process tells the storage it is alive
