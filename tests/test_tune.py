@@ -291,3 +291,33 @@ def test_two_drivers_share_one_postgresql_study(postgres: str, tmp_path: Path, p
     for name in ("a", "b"):  # each driver's table is the study's: both trials (the other's perhaps still running)
         table = (tmp_path / name / "trials.md").read_text()
         assert "| trial_0000 |" in table and "| trial_0001 |" in table
+
+
+@pytest.mark.slow  # a Ray cluster of its own: tens of seconds of CPU to start
+def test_ray_tasks_share_the_study(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    """Two trials as Ray tasks on a loopback cluster of two one-CPU nodes (tests/test_cluster.py's)."""
+    pytest.importorskip("ray")
+    from ray.cluster_utils import Cluster
+
+    saved = {k: os.environ.get(k) for k in ("RAY_USAGE_STATS_ENABLED", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")}
+    os.environ.update(RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    cluster = Cluster(initialize_head=True, connect=False,
+                      head_node_args={"num_cpus": 0, "include_dashboard": False, "node_ip_address": "127.0.0.1"})
+    try:
+        for _ in range(2):
+            cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1")
+        for sig, handler in handlers.items():  # Ray's Node leaves a SIGTERM handler of its own in this process
+            signal.signal(sig, handler)
+        out = tmp_path / "study"
+        assert main(tune_args(out, 2, "--backend", "ray", "--address", cluster.address, "--jobs", "2")) == 0
+    finally:
+        cluster.shutdown()
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+        for k, v in saved.items():
+            os.environ.pop(k, None) if v is None else os.environ.__setitem__(k, v)
+    trials = load(out).get_trials()
+    assert [t.state.name for t in trials] == ["COMPLETE", "COMPLETE"]
+    assert all(steps_of(out / t.user_attrs["run_dir"])[-1] == STEPS for t in trials)
+    assert "as Ray tasks on 127.0.0.1:" in capsys.readouterr().out
