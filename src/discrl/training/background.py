@@ -71,8 +71,8 @@ def child_slots(episodes: int) -> int:
 
 def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int, claims: _Claims,
             env_kwargs: dict[str, Any], parents: str, factory: bytes | None = None) -> None:
-    """Child process: for each ``(ticket, slot, policy, seed)`` received, run the episodes it can claim
-    and send ``(ticket, {episode: outcome}, error)`` back; ``(None, None, why)`` first, and end, where
+    """Child process: for each ``(eval_id, slot, policy, seed)`` received, run the episodes it can claim
+    and send ``(eval_id, {episode: outcome}, error)`` back; ``(None, None, why)`` first, and end, where
     it cannot build the task as the parent does (``parents``: the parent's ``registration``).
 
     It runs at the lowest scheduling priority: a multi-threaded update needs every core, and a
@@ -97,14 +97,14 @@ def _worker(env_id: str, episodes: int, max_steps: int, conn: Any, niceness: int
             break
         if message is None:
             break
-        ticket, slot, policy, seed = message
+        eval_id, slot, policy, seed = message
         try:
             claim = functools.partial(claims.take, slot, False)  # from the bottom
-            conn.send((ticket, evaluator.run_episodes(policy, seed, claim), None))
+            conn.send((eval_id, evaluator.run_episodes(policy, seed, claim), None))
         except EnvFailure as exc:  # the task's fault: the trainer raises it as its own, with this traceback
-            conn.send((ticket, None, (str(exc), traceback.format_exc())))
+            conn.send((eval_id, None, (str(exc), traceback.format_exc())))
         except Exception:  # report, keep serving
-            conn.send((ticket, None, traceback.format_exc()))
+            conn.send((eval_id, None, traceback.format_exc()))
     evaluator.close()
 
 
@@ -145,11 +145,11 @@ class BackgroundEvaluator:
         self._env_kwargs = dict(env_kwargs or {})
         self._jobs: dict[int, tuple[FrozenPolicy, int]] = {}  # in flight, kept for the fallback
         self._done: list[tuple[int, EvalResult]] = []  # finished, not yet collected
-        self._slot: dict[int, int] = {}  # ticket -> its row in the shared claims
-        self._taken: dict[int, dict[int, EpisodeOutcome]] = {}  # ticket -> episodes run here
+        self._slot: dict[int, int] = {}  # eval_id -> its row in the shared claims
+        self._taken: dict[int, dict[int, EpisodeOutcome]] = {}  # eval_id -> episodes run here
         self._local: Evaluator | None = None  # the fallback: everything in the foreground
         self._helper: Evaluator | None = None  # one environment, for the episodes taken here
-        self._errors: list[tuple[int, Any]] = []  # the child's (ticket, traceback or (EnvFailure's text, traceback))
+        self._errors: list[tuple[int, Any]] = []  # the child's (eval_id, traceback or (EnvFailure's text, traceback))
         self._unavailable = ""  # why the child cannot evaluate, as it said before it ended
         self.episodes_here = 0  # episodes the waiting trainer ran itself
         ctx = mp.get_context("spawn")
@@ -165,16 +165,16 @@ class BackgroundEvaluator:
     def in_flight(self) -> int:
         return len(self._jobs) + len(self._done)
 
-    def submit(self, ticket: int, policy: FrozenPolicy, seed: int) -> None:
-        if ticket in self._jobs or any(t == ticket for t, _ in self._done):
-            raise ValueError(f"evaluation {ticket} is already in flight")
+    def submit(self, eval_id: int, policy: FrozenPolicy, seed: int) -> None:
+        if eval_id in self._jobs or any(t == eval_id for t, _ in self._done):
+            raise ValueError(f"evaluation {eval_id} is already in flight")
         slot = self._free_slot() if self._local is None else None
-        self._jobs[ticket] = (policy, seed)
+        self._jobs[eval_id] = (policy, seed)
         if slot is not None:
-            self._slot[ticket] = slot
+            self._slot[eval_id] = slot
             self._claims.open(slot, self._args[1])
             try:
-                self._conn.send((ticket, slot, policy, seed))
+                self._conn.send((eval_id, slot, policy, seed))
                 return
             except OSError:
                 self._fall_back()
@@ -221,11 +221,11 @@ class BackgroundEvaluator:
             self._run_locally()
         if self._errors:
             errors, self._errors = self._errors, []
-            for ticket, error in errors:
+            for eval_id, error in errors:
                 if isinstance(error, tuple):
                     failure = EnvFailure(error[0])
                     failure.__cause__ = RuntimeError(f"in the evaluation process:\n{error[1]}")
-                    with evaluation_after(ticket):
+                    with evaluation_after(eval_id):
                         raise failure
             raise RuntimeError("background evaluation failed:\n" + "\n".join(str(e) for _, e in errors))
         out, self._done = self._done, []
@@ -233,37 +233,37 @@ class BackgroundEvaluator:
 
     def _receive(self) -> None:
         """One reply from the child: its episodes, merged with those run here, into ``_done``."""
-        ticket, outcomes, error = self._conn.recv()
-        if ticket is None:  # the child could not start as the parent's evaluator, and has ended
+        eval_id, outcomes, error = self._conn.recv()
+        if eval_id is None:  # the child could not start as the parent's evaluator, and has ended
             self._unavailable = error
             raise EOFError(error)
-        policy, seed = self._jobs.pop(ticket)
-        del self._slot[ticket]
-        taken = self._taken.pop(ticket, {})
+        policy, seed = self._jobs.pop(eval_id)
+        del self._slot[eval_id]
+        taken = self._taken.pop(eval_id, {})
         if error is not None:
-            self._errors.append((ticket, error))
+            self._errors.append((eval_id, error))
             return
         outcomes = {**outcomes, **taken}
         missing = [e for e in range(self._args[1]) if e not in outcomes]  # a run here was interrupted
         for episode in missing:
-            outcomes.update(self._run_here(ticket, policy, seed, episode))
-        self._done.append((ticket, summarize(outcomes)))
+            outcomes.update(self._run_here(eval_id, policy, seed, episode))
+        self._done.append((eval_id, summarize(outcomes)))
 
-    def _run_here(self, ticket: int, policy: FrozenPolicy, seed: int, episode: int) -> dict[int, EpisodeOutcome]:
+    def _run_here(self, eval_id: int, policy: FrozenPolicy, seed: int, episode: int) -> dict[int, EpisodeOutcome]:
         if self._helper is None:
             self._helper = Evaluator(*self._args, slots=1, env_kwargs=self._env_kwargs)
         self.episodes_here += 1
-        with evaluation_after(ticket):
+        with evaluation_after(eval_id):
             return self._helper.run_episodes(policy, seed, functools.partial(next, iter([episode]), None))
 
     def _take_one(self) -> bool:
         """Run one episode that the child has not claimed, of the oldest queued evaluation with one left."""
-        for ticket in sorted(self._jobs):
-            episode = self._claims.take(self._slot[ticket], from_top=True)
+        for eval_id in sorted(self._jobs):
+            episode = self._claims.take(self._slot[eval_id], from_top=True)
             if episode is None:
                 continue
-            policy, seed = self._jobs[ticket]
-            self._taken.setdefault(ticket, {}).update(self._run_here(ticket, policy, seed, episode))
+            policy, seed = self._jobs[eval_id]
+            self._taken.setdefault(eval_id, {}).update(self._run_here(eval_id, policy, seed, episode))
             return True
         return False
 
@@ -277,10 +277,10 @@ class BackgroundEvaluator:
         assert self._local is not None
         self._slot.clear()
         self._taken.clear()
-        for ticket in sorted(self._jobs):
-            policy, seed = self._jobs.pop(ticket)
-            with evaluation_after(ticket):
-                self._done.append((ticket, self._local.run(policy, seed)))
+        for eval_id in sorted(self._jobs):
+            policy, seed = self._jobs.pop(eval_id)
+            with evaluation_after(eval_id):
+                self._done.append((eval_id, self._local.run(policy, seed)))
 
     def close(self) -> None:
         if self._process.is_alive():

@@ -209,13 +209,13 @@ class PendingRows:
         ``time_eval_wait``.
         """
         if background is not None:
-            for ticket, result in background.collect(block=False):
-                self._fill(ticket, result)
+            for eval_id, result in background.collect(block=False):
+                self._fill(eval_id, result)
             if block and background.in_flight:
                 waited = time.perf_counter()
                 while background.in_flight:
-                    for ticket, result in background.collect(block=True):
-                        self._fill(ticket, result)
+                    for eval_id, result in background.collect(block=True):
+                        self._fill(eval_id, result)
                 if self._rows:
                     self._rows[-1][0]["time_eval_wait"] += time.perf_counter() - waited
         done = []
@@ -224,14 +224,14 @@ class PendingRows:
             done.append((row, returns))
         return done
 
-    def _fill(self, ticket: int, result: EvalResult) -> None:
+    def _fill(self, eval_id: int, result: EvalResult) -> None:
         mean, returns, steps = result
         for entry in self._rows:
-            if entry[0]["iteration"] == ticket:
+            if entry[0]["iteration"] == eval_id:
                 entry[0].update(eval_return=mean, eval_steps=steps)
                 entry[1], entry[2] = False, returns
                 return
-        raise RuntimeError(f"evaluation result for unknown iteration {ticket}")
+        raise RuntimeError(f"evaluation result for unknown iteration {eval_id}")
 
 
 class ObservedLoop:
