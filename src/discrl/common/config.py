@@ -17,10 +17,10 @@ from typing import Any, ClassVar, Literal, get_args, get_origin, get_type_hints
 __all__ = ["Settings", "SettingsDict", "SettingsError", "parse_overrides", "LEARNING_NEUTRAL", "differing_settings",
            "typed_setting", "setting", "field_kind", "describe_settings", "describe_range", "SETTING_FIELDS",
            "Estimator", "Objective",
-           "Penalty", "Inclusion", "MinibatchSampling", "Sampler", "MatmulPrecision"]
+           "Penalty", "Inclusion", "MinibatchSampling", "Sampler", "MatmulPrecision", "Precision"]
 
 # Settings that do not change what is learned: runs that differ only in these are the same experiment.
-# (Not matmul_precision or sampler: bfloat16 products and EnvPool's own MuJoCo change the numbers.)
+# (Not matmul_precision, precision or sampler: bfloat16 products and EnvPool's own MuJoCo change the numbers.)
 LEARNING_NEUTRAL = frozenset({"seed", "torch_threads", "device", "eval_async", "eval_yield_threads",
                               "checkpoint_interval"})
 
@@ -46,6 +46,7 @@ Inclusion = Literal["joint", "dim"]
 MinibatchSampling = Literal["replacement", "shuffle"]
 Sampler = Literal["gymnasium", "envpool"]
 MatmulPrecision = Literal["highest", "high", "medium"]
+Precision = Literal["fp32", "bf16"]
 
 # A range: (low, high, low inclusive, high inclusive); None means unbounded.
 Range = tuple[float | None, float | None, bool, bool]
@@ -219,6 +220,10 @@ class Settings(SettingsDict):
         "highest", "torch.set_float32_matmul_precision during recomputation and update: medium lets CPUs with "
                    "AMX multiply in bfloat16 and high recent GPUs in TF32: faster for large minibatches, not "
                    "bit-faithful")
+    precision: Precision = setting(
+        "fp32", "the policy and value networks' compute during recomputation and update: bf16 autocasts their "
+                "forward and backward to bfloat16 (log-probabilities, ratios, losses and Adam stay float32); "
+                "faster on CPUs with avx512_bf16 or amx_bf16 and on GPUs, not bit-faithful")
     seed: int = setting(0, "seeds torch, NumPy, the environments and the evaluation starts", range=AT_LEAST_0)
 
     algo: ClassVar[str] = "base"  # the name in the command line, config.json and checkpoints

@@ -1,5 +1,6 @@
 """What a trainer refuses or warns of in what it is given: Stable-Baselines3's policy name or an environment
-object where a task id belongs, an evaluation cap that cuts episodes, an action space without 0 inside it."""
+object where a task id belongs, an evaluation cap that cuts episodes, an action space without 0 inside it,
+bfloat16 networks on a device that emulates bfloat16."""
 
 from __future__ import annotations
 
@@ -7,13 +8,15 @@ import warnings
 from typing import Any
 
 import numpy as np
+import torch
 
 from discrl.common.config import Settings, SettingsError
+from discrl.common.precision import bf16_warning
 from discrl.training.env_objects import as_env_id
 from discrl.training.envs import episode_limit
 
 __all__ = ["SB3_POLICY_NAMES", "warn_of_the_evaluation_cap", "warn_of_a_one_sided_action_space",
-           "refuse_a_policy_name", "check_env_argument"]
+           "refuse_a_policy_name", "check_env_argument", "warn_of_emulated_bf16"]
 
 
 def warn_of_the_evaluation_cap(env: str, s: Settings) -> None:
@@ -56,3 +59,10 @@ def check_env_argument(model: str, env: Any, seed: Any) -> str:
     task is refused with what to give instead, anything else with a ``TypeError``."""
     refuse_a_policy_name(model, env, seed)
     return as_env_id(env)
+
+
+def warn_of_emulated_bf16(s: Settings, device: torch.device) -> None:
+    """A warning where ``precision="bf16"`` runs on a device without native bfloat16 (emulated: slower than fp32)."""
+    message = bf16_warning(s.precision, device)
+    if message is not None:
+        warnings.warn(message, stacklevel=3)

@@ -19,6 +19,7 @@ from torch import Tensor
 
 from discrl.algorithms import advantages, includes_batch, trains_on_current
 from discrl.common.config import Settings
+from discrl.common.precision import networks, to_float32
 from discrl.math.normalization import ObservationNormalizer, RewardScaler
 from discrl.math.objectives import dim_inclusion_stat, gaussian_log_prob_per_dim
 from discrl.math.policy import ActorCritic
@@ -48,12 +49,12 @@ class Prepared:
 
 def recompute(
     store: ReplayStore, policy: ActorCritic, obs_norm: ObservationNormalizer, device: torch.device,
-    memory: Tensor | None = None,
+    memory: Tensor | None = None, precision: str = "fp32",
 ) -> tuple[PackedColumns, Tensor, np.ndarray]:
     """The samples table with obs, actions, mu, log mu(a|s) and V filled in; ``log rho_t,d``; batch offsets.
 
     One batch at a time, so that its rows stay in cache from the copy to the forward passes. The
-    table reuses ``memory`` (a previous table's) when it fits.
+    table reuses ``memory`` (a previous table's) when it fits; ``precision`` is the networks' (``Settings``).
     """
     d = store.current.actions.shape[-1]
     obs_dim = store.current.obs.shape[-1]
@@ -72,25 +73,33 @@ def recompute(
         for name, column in (("actions", actions), ("mu_mean", mu_mean), ("mu_log_std", mu_log_std)):
             column[r] = getattr(b, name).flatten(0, 1)
         behaviour_logp[r] = gaussian_log_prob_per_dim(actions[r], mu_mean[r], mu_log_std[r])
-        log_rho_dim[r] = gaussian_log_prob_per_dim(actions[r], policy.mean(obs[r]), policy.log_std) - behaviour_logp[r]
-        values[r] = policy.value(obs[r])
+        with networks(precision, device):
+            mean, value = policy.mean(obs[r]), policy.value(obs[r])
+        log_rho_dim[r] = gaussian_log_prob_per_dim(actions[r], to_float32(mean), policy.log_std) - behaviour_logp[r]
+        values[r] = to_float32(value)
     return samples, log_rho_dim, offsets
 
 
 def bootstrap_values(
     store: ReplayStore, policy: ActorCritic, obs_norm: ObservationNormalizer, values: Tensor, terminated: Tensor,
-    truncated: Tensor, timeout_as_terminal: bool,
+    truncated: Tensor, timeout_as_terminal: bool, precision: str = "fp32",
 ) -> Tensor:
     """``V(s_t+1)`` for every stored step ``[T*E]``: 0 after a termination; after a truncation V of the
     final observation, or 0 with ``timeout_as_terminal`` (the reference)."""
-    last_value = policy.value(obs_norm.normalize_torch(store.current.last_next_obs))
+    def value(raw_obs: Tensor) -> Tensor:  # V of raw observations, float32 whatever the networks' precision
+        obs = obs_norm.normalize_torch(raw_obs)
+        with networks(precision, obs.device):
+            out = policy.value(obs)
+        return to_float32(out)
+
+    last_value = value(store.current.last_next_obs)
     next_values = torch.cat([values[len(last_value):], last_value])
     if timeout_as_terminal:
         return next_values.masked_fill(terminated | truncated, 0.0)
     next_values = next_values.masked_fill(terminated, 0.0)
     trunc_index, trunc_obs = store.truncations()
     if len(trunc_index):
-        next_values[trunc_index] = policy.value(obs_norm.normalize_torch(trunc_obs))
+        next_values[trunc_index] = value(trunc_obs)
     return next_values
 
 
@@ -126,11 +135,12 @@ def prepare(
     The samples table lives in ``memory`` when it fits, so a result is valid until the next call with it.
     """
     e = s.num_envs
-    samples, log_rho_dim, offsets = recompute(store, policy, obs_norm, device, memory)
+    samples, log_rho_dim, offsets = recompute(store, policy, obs_norm, device, memory, s.precision)
     values = samples.column("values")
     rho = torch.exp(log_rho_dim.sum(-1))
     terminated, truncated = store.cat("terminated").reshape(-1), store.cat("truncated").reshape(-1)
-    next_values = bootstrap_values(store, policy, obs_norm, values, terminated, truncated, s.timeout_as_terminal)
+    next_values = bootstrap_values(store, policy, obs_norm, values, terminated, truncated, s.timeout_as_terminal,
+                                   s.precision)
     ends = terminated | truncated
     rewards = reward_scaler.scale_torch(store.cat("rewards").reshape(-1))
 

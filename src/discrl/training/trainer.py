@@ -33,6 +33,7 @@ from discrl.training.checks import (
     check_env_argument,
     refuse_a_policy_name,
     warn_of_a_one_sided_action_space,
+    warn_of_emulated_bf16,
     warn_of_the_evaluation_cap,
 )
 from discrl.training.envs import EnvFailure, check_task, flat_observation
@@ -88,6 +89,7 @@ class Trainer(TrainerState, ObservedLoop):
         self._raw_observation = task.raw_observation  # a Dict or Tuple space: predict flattens its observations
         warn_of_a_one_sided_action_space(env, *self._action_bounds)
         self.device = torch.device(s.device)
+        warn_of_emulated_bf16(s, self.device)
         self._max_threads = s.torch_threads or available_threads()
         torch.set_num_threads(self._max_threads)
         torch.manual_seed(s.seed)

@@ -17,6 +17,7 @@ from torch import Tensor
 
 from discrl.algorithms import clips_per_dimension, penalties, penalty_name, policy_loss
 from discrl.common.config import Settings
+from discrl.common.precision import networks, to_float32
 from discrl.math.objectives import (
     clipped_dim_fraction,
     clipped_value_loss,
@@ -102,14 +103,15 @@ def loss(
     n_on = min(s.minibatch_size, len(mb["obs"]))
     first = 0 if use_current else n_on
     adv = normalize_advantages(mb["advantages"], mb["trace_c"])  # step 5
-    mean = policy.mean(mb["obs"])
+    with networks(s.precision, mb["obs"].device):  # bf16: the networks (and their backward) only
+        mean, values = policy.mean(mb["obs"]), policy.value(mb["obs"][first:])
+    mean, values = to_float32(mean), to_float32(values)  # what decides clipping and the penalty: float32
     log_ratio_dim = gaussian_log_prob_per_dim(mb["actions"], mean, policy.log_std) - mb["behaviour_logp"]
     policy_term = policy_loss(s, log_ratio_dim[first:], adv[first:])
     on_mean, on_log_ratio = mean[:n_on], log_ratio_dim[:n_on].sum(-1)
     penalty, j_is, j_kl = penalties(
         s, on_log_ratio, on_mean, policy.log_std, mb["mu_mean"][:n_on], mb["mu_log_std"][:n_on], diagnose, zero
     )
-    values = policy.value(mb["obs"][first:])
     value_loss = clipped_value_loss(values, mb["values"][first:], mb["targets"][first:], s.clip_eps)
     total = policy_term + alpha_is * penalty + s.vf_coef * value_loss
     return LossTerms(total, policy_term, value_loss, penalty, j_is, j_kl, log_ratio_dim, adv, on_log_ratio)
