@@ -13,8 +13,9 @@ samples. The variants share that trainer, its store and its networks, and take t
 - the iteration: ``collect`` of 2,048 new steps, ``prepare`` over the store and ``update`` (epochs x grad_steps
   steps), the median over ``--repeats`` rounds, with its split.
 
-Writes OUT/precision.md and OUT/precision.json; ``--steps-only`` times the step alone (for runs under
-``ATEN_CPU_CAPABILITY``/``ONEDNN_MAX_CPU_ISA`` that emulate a CPU without native bfloat16).
+Writes OUT/precision.md and OUT/precision.json (again after each task and algorithm); ``--steps-only`` times
+the step alone (for runs under ``ATEN_CPU_CAPABILITY``/``ONEDNN_MAX_CPU_ISA`` that emulate a CPU without native
+bfloat16).
 """
 
 from __future__ import annotations
@@ -198,11 +199,10 @@ def main(argv: list[str] | None = None) -> int:
     for env_id in args.envs:
         for algo in args.algos:
             results[f"{env_id}/{algo}"] = measure(algo, env_id, args.repeats, args.steps, args.steps_only)
-            print(f"[{time.perf_counter() - started:6.1f}s] {env_id} {algo} done", flush=True)
-    payload = {"date": date, "command": command, "machine": info, "total_s": time.perf_counter() - started,
-               "results": results}
-    md, js = write_report(Path(args.out), "precision", report(results, date, command, info), payload)
-    print(f"wrote {md} and {js} in {payload['total_s']:.0f} s")
+            payload = {"date": date, "command": command, "machine": info, "total_s": time.perf_counter() - started,
+                       "results": results}  # written after each measurement: a run cut short keeps what it has
+            md, js = write_report(Path(args.out), "precision", report(results, date, command, info), payload)
+            print(f"[{payload['total_s']:6.1f}s] {env_id} {algo} done: {md}, {js}", flush=True)
     return 0
 
 
