@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import os
 import statistics
 import sys
 import time
@@ -70,34 +71,43 @@ class Snapshot:
         self.model.obs_norm.__dict__.update(obs_norm)
 
 
-def time_steps(w: Workload, steps: int) -> float:
-    """Median seconds of ``steps`` update steps, each on a new minibatch drawn and gathered as ``update`` does."""
+def clock() -> tuple[float, float]:
+    """Wall and CPU seconds (this process's, all its threads): the CPU time is what other processes on a shared
+    machine move least, so the ratios are taken of it."""
+    return time.perf_counter(), time.process_time()
+
+
+def time_steps(w: Workload, steps: int) -> dict[str, float]:
+    """Median wall and CPU seconds of ``steps`` update steps, each on a new minibatch drawn and gathered as
+    ``update`` does."""
     p = w.prepare()
     rows: list[torch.Tensor] = []
     while len(rows) < steps + 5:
         rows += minibatch_indices(w.settings, p, w.device)
-    times = []
+    wall, cpu = [], []
     for i, r in enumerate(rows):
         mb = p.samples.gather(r)
-        t0 = time.perf_counter()
+        t0 = clock()
         w.step(mb, p.use_current)
+        t1 = clock()
         if i >= 5:  # the first few warm the caches and oneDNN's kernels
-            times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+            wall.append(t1[0] - t0[0])
+            cpu.append(t1[1] - t0[1])
+    return {"wall": statistics.median(wall), "cpu": statistics.median(cpu)}
 
 
 def time_iteration(model: Trainer, w: Workload) -> dict[str, float]:
-    """One iteration's phases in seconds: 2,048 new steps sampled (not stored: the store stays the same),
-    the recomputation over the store and the epochs of gradient steps."""
-    t0 = time.perf_counter()
+    """One iteration's phases in CPU seconds: 2,048 new steps sampled (not stored: the store stays the same),
+    the recomputation over the store and the epochs of gradient steps; and its wall seconds."""
+    t0 = clock()
     sample(model)
-    t1 = time.perf_counter()
+    t1 = clock()
     p = w.prepare()
-    t2 = time.perf_counter()
+    t2 = clock()
     w.update(p)
-    t3 = time.perf_counter()
-    return {"sample": t1 - t0, "prepare": t2 - t1, "update": t3 - t2, "iteration": t3 - t0,
-            "batches_used": p.batches_used}
+    t3 = clock()
+    return {"sample": t1[1] - t0[1], "prepare": t2[1] - t1[1], "update": t3[1] - t2[1], "iteration": t3[1] - t0[1],
+            "wall": t3[0] - t0[0], "batches_used": p.batches_used}
 
 
 def measure(algo: str, env_id: str, repeats: int, steps: int, steps_only: bool) -> dict[str, Any]:
@@ -111,7 +121,7 @@ def measure(algo: str, env_id: str, repeats: int, steps: int, steps_only: bool) 
         works = {name: dataclasses.replace(base, settings=model.settings.replace(**v)) for name, v in VARIANTS.items()}
         for w in works.values():  # warm-up: one untimed step run and iteration each
             time_steps(w, 5)
-        step_s: dict[str, list[float]] = {name: [] for name in works}
+        step_s: dict[str, list[dict[str, float]]] = {name: [] for name in works}
         iters: dict[str, list[dict[str, float]]] = {name: [] for name in works}
         for r in range(repeats):
             order = list(works) if r % 2 == 0 else list(works)[::-1]
@@ -129,7 +139,9 @@ def measure(algo: str, env_id: str, repeats: int, steps: int, steps_only: bool) 
         torch.set_num_threads(1)
     out: dict[str, Any] = {"samples_per_step": samples, "variants": {}}
     for name in works:
-        row: dict[str, Any] = {"step_s": statistics.median(step_s[name]), "step_rounds": step_s[name]}
+        row: dict[str, Any] = {"step_s": statistics.median(x["cpu"] for x in step_s[name]),
+                               "step_wall_s": statistics.median(x["wall"] for x in step_s[name]),
+                               "step_rounds": step_s[name]}
         if iters[name]:
             mid = sorted(iters[name], key=lambda x: x["iteration"])[len(iters[name]) // 2]
             row.update({"iteration": mid, "iteration_rounds": iters[name]})
@@ -149,9 +161,9 @@ def rows_of(results: dict[str, Any]) -> list[list[Any]]:
             if "iteration" in v:
                 it = v["iteration"]
                 cells += [f"{it['sample']:.2f} / {it['prepare']:.2f} / {it['update']:.2f}", f"{it['iteration']:.2f}",
-                          f"{it['iteration'] / fp32['iteration']['iteration']:.2f}"]
+                          f"{it['iteration'] / fp32['iteration']['iteration']:.2f}", f"{it['wall']:.2f}"]
             else:
-                cells += ["—", "—", "—"]
+                cells += ["—", "—", "—", "—"]
             rows.append(cells)
     return rows
 
@@ -172,13 +184,20 @@ def projection(results: dict[str, Any]) -> list[str]:
 def report(results: dict[str, Any], date: str, command: str, info: dict[str, Any]) -> list[str]:
     flags = cpu_flags()
     bf16_flags = sorted(f for f in (flags or ()) if "bf16" in f)
-    headers = ["task", "algo", "samples/step", "variant", "step ms (median)", "step / fp32",
-               "iteration s: sample / prepare / update", "iteration s (median)", "iteration / fp32"]
+    chosen = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA")
+    emulation = ", ".join(f"{k}={os.environ[k]}" for k in chosen if k in os.environ) or "none (the machine's own)"
+    headers = ["task", "algo", "samples/step", "variant", "step CPU ms (median)", "step / fp32",
+               "iteration CPU s: sample / prepare / update", "iteration CPU s (median)", "iteration / fp32",
+               "its wall s"]
     return [
         "# The networks' precision", "",
         f"- date: {date}", f"- command: `{command}`", f"- machine: {machine_line(info)}",
         f"- torch {info['torch']}, kernels {torch.backends.cpu.get_cpu_capability()}, bfloat16 flags: "
-        f"{', '.join(bf16_flags) or 'none'} (native: {native_bf16_cpu(flags)}), one torch thread", "",
+        f"{', '.join(bf16_flags) or 'none'} (native: {native_bf16_cpu(flags)}), one torch thread",
+        f"- kernels chosen by environment: {emulation}",
+        f"- load average (1, 5, 15 min) at start: {', '.join(f'{x:.2f}' for x in info['load_average_start'] or [])}",
+        "", "Times are this process's CPU seconds (`time.process_time`), medians over the rounds; the wall time of "
+        "the median iteration is beside it. The ratios are of CPU time, within this one run.", "",
         *table(headers, rows_of(results)), *projection(results),
     ]
 
