@@ -13,9 +13,10 @@ samples. The variants share that trainer, its store and its networks, and take t
 - the iteration: ``collect`` of 2,048 new steps, ``prepare`` over the store and ``update`` (epochs x grad_steps
   steps), the median over ``--repeats`` rounds, with its split.
 
-Writes OUT/precision.md and OUT/precision.json (again after each task and algorithm); ``--steps-only`` times
+Writes OUT/precision.md and OUT/precision.json (again after each task and algorithm). ``--steps-only`` times
 the step alone (for runs under ``ATEN_CPU_CAPABILITY``/``ONEDNN_MAX_CPU_ISA`` that emulate a CPU without native
-bfloat16).
+bfloat16); ``--checkpoints PATH ...`` measures instead what bfloat16's rounding alone does to trained policies'
+ratios (``rounding``), one JSON line each.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import json
 import os
 import statistics
 import sys
@@ -35,7 +37,8 @@ import torch
 from bench.harness import command_line, fmt, machine_info, machine_line, now, table, write_report
 from bench.workload import Workload, sample
 from discrl import DISC, PPO, Trainer
-from discrl.common.precision import cpu_flags, native_bf16_cpu
+from discrl.common.precision import cpu_flags, native_bf16_cpu, networks, to_float32
+from discrl.math.objectives import dim_inclusion_stat, gaussian_log_prob_per_dim, is_loss
 from discrl.training.update import minibatch_indices
 
 VARIANTS = {"fp32": {}, "medium": {"matmul_precision": "medium"}, "bf16": {"precision": "bf16"}}
@@ -181,6 +184,32 @@ def projection(results: dict[str, Any]) -> list[str]:
     return lines + [""]
 
 
+@torch.no_grad()
+def rounding(path: str, clip_eps: float = 0.4) -> dict[str, float]:
+    """What bfloat16's rounding alone does to a trained policy's ratios: a checkpoint's policy on 2,048 steps it
+    samples, its bf16 mean against its fp32 mean as if they were pi and mu (the parameters equal, so any
+    difference is rounding): eq. (5)'s statistic, J_IS, the share of dimensions outside ``1 +- clip_eps``, and
+    V's relative error."""
+    model = Trainer.load(path)
+    try:
+        batch = sample(model)
+        obs = model.obs_norm.normalize_torch(batch.obs.flatten(0, 1))
+        policy, cpu = model.policy, torch.device("cpu")
+        with networks("bf16", cpu):
+            mean16, value16 = policy.mean(obs), policy.value(obs)
+        mean32, value32 = policy.mean(obs), policy.value(obs)
+        actions = batch.actions.flatten(0, 1)
+        log_rho = (gaussian_log_prob_per_dim(actions, to_float32(mean16), policy.log_std)
+                   - gaussian_log_prob_per_dim(actions, mean32, policy.log_std))
+        rho = log_rho.exp()
+        return {"steps": model.num_timesteps, "std_mean": float(policy.log_std.exp().mean()),
+                "rho_dev_dim": float(dim_inclusion_stat(log_rho)), "j_is": float(is_loss(log_rho.sum(-1))),
+                "outside_clip": float(((rho - 1).abs() > clip_eps).float().mean()),
+                "value_rel_error": float(((to_float32(value16) - value32) / value32.clamp(min=1e-3)).abs().median())}
+    finally:
+        model.close()
+
+
 def report(results: dict[str, Any], date: str, command: str, info: dict[str, Any]) -> list[str]:
     flags = cpu_flags()
     bf16_flags = sorted(f for f in (flags or ()) if "bf16" in f)
@@ -209,12 +238,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="rounds of every variant (default 3)")
     parser.add_argument("--steps", type=int, default=60, help="timed update steps per round (default 60)")
     parser.add_argument("--steps-only", action="store_true", help="time the update step only")
+    parser.add_argument("--checkpoints", nargs="*", default=[], help="trained checkpoints whose bfloat16 rounding "
+                        "to measure (the ratios of pi in bf16 over pi in fp32, same parameters) instead of timing")
     parser.add_argument("--out", default="docs", help="folder for precision.md and precision.json (default: docs)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     command, date, info = command_line("bench.precision", argv), now(), machine_info()
     started = time.perf_counter()
     results = {}
+    if args.checkpoints:
+        for path in args.checkpoints:
+            print(json.dumps({"checkpoint": path, **rounding(path)}), flush=True)
+        return 0
     for env_id in args.envs:
         for algo in args.algos:
             results[f"{env_id}/{algo}"] = measure(algo, env_id, args.repeats, args.steps, args.steps_only)

@@ -140,3 +140,17 @@ def test_a_checkpoint_and_a_run_from_before_the_setting_load_as_fp32(tiny) -> No
     config = json.loads((DATA / "run_v3_586b735" / "config.json").read_text())
     assert "precision" not in config["settings"]
     assert type(model.settings).from_dict(config["settings"]).precision == "fp32"
+
+
+@pytest.mark.slow
+def test_bf16_learns_inverted_pendulum_as_fp32_does() -> None:
+    """DISC on InvertedPendulum-v5 with tests/test_learning.py's budget: in bf16 it reaches 900 of the 1,000 a
+    return can be, as fp32 does, and its best evaluation is within 10% of fp32's."""
+    best = {}
+    for p in ("fp32", "bf16"):
+        returns: list[float] = []
+        model = DISC("InvertedPendulum-v5", seed=0, n_steps=1024, eval_episodes=5, precision=p)
+        model.learn(30_720, callback=lambda m, row, returns=returns: returns.append(row["eval_return"]))
+        model.close()
+        best[p] = max(returns)
+    assert best["bf16"] >= 900 and best["bf16"] >= 0.9 * best["fp32"], best
