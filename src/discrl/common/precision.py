@@ -23,7 +23,7 @@ __all__ = ["networks", "to_float32", "cpu_flags", "native_bf16_cpu", "bf16_warni
            "EMULATED_SLOWDOWN"]
 
 BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16", "bf16")  # x86 (/proc/cpuinfo flags) and Arm (its Features)
-EMULATED_SLOWDOWN = "3.3x"  # the DISC step's time against float32 without native bfloat16 (docs/performance.md)
+EMULATED_SLOWDOWN = "3.7x"  # the DISC step's time against float32 without native bfloat16 (docs/performance.md)
 
 
 def networks(precision: str, device: torch.device) -> contextlib.AbstractContextManager[Any]:
