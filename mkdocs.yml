@@ -106,5 +106,6 @@ nav:
       - Checkpoint I/O: checkpoint_io.md
       - Evaluation share: eval_share.md
       - The SB3 peers: peers.md
+      - "Peers in discrl's PyTorch: ACKTR": algorithms/acktr.md
       - Cluster details and costs: cluster.md
   - Results: results.md

@@ -1,4 +1,4 @@
-"""discrl: DISC, PPO and PPO-AMBER for continuous control (Han & Sung, ICML 2019).
+"""discrl: DISC, PPO and PPO-AMBER for continuous control (Han & Sung, ICML 2019), and peers of Table 2.
 
 The names below load on first use (PEP 562), so that the command line and ``import discrl.analysis.report``
 do not import torch until something trains.
@@ -13,7 +13,9 @@ from discrl.version import __version__
 
 if TYPE_CHECKING:
     from discrl.algorithms import DISCSettings, PPOAMBERSettings, PPOSettings
+    from discrl.algorithms.acktr import ACKTRSettings
     from discrl.common.config import Settings, SettingsError
+    from discrl.peers.acktr import ACKTR
     from discrl.training.callbacks import Callback
     from discrl.training.checkpoint import CheckpointError
     from discrl.training.envs import EnvFailure
@@ -25,18 +27,21 @@ _WHERE = {
     "Settings": "common.config", "SettingsError": "common.config", "DISCSettings": "algorithms",
     "PPOSettings": "algorithms", "PPOAMBERSettings": "algorithms", "EnvFailure": "training.envs",
     "CheckpointError": "training.checkpoint",
+    "ACKTR": "peers.acktr", "ACKTRSettings": "algorithms.acktr",
 }
 
 __all__ = [
     "DISC",
     "PPO",
     "PPOAMBER",
+    "ACKTR",
     "Trainer",
     "Callback",
     "Settings",
     "DISCSettings",
     "PPOSettings",
     "PPOAMBERSettings",
+    "ACKTRSettings",
     "SettingsError",
     "TrainingDiverged",
     "EnvFailure",

@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from discrl.algorithms.acktr import ACKTRSettings
 from discrl.algorithms.onpolicy import DISCSettings, PPOAMBERSettings, PPOSettings
 from discrl.algorithms.sb3 import PEERS
 from discrl.common.config import SettingsDict
@@ -21,6 +22,7 @@ DEFAULT_TRAINER = "discrl.training.trainer:Trainer"  # a variant's: the shared t
 
 ALGORITHMS: dict[str, type[SettingsDict]] = {cls.algo: cls for cls in (DISCSettings, PPOSettings, PPOAMBERSettings)}
 ALGORITHMS.update(PEERS)  # Stable-Baselines3's, run under the same protocol (discrl.peers)
+ALGORITHMS.update({cls.algo: cls for cls in (ACKTRSettings,)})  # written in discrl's PyTorch (discrl.peers)
 
 
 def settings_class(algo: str) -> type[Any]:
