@@ -107,5 +107,6 @@ nav:
       - Evaluation share: eval_share.md
       - The SB3 peers: peers.md
       - "Peers in discrl's PyTorch: ACKTR": algorithms/acktr.md
+      - "Peers in discrl's PyTorch: Trust-PCL": algorithms/trust-pcl.md
       - Cluster details and costs: cluster.md
   - Results: results.md

@@ -14,8 +14,10 @@ from discrl.version import __version__
 if TYPE_CHECKING:
     from discrl.algorithms import DISCSettings, PPOAMBERSettings, PPOSettings
     from discrl.algorithms.acktr import ACKTRSettings
+    from discrl.algorithms.trust_pcl import TrustPCLSettings
     from discrl.common.config import Settings, SettingsError
     from discrl.peers.acktr import ACKTR
+    from discrl.peers.trust_pcl import TrustPCL
     from discrl.training.callbacks import Callback
     from discrl.training.checkpoint import CheckpointError
     from discrl.training.envs import EnvFailure
@@ -27,7 +29,8 @@ _WHERE = {
     "Settings": "common.config", "SettingsError": "common.config", "DISCSettings": "algorithms",
     "PPOSettings": "algorithms", "PPOAMBERSettings": "algorithms", "EnvFailure": "training.envs",
     "CheckpointError": "training.checkpoint",
-    "ACKTR": "peers.acktr", "ACKTRSettings": "algorithms.acktr",
+    "ACKTR": "peers.acktr", "ACKTRSettings": "algorithms.acktr", "TrustPCL": "peers.trust_pcl",
+    "TrustPCLSettings": "algorithms.trust_pcl",
 }
 
 __all__ = [
@@ -35,6 +38,7 @@ __all__ = [
     "PPO",
     "PPOAMBER",
     "ACKTR",
+    "TrustPCL",
     "Trainer",
     "Callback",
     "Settings",
@@ -42,6 +46,7 @@ __all__ = [
     "PPOSettings",
     "PPOAMBERSettings",
     "ACKTRSettings",
+    "TrustPCLSettings",
     "SettingsError",
     "TrainingDiverged",
     "EnvFailure",

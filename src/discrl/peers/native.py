@@ -70,7 +70,9 @@ class NativeTrainer(ObservedLoop):
         torch.manual_seed(s.seed)
         self.np_rng = np.random.default_rng(s.seed)
         self.device = torch.device(s.device)
-        self.obs_norm = ObservationNormalizer((self.obs_dim,), float(getattr(s, "obs_clip", 10.0)))
+        normalize = bool(getattr(s, "normalize_obs", True))  # raw observations: no clip either
+        self.obs_norm = ObservationNormalizer((self.obs_dim,), float(getattr(s, "obs_clip", 10.0)) if normalize
+                                              else float("inf"), normalize)
         self.reward_scaler = RewardScaler(1, 0.99, enabled=False)  # the references use raw rewards
         self.iteration = self.num_timesteps = self.target_timesteps = self.schedule_timesteps = 0
         self.run_dir = Path(run_dir) if run_dir is not None else None
