@@ -83,7 +83,7 @@ def memory_request(job: Job, overrides: Sequence[str]) -> int:
                                                                                             1_000_000)), job.target)
         return BASE_BYTES + 3 * rows * (16 * obs_dim + 4 * act_dim + 12)
     per_sample = 4 * (obs_dim + 3 * act_dim + 3)  # observation, action, behaviour mean and log-std, reward, flags
-    samples = settings.replay_batches * settings.n_steps * settings.num_envs
+    samples = getattr(settings, "replay_batches", 1) * settings.n_steps * settings.num_envs  # 1: a native peer
     return BASE_BYTES + 3 * per_sample * samples
 
 
