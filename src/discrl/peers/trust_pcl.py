@@ -23,6 +23,7 @@ from discrl.math.path_consistency import best_relative_entropy_coef, path_consis
 from discrl.math.policy import NumpyActor
 from discrl.math.replay import Batch
 from discrl.peers.native import NativeTrainer
+from discrl.training.update import adam
 
 __all__ = ["TrustPCL", "SubEpisodeReplay", "sub_episodes"]
 
@@ -98,7 +99,7 @@ class TrustPCL(NativeTrainer):
         self.target_policy = copy.deepcopy(self.policy).requires_grad_(False)
         self.target_value = copy.deepcopy(self.value_net).requires_grad_(False)
         params = [*self.policy.parameters(), *self.value_net.parameters()]
-        self.optimizer = torch.optim.Adam(params, lr=s.lr, eps=s.adam_eps)
+        self.optimizer = adam(params, s.lr, s.adam_eps)  # DISC's: the fused kernel where torch has it
         self.replay = SubEpisodeReplay(s.replay_size, s.train_every, self.obs_dim, self.act_dim)
         self.lam = s.lambda_init
         self.train_steps = 0
@@ -170,9 +171,11 @@ class TrustPCL(NativeTrainer):
         loss = pcl_loss(c, log_probs, values, lengths, s.gamma, s.rollout, s.clip_adv, s.critic_weight)
         self.optimizer.zero_grad()
         loss.backward()
-        if s.clip_norm:
-            params = [p for group in self.optimizer.param_groups for p in group["params"]]
-            torch.nn.utils.clip_grad_norm_(params, s.clip_norm)
+        if s.clip_norm:  # g * clip / max(|g|, clip) over all the gradients, as TensorFlow's clip_by_global_norm
+            grads = [p.grad for group in self.optimizer.param_groups for p in group["params"] if p.grad is not None]
+            norm = float(torch.sqrt(sum((g * g).sum() for g in grads)))
+            for g in grads:
+                g.mul_(s.clip_norm / max(norm, s.clip_norm))
         self.optimizer.step()
         self.train_steps += 1
         valid = torch.arange(c.shape[0], device=c.device)[:, None] < lengths[None, :]
