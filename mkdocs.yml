@@ -108,5 +108,6 @@ nav:
       - The SB3 peers: peers.md
       - "Peers in discrl's PyTorch: ACKTR": algorithms/acktr.md
       - "Peers in discrl's PyTorch: Trust-PCL": algorithms/trust-pcl.md
+      - "Peers in discrl's PyTorch: Soft Q-learning": algorithms/sql.md
       - Cluster details and costs: cluster.md
   - Results: results.md

@@ -14,9 +14,11 @@ from discrl.version import __version__
 if TYPE_CHECKING:
     from discrl.algorithms import DISCSettings, PPOAMBERSettings, PPOSettings
     from discrl.algorithms.acktr import ACKTRSettings
+    from discrl.algorithms.sql import SQLSettings
     from discrl.algorithms.trust_pcl import TrustPCLSettings
     from discrl.common.config import Settings, SettingsError
     from discrl.peers.acktr import ACKTR
+    from discrl.peers.sql import SQL
     from discrl.peers.trust_pcl import TrustPCL
     from discrl.training.callbacks import Callback
     from discrl.training.checkpoint import CheckpointError
@@ -30,7 +32,7 @@ _WHERE = {
     "PPOSettings": "algorithms", "PPOAMBERSettings": "algorithms", "EnvFailure": "training.envs",
     "CheckpointError": "training.checkpoint",
     "ACKTR": "peers.acktr", "ACKTRSettings": "algorithms.acktr", "TrustPCL": "peers.trust_pcl",
-    "TrustPCLSettings": "algorithms.trust_pcl",
+    "TrustPCLSettings": "algorithms.trust_pcl", "SQL": "peers.sql", "SQLSettings": "algorithms.sql",
 }
 
 __all__ = [
@@ -39,6 +41,7 @@ __all__ = [
     "PPOAMBER",
     "ACKTR",
     "TrustPCL",
+    "SQL",
     "Trainer",
     "Callback",
     "Settings",
@@ -47,6 +50,7 @@ __all__ = [
     "PPOAMBERSettings",
     "ACKTRSettings",
     "TrustPCLSettings",
+    "SQLSettings",
     "SettingsError",
     "TrainingDiverged",
     "EnvFailure",

@@ -1,4 +1,4 @@
-"""The settings every peer written in discrl's own PyTorch shares (ACKTR, Trust-PCL): the paper's protocol.
+"""The settings every peer written in discrl's own PyTorch shares (ACKTR, Trust-PCL, SQL): the protocol.
 
 A row of metrics.csv and an evaluation of 10 deterministic episodes every ``n_steps`` environment
 steps, checkpoints every 50 rows, as for DISC; each algorithm's own hyperparameters are its

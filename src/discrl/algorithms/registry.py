@@ -14,6 +14,7 @@ from typing import Any
 from discrl.algorithms.acktr import ACKTRSettings
 from discrl.algorithms.onpolicy import DISCSettings, PPOAMBERSettings, PPOSettings
 from discrl.algorithms.sb3 import PEERS
+from discrl.algorithms.sql import SQLSettings
 from discrl.algorithms.trust_pcl import TrustPCLSettings
 from discrl.common.config import SettingsDict
 
@@ -24,7 +25,7 @@ DEFAULT_TRAINER = "discrl.training.trainer:Trainer"  # a variant's: the shared t
 ALGORITHMS: dict[str, type[SettingsDict]] = {cls.algo: cls for cls in (DISCSettings, PPOSettings, PPOAMBERSettings)}
 ALGORITHMS.update(PEERS)  # Stable-Baselines3's, run under the same protocol (discrl.peers)
 # written in discrl's PyTorch, under the same protocol (discrl.peers)
-ALGORITHMS.update({cls.algo: cls for cls in (ACKTRSettings, TrustPCLSettings)})
+ALGORITHMS.update({cls.algo: cls for cls in (ACKTRSettings, TrustPCLSettings, SQLSettings)})
 
 
 def settings_class(algo: str) -> type[Any]:

@@ -1,4 +1,4 @@
-"""The peers written in discrl's own PyTorch (ACKTR, Trust-PCL) under the same protocol as DISC.
+"""The peers written in discrl's own PyTorch (ACKTR, Trust-PCL, SQL) under the same protocol as DISC.
 
 ``NativeTrainer`` is what they share: one training environment stepped by the same sampler and
 ``collect`` as DISC's (a Gaussian policy's NumPy copy acting on observations standardised by
@@ -7,7 +7,8 @@ statistics, the protocol's evaluations (the same seeds and background process), 
 through the same observers, and checkpoints of data only that hold the networks, the optimisers,
 the RNGs and, in ``latest.pt``, where the episodes stand (and a replay buffer), so that a resumed
 run goes on as if never interrupted. A subclass builds its networks (``_build``), trains one row's
-steps (``_train_row``) and says what of it a checkpoint keeps (``_algo_state``).
+steps (``_train_row``) and says what of it a checkpoint keeps (``_algo_state``); one whose policy is
+not Gaussian (SQL's sampling network) steps the environments itself and brings its own frozen policy.
 """
 
 from __future__ import annotations
