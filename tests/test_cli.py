@@ -618,7 +618,7 @@ def test_every_setting_is_documented_where_it_is_declared_and_docs_settings_md_i
     from discrl.common.config import describe_settings
 
     page = (Path(__file__).resolve().parents[1] / "docs" / "settings.md").read_text()
-    for algo in ("disc", "ppo", "ppo-amber", "sb3-sac"):
+    for algo in ("disc", "ppo", "ppo-amber", "sb3-sac", "acktr", "trust-pcl", "sql"):
         rows = describe_settings(settings_class(algo))
         assert [r["setting"] for r in rows] == [f.name for f in fields(settings_class(algo))]
         undocumented = [r["setting"] for r in rows if len(r["meaning"]) < 10]
