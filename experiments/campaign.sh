@@ -8,7 +8,7 @@
 #
 # CAMPAIGN (default ~/campaign) holds the run folders, outside the work tree so that they survive a
 # fresh checkout; DISCRL (default `discrl`) is the command, e.g. a venv of its own pinned to one commit;
-# STAGES (default "1 6 2 4 5 7 8 9") the items to run, in that order (items 2 and 3 are one stage, "2"; item 6 is
+# STAGES (default "1 6 2 4 5 7 10 11 12 8 9") the items to run, in that order (items 2 and 3 are one stage, "2"; item 6 is
 # the second seed of item 5's raw-actions comparison, which decides how to read item 2's DISC run). A sweep
 # whose every run has a finished committed copy (COMMITTED, default this checkout's docs/results/campaign,
 # in COMMITTED/<the sweep's folder name>/runs/) is not run again, so on a new machine, whose run folders are
@@ -22,7 +22,7 @@ DISCRL=${DISCRL:-discrl}
 COMMITTED=${COMMITTED:-$(dirname "$0")/../docs/results/campaign}
 RESUME=${RESUME:-$(dirname "$0")/../checkpoints/campaign}
 export OMP_NUM_THREADS=1
-STAGES=${STAGES:-1 6 2 4 5 7 8 9}
+STAGES=${STAGES:-1 6 2 4 5 7 10 11 12 8 9}
 mkdir -p "$C"
 
 pids=()
@@ -189,8 +189,53 @@ item9() {
   sweep --algo disc ppo --env Hopper-v5 HalfCheetah-v5 Ant-v5 --seeds 2 --jobs 2 --out "$C/seed2"
   together
 }
+# 10. The precision setting's learning comparison: DISC with bf16 against fp32 on this machine and seeds, Hopper-v5
+# at 1M steps (seeds 0-2), then the first 2M steps of Humanoid-v5's 10M schedule (seed 0).
+item10() {
+  sweep --algo disc --env Hopper-v5 --seeds 0 1 2 --jobs 1 --out "$C/precision_hopper_fp32"
+  sweep --algo disc --env Hopper-v5 --seeds 0 1 2 --jobs 1 --set precision=bf16 --out "$C/precision_hopper_bf16"
+  together
+  sweep --algo disc --env Humanoid-v5 --seeds 0 --jobs 1 "${TEN_M[@]}" --stop-after 2000000 \
+    --out "$C/precision_humanoid_fp32"
+  sweep --algo disc --env Humanoid-v5 --seeds 0 --jobs 1 "${TEN_M[@]}" --stop-after 2000000 --set precision=bf16 \
+    --out "$C/precision_humanoid_bf16"
+  together
+}
+
+# 11. Table 2's Hopper-v5 row at the paper's 1M steps (seed 0): discrl's ACKTR and Trust-PCL, the SB3 peers; then
+# ACKTR and Trust-PCL on Humanoid-v5 at 300k beside the other peers; SQL (about 80 ms a step here) last.
+item11() {
+  sweep --algo acktr trust-pcl sb3-trpo sb3-td3 sb3-ddpg sb3-sac --env Hopper-v5 --seeds 0 --jobs 2 \
+    --out "$C/table2_hopper"
+  together
+  sweep --algo acktr trust-pcl --env Humanoid-v5 --seeds 0 --jobs 2 --timesteps 300000 --out "$C/peers_humanoid300k"
+  together
+  sweep --algo sql --env Hopper-v5 --seeds 0 --jobs 1 --out "$C/table2_hopper_sql"
+  sweep --algo sql --env Humanoid-v5 --seeds 0 --jobs 1 --timesteps 300000 --out "$C/peers_humanoid300k_sql"
+  together
+}
+
+tune() {  # a discrl tune in the background, joined by `together`; it goes on from its study when run again
+  [ "$stopping" = 1 ] && return
+  echo "$(date -u +%FT%TZ) tune $*"
+  $DISCRL tune --threads 1 "$@" &
+  pids+=($!)
+  sweeps[$!]="tune $*"
+  [ "$stopping" = 1 ] && kill -TERM $! 2>/dev/null
+}
+
+# 12. The tuning example (docs/how-to/tune.md): J_targ and the clip on Hopper-v5, 16 trials of 200k steps; then
+# the best trial's settings at 1M steps (seed 0), beside item 10's fp32 run of the defaults.
+item12() {
+  tune --algo disc --env Hopper-v5 --timesteps 200000 --param j_targ=0.0005:0.01:log --param clip_eps=0.1:0.6 \
+    --trials 16 --jobs 2 --out "$C/tune_hopper"
+  together
+  sweep --config "$C/tune_hopper/best.toml" --algo disc --env Hopper-v5 --seeds 0 --timesteps 1000000 --jobs 1 \
+    --out "$C/tuned_hopper"
+  together
+}
 for item in $STAGES; do
-  declare -F "item$item" > /dev/null || { echo "STAGES: $item is not one of 1 2 4 5 6 7 8 9" >&2; exit 2; }
+  declare -F "item$item" > /dev/null || { echo "STAGES: $item is not one of 1 2 4 5 6 7 8 9 10 11 12" >&2; exit 2; }
 done
 for item in $STAGES; do "item$item"; done
 if [ ${#failed[@]} -gt 0 ]; then  # the later stages ran; running the script again retries what failed

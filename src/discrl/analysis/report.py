@@ -334,9 +334,9 @@ def write_report(runs: list[Path], out: Path, at_steps: AtSteps = None, page: Pa
               "that reached its budget (evaluation every k-th iteration allowed: a sparser grid of the same "
               "curve).\n\n")
     (out / "table1_paper_layout.md").write_text(layout + paper_layout(rows, TABLE1_COLUMNS, PAPER_TABLE1) + "\n")
-    table2 = layout + paper_layout(rows, TABLE2_COLUMNS, PAPER_TABLE2) + ("\n\nACKTR, Trust-PCL and SQL: the paper's "
-                                                                          "figures only (no maintained PyTorch "
-                                                                          "implementation to run).\n")
+    table2 = layout + paper_layout(rows, TABLE2_COLUMNS, PAPER_TABLE2) + (
+        "\n\nDDPG, TRPO, TD3 and SAC run through Stable-Baselines3 and sb3-contrib (`--algo sb3-*`); ACKTR, "
+        "Trust-PCL and SQL in discrl's own PyTorch (`--algo acktr`, `trust-pcl`, `sql`).\n")
     (out / "table2_paper_layout.md").write_text(table2)
     text, scores = aggregate_markdown(groups, cut, note)
     (out / "aggregate.md").write_text(text + "\n")

@@ -42,8 +42,8 @@ PAPER_TABLE1: dict[str, dict[str, str]] = {
 }
 
 
-# The paper's Table 2 (max average return, v1 tasks), by the current task id; ACKTR, Trust-PCL and SQL have no
-# maintained PyTorch implementation to run, so their columns can only ever hold the paper's figures.
+# The paper's Table 2 (max average return, v1 tasks), by the current task id: a column per algorithm, filled
+# by runs of the SB3 peers and of discrl's ACKTR, Trust-PCL and SQL (``paper_column`` of their settings).
 TABLE2_COLUMNS = ("DISC", "DDPG", "TRPO", "ACKTR", "Trust-PCL", "SQL", "TD3", "SAC")
 PAPER_TABLE2: dict[str, dict[str, float]] = {
     env: dict(zip(TABLE2_COLUMNS, values, strict=True))
