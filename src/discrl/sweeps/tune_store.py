@@ -13,6 +13,7 @@ import contextlib
 import os
 import socket
 import threading
+import time
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -78,13 +79,28 @@ def open_storage(url: str) -> Any:
     optuna = import_optuna()
     url = with_driver(url)
     engine: dict[str, Any] = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {"pool_pre_ping": True}
-    try:
-        with quiet_optuna():
-            return optuna.storages.RDBStorage(url, engine_kwargs=engine, heartbeat_interval=HEARTBEAT_S,
-                                              grace_period=GRACE_S, heartbeat_stale_trial_callback=_retry)
-    except Exception as exc:  # a bad URL, no driver, no server, no permission: SQLAlchemy's many errors
-        reason = " ".join(str(exc).split("\n")[0].split()) or type(exc).__name__
-        raise TuneInputError(f"--storage {hide_password(url)} cannot be opened: {reason}") from None
+    for attempt in range(_OPEN_ATTEMPTS):
+        try:
+            with quiet_optuna():
+                return optuna.storages.RDBStorage(url, engine_kwargs=engine, heartbeat_interval=HEARTBEAT_S,
+                                                  grace_period=GRACE_S, heartbeat_stale_trial_callback=_retry)
+        except Exception as exc:  # a bad URL, no driver, no server, no permission: SQLAlchemy's many errors
+            if _lost_a_race(exc) and attempt + 1 < _OPEN_ATTEMPTS:  # another driver made the tables meanwhile
+                time.sleep(0.5 * (attempt + 1))
+                continue
+            reason = " ".join(str(exc).split("\n")[0].split()) or type(exc).__name__
+            raise TuneInputError(f"--storage {hide_password(url)} cannot be opened: {reason}") from None
+    raise AssertionError("unreachable")
+
+
+_OPEN_ATTEMPTS = 5
+
+
+def _lost_a_race(exc: Exception) -> bool:
+    """Whether opening failed because another driver created Optuna's tables in the same moment (two drivers
+    started together on a new database: PostgreSQL's unique index on a type or table name)."""
+    text = f"{type(exc).__name__} {exc}"
+    return any(word in text for word in ("IntegrityError", "UniqueViolation", "already exists"))
 
 
 def make_pruner(name: str, timesteps: int) -> Any:
