@@ -350,3 +350,40 @@ def test_a_peer_package_that_is_installed_but_broken_shows_its_own_error(monkeyp
     monkeypatch.setattr(importlib, "import_module", broken)
     with pytest.raises(ModuleNotFoundError, match="a_dependency_of_it"):  # not "sb3_contrib is not installed"
         PEERS["sb3-trpo"].sb3()
+
+
+def test_a_peer_is_evaluated_by_the_same_evaluator_from_the_same_seeds_as_ppo(tmp_path: Path, monkeypatch) -> None:
+    from discrl.training.evaluation import Evaluator
+
+    run_episodes = Evaluator.run_episodes
+    seeds: list[tuple[str, int, int]] = []
+
+    def recorded(self, policy, seed, claim):  # noqa: ANN001, ANN202
+        outcomes = run_episodes(self, policy, seed, claim)
+        seeds.append((algo, seed, len(outcomes)))
+        return outcomes
+
+    monkeypatch.setattr(Evaluator, "run_episodes", recorded)
+    common = ["--env", "Pendulum-v1", "--seed", "3", "--timesteps", "512", "--no-progress", "--set", "n_steps=256",
+              "--set", "eval_episodes=3", "--set", "eval_async=false"]
+    for algo, extra in (("sb3-ppo", ["--set", f"hyperparams={json.dumps(ON)}"]),
+                        ("ppo", ["--set", "epochs=1", "--set", "grad_steps=2"])):
+        assert main(["train", "--algo", algo, *common, *extra, "--out", str(tmp_path / algo)]) == 0
+    peer = [(seed, n) for who, seed, n in seeds if who == "sb3-ppo"]
+    ours = [(seed, n) for who, seed, n in seeds if who == "ppo"]
+    assert len(peer) == 2 and peer == ours  # two evaluations of 3 episodes, each from the same first seed
+    assert peer[0][0] != peer[1][0]
+
+
+def test_a_resumed_peer_goes_on_with_its_vec_normalize_statistics(tmp_path: Path) -> None:
+    out = tmp_path / "ppo"
+    args = ["train", "--algo", "sb3-ppo", "--env", "Pendulum-v1", "--timesteps", "768", "--no-progress",
+            "--set", "n_steps=256", "--set", "eval_episodes=1", "--set", "checkpoint_interval=1",
+            "--set", f"hyperparams={json.dumps({**ON, 'normalize': True})}", "--out", str(out)]
+    assert main([*args, "--stop-after", "256"]) == 0
+    first = read_checkpoint(RunPaths(out).latest)["vec_normalize"]["obs_rms"]
+    assert first["count"] == pytest.approx(256, abs=1)  # every observation seen so far, once
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    last = read_checkpoint(RunPaths(out).latest)["vec_normalize"]["obs_rms"]
+    assert last["count"] == pytest.approx(768, abs=2)  # the statistics went on from the checkpoint's, not afresh
+    assert not np.allclose(last["mean"], first["mean"])

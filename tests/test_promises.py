@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -424,3 +426,540 @@ def test_the_campaign_s_ten_million_step_seed_0_policies_are_committed() -> None
     names = {p.parent.parent.name for p in CAMPAIGN}  # more seeds join as the campaign goes on
     assert {"disc_Humanoid-v5_s0", "disc_HumanoidStandup-v5_s0", "ppo_Humanoid-v5_s0",
             "ppo_HumanoidStandup-v5_s0"} <= names
+
+
+# ---------------------------------------------------------------- signals
+
+
+def test_a_second_signal_within_half_a_second_is_the_same_stop_and_one_after_it_stops_at_once(monkeypatch) -> None:
+    from discrl.common.signals import GracefulStop, Interrupted
+
+    class Model:
+        stops = 0
+
+        def request_stop(self) -> None:
+            self.stops += 1
+
+    clock = iter([100.0, 100.49, 100.51])  # the first; 0.49 s later, the same stop; 0.51 s later, a second one
+    monkeypatch.setattr("discrl.common.signals.time.monotonic", lambda: next(clock))
+    model = Model()
+    stop = GracefulStop(model)
+    stop._handle(signal.SIGTERM, None)
+    stop._handle(signal.SIGINT, None)
+    assert model.stops == 1
+    with pytest.raises(Interrupted) as info:
+        stop._handle(signal.SIGINT, None)
+    assert info.value.signum == signal.SIGINT and model.stops == 1
+
+
+# ---------------------------------------------------------------- evaluation
+
+
+def _pendulum_registration(env_id: str, **kwargs) -> None:  # noqa: ANN003
+    gym.registry.pop(env_id, None)
+    gym.register(env_id, **{"entry_point": "gymnasium.envs.classic_control.pendulum:PendulumEnv",
+                            "max_episode_steps": 200, **kwargs})
+
+
+@pytest.mark.parametrize("otherwise", [
+    {"entry_point": "gymnasium.envs.classic_control.continuous_mountain_car:Continuous_MountainCarEnv"},
+    {"kwargs": {"g": 5.0}},
+    {"max_episode_steps": 50},
+], ids=["another entry point", "other keyword arguments", "another time limit"])
+def test_an_evaluation_process_that_builds_the_task_otherwise_refuses_to_evaluate_it(otherwise: dict) -> None:
+    from discrl.training.envs import registration
+    from discrl.training.evaluation import evaluator_as_built_by
+
+    env_id = "discrl-test/BuiltOtherwise-v0"
+    _pendulum_registration(env_id, kwargs={"g": 10.0})
+    parents = registration(env_id)  # what the trainer sends the evaluation process
+    evaluator, why = evaluator_as_built_by(parents, env_id, 2, 400, 1, {})
+    assert evaluator is not None and why is None  # built alike: it evaluates
+    evaluator.close()
+    _pendulum_registration(env_id, **{"kwargs": {"g": 10.0}, **otherwise})  # the child's registry holds another
+    try:
+        evaluator, why = evaluator_as_built_by(parents, env_id, 2, 400, 1, {})
+        assert evaluator is None and why.startswith(f"the evaluation process builds {env_id!r} otherwise ("), why
+    finally:
+        gym.registry.pop(env_id)
+
+
+class _EndsBySeed(gym.Env):
+    """Reward 1 a step; an episode reset with an even seed ends itself after 5 steps, one with an odd seed after 25."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):  # noqa: ANN001, ANN201
+        super().reset(seed=seed)
+        self.t, self.length = 0, 5 if seed % 2 == 0 else 25
+        return np.zeros(3, np.float32), {}
+
+    def step(self, action):  # noqa: ANN001, ANN201
+        self.t += 1
+        return np.zeros(3, np.float32), 1.0, self.t >= self.length, False, {}
+
+
+gym.register("discrl-test/EndsBySeed-v0", entry_point=_EndsBySeed)
+
+
+def test_an_episode_cut_by_the_step_cap_is_left_out_of_the_mean() -> None:
+    from discrl.training.evaluation import Evaluator
+
+    evaluator = Evaluator("discrl-test/EndsBySeed-v0", 4, 40)  # a cap of 10 steps per episode
+    mean, returns, steps = evaluator.run(lambda obs: np.zeros((len(obs), 1), np.float32), 6)
+    evaluator.close()
+    # seeds 6 and 8 finish after 5 steps (return 5); seeds 7 and 9 are cut at 10 (return 10) and left out
+    assert (mean, returns, steps) == (5.0, [5.0, 5.0], 5 + 10 + 5 + 10)
+
+
+# ---------------------------------------------------------------- the estimators
+
+
+def _torch_ops(fn, *args) -> int:  # noqa: ANN001, ANN002
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    class Count(TorchDispatchMode):
+        ops = 0
+
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # noqa: ANN001, ANN204
+            Count.ops += 1
+            return func(*args, **(kwargs or {}))
+
+    with Count():
+        fn(*args)
+    return Count.ops
+
+
+def test_the_reverse_scan_takes_a_fixed_number_of_tensor_operations_per_doubling_of_the_horizon() -> None:
+    from discrl.math.estimators import reverse_linear_scan
+
+    counts = [_torch_ops(reverse_linear_scan, torch.ones(2**k, 3), torch.full((2**k, 3), 0.5)) for k in range(3, 11)]
+    growth = np.diff(counts)
+    # one more pass of the doubling scan for each doubling of T: log-depth, no Python loop over time
+    assert len(set(growth.tolist())) == 1 and 0 < growth[0] <= 20, counts
+
+
+# ---------------------------------------------------------------- the settings' switches
+
+
+def test_always_use_current_false_lets_the_inclusion_rule_leave_the_current_batch_out(tiny, monkeypatch) -> None:
+    from discrl.training import prepare as prepare_module
+
+    select = prepare_module.select_batches
+
+    def current_batch_fails(s, log_rho_dim, offsets):  # noqa: ANN001, ANN202
+        included, by_age = select(s, log_rho_dim, offsets)
+        return [True] * (len(included) - 1) + [False], by_age  # every old batch passes, the current one fails
+
+    monkeypatch.setattr(prepare_module, "select_batches", current_batch_fails)
+    used = {}
+    for always in (True, False):
+        rows: list[dict] = []
+        model = DISC("Pendulum-v1", seed=0, **{**tiny, "eval_interval": 0, "always_use_current": always})
+        model.learn(64 * 3, callback=lambda m, row: rows.append(row))  # noqa: B023
+        model.close()
+        used[always] = [row["batches_used"] for row in rows]
+    # stored: 1, 2, 3 batches; alone in the store, the current batch trains even when it failed the rule
+    assert used == {True: [1, 2, 3], False: [1, 1, 2]}
+
+
+class _BoundsRecorder(gym.Env):
+    """Actions bounded to [-0.05, 0.05], so that most of a std-1 policy's samples lie beyond; records what step gets."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    action_space = gym.spaces.Box(-0.05, 0.05, (2,), np.float32)
+    sent: list[np.ndarray] = []
+
+    def reset(self, *, seed=None, options=None):  # noqa: ANN001, ANN201
+        super().reset(seed=seed)
+        return self.np_random.uniform(-1, 1, 3).astype(np.float32), {}
+
+    def step(self, action):  # noqa: ANN001, ANN201
+        type(self).sent.append(np.array(action, np.float32))
+        return self.np_random.uniform(-1, 1, 3).astype(np.float32), float(-np.sum(np.square(action))), False, False, {}
+
+
+gym.register("discrl-test/BoundsRecorder-v0", entry_point=_BoundsRecorder, max_episode_steps=32)
+
+
+@pytest.mark.parametrize("clip_actions", [True, False])
+def test_clip_actions_sends_the_clipped_sample_and_stores_the_raw_one_or_sends_it_raw(clip_actions: bool,
+                                                                                         tiny) -> None:
+    _BoundsRecorder.sent.clear()
+    model = PPO("discrl-test/BoundsRecorder-v0", seed=0, **{**tiny, "eval_interval": 0, "clip_actions": clip_actions})
+    model.learn(64)
+    (batch,) = list(model.store)
+    model.close()
+    stored = batch.actions.reshape(64, 2).numpy()
+    sent = np.stack(_BoundsRecorder.sent)
+    assert sent.shape == (64, 2)
+    assert (np.abs(stored) > 0.05).mean() > 0.5  # the store holds the samples themselves, mostly out of bounds
+    if clip_actions:
+        np.testing.assert_array_equal(sent, np.clip(stored, -0.05, 0.05))
+    else:
+        np.testing.assert_array_equal(sent, stored)
+
+
+# ---------------------------------------------------------------- curves and aggregates
+
+
+def _eval_run(root: Path, name: str, seed: int, points: list[tuple[int, float]]) -> Path:
+    """A DISC Pendulum run folder with only its config.json, eval.csv and metrics.csv."""
+    run = root / name
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"algo": "disc", "env_id": "Pendulum-v1", "schedule_timesteps":
+                                                 points[-1][0], "settings": {"seed": seed, "n_steps": 2048,
+                                                                             "num_envs": 1, "lr": 3e-4}}))
+    with (run / "eval.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["global_step", "iteration", "eval_return", "episode_returns"])
+        writer.writerows([step, i, value, f"{value:.3f}"] for i, (step, value) in enumerate(points, 1))
+    with (run / "metrics.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["iteration", "global_step", "wall_time", "lr"])
+        writer.writerows([i, step, float(i), 3e-4] for i, (step, _) in enumerate(points, 1))
+    return run
+
+
+def test_the_plotted_band_is_the_mean_plus_and_minus_one_sample_std_across_seeds(tmp_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from discrl.analysis.plotting import _curve
+
+    slopes = (1.0, 2.0, 4.0)
+    runs = [_eval_run(tmp_path, f"s{seed}", seed, [(100 * k, slope * k) for k in range(1, 13)])
+            for seed, slope in enumerate(slopes)]
+    fig, ax = plt.subplots()
+    _curve(ax, "DISC", runs, "Pendulum-v1", 3)
+    (band,) = ax.collections
+    vertices = band.get_paths()[0].vertices
+    k = np.arange(3, 13)
+    averages = np.array([[slope * (j - 1) for j in k] for slope in slopes])  # each seed's 3-point average
+    mean, std = averages.mean(axis=0), averages.std(axis=0, ddof=1)
+    for step, low, high in zip(100 * k, mean - std, mean + std, strict=True):
+        ys = vertices[np.isclose(vertices[:, 0], step), 1]
+        assert ys.min() == pytest.approx(low) and ys.max() == pytest.approx(high), step
+    plt.close(fig)
+
+
+def test_the_bootstrap_resamples_the_runs_of_each_task_within_that_task(monkeypatch) -> None:
+    from discrl.analysis import aggregate
+
+    few, many = np.array([0.0, 1.0]), np.linspace(100.0, 119.0, 20)  # 2 runs of one task, 20 of another
+    seen: list[np.ndarray] = []
+    iqm = aggregate.iqm
+    monkeypatch.setattr(aggregate, "iqm", lambda values: seen.append(np.asarray(values)) or iqm(values))
+    aggregate.iqm_with_ci({"A": few, "B": many}, resamples=200)
+    assert len(seen) >= 200
+    for values in seen:  # every resample keeps 2 runs of A and 20 of B
+        assert len(values) == 22 and (values < 50).sum() == 2, values
+
+    drawn: list[tuple[int, int]] = []
+    p_greater = aggregate._p_greater
+
+    def spy(x, y):  # noqa: ANN001, ANN202
+        drawn.append((len(x), len(y)))
+        assert set(x) <= set(few) | set(many) and (set(x) <= set(few)) == (len(x) == 2)
+        return p_greater(x, y)
+
+    monkeypatch.setattr(aggregate, "_p_greater", spy)
+    aggregate.probability_of_improvement_with_ci({"A": few, "B": many}, {"A": few + 0.5, "B": many + 0.5},
+                                                 resamples=200)
+    assert set(drawn) == {(2, 2), (20, 20)}
+
+
+# ---------------------------------------------------------------- the table's paper figures
+
+
+@pytest.mark.parametrize("neutral", [
+    {"seed": 4}, {"torch_threads": 2}, {"device": "cuda"}, {"eval_async": False}, {"eval_yield_threads": True},
+    {"checkpoint_interval": 7}, {"eval_interval": 5},
+], ids=lambda d: next(iter(d)))
+def test_the_table_quotes_the_paper_s_figure_whatever_the_settings_that_do_not_change_learning(
+    neutral: dict, tmp_path: Path
+) -> None:
+    from discrl.analysis.runs import paper_figure
+
+    for algo, settings, expected in (
+        ("disc", DISCSettings().to_dict(), "7413.89 ± 635.30 (3M)"),
+        ("ppo-amber", PPOAMBERSettings(batch_eps=0.2).to_dict(), "4073.58 (3M)"),
+    ):
+        run = tmp_path / algo
+        run.mkdir()
+        (run / "config.json").write_text(json.dumps({"algo": algo, "env_id": "HalfCheetah-v5",
+                                                     "settings": {**settings, **neutral},
+                                                     "schedule_timesteps": 3_000_000}))
+        assert paper_figure(run) == expected, algo
+
+
+def test_the_table_quotes_ppo_amber_s_figure_for_eps_b_0_1_and_0_2_only(tmp_path: Path) -> None:
+    from discrl.analysis.runs import paper_figure
+
+    figures = {}
+    for eps_b in (0.1, 0.2, 0.3):
+        run = tmp_path / str(eps_b)
+        run.mkdir()
+        (run / "config.json").write_text(json.dumps({"algo": "ppo-amber", "env_id": "HalfCheetah-v5",
+                                                     "settings": PPOAMBERSettings(batch_eps=eps_b).to_dict(),
+                                                     "schedule_timesteps": 3_000_000}))
+        figures[eps_b] = paper_figure(run)
+    assert figures[0.1] is not None and figures[0.2] == "4073.58 (3M)" and figures[0.1] != figures[0.2]
+    assert figures[0.3] is None
+
+
+# ---------------------------------------------------------------- the run folder
+
+
+def _documented_columns(section: str) -> list[str]:
+    """The columns that docs/reference/run-folder.md's table under ``## SECTION`` names, in its order."""
+    import re
+
+    text = (ROOT / "docs" / "reference" / "run-folder.md").read_text()
+    body = text.split(f"## {section}\n", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in body.splitlines() if line.startswith("| `")]
+    return [name for row in rows for name in re.findall(r"`([^`]+)`", row.split(" | ")[0])]
+
+
+def test_metrics_csv_and_eval_csv_have_the_documented_columns_in_their_order(tiny, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    model = DISC("Pendulum-v1", seed=0, run_dir=run, tensorboard=False, **tiny)
+    model.learn(64 * 2)
+    model.close()
+    documented = _documented_columns("metrics.csv")
+    assert len(documented) == 35
+    with (run / "metrics.csv").open() as f:
+        assert next(csv.reader(f)) == documented
+    with (run / "eval.csv").open() as f:
+        assert next(csv.reader(f)) == _documented_columns("eval.csv")
+    rows = _rows(run / "metrics.csv")
+    assert [r["iteration"] for r in rows] == ["1", "2"]  # counted from 1, as the table says
+
+
+# The paper's Table 2 figures of the three algorithms that have no implementation to run here.
+PAPER_ONLY = {  # task: (ACKTR, Trust-PCL, SQL)
+    "Ant-v5": (3015.22, 5482.45, 2802.18), "HalfCheetah-v5": (3678.57, 5597.58, 6673.42),
+    "Hopper-v5": (3004.15, 3073.03, 2432.42), "Humanoid-v5": (4814.80, 138.46, 5010.72),
+    "HumanoidStandup-v5": (109655.30, 79492.38, 138996.84), "Walker2d-v5": (2350.81, 2226.43, 2592.78),
+}
+
+
+def test_table_2_s_acktr_trust_pcl_and_sql_columns_hold_the_paper_s_figures_for_every_task() -> None:
+    from discrl.analysis.report import paper_layout
+    from discrl.analysis.runs import PAPER_TABLE2, TABLE2_COLUMNS
+
+    lines = paper_layout([], TABLE2_COLUMNS, PAPER_TABLE2).splitlines()
+    header = [c.strip() for c in lines[0].split("|")[2:-1]]
+    assert header[3:6] == ["ACKTR", "Trust-PCL", "SQL"]
+    cells = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]] for line in lines[2:]}
+    assert sorted(cells) == sorted(PAPER_ONLY)
+    for task, figures in PAPER_ONLY.items():
+        assert cells[task][3:6] == [f"no run / {value}" for value in figures], task
+
+
+# ---------------------------------------------------------------- the sweep
+
+
+def test_a_sweep_without_jobs_or_threads_runs_one_run_per_core_each_with_one_torch_thread(
+    tmp_path: Path, monkeypatch, capsys
+) -> None:
+    from discrl.common.threads import usable_cores
+    from discrl.sweeps import sweep
+
+    asked: dict = {}
+
+    def run_sweep(jobs, overrides, parallel, threads, out, retry_failed=False):  # noqa: ANN001, ANN202
+        asked.update(parallel=parallel, commands=[sweep.command(job, overrides, threads) for job in jobs])
+        return 0
+
+    monkeypatch.setattr(sweep, "run_sweep", run_sweep)
+    assert main(["sweep", "--algo", "ppo", "--env", "Pendulum-v1", "--seeds", "0", "1", "--timesteps", "64",
+                 "--out", str(tmp_path / "sweep")]) == 0
+    assert asked["parallel"] == usable_cores() >= 1
+    assert len(asked["commands"]) == 2
+    for args in asked["commands"]:
+        assert args[args.index("--threads") + 1] == "1"
+    assert f"{usable_cores()} at a time, 1 torch thread(s) each" in capsys.readouterr().out
+
+
+def test_jobs_bounds_how_many_runs_of_a_sweep_live_at_once(tmp_path: Path, monkeypatch) -> None:
+    import threading
+
+    from discrl.sweeps import sweep
+
+    lock, live, most = threading.Lock(), [0], [0]
+    pairs = threading.Barrier(2, timeout=60)  # two runs must be alive together to pass it
+
+    def attempt(job, overrides, threads, runs, on_event=None):  # noqa: ANN001, ANN202
+        with lock:
+            live[0] += 1
+            most[0] = max(most[0], live[0])
+        pairs.wait()
+        with lock:
+            live[0] -= 1
+        return sweep.Outcome(job.name, "finished", job.target)
+
+    monkeypatch.setattr(sweep, "attempt", attempt)
+    jobs = sweep.plan(["ppo"], ["Pendulum-v1"], list(range(6)), tmp_path, 64)
+    assert sweep.run_sweep(jobs, [], parallel=2, threads=1, out=tmp_path) == 0
+    assert most[0] == 2
+
+
+# ---------------------------------------------------------------- on a Ray cluster (a stand-in for Ray)
+
+
+class _FakeRay:
+    """What cluster.py asks of Ray, recorded: ``init``'s arguments and each task's options."""
+
+    def __init__(self) -> None:
+        self.inits: list[dict] = []
+        self.options: list[dict] = []
+
+    def init(self, **kwargs) -> None:  # noqa: ANN003
+        self.inits.append(kwargs)
+
+    def nodes(self) -> list[dict]:
+        return [{"Alive": True, "Resources": {"CPU": 16.0, "memory": 2.0**40}}]
+
+    def remote(self, *args, **kwargs):  # noqa: ANN002, ANN003, ANN201
+        fake = self
+
+        class Remote:
+            def options(self, **options):  # noqa: ANN003, ANN202
+                fake.options.append(options)
+                return self
+
+            def remote(self, *a, **k):  # noqa: ANN002, ANN003, ANN202
+                return object()
+
+        return Remote() if args and not kwargs else (lambda cls: Remote())
+
+
+def test_a_local_ray_instance_is_sized_to_the_machine_and_ray_address_is_joined_when_set(monkeypatch) -> None:
+    from discrl.common.threads import usable_cores
+    from discrl.sweeps import cluster
+
+    fake = _FakeRay()
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    cluster._start_ray(None)
+    assert fake.inits[-1]["num_cpus"] == usable_cores() and "address" not in fake.inits[-1]
+    cluster._start_ray("10.0.0.5:6379")
+    assert fake.inits[-1]["address"] == "10.0.0.5:6379" and "num_cpus" not in fake.inits[-1]
+
+
+@pytest.mark.parametrize(("given", "threads", "retries"), [([], 1, 3), (["--threads", "2", "--retries", "0"], 2, 0)])
+def test_each_ray_task_asks_for_threads_cpus_and_is_retried_retries_times(
+    given: list[str], threads: int, retries: int, tmp_path: Path, monkeypatch
+) -> None:
+    from discrl.sweeps import cluster
+
+    fake = _FakeRay()
+    started: list[str | None] = []
+    monkeypatch.setattr(cluster, "_start_ray", lambda address: started.append(address) or fake)
+    fake.shutdown = lambda: None
+    monkeypatch.setenv("RAY_ADDRESS", "10.0.0.7:6379")
+
+    def drive(ray, todo, overrides, threads, token, retries, parallel, report, out, local):  # noqa: ANN001, ANN202
+        driver = cluster._Driver(ray, overrides, threads, token, retries, report, out, local)
+        for job in todo:
+            driver.submit(job)
+
+    monkeypatch.setattr(cluster, "_drive", drive)
+    main(["sweep", "--backend", "ray", "--algo", "ppo", "--env", "Pendulum-v1", "--seeds", "0", "1",
+          "--timesteps", "64", "--out", str(tmp_path / "sweep"), *given])
+    assert started == ["10.0.0.7:6379"]  # RAY_ADDRESS, as no --address was given
+    tasks = [o for o in fake.options if "max_retries" in o]
+    assert [(o["name"], o["num_cpus"], o["max_retries"]) for o in tasks] == [
+        (f"ppo_Pendulum-v1_s{seed}", threads, retries) for seed in (0, 1)]
+
+
+def test_a_resumed_run_s_tensorboard_hides_the_events_logged_after_its_checkpoint(tiny, tmp_path: Path) -> None:
+    import shutil
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run = tmp_path / "run"
+    model = PPO("Pendulum-v1", seed=0, run_dir=run, **{**tiny, "checkpoint_interval": 2})
+
+    def keep_iteration_2_s_checkpoint(m, row) -> None:  # noqa: ANN001
+        if row["iteration"] == 3:  # latest.pt is iteration 2's until iteration 4 writes its own
+            shutil.copy(run / "checkpoints" / "latest.pt", tmp_path / "at_2.pt")
+
+    model.learn(64 * 4, callback=keep_iteration_2_s_checkpoint)
+    model.close()  # then a "crash" that lost iteration 4's checkpoint: rows 3 and 4 come after the one left
+    shutil.copy(tmp_path / "at_2.pt", run / "checkpoints" / "latest.pt")
+    logged_before = [float(r["value_loss"]) for r in _rows(run / "metrics.csv")]
+    assert len(logged_before) == 4
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0  # iterations 3 and 4 again
+    rows = _rows(run / "metrics.csv")
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4]
+    assert [float(r["value_loss"]) for r in rows][2:4] != logged_before[2:4]  # fresh episodes: other numbers
+    events = EventAccumulator(str(run / "tb"))
+    events.Reload()
+    for tag in ("value_loss", "eval_return"):
+        scalars = events.Scalars(f"discrl/{tag}")
+        assert [s.step for s in scalars] == [int(r["global_step"]) for r in rows], tag  # each step once
+        assert [s.value for s in scalars] == pytest.approx([float(r[tag]) for r in rows], rel=1e-6), tag
+
+
+# ---------------------------------------------------------------- an older checkpoint format: --trust
+
+OLD_RUN = ROOT / "tests" / "data" / "run_v3_586b735"  # DISC on Hopper-v5, seed 4, stopped at step 128 of 256, format 3
+OLD_SETTINGS = ["n_steps=64", "epochs=1", "grad_steps=2", "minibatch_size=16", "eval_episodes=1", "eval_max_steps=100",
+                "checkpoint_interval=1", "eval_async=false"]
+
+
+def test_eval_trust_opens_a_checkpoint_of_an_older_format_that_eval_refuses_without_it(tmp_path: Path,
+                                                                                         capsys) -> None:
+    capsys.readouterr()
+    assert main(["eval", str(OLD_RUN), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "format 3" in err[0] and "--trust" in err[0], err
+    assert main(["eval", str(OLD_RUN), "--episodes", "1", "--trust"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("disc Hopper-v5 step 128: mean return") and "over 1 episode (" in out, out
+
+
+def test_sweep_trust_passes_the_trust_on_to_the_resume_of_a_run_of_an_older_format(tmp_path: Path, capsys) -> None:
+    import shutil
+
+    sweep_dir = tmp_path / "sweep"
+    shutil.copytree(OLD_RUN, sweep_dir / "disc_Hopper-v5_s4")
+    argv = ["sweep", "--algo", "disc", "--env", "Hopper-v5", "--seeds", "4", "--timesteps", "256", "--jobs", "1",
+            *(x for s in OLD_SETTINGS for x in ("--set", s)), "--out", str(sweep_dir)]
+    main(argv)
+    assert "format 3" in capsys.readouterr().out  # refused: the run is said, not resumed
+    assert [r["iteration"] for r in _rows(sweep_dir / "disc_Hopper-v5_s4" / "metrics.csv")] == ["1", "2"]
+    assert main([*argv, "--trust"]) == 0
+    assert [r["iteration"] for r in _rows(sweep_dir / "disc_Hopper-v5_s4" / "metrics.csv")] == ["1", "2", "3", "4"]
+    latest = read_checkpoint(sweep_dir / "disc_Hopper-v5_s4" / "checkpoints" / "latest.pt", tensors=False)
+    assert latest["format_version"] == 4  # the resumed run writes the current format
+
+
+# ---------------------------------------------------------------- filming
+
+
+@pytest.mark.parametrize(("display", "preset", "expected"), [
+    ({}, None, "egl"),  # no X11, no Wayland: EGL
+    ({}, "osmesa", "osmesa"),  # the user's choice stays
+    ({"DISPLAY": ":0"}, None, None),  # a display: MuJoCo picks its own
+    ({"WAYLAND_DISPLAY": "wayland-0"}, None, None),
+], ids=["no display", "MUJOCO_GL set", "X11", "Wayland"])
+def test_filming_without_a_display_renders_mujoco_with_egl_unless_mujoco_gl_says_otherwise(
+    display: dict, preset: str | None, expected: str | None, tmp_path: Path, monkeypatch
+) -> None:
+    pytest.importorskip("moviepy")
+    from discrl.training.evaluation import filming
+
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "SDL_VIDEODRIVER"):
+        monkeypatch.delenv(name, raising=False)
+    for name, value in display.items():
+        monkeypatch.setenv(name, value)
+    if preset is not None:
+        monkeypatch.setenv("MUJOCO_GL", preset)
+    monkeypatch.setattr(sys, "platform", "linux")
+    filming("Hopper-v5", None, tmp_path / "videos", "disc_Hopper-v5_s0_step0")
+    assert os.environ.get("MUJOCO_GL") == expected

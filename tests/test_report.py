@@ -401,7 +401,7 @@ def test_a_curve_s_legend_counts_its_seeds_unless_its_label_names_its_one_seed(t
     plt.close(fig)
 
 
-def test_a_seed_run_twice_counts_once_the_longest_and_the_others_are_named(tmp_path: Path) -> None:
+def test_a_seed_run_twice_counts_once_the_longest_and_the_others_are_named(tmp_path: Path, drawn) -> None:
     from discrl.analysis.runs import group_by_settings
 
     points = [(2048 * k, float(k)) for k in range(1, 13)]
@@ -416,11 +416,15 @@ def test_a_seed_run_twice_counts_once_the_longest_and_the_others_are_named(tmp_p
         warnings.simplefilter("always")
         group_by_settings([short, long, other])
     assert again == []  # said once per process, however often a report groups the runs
-    for command in (["table"], ["report", "--out", str(tmp_path / "report")]):
+    for command in (["table"], ["report", "--out", str(tmp_path / "report")], ["plot", "-o", str(tmp_path / "p.png")]):
         proc = subprocess.run([sys.executable, "-m", "discrl.cli", command[0], str(tmp_path / "a"),
                                str(tmp_path / "b"), *command[1:]], capture_output=True, text=True, timeout=300)
-        assert proc.returncode == 0 and "| 2 |" in proc.stdout  # two seeds
+        assert proc.returncode == 0 and ("| 2 |" in proc.stdout or command[0] == "plot")  # two seeds
         assert proc.stderr.splitlines() == [f"discrl: warning: {said[0].message}"]  # the command says it, once
+    assert main(["plot", str(tmp_path / "a"), str(tmp_path / "b"), "-o", str(tmp_path / "q.png")]) == 0
+    (legend,) = drawn["q.png"][0]["legend"]
+    assert legend.endswith("(2 seeds)"), legend  # the longer run of seed 0 and seed 1's
+    assert drawn["q.png"][0]["x"][-1] == 2048 * 12
 
 
 def test_a_report_without_a_task_of_the_paper_says_why_it_has_no_iqm(tmp_path: Path) -> None:

@@ -521,20 +521,26 @@ def test_learn_with_eval_yield_threads_leaves_the_thread_count_as_it_found_it(ti
         torch.set_num_threads(before)
 
 
-def test_matmul_precision_applies_to_the_update_only(tiny, monkeypatch) -> None:
+def test_matmul_precision_applies_to_the_recomputation_and_the_update_and_is_restored(tiny, monkeypatch) -> None:
     from discrl.training import trainer as trainer_module
 
-    seen: list[str] = []
-    update = trainer_module.Trainer._update
+    seen: list[tuple[str, str]] = []
 
-    def spy(self, p):  # noqa: ANN001, ANN202
-        seen.append(torch.get_float32_matmul_precision())
-        return update(self, p)
+    def spied(step: str):  # noqa: ANN202
+        original = getattr(trainer_module.Trainer, step)
 
-    monkeypatch.setattr(trainer_module.Trainer, "_update", spy)
+        def spy(self, *args):  # noqa: ANN001, ANN202
+            seen.append((step, torch.get_float32_matmul_precision()))
+            return original(self, *args)
+
+        return spy
+
+    for step in ("_prepare", "_update"):
+        monkeypatch.setattr(trainer_module.Trainer, step, spied(step))
     assert torch.get_float32_matmul_precision() == "highest"
     DISC("Pendulum-v1", seed=0, **{**tiny, "matmul_precision": "medium"}).learn(64 * 2)
-    assert seen == ["medium", "medium"] and torch.get_float32_matmul_precision() == "highest"
+    assert seen == [("_prepare", "medium"), ("_update", "medium")] * 2
+    assert torch.get_float32_matmul_precision() == "highest"
     with pytest.raises(SettingsError, match="^matmul_precision:"):
         DISC("Pendulum-v1", matmul_precision="low")
 
