@@ -82,3 +82,45 @@ def test_ab_timing_script_times_the_working_tree() -> None:
 def test_ab_table_reports_medians_spreads_and_the_ratio() -> None:
     rates = {"disc": {"A": [100.0, 300.0, 200.0], "B": [250.0, 150.0, 300.0]}}
     assert ab.rows(rates) == [["disc", "200", "100-300", "250", "150-300", "1.250"]]
+
+
+def test_speed_runs_the_sections_asked_for_and_those_they_need_and_writes_both_reports(tmp_path: Path) -> None:
+    from bench import speed
+
+    assert speed.wanted(["discrl"]) == ["raw_env", "sb3_ppo", "discrl"]
+    assert speed.wanted(None) == list(speed.SECTIONS)
+    assert speed.main(["--quick", "--sections", "gae_v", "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "benchmarks.json").read_text())
+    assert report["quick"] is True and "gae_v" in report and "raw_env" not in report
+    markdown = (tmp_path / "benchmarks.md").read_text()
+    assert markdown.startswith("# Speed benchmarks") and "(quick mode: 1 iteration, fewer repeats)" in markdown
+
+
+def test_checkpoint_io_measures_a_write_and_a_read_and_rewrites_only_the_latest_figures(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    out = tmp_path / "checkpoint_io.md"
+    out.write_text("# Checkpoint I/O\n\nwhat the figures mean\n\n## The latest run of the benchmark\n\nold figures\n")
+    done = subprocess.run([sys.executable, "-m", "bench.checkpoint_io", "--rows", "2000", "--out", str(out)],
+                          capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert done.returncode == 0, done.stderr
+    text = out.read_text()
+    assert text.startswith("# Checkpoint I/O\n\nwhat the figures mean\n\n## The latest run of the benchmark\n\n")
+    assert "old figures" not in text and "`python -m bench.checkpoint_io --rows 2000`" in text
+    rows = {line.split("|")[1].strip(): line.split("|")[2:-1] for line in text.splitlines()
+            if line.startswith("| write |") or line.startswith("| read |")}
+    state_mib = 2000 * (2 * 348 * 8 + 17 * 4 + 3 * 4) / 2**20  # two float64 observations, a float32 action, flags
+    assert set(rows) == {"write", "read"}
+    assert float(rows["write"][0]) == pytest.approx(state_mib, abs=0.6)
+    assert float(rows["read"][0]) >= float(rows["write"][0])  # the file: the arrays and the rest of the state
+
+
+@pytest.mark.slow
+def test_peers_times_a_run_past_its_warm_up_and_writes_its_table(tmp_path: Path) -> None:
+    from bench import peers
+
+    peers.main(["--envs", "Pendulum-v1", "--algos", "ppo", "--rows", "1", "--out", str(tmp_path)])
+    result = json.loads((tmp_path / "peers_speed.json").read_text())["results"]["ppo Pendulum-v1"]
+    assert result["steps"] == 2 * 2048 and result["steps_per_second"] > 0
+    assert "| ppo | Pendulum-v1 |" in (tmp_path / "peers_speed.md").read_text()

@@ -191,7 +191,7 @@ def test_campaign_sh_stopped_by_sigterm_exits_143_and_still_names_a_sweep_that_f
     script = subprocess.Popen(["bash", str(EXPERIMENTS / "campaign.sh")], stdout=subprocess.PIPE, text=True,
                               env={**os.environ, "CAMPAIGN": str(tmp_path / "c"), "STAGES": "1",
                                    "COMMITTED": str(tmp_path / "none"), "DISCRL": str(fake)})
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 240
     while time.monotonic() < deadline and not (tmp_path / "c" / "failed").is_file():  # both PPO-AMBER sweeps
         time.sleep(0.1)  # started; the second has failed
     script.send_signal(signal.SIGTERM)

@@ -338,7 +338,7 @@ def test_a_signal_stops_after_the_iteration_with_a_checkpoint_to_resume_from(
     proc = subprocess.Popen([sys.executable, "-m", "discrl.cli", *args], stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     processes.append(proc)
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 300  # a loaded machine: the process and its evaluator start slowly
     while len(_rows(out / "metrics.csv") if (out / "metrics.csv").exists() else []) < 3:
         assert time.monotonic() < deadline and proc.poll() is None
         time.sleep(0.05)

@@ -201,7 +201,7 @@ def test_env_kwargs_reach_the_background_evaluator_s_child(tiny) -> None:
     model = PPO("Pendulum-v1", seed=0, **{**tiny, "eval_interval": 0})
     bg = BackgroundEvaluator("Pendulum-v1", 2, 300, env_kwargs={"max_episode_steps": 50})
     bg.submit(1, model._frozen_policy(), 7)
-    deadline, got = time.monotonic() + 60, []
+    deadline, got = time.monotonic() + 300, []  # the child imports torch first: slow on a loaded machine
     while not got and time.monotonic() < deadline:  # without block: the child, not this process, runs them
         got = bg.collect(block=False)
         time.sleep(0.01)

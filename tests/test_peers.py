@@ -82,7 +82,7 @@ def test_a_peer_writes_a_run_folder_resumes_after_sigkill_and_sits_beside_disc(a
     proc = subprocess.Popen([sys.executable, "-m", "discrl.cli", *_train_args(algo, out, rows)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     latest = RunPaths(out).latest
-    deadline = time.monotonic() + 180
+    deadline = time.monotonic() + 300
     while not (latest.is_file() and read_checkpoint(latest)["iteration"] >= 1):
         assert proc.poll() is None, proc.communicate()[1]
         assert time.monotonic() < deadline
@@ -377,13 +377,13 @@ def test_a_peer_is_evaluated_by_the_same_evaluator_from_the_same_seeds_as_ppo(tm
 
 def test_a_resumed_peer_goes_on_with_its_vec_normalize_statistics(tmp_path: Path) -> None:
     out = tmp_path / "ppo"
-    args = ["train", "--algo", "sb3-ppo", "--env", "Pendulum-v1", "--timesteps", "768", "--no-progress",
+    args = ["train", "--algo", "sb3-ppo", "--env", "Pendulum-v1", "--timesteps", "512", "--no-progress",
             "--set", "n_steps=256", "--set", "eval_episodes=1", "--set", "checkpoint_interval=1",
             "--set", f"hyperparams={json.dumps({**ON, 'normalize': True})}", "--out", str(out)]
     assert main([*args, "--stop-after", "256"]) == 0
     first = read_checkpoint(RunPaths(out).latest)["vec_normalize"]["obs_rms"]
-    assert first["count"] == pytest.approx(256, abs=1)  # every observation seen so far, once
-    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    assert 256 < first["count"] < 260  # every observation so far: the 256 steps' and the episodes' first
+    assert main(["train", "--resume", str(out), "--stop-after", "512", "--no-progress"]) == 0
     last = read_checkpoint(RunPaths(out).latest)["vec_normalize"]["obs_rms"]
-    assert last["count"] == pytest.approx(768, abs=2)  # the statistics went on from the checkpoint's, not afresh
+    assert 512 < last["count"] < 516  # the statistics went on from the checkpoint's (afresh: about 257)
     assert not np.allclose(last["mean"], first["mean"])

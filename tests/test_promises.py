@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import os
@@ -445,7 +446,10 @@ def test_a_second_signal_within_half_a_second_is_the_same_stop_and_one_after_it_
     model = Model()
     stop = GracefulStop(model)
     stop._handle(signal.SIGTERM, None)
-    stop._handle(signal.SIGINT, None)
+    try:
+        stop._handle(signal.SIGINT, None)
+    except Interrupted:  # a KeyboardInterrupt: caught here, so that it fails this test rather than ending the run
+        pytest.fail("a second signal 0.49 s after the first stopped at once")
     assert model.stops == 1
     with pytest.raises(Interrupted) as info:
         stop._handle(signal.SIGINT, None)
@@ -963,3 +967,188 @@ def test_filming_without_a_display_renders_mujoco_with_egl_unless_mujoco_gl_says
     monkeypatch.setattr(sys, "platform", "linux")
     filming("Hopper-v5", None, tmp_path / "videos", "disc_Hopper-v5_s0_step0")
     assert os.environ.get("MUJOCO_GL") == expected
+
+
+# ---------------------------------------------------------------- experiments/: time to a return, the soak
+
+
+def _experiment(name: str):  # noqa: ANN202
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"experiments_{name}", ROOT / "experiments" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_time_to_return_tells_the_first_evaluation_at_the_return_and_the_arithmetic_floor_of_the_work_to_it(
+    tiny, tmp_path: Path, monkeypatch, capsys
+) -> None:
+    from bench.sections.arithmetic import flops_per_sample
+
+    run = tmp_path / "run"
+    model = PPO("Hopper-v5", seed=0, run_dir=run, tensorboard=False, **{**tiny, "eval_max_steps": 100})
+    model.learn(64 * 3)
+    model.close()
+    with (run / "eval.csv").open("w") as f:  # the returns this test needs: 700 first reached at iteration 2
+        f.write("global_step,iteration,eval_return,episode_returns\n64,1,650,650\n128,2,701,701\n192,3,900,900\n")
+    rows = _rows(run / "metrics.csv")
+    bench = json.loads((ROOT / "docs" / "benchmarks.json").read_text())
+    a = _experiment("time_to_return").analyse(run, 700.0, bench)
+    assert a["reached"] and a["steps"] == 128
+    assert a["wall_min"] == pytest.approx(float(rows[1]["wall_time"]) / 60)
+    assert a["phases_min"]["time_update"] == pytest.approx(sum(float(r["time_update"]) for r in rows[:2]) / 60)
+    flops = sum(16 * float(r["batches_used"]) * flops_per_sample(11, 3) * 2 * 4 for r in rows[:2])  # epochs, steps
+    assert a["update_tflop"] == pytest.approx(flops / 1e12)
+    assert a["update_floor_min"]["1"] == pytest.approx(flops / (bench["update"]["sgemm"]["1"]["gflops"] * 1e9) / 60)
+    raw = bench["raw_env"]["Hopper-v5"]["median_steps_per_s"]
+    assert a["sampling_floor_min"] == pytest.approx(128 / raw / 60)
+    assert not _experiment("time_to_return").analyse(run, 1000.0, bench)["reached"]
+    monkeypatch.setattr(sys, "argv", ["time_to_return.py", str(run), "--bench", str(ROOT / "docs" / "benchmarks.json")])
+    _experiment("time_to_return").main()
+    assert "| 128 steps |" in capsys.readouterr().out
+
+
+def test_the_soak_s_comparison_finds_a_changed_value_a_missing_row_and_ignores_the_clock(tmp_path: Path) -> None:
+    soak = _experiment("soak")
+
+    def folder(name: str, rows: list[tuple[int, str, str]]) -> Path:
+        run = tmp_path / name
+        run.mkdir()
+        (run / "metrics.csv").write_text("iteration,value_loss,wall_time\n" + "".join(f"{i},{v},{w}\n"
+                                                                                      for i, v, w in rows))
+        (run / "eval.csv").write_text("iteration,eval_return\n" + "".join(f"{i},1.0\n" for i, _, _ in rows))
+        return run
+
+    reference = folder("reference", [(1, "0.5", "3.0"), (2, "0.25", "6.0")])
+    assert soak.compare(folder("clock", [(1, "0.5", "9.0"), (2, "0.25", "19.0")]), reference) == []
+    assert soak.compare(folder("value", [(1, "0.5", "3.0"), (2, "0.26", "6.0")]), reference) == [
+        "metrics.csv iteration 2: value_loss"]
+    assert soak.compare(folder("short", [(1, "0.5", "3.0")]), reference)[0].startswith("metrics.csv: iterations 1")
+
+
+@pytest.mark.slow
+def test_the_soak_kills_a_run_resumes_it_and_finds_it_bit_identical(tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, str(ROOT / "experiments" / "soak.py"), "--env", "Hopper-v5", "--timesteps",
+                           str(64 * 60), "--kills", "1", "--min-wait", "12", "--max-wait", "12", "--out",
+                           str(tmp_path), *_sets("checkpoint_interval=3")],
+                          capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    report = json.loads((tmp_path / "soak.json").read_text())
+    assert report["bit_identical"] and report["differences"] == [], report
+    assert report["kills"] == 1 and "bit-identical to the uninterrupted run" in done.stdout
+
+
+# ---------------------------------------------------------------- docs/promises.md itself
+
+
+def _promise_rows() -> list[list[str]]:
+    import re
+
+    rows = []
+    for line in (ROOT / "docs" / "promises.md").read_text().splitlines():
+        if line.startswith("| ") and not line.startswith("| promise |"):
+            rows.append([cell.strip() for cell in re.split(r"(?<!\\)\|", line)[1:-1]])
+    return rows
+
+
+def test_every_test_that_the_promises_table_names_exists() -> None:
+    import re
+
+    missing = []
+    for promise, tests, _ in _promise_rows():
+        current = None
+        for found in re.finditer(r"(tests/[\w/]+\.py)?::(test_\w+)", tests):
+            current = found.group(1) or current
+            source = (ROOT / current).read_text() if current else ""
+            if not re.search(rf"^(async )?def {found.group(2)}\(", source, re.MULTILINE):
+                missing.append(f"{current}::{found.group(2)} ({promise[:40]})")
+    assert missing == []
+
+
+def test_the_promises_table_grades_every_row_and_reliability_md_counts_them_alike() -> None:
+    import re
+    from collections import Counter
+
+    rows = _promise_rows()
+    assert all(len(row) == 3 for row in rows), [row[0][:40] for row in rows if len(row) != 3]
+    grades = Counter(re.match(r"(asserts|weak|none|a measurement|measurements)\b", row[2]).group(1) for row in rows)
+    said = re.search(r"of (\d+) promises, (\d+) have a test that fails when the promise breaks, (\d+) a weak one "
+                     r"\(the change that survives is named\) and (\d+) none yet",
+                     " ".join((ROOT / "docs" / "reliability.md").read_text().split()))
+    assert said, "reliability.md's count of the promises"
+    total, asserted, weak, none = map(int, said.groups())
+    assert (asserted, weak, none) == (grades["asserts"], grades["weak"], grades["none"])
+    assert total == asserted + weak + none == len(rows) - grades["a measurement"] - grades["measurements"]
+
+
+# ---------------------------------------------------------------- the README's results against the committed CSVs
+
+
+def _readme_results() -> dict[str, tuple[str, str, str]]:
+    """The README's results table: task -> (seeds, DISC's figure, PPO's figure), as written."""
+    text = (ROOT / "README.md").read_text().split("## Results", 1)[1]
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "-v" in line.split("|")[1]]
+    return {cells[0].split(",")[0]: (cells[1], cells[2], cells[3])
+            for cells in ([c.strip() for c in row.split("|")[1:-1]] for row in rows)}
+
+
+def _agrees(value: str, figure: str) -> bool:
+    """Whether discrl table's ``3585.7 ± 140.5`` (one decimal) rounds to the README's ``3586 ± 141``."""
+    ours = [float(x) for x in value.split(" ± ")]
+    theirs = [float(x.replace(",", "").replace("−", "-")) for x in figure.split(" ± ")]
+    digits = len(figure.split(" ± ")[0].split(".")[1]) if "." in figure else 0
+    return len(ours) == len(theirs) and all(abs(a - b) <= 0.5 * 10**-digits + 0.05 for a, b in zip(ours, theirs))
+
+
+@functools.lru_cache(maxsize=1)
+def _committed_table() -> dict[tuple[str, str], list[str]]:
+    """``discrl table docs/results``'s first table (Table 1's statistic) by (task, algorithm)."""
+    import contextlib
+    import io
+    import warnings
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the seeds run twice, said on stderr
+        assert main(["table", str(ROOT / "docs" / "results")]) == 0
+    groups: dict[tuple[str, str], list[str]] = {}
+    for line in out.getvalue().split("\n\n", 1)[0].splitlines():
+        cells = [x.strip() for x in line.split("|")[1:-1]]
+        if len(cells) > 4:
+            groups.setdefault((cells[0], cells[1]), cells)
+    return groups
+
+
+README_TASKS = ["Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5", "BipedalWalker-v3", "BipedalWalkerHardcore-v3",
+                "HumanoidStandup-v5"]
+STALE = pytest.mark.xfail(strict=True, reason="the README quotes seed 0 alone; docs/results now holds DISC seeds 1-3 "
+                                              "of the 10M campaign too, so the group's figure is at their common steps")
+
+
+@pytest.mark.parametrize("task", [*README_TASKS, pytest.param("Humanoid-v5", marks=STALE)])
+def test_the_readme_s_results_are_what_discrl_table_computes_from_docs_results(task: str) -> None:
+    groups = _committed_table()
+    seeds, disc, ppo = _readme_results()[task]
+    assert sorted(_readme_results()) == sorted([*README_TASKS, "Humanoid-v5"])
+    for label, figure in (("DISC", disc), ("PPO", ppo)):
+        row = groups[(task, label)]
+        assert _agrees(row[4], figure), (task, label, row[4], figure)
+    assert groups[(task, "DISC")][2] == seeds
+
+
+@pytest.mark.xfail(strict=True, reason="the README's aggregates predate DISC seeds 1-3 of the Humanoid-v5 campaign in "
+                                       "docs/results: discrl report gives P 0.865 [0.743, 0.972] and DISC's IQM 1.505")
+def test_the_readme_s_aggregates_are_those_of_discrl_report_over_docs_results() -> None:
+    """docs/results/report is ``discrl report docs/results``'s output (experiments/collect.py writes it)."""
+    import re
+
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    p, low, high = re.search(r"P\(DISC > PPO\) is ([\d.]+) \[([\d.]+), ([\d.]+)\]", readme).groups()
+    disc_iqm, ppo_iqm = re.search(r"is ([\d.]+) for DISC and ([\d.]+) for PPO", readme).groups()
+    report = (ROOT / "docs" / "results" / "report" / "aggregate.md").read_text()
+    assert re.search(r"P\(DISC > PPO\) over [^:]+: ([\d.]+), 95% interval \[([\d.]+), ([\d.]+)\]", report).groups() \
+        == (p, low, high)
+    iqm = {cells[0]: cells[3] for cells in ([c.strip() for c in line.split("|")[1:-1]]
+                                            for line in report.split("\n\n")[1].splitlines()[2:])}
+    assert (iqm["DISC"], iqm["PPO"]) == (disc_iqm, ppo_iqm)

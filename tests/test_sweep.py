@@ -161,7 +161,7 @@ def test_a_signal_to_the_sweep_stops_every_run_with_a_checkpoint_and_the_same_co
                             start_new_session=True)
     processes.append(proc)
     runs = [out / f"disc_Pendulum-v1_s{seed}" for seed in (0, 1)]
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 300  # two runs starting on a loaded machine
     while not all((r / "metrics.csv").is_file() and len(_iterations(r)) >= 2 for r in runs):
         assert time.monotonic() < deadline and proc.poll() is None
         time.sleep(0.05)
@@ -231,10 +231,11 @@ import os, time
 import gymnasium as gym
 
 class _Slow(gym.Wrapper):
-    """Pendulum whose every step takes half a second: an iteration of 64 steps lasts half a minute."""
+    """Pendulum whose every step takes a second: an iteration of 64 steps lasts a minute, a margin for the
+    signals to reach both runs on a loaded machine before it ends."""
     def step(self, action):
         open(os.path.join(os.environ["SLOW_MARKS"], str(os.getpid())), "a").close()
-        time.sleep(0.5)
+        time.sleep(1.0)
         return self.env.step(action)
 
 if "SlowPendulum-v0" not in gym.registry:
@@ -274,6 +275,6 @@ def test_a_second_signal_to_the_sweep_stops_its_runs_at_once_without_their_check
     stdout, _ = proc.communicate(timeout=240)
     assert proc.returncode == 128 + signal.SIGTERM, stdout
     assert "sweep: SIGTERM: passed on: the runs stop at once" in stdout and stdout.count("stopped  ") == 2, stdout
-    for run, log in zip(runs, logs):  # the first iteration (half a minute) not finished: no row, no checkpoint
+    for run, log in zip(runs, logs):  # the first iteration (a minute) not finished: no row, no checkpoint
         assert not (run / "checkpoints" / "latest.pt").exists() and _iterations(run) == [], log.read_text()
         assert "stopped at step" not in log.read_text()

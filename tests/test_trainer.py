@@ -527,19 +527,19 @@ def test_matmul_precision_applies_to_the_recomputation_and_the_update_and_is_res
     seen: list[tuple[str, str]] = []
 
     def spied(step: str):  # noqa: ANN202
-        original = getattr(trainer_module.Trainer, step)
+        original = getattr(trainer_module, step)
 
-        def spy(self, *args):  # noqa: ANN001, ANN202
+        def spy(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
             seen.append((step, torch.get_float32_matmul_precision()))
-            return original(self, *args)
+            return original(*args, **kwargs)
 
         return spy
 
-    for step in ("_prepare", "_update"):
-        monkeypatch.setattr(trainer_module.Trainer, step, spied(step))
+    for step in ("prepare", "update"):  # the functions that do the work, as the trainer calls them
+        monkeypatch.setattr(trainer_module, step, spied(step))
     assert torch.get_float32_matmul_precision() == "highest"
     DISC("Pendulum-v1", seed=0, **{**tiny, "matmul_precision": "medium"}).learn(64 * 2)
-    assert seen == [("_prepare", "medium"), ("_update", "medium")] * 2
+    assert seen == [("prepare", "medium"), ("update", "medium")] * 2
     assert torch.get_float32_matmul_precision() == "highest"
     with pytest.raises(SettingsError, match="^matmul_precision:"):
         DISC("Pendulum-v1", matmul_precision="low")
