@@ -61,18 +61,24 @@ def checkpoint_iteration(run: Path) -> int:
     return int(state["iteration"])
 
 
+def next_command(args: argparse.Namespace, out: Path) -> list[str]:
+    """``discrl train --resume OUT``, or the run started over where a kill came before its first checkpoint
+    (then it may not even have its config.json yet)."""
+    resume = (out / "checkpoints" / "latest.pt").is_file() or (out / "checkpoints" / "previous.pt").is_file()
+    if not resume and out.exists():
+        import shutil
+
+        shutil.rmtree(out)
+    return ([sys.executable, "-m", "discrl.cli", "train", "--resume", str(out), "--no-progress"] if resume
+            else train_command(args, out))
+
+
 def killed_run(args: argparse.Namespace, out: Path, log: Path) -> list[dict]:
     """Start, kill and resume ``args.kills`` times; each kill's time, rows before it and iterations lost."""
     rng = random.Random(args.kill_seed)
     kills: list[dict] = []
     while len(kills) < args.kills:
-        resume = (out / "checkpoints" / "latest.pt").is_file() or (out / "checkpoints" / "previous.pt").is_file()
-        if not resume and out.exists():  # killed before its first checkpoint: start over
-            import shutil
-
-            shutil.rmtree(out)
-        command = ([sys.executable, "-m", "discrl.cli", "train", "--resume", str(out), "--no-progress"] if resume
-                   else train_command(args, out))
+        command = next_command(args, out)
         wait = rng.uniform(args.min_wait, args.max_wait)
         with log.open("a") as f:
             proc = subprocess.Popen(command, stdout=f, stderr=subprocess.STDOUT, env=_env(), start_new_session=True)
@@ -123,8 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     reference_s = time.time() - started
     killed = args.out / f"killed_s{args.seed}_k{args.kill_seed}"
     kills = killed_run(args, killed, log)
-    assert run_to_end([sys.executable, "-m", "discrl.cli", "train", "--resume", str(killed), "--no-progress"],
-                      log) in (0, 2), f"the last resume failed; see {log}"  # 2: it had already finished
+    assert run_to_end(next_command(args, killed), log) in (0, 2), f"the last resume failed; see {log}"  # 2: done
     differences = compare(killed, reference)
     report = {
         "command": " ".join([sys.executable, *sys.argv]), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),

@@ -1027,10 +1027,24 @@ def test_the_soak_s_comparison_finds_a_changed_value_a_missing_row_and_ignores_t
     assert soak.compare(folder("short", [(1, "0.5", "3.0")]), reference)[0].startswith("metrics.csv: iterations 1")
 
 
+def test_the_soak_resumes_a_run_with_a_checkpoint_and_starts_over_one_killed_before_it(tmp_path: Path) -> None:
+    import argparse
+
+    soak = _experiment("soak")
+    args = argparse.Namespace(algo="disc", env="Hopper-v5", seed=0, timesteps=640, set=["checkpoint_interval=5"])
+    run = tmp_path / "killed"
+    run.mkdir()  # killed so early that not even config.json was written
+    command = soak.next_command(args, run)
+    assert command[3:5] == ["train", "--algo"] and "--resume" not in command and not run.exists()
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "latest.pt").write_bytes(b"")
+    assert soak.next_command(args, run)[3:6] == ["train", "--resume", str(run)]
+
+
 @pytest.mark.slow
 def test_the_soak_kills_a_run_resumes_it_and_finds_it_bit_identical(tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, str(ROOT / "experiments" / "soak.py"), "--env", "Hopper-v5", "--timesteps",
-                           str(64 * 60), "--kills", "1", "--min-wait", "12", "--max-wait", "12", "--out",
+                           str(64 * 60), "--kills", "1", "--min-wait", "20", "--max-wait", "20", "--out",
                            str(tmp_path), *_sets("checkpoint_interval=3")],
                           capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert done.returncode == 0, done.stderr

@@ -9,6 +9,7 @@ import os
 import shutil
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -369,3 +370,41 @@ def test_a_logged_actor_is_saved_as_tensors_one_for_its_log_std() -> None:
     saved = log.state_dict()["actors"][0]
     assert isinstance(saved["log_std"], torch.Tensor) and saved["log_std"].tolist() == [-0.5, 0.5]
     assert [w.shape for w in saved["weights"]] == [(3, 2)] and [b.tolist() for b in saved["biases"]] == [[0.0, 0.0]]
+
+
+def test_a_run_loaded_then_packed_samples_again_the_batches_before_its_oldest_stored_one(straight: dict,
+                                                                                         tmp_path: Path) -> None:
+    """A loaded log has the start of its first entry only: once the store turns over, the log keeps an entry
+    before the oldest stored batch (``replay_extra``), which sampling again runs and leaves out of the store."""
+    from discrl import DISC
+
+    rows: list[dict] = []
+    model = DISC("Hopper-v5", seed=3, **API)
+    _learn(model, CAPACITY, rows, first=True)
+    model.save(tmp_path / "full.pt", include_replay=True)
+    model.close()
+    model = DISC.load(tmp_path / "full.pt")
+    _learn(model, 1, rows)
+    model = _moved(model, tmp_path)
+    assert read_checkpoint(tmp_path / "packed.pt")["replay_extra"] == 1
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        _learn(model, ITERATIONS - CAPACITY - 1, rows)
+    model.close()
+    assert [str(w.message) for w in said if "came out different" in str(w.message)] == []  # each batch matched
+    assert _strip(rows) == straight["DISC"]
+
+
+def test_a_packed_file_whose_digests_do_not_match_its_log_has_every_batch_said_to_differ(tmp_path: Path) -> None:
+    from discrl import DISC
+
+    model = DISC("Hopper-v5", seed=3, **API)
+    _learn(model, 2, [], first=True)
+    model.save(tmp_path / "packed.pt", include_replay=True, packed=True)
+    model.close()
+    state = read_checkpoint(tmp_path / "packed.pt")
+    write_checkpoint({**state, "replay_digests": state["replay_digests"][1:]}, tmp_path / "packed.pt")
+    model = DISC.load(tmp_path / "packed.pt")
+    with pytest.warns(RuntimeWarning, match=r"from a packed checkpoint: 2 of its 2 stored batches came out different"):
+        _learn(model, 1, [])
+    model.close()
