@@ -408,3 +408,70 @@ def test_a_packed_file_whose_digests_do_not_match_its_log_has_every_batch_said_t
     with pytest.warns(RuntimeWarning, match=r"from a packed checkpoint: 2 of its 2 stored batches came out different"):
         _learn(model, 1, [])
     model.close()
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A DISC run folder of 3 iterations whose latest.pt is iteration 2's: row 3 was logged after it."""
+    from discrl import DISC
+
+    run = tmp_path_factory.mktemp("small") / "run"
+    model = DISC("Hopper-v5", seed=3, run_dir=run, tensorboard=False, **{**API, "checkpoint_interval": 2})
+
+    def keep_iteration_2(m, row) -> None:  # noqa: ANN001
+        if row["iteration"] == 3:
+            shutil.copy(run / "checkpoints" / "latest.pt", run.parent / "at_2.pt")
+
+    model.learn(N_STEPS * 3, callback=keep_iteration_2)
+    model.close()
+    shutil.copy(run.parent / "at_2.pt", run / "checkpoints" / "latest.pt")
+    return run
+
+
+def test_pack_run_folder_copies_the_csvs_to_the_checkpoint_and_writes_latest_pt_packed_alone(small_run: Path,
+                                                                                             tmp_path: Path) -> None:
+    from discrl.training.resample import pack_run_folder
+
+    out = tmp_path / "out"
+    (out / "checkpoints").mkdir(parents=True)
+    for stale in ("final.pt", "previous.pt"):  # an older copy's: they would be taken for this one's
+        (out / "checkpoints" / stale).write_bytes(b"old")
+    state, size = pack_run_folder(small_run, out)
+    assert state["iteration"] == 2 and is_packed(state)
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["latest.pt"]
+    assert size == (out / "checkpoints" / "latest.pt").stat().st_size
+    assert is_packed(read_checkpoint(out / "checkpoints" / "latest.pt"))
+    assert (out / "config.json").read_text() == (small_run / "config.json").read_text()
+    for name in ("metrics.csv", "eval.csv"):
+        assert [r["iteration"] for r in _rows(small_run / name)] == ["1", "2", "3"]
+        assert _rows(out / name) == _rows(small_run / name)[:2]  # the rows after the checkpoint left behind
+    again, _ = pack_run_folder(small_run, out)  # its own copy: packed over it
+    assert again["iteration"] == 2
+
+
+def test_pack_run_folder_refuses_the_run_itself_a_folder_without_config_and_another_run_s_copy(
+    small_run: Path, tmp_path: Path
+) -> None:
+    from discrl.training.resample import PackError, pack_run_folder
+
+    with pytest.raises(PackError, match="is the run folder itself"):
+        pack_run_folder(small_run, small_run)
+    (tmp_path / "bare").mkdir()
+    with pytest.raises(PackError, match="has no config.json: it is not a run folder"):
+        pack_run_folder(tmp_path / "bare", tmp_path / "out")
+    config = json.loads((small_run / "config.json").read_text())
+    for name, other in (("seed", {**config, "settings": {**config["settings"], "seed": 4}}),
+                        ("task", {**config, "env_id": "Walker2d-v5"}), ("algorithm", {**config, "algo": "ppo"})):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "config.json").write_text(json.dumps(other))
+        with pytest.raises(PackError, match=r"holds another run \("):
+            pack_run_folder(small_run, tmp_path / name)
+    (tmp_path / "garbled").mkdir()
+    (tmp_path / "garbled" / "config.json").write_text("[1, 2")
+    with pytest.raises(PackError, match=r"is not a run's config.json \(JSONDecodeError"):
+        pack_run_folder(small_run, tmp_path / "garbled")
+    (tmp_path / "list").mkdir()
+    (tmp_path / "list" / "config.json").write_text("[1, 2]")
+    with pytest.raises(PackError, match=r"is not a run's config.json \(AttributeError"):
+        pack_run_folder(small_run, tmp_path / "list")
+    assert not (tmp_path / "bare" / "checkpoints").exists()
