@@ -475,3 +475,18 @@ def test_pack_run_folder_refuses_the_run_itself_a_folder_without_config_and_anot
     with pytest.raises(PackError, match=r"is not a run's config.json \(AttributeError"):
         pack_run_folder(small_run, tmp_path / "list")
     assert not (tmp_path / "bare" / "checkpoints").exists()
+
+
+def test_pack_run_folder_makes_the_folders_it_needs_and_converts_an_older_format_only_when_trusted(
+    tmp_path: Path
+) -> None:
+    from discrl.training.checkpoint import UntrustedCheckpoint
+    from discrl.training.resample import pack_run_folder
+
+    old = Path(__file__).parent / "data" / "run_v3_586b735"  # format 3: holds pickles
+    out = tmp_path / "a" / "b" / "out"
+    with pytest.raises(UntrustedCheckpoint, match="format 3"):
+        pack_run_folder(old, out)
+    assert not out.exists()
+    state, _ = pack_run_folder(old, out, trusted=True)
+    assert read_checkpoint(out / "checkpoints" / "latest.pt")["format_version"] == 4 and is_packed(state)
