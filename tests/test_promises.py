@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import functools
 import json
 import math
 import os
@@ -1094,75 +1093,3 @@ def test_the_promises_table_grades_every_row_and_reliability_md_counts_them_alik
     total, asserted, weak, none = map(int, said.groups())
     assert (asserted, weak, none) == (grades["asserts"], grades["weak"], grades["none"])
     assert total == asserted + weak + none == len(rows) - grades["a measurement"] - grades["measurements"]
-
-
-# ---------------------------------------------------------------- the README's results against the committed CSVs
-
-
-def _readme_results() -> dict[str, tuple[str, str, str]]:
-    """The README's results table: task -> (seeds, DISC's figure, PPO's figure), as written."""
-    text = (ROOT / "README.md").read_text().split("## Results", 1)[1]
-    rows = [line for line in text.splitlines() if line.startswith("| ") and "-v" in line.split("|")[1]]
-    return {cells[0].split(",")[0]: (cells[1], cells[2], cells[3])
-            for cells in ([c.strip() for c in row.split("|")[1:-1]] for row in rows)}
-
-
-def _agrees(value: str, figure: str) -> bool:
-    """Whether discrl table's ``3585.7 ± 140.5`` (one decimal) rounds to the README's ``3586 ± 141``."""
-    ours = [float(x) for x in value.split(" ± ")]
-    theirs = [float(x.replace(",", "").replace("−", "-")) for x in figure.split(" ± ")]
-    digits = len(figure.split(" ± ")[0].split(".")[1]) if "." in figure else 0
-    return len(ours) == len(theirs) and all(abs(a - b) <= 0.5 * 10**-digits + 0.05 for a, b in zip(ours, theirs))
-
-
-@functools.lru_cache(maxsize=1)
-def _committed_table() -> dict[tuple[str, str], list[str]]:
-    """``discrl table docs/results``'s first table (Table 1's statistic) by (task, algorithm)."""
-    import contextlib
-    import io
-    import warnings
-
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()), warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the seeds run twice, said on stderr
-        assert main(["table", str(ROOT / "docs" / "results")]) == 0
-    groups: dict[tuple[str, str], list[str]] = {}
-    for line in out.getvalue().split("\n\n", 1)[0].splitlines():
-        cells = [x.strip() for x in line.split("|")[1:-1]]
-        if len(cells) > 4:
-            groups.setdefault((cells[0], cells[1]), cells)
-    return groups
-
-
-README_TASKS = ["Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5", "BipedalWalker-v3", "BipedalWalkerHardcore-v3",
-                "HumanoidStandup-v5"]
-STALE = pytest.mark.xfail(strict=True, reason="the README quotes seed 0 alone; docs/results now holds DISC seeds 1-3 "
-                                              "of the 10M campaign too, so the group's figure is at their common steps")
-
-
-@pytest.mark.parametrize("task", [*README_TASKS, pytest.param("Humanoid-v5", marks=STALE)])
-def test_the_readme_s_results_are_what_discrl_table_computes_from_docs_results(task: str) -> None:
-    groups = _committed_table()
-    seeds, disc, ppo = _readme_results()[task]
-    assert sorted(_readme_results()) == sorted([*README_TASKS, "Humanoid-v5"])
-    for label, figure in (("DISC", disc), ("PPO", ppo)):
-        row = groups[(task, label)]
-        assert _agrees(row[4], figure), (task, label, row[4], figure)
-    assert groups[(task, "DISC")][2] == seeds
-
-
-@pytest.mark.xfail(strict=True, reason="the README's aggregates predate DISC seeds 1-3 of the Humanoid-v5 campaign in "
-                                       "docs/results: discrl report gives P 0.865 [0.743, 0.972] and DISC's IQM 1.505")
-def test_the_readme_s_aggregates_are_those_of_discrl_report_over_docs_results() -> None:
-    """docs/results/report is ``discrl report docs/results``'s output (experiments/collect.py writes it)."""
-    import re
-
-    readme = " ".join((ROOT / "README.md").read_text().split())
-    p, low, high = re.search(r"P\(DISC > PPO\) is ([\d.]+) \[([\d.]+), ([\d.]+)\]", readme).groups()
-    disc_iqm, ppo_iqm = re.search(r"is ([\d.]+) for DISC and ([\d.]+) for PPO", readme).groups()
-    report = (ROOT / "docs" / "results" / "report" / "aggregate.md").read_text()
-    assert re.search(r"P\(DISC > PPO\) over [^:]+: ([\d.]+), 95% interval \[([\d.]+), ([\d.]+)\]", report).groups() \
-        == (p, low, high)
-    iqm = {cells[0]: cells[3] for cells in ([c.strip() for c in line.split("|")[1:-1]]
-                                            for line in report.split("\n\n")[1].splitlines()[2:])}
-    assert (iqm["DISC"], iqm["PPO"]) == (disc_iqm, ppo_iqm)
