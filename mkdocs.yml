@@ -22,8 +22,10 @@ theme:
 hooks:
   - docs/hooks.py
 
+# docs/results/notes/: the results page's prose, included into results.md by discrl report --page
 exclude_docs: |
   hooks.py
+  results/notes/
 
 # docs/results/ holds the report's generated tables, linked from results.md but not pages of the nav
 not_in_nav: |
@@ -83,9 +85,11 @@ nav:
   - How-to guides:
       - Resume and move a run: how-to/resume.md
       - Run a sweep: how-to/sweeps.md
+      - Tuning DISC on your task: how-to/tune.md
       - Ray cluster and Slurm: how-to/cluster.md
       - Make the report: how-to/report.md
       - Film the policy: how-to/videos.md
+      - Track runs in MLflow or W&B: how-to/tracking.md
   - Reference:
       - Command line: reference/cli.md
       - Settings: settings.md
@@ -106,5 +110,8 @@ nav:
       - Checkpoint I/O: checkpoint_io.md
       - Evaluation share: eval_share.md
       - The SB3 peers: peers.md
+      - "Peers in discrl's PyTorch: ACKTR": algorithms/acktr.md
+      - "Peers in discrl's PyTorch: Trust-PCL": algorithms/trust-pcl.md
+      - "Peers in discrl's PyTorch: Soft Q-learning": algorithms/sql.md
       - Cluster details and costs: cluster.md
   - Results: results.md
