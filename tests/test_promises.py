@@ -847,9 +847,9 @@ def test_a_local_ray_instance_is_sized_to_the_machine_and_ray_address_is_joined_
 
     fake = _FakeRay()
     monkeypatch.setitem(sys.modules, "ray", fake)
-    cluster._start_ray(None)
+    cluster.start_ray(None)
     assert fake.inits[-1]["num_cpus"] == usable_cores() and "address" not in fake.inits[-1]
-    cluster._start_ray("10.0.0.5:6379")
+    cluster.start_ray("10.0.0.5:6379")
     assert fake.inits[-1]["address"] == "10.0.0.5:6379" and "num_cpus" not in fake.inits[-1]
 
 
@@ -861,7 +861,7 @@ def test_each_ray_task_asks_for_threads_cpus_and_is_retried_retries_times(
 
     fake = _FakeRay()
     started: list[str | None] = []
-    monkeypatch.setattr(cluster, "_start_ray", lambda address: started.append(address) or fake)
+    monkeypatch.setattr(cluster, "start_ray", lambda address: started.append(address) or fake)
     fake.shutdown = lambda: None
     monkeypatch.setenv("RAY_ADDRESS", "10.0.0.7:6379")
 
