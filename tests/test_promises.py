@@ -387,7 +387,7 @@ README_SHARED = {
     "normalize_obs": True, "normalize_reward": True, "obs_clip": 10.0, "reward_clip": 10.0, "eval_interval": 1,
     "eval_episodes": 10, "eval_max_steps": 20480, "eval_async": True, "eval_yield_threads": False,
     "checkpoint_interval": 50, "device": "cpu", "torch_threads": 0, "sampler": "gymnasium", "env_kwargs": {},
-    "matmul_precision": "highest", "seed": 0,
+    "matmul_precision": "highest", "precision": "fp32", "seed": 0,
     # the switches to the reference's behaviour, and the minibatch sampling
     "timeout_as_terminal": False, "clip_actions": True, "always_use_current": True,
     "minibatch_sampling": "replacement",
@@ -1043,7 +1043,7 @@ def test_the_soak_resumes_a_run_with_a_checkpoint_and_starts_over_one_killed_bef
 @pytest.mark.slow
 def test_the_soak_kills_a_run_resumes_it_and_finds_it_bit_identical(tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, str(ROOT / "experiments" / "soak.py"), "--env", "Hopper-v5", "--timesteps",
-                           str(64 * 60), "--kills", "1", "--min-wait", "20", "--max-wait", "20", "--out",
+                           str(64 * 200), "--kills", "1", "--min-wait", "3", "--max-wait", "3", "--out",
                            str(tmp_path), *_sets("checkpoint_interval=3")],
                           capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert done.returncode == 0, done.stderr
