@@ -23,7 +23,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-__all__ = ["FolderLock", "FolderBusy", "EXIT_BUSY", "wait_for_lock"]
+__all__ = ["FolderLock", "FolderBusy", "EXIT_BUSY", "wait_for_lock", "process_alive"]
 
 EXIT_BUSY = 75  # EX_TEMPFAIL: the folder is in use; trying again later may succeed
 
@@ -124,3 +124,18 @@ def wait_for_lock(path: Path, deadline: float, poll_s: float, give_up: Callable[
             if time.monotonic() >= deadline or give_up():
                 return None
             time.sleep(poll_s)
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` of this machine runs: not gone, and not a zombie that nobody reaped yet (a
+    container's first process may never reap an orphan). Another user's process counts as running."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    with contextlib.suppress(OSError, IndexError):
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return stat[stat.rindex(")") + 2] not in "ZX"
+    return True

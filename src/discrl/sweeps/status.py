@@ -16,6 +16,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from discrl.common.locks import process_alive
 from discrl.sweeps.manifest import refused_by_an_old_sweep
 from discrl.training.run_folder import RunPaths, read_rows, runs_below
 
@@ -97,16 +98,6 @@ def _held(lock: Path, table: str | None = None) -> bool | None:
     return False
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's process: it exists
-        return True
-    return True
-
-
 def _sweep_target(run: Path) -> int | None:
     """The target the sweep that made the run gave it (``--stop-after`` included), if a sweep did and
     did not refuse to go on with it (a refused sweep's target is not the run's)."""
@@ -141,7 +132,7 @@ def run_status(run: Path, now: float | None = None) -> RunStatus:
     holder = _holder(paths.lock)
     held = _held(paths.lock) if paths.lock.is_file() else False
     if held is None:  # no /proc/locks: the pid the lock names, if it is of this machine
-        held = holder is not None and holder[1] == socket.gethostname() and _alive(holder[0])
+        held = holder is not None and holder[1] == socket.gethostname() and process_alive(holder[0])
     error_after_rows = paths.error.is_file() and (
         not paths.metrics.is_file() or paths.error.stat().st_mtime >= paths.metrics.stat().st_mtime)
 

@@ -10,16 +10,15 @@ folder, which goes on from the folder's ``checkpoints/latest.pt``.
 from __future__ import annotations
 
 import contextlib
-import os
 import socket
 import threading
 import time
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
+from discrl.common.locks import process_alive
 from discrl.sweeps.tune_space import TuneInputError
 
 __all__ = ["INSTALL_OPTUNA", "HEARTBEAT_S", "GRACE_S", "MAX_ATTEMPTS", "import_optuna", "open_storage", "with_driver",
@@ -147,21 +146,6 @@ def fail_for_retry(storage: Any, study: Any, frozen: Any, why: str) -> bool:
     return True
 
 
-def _alive(pid: int) -> bool:
-    """Whether process ``pid`` of this machine runs: not gone, and not a zombie that nobody reaped yet (a
-    container's first process may never reap an orphan)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's process: it exists
-        return True
-    with contextlib.suppress(OSError, IndexError):
-        stat = Path(f"/proc/{pid}/stat").read_text()
-        return stat[stat.rindex(")") + 2] not in "ZX"
-    return True
-
-
 def recover_dead_trials(storage: Any, study: Any) -> list[int]:
     """Fail and retry the running trials whose process is gone: by heartbeat anywhere, by process id on this
     machine; the numbers of those found here."""
@@ -172,7 +156,7 @@ def recover_dead_trials(storage: Any, study: Any) -> list[int]:
     for frozen in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         attrs = frozen.user_attrs
         pid = attrs.get("pid") or attrs.get("driver_pid")
-        dead = attrs.get("host") == host and isinstance(pid, int) and not _alive(pid)
+        dead = attrs.get("host") == host and isinstance(pid, int) and not process_alive(pid)
         if dead and fail_for_retry(storage, study, frozen, f"its process ({pid} on {host}) died"):
             found.append(frozen.number)
     return found
