@@ -294,13 +294,17 @@ def test_two_drivers_share_one_postgresql_study(postgres: str, tmp_path: Path, p
 
 
 @pytest.mark.slow  # a Ray cluster of its own: tens of seconds of CPU to start
-def test_ray_tasks_share_the_study(tmp_path: Path, capsys) -> None:  # noqa: ANN001
-    """Two trials as Ray tasks on a loopback cluster of two one-CPU nodes (tests/test_cluster.py's)."""
+def test_ray_tasks_share_the_study(tmp_path: Path) -> None:
+    """Two trials as Ray tasks on a loopback cluster of two one-CPU nodes (tests/test_cluster.py's). The driver is
+    a process of its own, as there: Ray reads RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER once, when it is imported, and
+    this process imported Ray before (here, or in an earlier test's fixture); without the variable Ray turns
+    127.0.0.1 into this machine's address, where the loopback cluster does not listen, and retries for minutes."""
     pytest.importorskip("ray")
     from ray.cluster_utils import Cluster
 
-    saved = {k: os.environ.get(k) for k in ("RAY_USAGE_STATS_ENABLED", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")}
-    os.environ.update(RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    loopback = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    saved = {k: os.environ.get(k) for k in loopback}
+    os.environ.update(loopback)  # the nodes' processes (the trials' too) are started with it
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     cluster = Cluster(initialize_head=True, connect=False,
                       head_node_args={"num_cpus": 0, "include_dashboard": False, "node_ip_address": "127.0.0.1"})
@@ -310,14 +314,18 @@ def test_ray_tasks_share_the_study(tmp_path: Path, capsys) -> None:  # noqa: ANN
         for sig, handler in handlers.items():  # Ray's Node leaves a SIGTERM handler of its own in this process
             signal.signal(sig, handler)
         out = tmp_path / "study"
-        assert main(tune_args(out, 2, "--backend", "ray", "--address", cluster.address, "--jobs", "2")) == 0
+        args = tune_args(out, 2, "--backend", "ray", "--address", cluster.address, "--jobs", "2")
+        env = {**os.environ, **loopback, "OMP_NUM_THREADS": "1"}
+        driver = subprocess.run([sys.executable, "-m", "discrl.cli", *args], capture_output=True, text=True,
+                                env=env, timeout=240)
     finally:
         cluster.shutdown()
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
         for k, v in saved.items():
             os.environ.pop(k, None) if v is None else os.environ.__setitem__(k, v)
+    assert driver.returncode == 0, driver.stdout + driver.stderr
     trials = load(out).get_trials()
     assert [t.state.name for t in trials] == ["COMPLETE", "COMPLETE"]
     assert all(steps_of(out / t.user_attrs["run_dir"])[-1] == STEPS for t in trials)
-    assert "as Ray tasks on 127.0.0.1:" in capsys.readouterr().out
+    assert "as Ray tasks on 127.0.0.1:" in driver.stdout
