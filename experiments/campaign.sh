@@ -218,6 +218,12 @@ item11() {
 tune() {  # a discrl tune in the background, joined by `together`; it goes on from its study when run again
   [ "$stopping" = 1 ] && return
   echo "$(date -u +%FT%TZ) tune $*"
+  local out="" arg  # its study, put back from RESUME (collect.py's copy) when this machine has none
+  for arg in "$@"; do [ "$out" = next ] && out=$arg; [ "$arg" = --out ] && out=next; done
+  if [ -n "$out" ] && [ ! -f "$out/tune.db" ] && [ -f "$RESUME/$(basename "$out")/tune.db" ]; then
+    mkdir -p "$out" && cp "$RESUME/$(basename "$out")/tune.db" "$out/tune.db"
+    echo "$(date -u +%FT%TZ) restored $out/tune.db from $RESUME/$(basename "$out")"
+  fi
   $DISCRL tune --threads 1 "$@" &
   pids+=($!)
   sweeps[$!]="tune $*"

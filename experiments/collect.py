@@ -19,6 +19,11 @@ Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/result
   machine loses no more than the steps since the stop. A finished run stays packed, so that on a new machine
   the sweep that holds it counts it done instead of training it again from nothing; a run that cannot pack yet
   (a discrl before the sampling log) keeps its earlier packed copy, if any.
+- A ``discrl tune`` folder (``CAMPAIGN/NAME`` with a ``tune.json`` or ``tune.db``) goes to ``DOCS/tune/NAME``: what
+  the tune hands back (``trials.md``, ``trials.csv``, ``tune.json``, ``best.toml``, ``figures/``) and each trial's
+  small files under ``trials/``, for ``discrl plot`` and ``status``; its SQLite study is copied to
+  ``RESUME/NAME/tune.db``, where experiments/campaign.sh puts it back. Trials are not packed, and they stay out of
+  the report: a trial is a search's probe at a short budget, not a result at the paper's.
 - Every figure and table is drawn from the committed copies, so the runs whose folders are gone stay in:
   each folder's curves, diagnostics and table.md; ``TASK_all.png`` for a task whose runs sit in more than
   one campaign folder (Ant-v5 with PPO-AMBER, Humanoid-v5 with the ablations); each peers' task against
@@ -135,6 +140,36 @@ def pack_into(run: Path, dest: Path) -> str | None:
     return f"packed  {run} -> {dest} (step {state['num_timesteps']:,}, {size / 2**20:.1f} MiB)"
 
 
+TUNE_FILES = ("trials.md", "trials.csv", "tune.json", "best.toml")  # what discrl tune hands back, beside figures/
+
+
+def is_tune(folder: Path) -> bool:
+    """Whether a campaign folder is a ``discrl tune``'s (its trials are run folders too)."""
+    return (folder / "tune.json").is_file() or (folder / "tune.db").is_file()
+
+
+def sync_tune(folder: Path, dest: Path, resume: Path) -> list[str]:
+    """A tune's hand-back files and its trials' small files into ``dest``; its SQLite study into ``resume``."""
+    dest.mkdir(parents=True, exist_ok=True)
+    lines = sync(find_runs([folder]), dest / "trials")
+    for name in TUNE_FILES:
+        if (folder / name).is_file():
+            shutil.copy(folder / name, dest / name)
+    for figure in sorted((folder / "figures").glob("*.png")):
+        (dest / "figures").mkdir(exist_ok=True)
+        shutil.copy(figure, dest / "figures" / figure.name)
+    if (folder / "tune.db").is_file():
+        resume.mkdir(parents=True, exist_ok=True)
+        shutil.copy(folder / "tune.db", resume / "tune.db")
+        lines.append(f"copied  {folder / 'tune.db'} -> {resume / 'tune.db'}")
+    return lines + [f"copied  {folder}'s tables, best.toml and figures -> {dest}"]
+
+
+def report_runs(docs: Path) -> list[Path]:
+    """The committed runs that the report reads: all under ``docs`` but the tunes' trials."""
+    return [run for run in find_runs([docs]) if run.relative_to(docs).parts[0] != "tune"]
+
+
 def by_task(runs: list[Path]) -> dict[str, list[Path]]:
     """Runs by their task (its env_kwargs included), each config.json read once."""
     tasks: dict[str, list[Path]] = {}
@@ -160,7 +195,9 @@ def main() -> None:
     for folder in live:
         if folder.name == "code":
             continue
-        if folder.name == "peers":
+        if is_tune(folder):
+            print("\n".join(sync_tune(folder, args.docs / "tune" / folder.name, args.resume / folder.name)))
+        elif folder.name == "peers":
             for task in sorted(p for p in folder.iterdir() if p.is_dir()):
                 print("\n".join(sync(find_runs([task]), peers / "runs")))
         else:
@@ -194,7 +231,7 @@ def main() -> None:
             draw(find_runs([aside / "runs"]), aside)
 
     page = args.docs.parent / f"{args.docs.name}.md"  # docs/results.md, the results page
-    for path in write_report(find_runs([args.docs]), args.docs / "report", page=page, notes=args.docs / "notes"):
+    for path in write_report(report_runs(args.docs), args.docs / "report", page=page, notes=args.docs / "notes"):
         print(f"wrote {path}")
 
 

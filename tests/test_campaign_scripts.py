@@ -225,3 +225,16 @@ def test_campaign_sh_items_10_to_12_compare_precisions_fill_table_2s_hopper_row_
     tuned = lines[-1]
     assert f"--config {c / 'tune_hopper' / 'best.toml'} --algo disc --env Hopper-v5 --seeds 0 --timesteps 1000000" \
         in tuned and tuned.endswith(f"--out {c / 'tuned_hopper'}")
+
+
+def test_campaign_sh_puts_a_tune_s_study_back_from_resume_and_leaves_one_it_has(tmp_path: Path) -> None:
+    c, resume = tmp_path / "c", tmp_path / "resume"
+    (resume / "tune_hopper").mkdir(parents=True)
+    (resume / "tune_hopper" / "tune.db").write_bytes(b"the study at the last stop")
+    env = {"CAMPAIGN": str(c), "STAGES": "12", "COMMITTED": str(tmp_path / "none"), "RESUME": str(resume),
+           "DISCRL": str(_fake_discrl(tmp_path))}
+    _run("campaign.sh", tmp_path, **env)
+    assert (c / "tune_hopper" / "tune.db").read_bytes() == b"the study at the last stop"
+    (c / "tune_hopper" / "tune.db").write_bytes(b"the study here, further on")
+    _run("campaign.sh", tmp_path, **env)
+    assert (c / "tune_hopper" / "tune.db").read_bytes() == b"the study here, further on"

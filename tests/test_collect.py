@@ -169,3 +169,29 @@ def test_a_live_run_that_can_go_on_is_packed_where_campaign_sh_restores_it(tmp_p
                           capture_output=True, text=True, env=env, timeout=240)
     assert done.returncode == 0 and f"done     {live.name} (at 1,024 steps)" in done.stdout, done.stdout + done.stderr
     assert RunPaths(restored).metrics.read_text() == RunPaths(resume).metrics.read_text()
+
+
+def test_a_tune_goes_to_docs_tune_with_its_study_in_resume_and_stays_out_of_the_report(tmp_path: Path) -> None:
+    collect = _collect()
+    tune = tmp_path / "campaign" / "tune_hopper"
+    for trial in ("trial_0000", "trial_0001"):
+        (_run(tune / trial, 4096, trial) / "eval.csv").write_text("global_step,eval_return\n4096,1.0\n")
+    (tune / "tune.db").write_bytes(b"SQLite format 3\0")
+    for name in ("tune.json", "trials.md", "trials.csv", "best.toml"):
+        (tune / name).write_text(name)
+    (tune / "figures").mkdir()
+    (tune / "figures" / "history.png").write_bytes(b"\x89PNG")
+    assert collect.is_tune(tune) and not collect.is_tune(tmp_path / "campaign")
+    docs, resume = tmp_path / "docs" / "results", tmp_path / "resume" / "tune_hopper"
+    lines = collect.sync_tune(tune, docs / "tune" / "tune_hopper", resume)
+    out = docs / "tune" / "tune_hopper"
+    assert sum(line.startswith("copied") for line in lines) == 4, lines
+    assert last_step(RunPaths(out / "trials" / "trial_0001").metrics) == 4096
+    assert [(out / n).read_text() for n in ("tune.json", "trials.md", "trials.csv", "best.toml")] == \
+        ["tune.json", "trials.md", "trials.csv", "best.toml"]
+    assert (out / "figures" / "history.png").read_bytes() == b"\x89PNG"
+    assert (resume / "tune.db").read_bytes() == b"SQLite format 3\0" and not (resume / "trial_0000").exists()
+    result = _run(docs / "campaign" / "humanoid10m" / "runs" / "disc_Humanoid-v5_s0", 2048, "a result")
+    (result / "eval.csv").write_text("global_step,eval_return\n2048,1.0\n")
+    assert len(collect.find_runs([docs])) == 3  # the trials are run folders, which the report leaves out
+    assert [r.name for r in collect.report_runs(docs)] == ["disc_Humanoid-v5_s0"]

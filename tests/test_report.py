@@ -253,6 +253,23 @@ def test_runs_stopped_at_different_steps_also_compare_at_the_common_steps_and_at
     assert "no evaluation at or before 50 steps" in capsys.readouterr().err
 
 
+def test_a_row_of_runs_stopped_short_does_not_set_the_common_steps_of_the_rows_that_reached_the_budget(
+        tmp_path: Path) -> None:
+    # DISC seeds 0 and 1 and PPO seed 0 reached their 4,000-step schedule; DISC seed 2 stopped at 1,000
+    rising = [(100 * k, 10.0 * k) for k in range(1, 41)]
+    for seed in (0, 1):
+        _run(tmp_path / "runs", f"disc_s{seed}", "disc", "Hopper-v5", seed, rising, 4000)
+    _run(tmp_path / "runs", "ppo_s0", "ppo", "Hopper-v5", 0, rising, 4000)
+    _run(tmp_path / "runs", "disc_s2", "disc", "Hopper-v5", 2, rising[:10], 4000)
+    write_report(sorted((tmp_path / "runs").iterdir()), tmp_path / "out", at_steps="common", figures=False)
+    table = (tmp_path / "out" / "table1.md").read_text()
+    assert table.splitlines()[0].endswith("(--at-steps common): Hopper-v5 (4,000 schedule): 4,000."), table
+    rows = {line.split(" | ")[1]: line for line in table.split("\n\n")[1].splitlines() if line.startswith("| Hop")}
+    disc, ppo = rows["DISC (schedule 4,000)"], rows["PPO (schedule 4,000)"]
+    assert "| 2 | 4,000 | 400.0 ± 0.0 |" in disc and "| 1 | 4,000 | 400.0 |" in ppo  # not cut at 1,000
+    assert "| 1 | 1,000 | 100.0 |" in rows["DISC (schedule 4,000) (stopped at 1,000 of 4,000)"]  # whole, on its own
+
+
 def test_the_common_steps_respect_sparser_grids(tmp_path: Path, capsys) -> None:
     from discrl.analysis.report import aggregate_markdown
 

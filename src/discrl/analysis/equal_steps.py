@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from discrl.analysis.pooling import is_stopped_short
 from discrl.analysis.runs import read_eval, schedule_label
 
 __all__ = ["AtSteps", "Evaluations", "Key", "ReportError", "evaluations", "ends", "comparisons", "common", "cut",
@@ -103,7 +104,12 @@ def resolve(groups: Mapping[Key, list[Path]], at_steps: AtSteps) -> tuple[dict[K
             raise ReportError(f"--at-steps takes a positive number of steps or 'common', not {at_steps!r}")
         return {key: float(at_steps) for key in groups}, f"Every run cut first at {at_steps:,.0f} steps (--at-steps)."
     evals, sets = {key: evaluations(runs) for key, runs in groups.items()}, comparisons(groups)
-    fewest = _common_steps(groups, evals, sets)
+    # the rows of runs stopped short of their schedule (the report's own rows) do not set the cut where a
+    # row of its task and schedule reached it: they are shown whole beside the others, cut at the same steps
+    reached = {sets[key] for key in groups if not is_stopped_short(key[1])}
+    setting = {key: runs for key, runs in groups.items() if sets[key] not in reached or not is_stopped_short(key[1])}
+    fewest_of = _common_steps(setting, {key: evals[key] for key in setting}, sets)
+    fewest = {key: fewest_of[next(k for k in setting if sets[k] == sets[key])] for key in groups}
     for key, runs in groups.items():
         for run, (steps, _) in zip(runs, evals[key]):
             if steps[0] > fewest[key]:

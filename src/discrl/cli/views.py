@@ -124,7 +124,8 @@ def add_view_parsers(sub: argparse._SubParsersAction) -> None:
     report.add_argument("--out", default="report", help="folder for table1.md/.csv, aggregate.md, the figures and "
                                                         "profile.png (for runs of the paper's tasks)")
     report.add_argument("--at-steps", type=at_steps, default=None, metavar="N|common",
-                        help=AT_STEPS_HELP + "; the figures show the whole runs")
+                        help=AT_STEPS_HELP + " (rows of runs stopped short of the budget do not count where a row of "
+                        "their task reached it); the figures show the whole runs")
     report.add_argument("--page", default=None, metavar="FILE",
                         help="also the results on one page, as Markdown: per task the paper's claim, the verdict "
                              "with its numbers, the rows, flags, figure and notes; Tables 1 and 2; the aggregate; "

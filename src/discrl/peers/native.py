@@ -21,19 +21,18 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from discrl.algorithms import settings_class
 from discrl.algorithms.native import NativeSettings
 from discrl.common.config import SettingsError
 from discrl.math.normalization import ObservationNormalizer, RewardScaler
 from discrl.math.policy import NumpyActor
 from discrl.math.replay import Batch
-from discrl.training.background import Evaluations, refuse_training_in_a_spawned_import
+from discrl.training.background import Evaluations
 from discrl.training.callbacks import CallbackLike
 from discrl.training.checkpoint import write_checkpoint
 from discrl.training.checks import check_env_argument
 from discrl.training.envs import EnvFailure, check_task
 from discrl.training.evaluation import FrozenPolicy, refuse_non_finite_observation
-from discrl.training.folder_checks import checkpoint_at
+from discrl.training.loading import Loadable
 from discrl.training.observers import ObservedLoop
 from discrl.training.rollout import Rollout, collect
 from discrl.training.run_folder import environment_versions
@@ -46,7 +45,7 @@ PROTOCOL_COLUMNS = ("iteration", "global_step", "wall_time", "steps_per_second",
                     "eval_return", "eval_steps", "time_eval_wait")
 
 
-class NativeTrainer(ObservedLoop):
+class NativeTrainer(Loadable, ObservedLoop):
     """A native peer: ``learn``, ``predict``, ``evaluate``, ``save``, ``load``, as ``discrl.DISC`` has them."""
 
     settings_cls: ClassVar[type[NativeSettings]] = NativeSettings
@@ -112,9 +111,7 @@ class NativeTrainer(ObservedLoop):
               reset_num_timesteps: bool = True, schedule_timesteps: int | None = None) -> NativeTrainer:
         """Train for ``total_timesteps`` more environment steps, a row every ``n_steps``
         (``reset_num_timesteps``: counted from 0, in a model that has not trained yet)."""
-        refuse_training_in_a_spawned_import()
-        if total_timesteps < 0:
-            raise SettingsError(f"total_timesteps: must be 0 or more; got {total_timesteps}")
+        self._refuse_learn_arguments(total_timesteps)
         if reset_num_timesteps and self.num_timesteps:
             raise SettingsError(f"this model has trained {self.num_timesteps} steps: learn(..., "
                                 f"reset_num_timesteps=False) goes on")
@@ -258,20 +255,6 @@ class NativeTrainer(ObservedLoop):
         if packed:
             raise SettingsError(f"{self.settings.algo}: a packed checkpoint is DISC's (its replay store's log)")
         write_checkpoint(self.state_dict(include_replay), Path(path), Path(previous) if previous else None)
-
-    @classmethod
-    def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None,
-             trusted: bool = False) -> NativeTrainer:
-        """A model from ``save`` or from a run folder's newest checkpoint (its algorithm checked)."""
-        source, state = checkpoint_at(Path(path), trusted)
-        if state.get("algo") != cls.settings_cls.algo:
-            raise ValueError(f"{source} holds a {state.get('algo')} model, not {cls.settings_cls.algo}")
-        values = dict(state["settings"], **({"device": device} if device is not None else {}))
-        model = cls(state["env_id"], settings=settings_class(state["algo"]).from_dict(values), run_dir=run_dir)
-        model.load_state_dict(state)
-        if run_dir is not None:
-            model._resume_at = (model.iteration, model.num_timesteps)
-        return model
 
     def close(self) -> None:
         """Close the environments (a later ``learn`` goes on with their episodes), evaluators and run folder."""

@@ -22,7 +22,6 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from discrl.algorithms import settings_class
 from discrl.algorithms.sb3 import ZOO_KEYS, PeerSettings, zoo_hyperparams
 from discrl.common.config import SettingsError
 from discrl.peers.sb3_state import (
@@ -33,13 +32,13 @@ from discrl.peers.sb3_state import (
     sb3_state,
     vec_normalize_state,
 )
-from discrl.training.background import Evaluations, refuse_training_in_a_spawned_import
+from discrl.training.background import Evaluations
 from discrl.training.callbacks import CallbackLike
 from discrl.training.checkpoint import write_checkpoint
 from discrl.training.env_objects import as_env_id
 from discrl.training.envs import check_task, make_env
 from discrl.training.evaluation import refuse_non_finite_observation
-from discrl.training.folder_checks import checkpoint_at
+from discrl.training.loading import Loadable
 from discrl.training.observers import ObservedLoop, Observer
 from discrl.training.resample import pack
 from discrl.training.run_folder import environment_versions
@@ -132,7 +131,7 @@ class _Protocol:
         return Protocol()
 
 
-class PeerTrainer(ObservedLoop):
+class PeerTrainer(Loadable, ObservedLoop):
     """An SB3 peer as a discrl trainer: ``learn``, ``predict``, ``evaluate``, ``save``, ``load``."""
 
     settings_cls: ClassVar[type[PeerSettings]] = PeerSettings
@@ -207,9 +206,7 @@ class PeerTrainer(ObservedLoop):
               reset_num_timesteps: bool = True, schedule_timesteps: int | None = None) -> PeerTrainer:
         """Train SB3's way for ``total_timesteps`` more steps (``reset_num_timesteps``: from 0), a row every
         ``n_steps``; ``schedule_timesteps`` is recorded for the run folder (SB3 schedules its own rates)."""
-        refuse_training_in_a_spawned_import()
-        if total_timesteps < 0:
-            raise SettingsError(f"total_timesteps: must be 0 or more; got {total_timesteps}")
+        self._refuse_learn_arguments(total_timesteps)
         if reset_num_timesteps and self.num_timesteps:
             raise SettingsError("a peer's learn goes on from where it is: reset_num_timesteps=False")
         self.target_timesteps = self.num_timesteps + int(total_timesteps)
@@ -334,23 +331,6 @@ class PeerTrainer(ObservedLoop):
         sampling log)."""
         state = self.state_dict(include_replay or packed)
         write_checkpoint(pack(state) if packed else state, Path(path), Path(previous) if previous else None)
-
-    @classmethod
-    def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None,
-             trusted: bool = False) -> PeerTrainer:
-        """As ``Trainer.load``."""
-        source, state = checkpoint_at(Path(path), trusted)
-        return cls.from_state_dict(state, device, run_dir, source=source)
-
-    @classmethod
-    def from_state_dict(cls, state: dict[str, Any], device: str | None = None, run_dir: str | Path | None = None,
-                        source: str | Path = "the checkpoint") -> PeerTrainer:
-        values = dict(state["settings"], **({"device": device} if device is not None else {}))
-        model = cls(state["env_id"], settings=settings_class(state["algo"]).from_dict(values), run_dir=run_dir)
-        model.load_state_dict(state)
-        if run_dir is not None:
-            model._resume_at = (model.iteration, model.num_timesteps)
-        return model
 
     def close(self) -> None:
         self.evaluations.close()

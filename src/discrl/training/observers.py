@@ -17,7 +17,7 @@ from typing import Any
 
 from discrl.common.config import SettingsError
 from discrl.common.locks import FolderLock
-from discrl.training.background import BackgroundEvaluator, Evaluations
+from discrl.training.background import BackgroundEvaluator, Evaluations, refuse_training_in_a_spawned_import
 from discrl.training.callbacks import CallbackLike, as_callback
 from discrl.training.evaluation import EvalResult
 from discrl.training.folder_checks import another_run
@@ -259,6 +259,13 @@ class ObservedLoop:
         self._clock_start: float | None = None  # perf_counter() at which this learn()'s wall time is 0
         self._stop_requested = False
         self.last_metrics: dict[str, Any] = {}
+
+    def _refuse_learn_arguments(self, total_timesteps: int) -> None:
+        """What every ``learn`` refuses first: a call from a module that a spawned process imports (its
+        ``if __name__ == "__main__":`` guard missing), and a negative number of steps."""
+        refuse_training_in_a_spawned_import()
+        if total_timesteps < 0:
+            raise SettingsError(f"total_timesteps: must be 0 or more; got {total_timesteps}")
 
     def _open_run_folder(self) -> None:
         """The run folder's observers, for ``self.run_dir`` as it is now (kept open until ``close``)."""

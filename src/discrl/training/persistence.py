@@ -11,19 +11,13 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 
-from discrl.algorithms import settings_class, trainer_class
-from discrl.common.config import Settings
 from discrl.common.threads import cpu_vendor
 from discrl.math.replay import ReplayStore
 from discrl.training.checkpoint import write_checkpoint
-from discrl.training.env_objects import is_env_object_id
-from discrl.training.envs import EnvError, EnvFailure
-from discrl.training.folder_checks import checkpoint_at
-from discrl.training.protocols import Model
+from discrl.training.envs import EnvFailure
 from discrl.training.resample import PACKED_KEYS, is_packed, pack, resample
 from discrl.training.rollout import Rollout
 from discrl.training.run_folder import environment_versions
@@ -133,47 +127,6 @@ class TrainerState:
         """
         state = self.state_dict(include_replay or packed)
         write_checkpoint(pack(state) if packed else state, Path(path), Path(previous) if previous else None)
-
-    @classmethod
-    def load(cls, path: str | Path, device: str | None = None, run_dir: str | Path | None = None,
-             trusted: bool = False, env: Any = None) -> Model:
-        """Rebuild a trainer from ``save``, or from a run folder's newest checkpoint; ``DISC.load`` and friends
-        check the algorithm. It builds the task it was trained on: a task of the user's must be registered, and
-        one trained from an environment object or factory needs it again, ``env=``.
-        ``trusted``: the file may hold pickles (a checkpoint of a discrl before format 4), which can run code."""
-        source, state = checkpoint_at(Path(path), trusted)
-        return cls.from_state_dict(state, device, run_dir, source=source, env=env)
-
-    @classmethod
-    def from_state_dict(
-        cls, state: dict[str, Any], device: str | None = None, run_dir: str | Path | None = None,
-        source: str | Path = "the checkpoint", env: Any = None,
-    ) -> Model:
-        """``load`` from a checkpoint's dictionary (``discrl.training.checkpoint.read_checkpoint``); ``ValueError``
-        for a dictionary that is no model's. ``Trainer.from_state_dict`` builds the class the registry names for
-        the checkpoint's algorithm (a ``PeerTrainer`` for a peer's); ``DISC.from_state_dict`` checks it is DISC's."""
-        missing = [key for key in ("algo", "env_id", "settings", "num_timesteps") if key not in state]
-        if missing:
-            raise ValueError(f"{source} holds no discrl model (no {', '.join(map(repr, missing))})")
-        algo = state["algo"]
-        if cls.settings_cls.algo == Settings.algo:  # Trainer itself: the class that the registry names
-            cls = trainer_class(algo)
-        elif cls.settings_cls.algo != algo:
-            raise ValueError(f"{source} holds a {algo} model, not {cls.settings_cls.algo}")
-        values = dict(state["settings"], **({"device": device} if device is not None else {}))
-        if env is None and is_env_object_id(state["env_id"]) and state["env_id"] not in gym.registry:
-            raise EnvError(f"{source} was trained on an environment object or factory ({state['env_id']}), which "
-                           f"this process has not: give it again, load(..., env=...)")
-        try:
-            model = cls(state["env_id"] if env is None else env, settings=settings_class(algo).from_dict(values),
-                        run_dir=run_dir)
-        except EnvError as exc:  # the model's shapes and evaluations come from the task: it is built here too
-            raise EnvError(f"the model was trained on {state['env_id']!r}, which loading builds (register a task of "
-                           f"your own first, e.g. by importing the module that registers it): {exc}") from None
-        model.load_state_dict(state)
-        if run_dir is not None:  # the folder's rows past the checkpoint are cut when it opens
-            model._resume_at = (model.iteration, model.num_timesteps)
-        return model
 
     def _start_envs(self) -> None:
         """The training environments: where a loaded or closed run's episodes stood, else fresh episodes."""

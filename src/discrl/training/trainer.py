@@ -27,7 +27,7 @@ from discrl.common.threads import available_threads, matmul_precision, set_threa
 from discrl.math.normalization import ObservationNormalizer, RewardScaler
 from discrl.math.policy import ActorCritic
 from discrl.math.replay import Batch, ReplayStore
-from discrl.training.background import Evaluations, refuse_training_in_a_spawned_import
+from discrl.training.background import Evaluations
 from discrl.training.callbacks import CallbackLike
 from discrl.training.checks import (
     check_env_argument,
@@ -38,6 +38,7 @@ from discrl.training.checks import (
 )
 from discrl.training.envs import EnvFailure, check_task, flat_observation
 from discrl.training.evaluation import EvalResult, FrozenPolicy, refuse_non_finite_observation
+from discrl.training.loading import Loadable
 from discrl.training.observers import ObservedLoop
 from discrl.training.persistence import TrainerState
 from discrl.training.prepare import Prepared, prepare
@@ -55,10 +56,11 @@ class TrainingDiverged(RuntimeError):
 
 
 
-class Trainer(TrainerState, ObservedLoop):
+class Trainer(TrainerState, Loadable, ObservedLoop):
     """Shared trainer. Use ``DISC``, ``PPO`` or ``PPOAMBER``; keyword arguments are settings."""
 
     settings_cls: ClassVar[type[Settings]] = Settings
+    loads_any_algorithm = True  # Trainer.load: the class the registry names for the checkpoint (a peer's too)
 
     def __new__(cls, *args: Any, **kwargs: Any) -> Trainer:
         """Refuse Stable-Baselines3's policy-first call before Python binds the arguments, which for
@@ -147,9 +149,7 @@ class Trainer(TrainerState, ObservedLoop):
         the first 1M steps of a 10M-step schedule can be run on their own. In a run folder that has
         rows, counting starts over only in a new folder: ``reset_num_timesteps=False`` goes on there.
         """
-        refuse_training_in_a_spawned_import()
-        if total_timesteps < 0:
-            raise SettingsError(f"total_timesteps: must be 0 or more; got {total_timesteps}")
+        self._refuse_learn_arguments(total_timesteps)
         if reset_num_timesteps and self.num_timesteps and self.run_dir is not None:
             raise SettingsError(f"{self.run_dir} has this model's rows up to step {self.num_timesteps}: "
                                 f"learn(..., reset_num_timesteps=False) goes on there; to count from 0 again, "
