@@ -4,8 +4,8 @@
 
 Each algorithm trains through ``discrl train`` (one torch thread, evaluation in the background as in
 every run) past its warm-up (the zoo's 10,000 random steps for SAC, TD3 and DDPG, one row for the
-others), then ``--rows`` more rows of 2,048 steps; the rate is those rows' steps over their wall time
-in metrics.csv. Run it with nothing else on the machine: figures taken beside other runs are not
+others), then ``--rows`` more rows of 2,048 steps (ACKTR's are 2,500); the rate is those rows' steps over
+their wall time in metrics.csv. Run it with nothing else on the machine: figures taken beside other runs are not
 the machine's. Writes OUT/peers_speed.md and .json, with the CPU-hours each budget of the paper costs.
 """
 
@@ -21,17 +21,25 @@ from pathlib import Path
 from typing import Any
 
 from bench.harness import command_line, fmt, git_commit, machine_info, machine_line, now, table, write_report
+from discrl.algorithms import settings_class
 from discrl.training.envs import PAPER_TASKS
 
-ALGOS = ("disc", "ppo", "sb3-ppo", "sb3-trpo", "sb3-sac", "sb3-td3", "sb3-ddpg")
+ALGOS = ("disc", "ppo", "sb3-ppo", "sb3-trpo", "sb3-sac", "sb3-td3", "sb3-ddpg", "acktr", "trust-pcl", "sql")
 OFF_POLICY_WARMUP = 10_240  # the zoo's learning_starts (10,000), rounded up to whole rows
 ROW = 2048
 
 
+def row_steps(algo: str) -> int:
+    """The environment steps of one metrics row: 2,048 but for ACKTR's batch of 2,500."""
+    return int(getattr(settings_class(algo)(), "n_steps", ROW))
+
+
 def measure(algo: str, env_id: str, rows: int) -> dict[str, Any]:
-    """Steps per second over ``rows`` rows after the warm-up, and the process's whole wall time."""
-    warmup = OFF_POLICY_WARMUP + ROW if algo in ("sb3-sac", "sb3-td3", "sb3-ddpg") else ROW
-    total = warmup + rows * ROW
+    """Steps per second over ``rows`` rows after the warm-up (the first row, or the SB3 off-policy peers' random
+    steps), and the process's whole wall time. SQL's first row holds its 1,000 random steps: it counts as warm-up."""
+    row = row_steps(algo)
+    warmup = OFF_POLICY_WARMUP + ROW if algo in ("sb3-sac", "sb3-td3", "sb3-ddpg") else row
+    total = warmup + rows * row
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
         started = time.perf_counter()
@@ -67,9 +75,9 @@ def main(argv: list[str] | None = None) -> None:
         "# Training speed of DISC, PPO and the SB3 peers (the paper's protocol)", "",
         f"{now()}; `{command_line('bench.peers', argv)}`; {machine_line(info)}; commit {git_commit()}.",
         "One run at a time, one torch thread, evaluation of 10 episodes every 2,048 steps in the background;",
-        f"the rate over {args.rows} rows of 2,048 steps after the warm-up (SAC, TD3, DDPG: after the zoo's",
-        "10,000 random steps). CPU-hours: the paper's budget for the task (Hopper 1M, Humanoid 10M) at this rate,",
-        "which for the peers holds only while their episodes stay as short as early in training.", "",
+        f"the rate over {args.rows} rows of 2,048 steps (ACKTR: 2,500) after the first row (SAC, TD3, DDPG: after",
+        "the zoo's 10,000 random steps). CPU-hours: the paper's budget for the task (Hopper 1M, Humanoid 10M) at",
+        "this rate, which for the peers holds only while their episodes stay as short as early in training.", "",
         *table(["algorithm", "task", "steps/s", "min per 1M steps", "CPU-hours at the paper's budget"], rows),
     ]
     md, js = write_report(Path(args.out), "peers_speed", markdown, {"machine": info, "results": results})

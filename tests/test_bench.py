@@ -120,7 +120,9 @@ def test_checkpoint_io_measures_a_write_and_a_read_and_rewrites_only_the_latest_
 def test_peers_times_a_run_past_its_warm_up_and_writes_its_table(tmp_path: Path) -> None:
     from bench import peers
 
-    peers.main(["--envs", "Pendulum-v1", "--algos", "ppo", "--rows", "1", "--out", str(tmp_path)])
-    result = json.loads((tmp_path / "peers_speed.json").read_text())["results"]["ppo Pendulum-v1"]
-    assert result["steps"] == 2 * 2048 and result["steps_per_second"] > 0
-    assert "| ppo | Pendulum-v1 |" in (tmp_path / "peers_speed.md").read_text()
+    peers.main(["--envs", "Pendulum-v1", "--algos", "ppo", "acktr", "--rows", "1", "--out", str(tmp_path)])
+    results = json.loads((tmp_path / "peers_speed.json").read_text())["results"]
+    assert results["ppo Pendulum-v1"]["steps"] == 2 * 2048 and results["ppo Pendulum-v1"]["steps_per_second"] > 0
+    assert results["acktr Pendulum-v1"]["steps"] == 2 * 2500  # a row is ACKTR's batch of 2,500 steps
+    table = (tmp_path / "peers_speed.md").read_text()
+    assert "| ppo | Pendulum-v1 |" in table and "| acktr | Pendulum-v1 |" in table

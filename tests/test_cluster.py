@@ -159,6 +159,54 @@ def test_without_ray_the_ray_backend_is_one_line_and_status_2(tmp_path: Path, ca
     assert err.count("\n") == 1 and 'pip install "discrl[ray]"' in err
 
 
+def test_an_address_where_nothing_answers_is_one_line_and_status_2_at_once(tmp_path: Path, capsys) -> None:
+    import socket
+
+    from discrl.sweeps.cluster import check_reachable
+
+    with socket.socket() as probe:  # a port just freed: nothing listens there
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    start = time.monotonic()
+    args = _sweep_args(tmp_path / "out", ["disc"], ["Hopper-v5"], ["0"], 1)
+    assert main(args + ["--backend", "ray", "--address", f"127.0.0.1:{port}"]) == 2
+    assert time.monotonic() - start < 60  # Ray alone retries such an address for many minutes
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"cannot join Ray at 127.0.0.1:{port}: nothing answers there" in err, err
+    with socket.socket() as listening:  # something answers: left to Ray; and names Ray resolves itself
+        listening.bind(("127.0.0.1", 0))
+        listening.listen()
+        for address in (f"127.0.0.1:{listening.getsockname()[1]}", f"ray://127.0.0.1:{listening.getsockname()[1]}",
+                        "auto"):
+            check_reachable(address, timeout=5)
+
+
+@pytest.mark.parametrize(("bound", "loopback_only"), [("127.0.0.1", True), ("0.0.0.0", False)])
+def test_a_cluster_that_listens_on_the_loopback_only_is_told_from_one_that_listens_outward_too(
+        bound: str, loopback_only: bool, monkeypatch) -> None:  # noqa: ANN001
+    import socket
+
+    from discrl.sweeps import cluster
+
+    monkeypatch.setattr(cluster, "_outward_ip", lambda: "127.0.0.2")  # this machine's address as others see it
+    with socket.socket() as head:
+        head.bind((bound, 0))
+        head.listen()
+        port = head.getsockname()[1]
+        assert cluster.check_reachable(f"127.0.0.1:{port}", timeout=5) is loopback_only
+        assert cluster.check_reachable(f"localhost:{port}", timeout=5) is loopback_only
+        if loopback_only:  # the outward address itself: nothing there
+            with pytest.raises(cluster.SweepError, match="nothing answers there"):
+                cluster.check_reachable(f"127.0.0.2:{port}", timeout=5)
+        else:  # not a loopback name: Ray keeps it as it is
+            assert cluster.check_reachable(f"127.0.0.2:{port}", timeout=5) is False
+    monkeypatch.setattr(cluster, "_outward_ip", lambda: None)  # no outward address: Ray stays on the loopback
+    with socket.socket() as head:
+        head.bind(("127.0.0.1", 0))
+        head.listen()
+        assert cluster.check_reachable(f"127.0.0.1:{head.getsockname()[1]}", timeout=5) is False
+
+
 def test_a_run_folder_has_one_writer_and_the_sweep_waits_for_it(tmp_path: Path, capsys, monkeypatch) -> None:  # noqa: ANN001
     import discrl.sweeps.sweep
     out = tmp_path / "sweep"

@@ -845,12 +845,38 @@ def test_a_local_ray_instance_is_sized_to_the_machine_and_ray_address_is_joined_
     from discrl.common.threads import usable_cores
     from discrl.sweeps import cluster
 
-    fake = _FakeRay()
+    fake, checked = _FakeRay(), []
     monkeypatch.setitem(sys.modules, "ray", fake)
+    monkeypatch.setattr(cluster, "check_reachable", lambda address: checked.append(address) or False)
     cluster.start_ray(None)
-    assert fake.inits[-1]["num_cpus"] == usable_cores() and "address" not in fake.inits[-1]
+    assert fake.inits[-1]["num_cpus"] == usable_cores() and "address" not in fake.inits[-1] and not checked
     cluster.start_ray("10.0.0.5:6379")
     assert fake.inits[-1]["address"] == "10.0.0.5:6379" and "num_cpus" not in fake.inits[-1]
+    assert checked == ["10.0.0.5:6379"]  # something answers there, before Ray is asked to join
+
+
+@pytest.mark.slow
+def test_a_local_ray_instance_listens_on_the_loopback_only(tmp_path: Path) -> None:
+    """A real local instance, as ``discrl sweep --backend ray`` without an address starts it: its node and its
+    GCS are at 127.0.0.1, and nothing of it answers at this machine's outward address."""
+    script = (
+        "import json, socket\n"
+        "from discrl.sweeps import cluster\n"
+        "ray = cluster.start_ray(None)\n"
+        "gcs = ray.get_runtime_context().gcs_address\n"
+        "host, port = gcs.rsplit(':', 1)\n"
+        "outward = cluster._outward_ip()\n"
+        "answers = outward is not None and cluster._answers(outward, int(port), 5) is None\n"
+        "print(json.dumps({'node': ray.util.get_node_ip_address(), 'gcs': host, 'outward': outward,\n"
+        "                  'outward_answers': answers}))\n"
+        "ray.shutdown()\n")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=240, env=env,
+                          cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    seen = json.loads(done.stdout.strip().splitlines()[-1])
+    assert seen["node"] == "127.0.0.1" and seen["gcs"] == "127.0.0.1", seen
+    assert not seen["outward_answers"], seen
 
 
 @pytest.mark.parametrize(("given", "threads", "retries"), [([], 1, 3), (["--threads", "2", "--retries", "0"], 2, 0)])

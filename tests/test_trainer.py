@@ -870,3 +870,74 @@ def test_the_signature_is_the_constructor_s_and_a_subclass_may_take_its_own_argu
     model = Configured({"env": "Pendulum-v1"})  # not a task id first: no refusal before __init__
     assert model.env_id == "Pendulum-v1" and list(inspect.signature(Configured).parameters) == ["config"]
     model.close()
+
+
+def test_the_update_s_columns_are_means_over_the_steps_they_name_and_entropy_comes_after_the_update(
+        tiny, monkeypatch) -> None:
+    """SPEC section 6: the losses and the penalty's J (DISC's J_IS, the J-bar of eq. (3)) over every step; the
+    deviations, the other J (J_KL) and KL over the last epoch's steps only; the entropy the update leaves."""
+    import math
+
+    from discrl.training import update as update_module
+
+    seen: list[tuple[bool, object]] = []  # per step: whether it is of the last epoch, its loss terms
+    real = update_module.step
+
+    def recording(s, policy, optimizer, mb, use_current, alpha_is, diagnose, zero=None):  # noqa: ANN001, ANN202
+        terms = real(s, policy, optimizer, mb, use_current, alpha_is, diagnose, zero)
+        seen.append((diagnose, terms))
+        return terms
+
+    monkeypatch.setattr(update_module, "step", recording)
+    model = DISC("Pendulum-v1", seed=0, **{**tiny, "epochs": 3, "grad_steps": 4})
+    model._start_envs()
+    model.store.append(model._collect()[0])
+    entropy_before = float((model.policy.log_std.detach() + 0.5 * math.log(2 * math.pi * math.e)).sum())
+    stats = model._update(model._prepare())
+    entropy_after = float((model.policy.log_std.detach() + 0.5 * math.log(2 * math.pi * math.e)).sum())
+    model.close()
+    assert [last for last, _ in seen] == [False] * 8 + [True] * 4
+    last_epoch = [t for last, t in seen if last]
+
+    def mean(values: list) -> float:
+        return float(torch.stack([torch.as_tensor(v).detach().double() for v in values]).mean())
+
+    for column, field in (("policy_loss", "policy"), ("value_loss", "value"), ("j_penalty", "penalty")):
+        assert stats[column] == pytest.approx(mean([getattr(t, field) for _, t in seen]), rel=1e-5), column
+        assert stats[column] != pytest.approx(mean([getattr(t, field) for t in last_epoch]), rel=1e-5), column
+    assert stats["j_is"] == stats["j_penalty"]
+    assert stats["j_kl"] == pytest.approx(mean([t.j_kl for t in last_epoch]), rel=1e-5)
+    assert stats["j_kl"] != pytest.approx(mean([t.j_kl for _, t in seen]), rel=1e-5)
+    ratios = [torch.exp(t.log_ratio_dim.detach()) for t in last_epoch]
+    assert stats["rho_dev"] == pytest.approx(mean([(r.prod(-1) - 1).abs().mean() + 1 for r in ratios]), rel=1e-5)
+    assert stats["rho_dev_dim"] == pytest.approx(mean([(r - 1).abs().mean() + 1 for r in ratios]), rel=1e-5)
+    on = [t.on_log_ratio.detach() for t in last_epoch]
+    assert stats["kl"] == pytest.approx(mean([(torch.expm1(x) - x).mean() for x in on]), rel=1e-5)
+    assert stats["entropy"] == pytest.approx(entropy_after, abs=1e-6) and abs(entropy_after - entropy_before) > 1e-6
+
+
+def test_alpha_is_is_logged_after_its_adaptation_and_the_recomputation_s_columns_before_the_update(
+        tiny, monkeypatch) -> None:
+    """alpha_IS in a row is eq. (3)'s value for the next iteration (from the row's J-bar); explained variance
+    and rho_dev_dim_age0..3 are the recomputation's, of the current batch, before the update moves the policy."""
+    from discrl.algorithms import next_alpha
+    from discrl.training import trainer as trainer_module
+    from discrl.training.prepare import explained_variance
+
+    prepared = []
+    real = trainer_module.prepare
+    monkeypatch.setattr(trainer_module, "prepare", lambda *a, **k: prepared.append(real(*a, **k)) or prepared[-1])
+    rows: list[dict] = []
+    model = DISC("Pendulum-v1", seed=0, batch_eps=10.0, **{**tiny, "eval_interval": 0})
+    model.learn(64 * 3, callback=lambda m, row: rows.append(dict(row)))
+    model.close()
+    alpha = model.settings.alpha_is_init
+    for row, p in zip(rows, prepared, strict=True):
+        alpha = next_alpha(model.settings, alpha, row["j_is"])  # DISC's penalty: its J over all steps
+        assert row["alpha_is"] == alpha
+        cur = slice(*p.current)
+        assert row["explained_variance"] == explained_variance(p.samples.column("values")[cur],
+                                                               p.samples.column("targets")[cur])
+        assert [row[f"rho_dev_dim_age{k}"] for k in range(4)] == pytest.approx(p.rho_dev_dim_by_age, nan_ok=True)
+    assert len({row["alpha_is"] for row in rows}) == 3  # it adapts: the test can tell one iteration's from another's
+    assert rows[2]["rho_dev_dim_age2"] > 1.0  # three stored batches, the oldest deviates

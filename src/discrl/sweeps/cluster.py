@@ -19,6 +19,7 @@ import contextlib
 import os
 import shutil
 import signal
+import socket
 import sys
 import threading
 import time
@@ -48,8 +49,8 @@ from discrl.sweeps.sweep import (
 )
 from discrl.training.run_folder import RunPaths
 
-__all__ = ["run_sweep_ray", "memory_request", "INSTALL_RAY", "RemoteRuns", "DriverSignals", "start_ray", "write_token",
-           "SWEEP_ID", "SIGNALS"]
+__all__ = ["run_sweep_ray", "memory_request", "INSTALL_RAY", "RemoteRuns", "DriverSignals", "start_ray",
+           "check_reachable", "write_token", "SWEEP_ID", "SIGNALS"]
 
 INSTALL_RAY = 'pip install "discrl[ray]"'
 SWEEP_ID = ".sweep-id"  # the driver's token in --out: proof that a node sees the same folder
@@ -57,6 +58,7 @@ SIGNALS = ".sweep-signals"  # the signals the driver passes on to the runs, one 
 BASE_BYTES = 1 << 30  # a run's two processes (trainer and evaluator): Python, torch, the simulator, the networks
 OBJECT_STORE_BYTES = 256 << 20  # a local instance's object store: tasks pass only small records
 POLL_S = 1.0
+REACH_S = 10.0  # how long joining waits for the address to answer at all, before Ray's own retries (minutes)
 EVENTS_WAIT_S = 30.0  # how long an ending task waits for its events to reach the driver's actor
 # the mark of Ray's own warning line for a token the cluster does not take; the refusal's line says it again
 TOKEN_REFUSED = b"InvalidAuthToken"
@@ -211,7 +213,7 @@ class DriverSignals(SignalScope):
 
 def _import_ray(local: bool) -> Any:
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    if local:  # a local instance listens on the loopback interface only
+    if local:  # a local instance (or a cluster) that listens on the loopback interface only
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         import ray
@@ -248,10 +250,55 @@ def _stderr_without(mark: bytes) -> Iterator[None]:
             os.close(saved)
 
 
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+def _answers(host: str, port: int, timeout: float) -> OSError | None:
+    """``None`` where something accepts a connection at ``host:port`` within ``timeout``, else the error."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return None
+    except OSError as exc:
+        return exc
+
+
+def _outward_ip() -> str | None:
+    """The address other machines reach this one at (Ray's own guess: a UDP socket's, which sends nothing)."""
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.connect(("8.8.8.8", 80))
+            return str(probe.getsockname()[0])
+    except OSError:
+        return None
+
+
+def check_reachable(address: str, timeout: float = REACH_S) -> bool:
+    """``SweepError`` at once where nothing answers at a ``HOST:PORT`` (or ``ray://HOST:PORT``) address, which
+    Ray itself retries for many minutes; ``auto`` and the other names Ray resolves itself are left to it.
+
+    Whether the cluster listens on the loopback only: a loopback address that answers where this machine's
+    outward one does not. Ray on Linux joins a loopback address at the outward one, and waits there for minutes,
+    unless ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` (``start_ray`` sets it then)."""
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return False
+    host = host.strip("[]")
+    error = _answers(host, int(port), timeout)
+    if error is not None:
+        reason = "no answer" if isinstance(error, TimeoutError) else (error.strerror or type(error).__name__)
+        raise SweepError(f"cannot join Ray at {address}: nothing answers there ({reason} within {timeout:.0f} s); "
+                         f"is the head node started (ray start --head) and is this its address?")
+    if host not in LOOPBACK:
+        return False
+    outward = _outward_ip()
+    return outward is not None and outward not in LOOPBACK and _answers(outward, int(port), timeout) is not None
+
+
 def start_ray(address: str | None) -> Any:
     """Join the cluster at ``address``, or (``None``) start a local instance sized to this machine. A cluster that
     refuses the driver's token (or its lack of one) is one line: Ray's own warning about it is left out."""
-    ray = _import_ray(local=address is None)
+    loopback_only = address is not None and check_reachable(address)  # before Ray reads its settings
+    ray = _import_ray(local=address is None or loopback_only)
     common = {"log_to_driver": False, "logging_level": "warning"}
     try:
         if address is None:
