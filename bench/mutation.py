@@ -38,21 +38,47 @@ MODULES: dict[str, list[str]] = {
     # the math
     "estimators": ["tests/test_estimators.py"],
     "objectives": ["tests/test_objectives.py"],
-    # the files that keep data safe (without the end-to-end runs of the discrl command, minutes a mutant)
-    "checkpoint": ["tests/test_opening_files.py::test_the_python_api_refuses_a_crafted_pickle_without_running_it",
-                   "tests/test_opening_files.py::test_a_checkpoint_of_the_current_format_opens_without_trust_and_holds_only_data",
-                   "tests/test_opening_files.py::test_a_format_1_file_loads_when_trusted_only",
-                   "tests/test_opening_files.py::test_reads_in_threads_at_once_all_see_numpy_allowed",
+    # the files that keep data safe: their tests of seconds at most (without the end-to-end runs of the discrl
+    # command and the tests that train a run first, a minute or more a mutant)
+    "checkpoint": [*(f"tests/test_opening_files.py::test_{name}" for name in (
+                       "the_python_api_refuses_a_crafted_pickle_without_running_it",
+                       "a_format_1_file_loads_when_trusted_only",
+                       "reads_in_threads_at_once_all_see_numpy_allowed",
+                       "arrays_load_on_a_numpy_without_numpy_core_under_its_new_name",
+                       "older_formats_are_migrated_step_by_step_to_the_current_one_when_trusted",
+                       "first_good_checkpoint_passes_over_missing_and_damaged_files_and_says_why",
+                       "first_good_checkpoint_reads_the_tensors_unless_told_not_to",
+                       "first_good_and_newest_checkpoint_stop_at_a_file_that_needs_trust_instead_of_passing_over_it",
+                       "newest_checkpoint_takes_the_longest_trained_in_any_order_and_warns_of_each_damaged_file",
+                       "a_file_of_random_bytes_is_damaged_not_untrusted_and_the_previous_checkpoint_is_used",
+                       "a_checkpoint_written_on_a_gpu_opens_on_the_cpu",
+                       "a_file_with_python_objects_is_refused_in_words_and_loads_whole_when_trusted",
+                       "a_crafted_pickle_is_refused_even_where_the_environment_tells_torch_to_load_pickles",
+                       "only_torch_s_weights_only_refusal_in_either_wording_is_a_question_of_trust",
+                       "a_format_3_file_s_simulators_are_migrated_to_arrays_when_trusted",
+                       "a_torch_file_that_is_no_discrl_checkpoint_or_of_a_format_it_cannot_read_is_refused_in_words",
+                       "a_file_of_format_2_on_without_its_checksum_is_corrupt_even_when_trusted")),
                    *(f"tests/test_reliability.py::test_{name}" for name in (
+                       "save_load_and_learn_on_continue_bit_identical_through_the_python_api",
                        "a_checkpoint_cut_short_anywhere_is_caught",
                        "a_checkpoint_with_a_flipped_byte_is_caught",
+                       "a_damaged_checkpoint_is_named_with_what_is_wrong",
+                       "a_checksum_line_cut_short_is_named_so_after_a_checkpoint_or_alone",
+                       "the_checksum_covers_every_byte_asked_for_whatever_the_chunks_it_is_read_in",
                        "the_window_that_torch_load_reads_through_is_the_bytes_before_the_checksum",
+                       "the_window_refuses_a_seek_before_its_start_or_of_an_unknown_kind_in_words",
                        "a_disk_that_fails_while_reading_is_not_taken_for_a_damaged_checkpoint",
                        "a_good_checkpoint_that_torch_cannot_load_is_not_skipped_for_an_older_one",
+                       "the_sweep_reads_a_checkpoint_s_counters_without_its_tensors_bytes",
+                       "on_a_torch_without_skip_data_a_read_without_tensors_reads_them_all",
                        "on_macos_a_checkpoint_reaches_the_disk_with_f_fullfsync",
+                       "a_folder_that_cannot_be_synced_does_not_fail_the_write",
+                       "each_write_keeps_the_checkpoint_it_replaces_as_previous",
+                       "where_the_file_system_has_no_hard_links_previous_is_a_copy_on_the_disk",
+                       "a_write_that_fails_raises_its_own_error_and_leaves_the_old_checkpoints_alone",
                        "a_write_over_a_previous_that_is_the_same_file_leaves_no_temporary_link",
                        "on_windows_a_rename_refused_while_a_reader_has_the_file_open_is_tried_again",
-                       "a_newer_format_or_another_task_is_refused_in_one_line"))],
+                       "a_format_1_checkpoint_from_commit_a590bfd_loads_and_says_it_cannot_resume_exactly"))],
     "locks": ["tests/test_locks.py", "tests/test_status.py"],
     "manifest": ["tests/test_manifest.py"],
     "resample": ["tests/test_resample.py",
@@ -160,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     env = dict(os.environ, OMP_NUM_THREADS="1")
     failed = []
     for module in args.modules:
-        print(f"== {module}: src/discrl/{module}.py against {' '.join(MODULES[module])}", flush=True)
+        print(f"== {module}: src/discrl/{FOLDERS[module]}/{module}.py against {' '.join(MODULES[module])}", flush=True)
         done = subprocess.run([sys.executable, "-m", "bench.mutation", "--mutmut", module, "run",
                                "--max-children", str(args.max_children)], env=env, cwd=REPO)
         if done.returncode != 0:

@@ -14,6 +14,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -197,6 +198,25 @@ def test_reads_in_threads_at_once_all_see_numpy_allowed(tmp_path: Path) -> None:
     assert all(float(s["arrays"][199][0]) == 199.0 for s in states)
 
 
+def test_arrays_load_on_a_numpy_without_numpy_core_under_its_new_name(tmp_path: Path,
+                                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """NumPy before 2 has ``numpy.core`` only (2 renamed it ``numpy._core``): the allowed functions are found
+    under either name."""
+    import warnings
+
+    import numpy as np
+
+    from discrl.training.checkpoint import write_checkpoint
+
+    path = tmp_path / "latest.pt"
+    write_checkpoint({"returns": np.arange(5.0), "best": np.float32(2.5)}, path)
+    monkeypatch.delattr(np, "_core")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # NumPy 2's numpy.core says it was renamed
+        state = read_checkpoint(path)
+    assert state["returns"].tolist() == [0.0, 1.0, 2.0, 3.0, 4.0] and state["best"] == np.float32(2.5)
+
+
 # ---------------------------------------------------------------- which checkpoint a resume, a load and a sweep use
 
 
@@ -210,7 +230,9 @@ def _old_format(path: Path, version: int, **state) -> Path:  # noqa: ANN003
 def test_older_formats_are_migrated_step_by_step_to_the_current_one_when_trusted(tmp_path: Path) -> None:
     v1 = read_checkpoint(_old_format(tmp_path / "v1.pt", 1, num_timesteps=5, rollout={"envs": []}), trusted=True)
     assert v1["format_version"] == FORMAT_VERSION
-    assert v1["rollout"] is None and "before checkpoint format 2" in v1["rollout_note"]  # no environments' state
+    assert v1["rollout"] is None  # no environments' state, and the reason a resume gives for fresh episodes:
+    assert v1["rollout_note"] == ("it was written by a discrl before checkpoint format 2, without the environments' "
+                                  "state")
     assert v1["sampling_log"] is None and v1["num_timesteps"] == 5
     v2 = read_checkpoint(_old_format(tmp_path / "v2.pt", 2, rollout=None, sampling_log={"kept": [1, 2]}),
                          trusted=True)
@@ -240,6 +262,24 @@ def test_first_good_checkpoint_passes_over_missing_and_damaged_files_and_says_wh
     with pytest.raises(CheckpointError) as none_there:
         first_good_checkpoint([tmp_path / "missing.pt"])
     assert str(none_there.value) == f"no readable checkpoint among {tmp_path / 'missing.pt'}"
+    older.write_bytes(b"not a checkpoint")
+    reasons = []
+    for path in (damaged, older):
+        with pytest.raises(CheckpointError) as why:
+            read_checkpoint(path)
+        reasons.append(str(why.value))
+    with pytest.raises(CheckpointError) as both:
+        first_good_checkpoint([damaged, older])
+    assert str(both.value) == f"no readable checkpoint among {damaged}, {older}: {reasons[0]}; {reasons[1]}"
+
+
+def test_first_good_checkpoint_reads_the_tensors_unless_told_not_to(tmp_path: Path) -> None:
+    from discrl.training.checkpoint import first_good_checkpoint, write_checkpoint
+
+    path = tmp_path / "latest.pt"
+    write_checkpoint({"num_timesteps": 10, "weights": torch.arange(1.0, 65.0)}, path)
+    assert torch.equal(first_good_checkpoint([path])[1]["weights"], torch.arange(1.0, 65.0))
+    assert first_good_checkpoint([path], tensors=False)[1]["weights"].shape == (64,)  # its values left unread
 
 
 def test_first_good_and_newest_checkpoint_stop_at_a_file_that_needs_trust_instead_of_passing_over_it(
@@ -278,9 +318,12 @@ def test_newest_checkpoint_takes_the_longest_trained_in_any_order_and_warns_of_e
     with pytest.warns(UserWarning) as said:
         assert newest_checkpoint([damaged, a, tmp_path / "missing.pt"])[0] == a
     assert len(said) == 1 and str(damaged) in str(said[0].message) and str(said[0].message).endswith(f"; using {a}")
+    assert not said[0].filename.endswith("checkpoint.py")  # said where the caller asked, not inside checkpoint.py
+    with pytest.raises(CheckpointError) as why:
+        read_checkpoint(damaged)
     with pytest.raises(CheckpointError) as none:
         newest_checkpoint([damaged, tmp_path / "missing.pt"])
-    assert str(damaged) in str(none.value) and f"no checkpoint at {tmp_path / 'missing.pt'}" in str(none.value)
+    assert str(none.value) == f"{why.value}; no checkpoint at {tmp_path / 'missing.pt'}"
     with pytest.raises(CheckpointError, match="^no checkpoint given$"):
         newest_checkpoint([])
 
@@ -295,8 +338,167 @@ def test_a_file_of_random_bytes_is_damaged_not_untrusted_and_the_previous_checkp
     write_checkpoint({"format": FORMAT_VERSION, "num_timesteps": 10}, good)
     with pytest.raises(CheckpointError) as damaged:
         read_checkpoint(garbage)
-    assert not isinstance(damaged.value, UntrustedCheckpoint) and "cannot be read as a checkpoint" in str(damaged.value)
+    assert not isinstance(damaged.value, UntrustedCheckpoint)
+    assert re.fullmatch(rf"{re.escape(str(garbage))} cannot be read as a checkpoint \(\w+Error: .*\)",
+                        str(damaged.value), re.DOTALL)  # what torch.load raised on it, and why
     found, state, skipped = first_good_checkpoint([garbage, good])
     assert (found, state["num_timesteps"]) == (good, 10) and len(skipped) == 1 and str(garbage) in skipped[0]
     with pytest.warns(UserWarning, match="using"):
         assert newest_checkpoint([garbage, good])[0] == good
+
+
+# ---------------------------------------------------------------- what a file may hold, and what its refusals say
+
+
+def _tagged_for_a_gpu(state: dict) -> bytes:
+    """``torch.save`` of ``state`` as a machine with a GPU writes it: every tensor's storage tagged ``cuda:0``."""
+    registry = list(torch.serialization._package_registry)
+    torch.serialization._package_registry.insert(0, (0, lambda storage: "cuda:0", lambda storage, location: None))
+    try:
+        buffer = io.BytesIO()
+        torch.save(state, buffer)
+    finally:
+        torch.serialization._package_registry[:] = registry
+    assert b"cuda:0" in buffer.getvalue()
+    return _with_footer(buffer.getvalue())
+
+
+def test_a_checkpoint_written_on_a_gpu_opens_on_the_cpu(tmp_path: Path) -> None:
+    path = tmp_path / "latest.pt"
+    path.write_bytes(_tagged_for_a_gpu({"format_version": FORMAT_VERSION, "weights": torch.arange(3.0)}))
+    weights = read_checkpoint(path)["weights"]
+    assert weights.device == torch.device("cpu") and torch.equal(weights, torch.arange(3.0))
+
+
+def test_a_file_with_python_objects_is_refused_in_words_and_loads_whole_when_trusted(tmp_path: Path) -> None:
+    """A file of another program, or of formats 1-3 whose parts are pickles: refused naming the file and what
+    it holds; trusted, read again with pickle, its objects and its tensors (onto the CPU) both there."""
+    from fractions import Fraction
+
+    path = tmp_path / "model.pt"
+    path.write_bytes(_tagged_for_a_gpu({"format_version": FORMAT_VERSION, "ratio": Fraction(1, 3),
+                                        "weights": torch.arange(3.0)}))
+    with pytest.raises(UntrustedCheckpoint) as refused:
+        read_checkpoint(path)
+    assert str(refused.value).startswith(f"{path} holds Python objects beyond data (tensors, arrays, numbers, "
+                                         f"text), which can run code when opened")
+    state = read_checkpoint(path, trusted=True)
+    assert state["ratio"] == Fraction(1, 3)
+    assert state["weights"].device == torch.device("cpu") and torch.equal(state["weights"], torch.arange(3.0))
+    old = _old_format(tmp_path / "v3.pt", 3, rollout=None)
+    with pytest.raises(UntrustedCheckpoint) as refused:
+        read_checkpoint(old)
+    assert str(refused.value).startswith(f"{old} has checkpoint format 3, whose parts are Python pickles")
+
+
+def test_a_crafted_pickle_is_refused_even_where_the_environment_tells_torch_to_load_pickles(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD=1`` turns off torch's ``weights_only`` wherever a call does not ask
+    for it by name; discrl asks for it by name."""
+    monkeypatch.setenv("TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD", "1")
+    marker = tmp_path / "ran"
+    file = tmp_path / "model.pt"
+    file.write_bytes(_crafted("newest", marker))
+    with pytest.raises(UntrustedCheckpoint):
+        read_checkpoint(file)
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("message,refusal", [
+    ("Weights only load failed. WeightsUnpickler error: Unsupported global: GLOBAL fractions.Fraction", True),
+    ("Re-running `torch.load` with `weights_only` set to `False` will likely succeed. GLOBAL fractions.Fraction",
+     True),
+    ("could not find GLOBAL fractions.Fraction", False)])
+def test_only_torch_s_weights_only_refusal_in_either_wording_is_a_question_of_trust(
+        message: str, refusal: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """torch words its refusal of an object differently across versions; any other unpickling error is the
+    file's, and no trust reads it with pickle's full powers."""
+    import pickle
+
+    import discrl.training.checkpoint as checkpoint
+
+    path = tmp_path / "latest.pt"
+    checkpoint.write_checkpoint({"num_timesteps": 7}, path)
+
+    def load(stream: object, map_location: str, weights_only: bool) -> dict:
+        if weights_only:
+            raise pickle.UnpicklingError(message)
+        return {"format_version": FORMAT_VERSION, "num_timesteps": 7}
+
+    monkeypatch.setattr(checkpoint.torch, "load", load)
+    if refusal:
+        with pytest.raises(UntrustedCheckpoint):
+            read_checkpoint(path)
+        assert read_checkpoint(path, trusted=True)["num_timesteps"] == 7
+    else:
+        for trusted in (False, True):
+            with pytest.raises(pickle.UnpicklingError, match="could not find"):  # its checksum matched: as it is
+                read_checkpoint(path, trusted=trusted)
+
+
+def test_a_format_3_file_s_simulators_are_migrated_to_arrays_when_trusted(tmp_path: Path) -> None:
+    """Format 3 kept each MuJoCo simulator as a pickled ``MjData``; format 4 as its state in arrays."""
+    import pickle
+
+    import mujoco
+    import numpy as np
+
+    from discrl.training.env_state import mjdata_state
+
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><freejoint/><geom size='0.1'/></body>"
+                                           "</worldbody></mujoco>")
+    data = mujoco.MjData(model)
+    for _ in range(5):
+        mujoco.mj_step(model, data)
+    converted = {"physics": np.zeros(3)}  # an environment already in arrays is left as it is
+    rollout = {"envs": [{"mjdata": pickle.dumps(data), "seed": 1}, {"mjdata": converted, "seed": 2}], "steps": 9}
+    state = read_checkpoint(_old_format(tmp_path / "v3.pt", 3, rollout=rollout), trusted=True)
+    assert state["format_version"] == FORMAT_VERSION and state["rollout"]["steps"] == 9
+    first, second = state["rollout"]["envs"]
+    want = mjdata_state(model, data)
+    assert first["seed"] == 1 and set(first["mjdata"]) == {"physics", "arrays", "flags"}
+    assert np.array_equal(first["mjdata"]["physics"], want["physics"])
+    assert np.array_equal(first["mjdata"]["arrays"]["qpos"], data.qpos)
+    assert second["seed"] == 2 and np.array_equal(second["mjdata"]["physics"], converted["physics"])
+
+
+def _torch_file(state: object, footer: bool) -> bytes:
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    return _with_footer(buffer.getvalue()) if footer else buffer.getvalue()
+
+
+@pytest.mark.parametrize("footer", [False, True])
+def test_a_torch_file_that_is_no_discrl_checkpoint_or_of_a_format_it_cannot_read_is_refused_in_words(
+        footer: bool, tmp_path: Path) -> None:
+    from discrl.training.checkpoint import CheckpointError
+
+    path = tmp_path / "latest.pt"
+    for state in ([1, 2], {"num_timesteps": 5}, {"format_version": "4"}):
+        path.write_bytes(_torch_file(state, footer))
+        with pytest.raises(CheckpointError) as refused:
+            read_checkpoint(path, trusted=True)
+        assert str(refused.value) == f"{path} is not a discrl checkpoint (no format version)"
+    path.write_bytes(_torch_file({"format_version": 0}, footer))
+    with pytest.raises(CheckpointError) as refused:
+        read_checkpoint(path, trusted=True)
+    assert str(refused.value) == f"{path} has no valid checkpoint format (0)"
+    path.write_bytes(_torch_file({"format_version": FORMAT_VERSION + 1}, footer))
+    with pytest.raises(CheckpointError) as refused:
+        read_checkpoint(path, trusted=True)
+    assert str(refused.value) == (f"{path} has checkpoint format {FORMAT_VERSION + 1}; this discrl reads up to "
+                                  f"{FORMAT_VERSION}: upgrade discrl")
+
+
+def test_a_file_of_format_2_on_without_its_checksum_is_corrupt_even_when_trusted(tmp_path: Path) -> None:
+    """Format 1 had no checksum; from format 2 on a file without one was cut short (or edited)."""
+    from discrl.training.checkpoint import CheckpointError
+
+    path = tmp_path / "latest.pt"
+    for version in range(2, FORMAT_VERSION + 1):
+        path.write_bytes(_torch_file({"format_version": version, "rollout": None}, footer=False))
+        with pytest.raises(CheckpointError) as refused:
+            read_checkpoint(path, trusted=True)
+        assert str(refused.value) == f"{path} is corrupt: format {version} without its checksum (cut short?)"
+    path.write_bytes(_torch_file({"format_version": 1, "rollout": None}, footer=False))
+    assert read_checkpoint(path, trusted=True)["format_version"] == FORMAT_VERSION

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from discrl.training.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
@@ -218,9 +218,52 @@ def test_a_checkpoint_with_a_flipped_byte_is_caught(checkpoint_bytes: bytes, tmp
             pytest.fail(f"flipped byte {position} of {size} not caught (fault seed {SEED})")
 
 
+def test_a_damaged_checkpoint_is_named_with_what_is_wrong(checkpoint_bytes: bytes, tmp_path: Path) -> None:
+    path = tmp_path / "latest.pt"
+    damaged = bytearray(checkpoint_bytes)
+    damaged[len(damaged) // 2] ^= 1
+    path.write_bytes(bytes(damaged))
+    with pytest.raises(CheckpointError) as caught:
+        read_checkpoint(path)
+    assert str(caught.value) == f"{path} is corrupt: its checksum does not match its contents"
+
+
+def test_a_checksum_line_cut_short_is_named_so_after_a_checkpoint_or_alone(checkpoint_bytes: bytes,
+                                                                          tmp_path: Path) -> None:
+    from discrl.training.checkpoint import FOOTER
+
+    path = tmp_path / "latest.pt"
+    for content in (checkpoint_bytes[:-30], FOOTER + b"0123456789"):
+        path.write_bytes(content)
+        with pytest.raises(CheckpointError) as caught:
+            read_checkpoint(path)
+        assert str(caught.value) == f"{path} is corrupt: its checksum line is cut short"
+    path.write_bytes(FOOTER + b"0" * 64 + b"\n")  # a whole checksum line, of no bytes: not theirs
+    with pytest.raises(CheckpointError, match="its checksum does not match its contents"):
+        read_checkpoint(path)
+
+
+def test_the_checksum_covers_every_byte_asked_for_whatever_the_chunks_it_is_read_in(monkeypatch) -> None:  # noqa: ANN001
+    """The checksum reads a chunk at a time; every length, a whole number of chunks or one byte more or less,
+    and a file that ends before the length asked (one cut while it is read) give the digest of its bytes."""
+    import hashlib
+    import io
+
+    import discrl.training.checkpoint as checkpoint
+
+    data = bytes(range(256)) * 4
+    for chunk in (1, 7, 64, 1 << 22):
+        monkeypatch.setattr(checkpoint, "CHUNK", chunk)
+        for length in {0, 1, 2, chunk - 1, chunk, chunk + 1, 2 * chunk + 1, 1023, 1024}:
+            if 0 <= length <= len(data):
+                assert checkpoint._sha256(io.BytesIO(data), length) == hashlib.sha256(data[:length]).hexdigest()
+        assert checkpoint._sha256(io.BytesIO(data), len(data) + 5) == hashlib.sha256(data).hexdigest()
+
+
 @settings(max_examples=60, deadline=None)
 @given(data=st.binary(max_size=300), cut=st.integers(0, 300),
        ops=st.lists(st.tuples(st.sampled_from([0, 1, 2]), st.integers(-40, 340), st.integers(-1, 64)), max_size=12))
+@example(data=bytes(range(200)), cut=100, ops=[(0, 95, 10), (0, 100, 10), (0, 150, 10), (0, 30, 64), (1, 10, -1)])
 def test_the_window_that_torch_load_reads_through_is_the_bytes_before_the_checksum(
         data: bytes, cut: int, ops: list[tuple[int, int, int]]) -> None:
     """Seeks and reads through ``_Window`` (behind a small read buffer) are those of the payload's own bytes."""
@@ -238,6 +281,19 @@ def test_the_window_that_torch_load_reads_through_is_the_bytes_before_the_checks
         assert window.seek(offset, whence) == payload.seek(offset, whence)
         assert window.read(size) == payload.read(size)
         assert window.tell() == payload.tell()
+
+
+def test_the_window_refuses_a_seek_before_its_start_or_of_an_unknown_kind_in_words() -> None:
+    import io
+
+    from discrl.training.checkpoint import _Window
+
+    window = _Window(io.BytesIO(b"0123456789"), 8)
+    with pytest.raises(ValueError, match=r"^negative seek position -3$"):
+        window.seek(-3)
+    with pytest.raises(ValueError, match=r"^invalid whence \(3\)$"):
+        window.seek(0, 3)
+    assert window.tell() == 0
 
 
 def test_a_disk_that_fails_while_reading_is_not_taken_for_a_damaged_checkpoint(
@@ -331,6 +387,15 @@ def test_the_sweep_reads_a_checkpoint_s_counters_without_its_tensors_bytes(tmp_p
         read_checkpoint(path, tensors=False)
 
 
+def test_on_a_torch_without_skip_data_a_read_without_tensors_reads_them_all(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    """torch before 2.5 cannot leave a tensor's bytes unread: ``tensors=False`` then reads them as well."""
+    path = tmp_path / "latest.pt"
+    write_checkpoint({"num_timesteps": 4096, "replay": torch.arange(6.0)}, path)
+    monkeypatch.delattr(torch.serialization, "skip_data", raising=False)
+    state = read_checkpoint(path, tensors=False)
+    assert state["num_timesteps"] == 4096 and torch.equal(state["replay"], torch.arange(6.0))
+
+
 @pytest.mark.parametrize("refused", [False, True])
 def test_on_macos_a_checkpoint_reaches_the_disk_with_f_fullfsync(refused: bool, tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
     """macOS's fsync leaves data in the drive's cache: F_FULLFSYNC there, fsync where a file system refuses it."""
@@ -341,7 +406,8 @@ def test_on_macos_a_checkpoint_reaches_the_disk_with_f_fullfsync(refused: bool, 
     calls: list[str] = []
 
     def fake_fcntl(fd: int, command: int) -> int:
-        calls.append("F_FULLFSYNC")
+        os.fstat(fd)  # a descriptor open at the time
+        calls.append("F_FULLFSYNC" if command == 51 else f"fcntl {command}")
         if refused:
             raise OSError("not supported")
         return 0
@@ -349,7 +415,7 @@ def test_on_macos_a_checkpoint_reaches_the_disk_with_f_fullfsync(refused: bool, 
     monkeypatch.setattr(checkpoint, "fcntl", types.SimpleNamespace(F_FULLFSYNC=51, fcntl=fake_fcntl))
     monkeypatch.setattr(checkpoint.os, "fsync", lambda fd: calls.append("fsync"))
     write_checkpoint({"x": 1}, tmp_path / "latest.pt")
-    assert calls[0] == "F_FULLFSYNC" and ("fsync" in calls) == refused
+    assert calls[0] == "F_FULLFSYNC" and set(calls) <= {"F_FULLFSYNC", "fsync"} and ("fsync" in calls) == refused
     assert read_checkpoint(tmp_path / "latest.pt")["x"] == 1
 
 
@@ -364,26 +430,124 @@ def test_a_write_over_a_previous_that_is_the_same_file_leaves_no_temporary_link(
 
 def test_on_windows_a_rename_refused_while_a_reader_has_the_file_open_is_tried_again(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Tried again 0.25 s apart, 20 times in all (about five seconds), then the refusal goes up; elsewhere a
+    refusal is not waited out."""
+    import types
+
     import discrl.training.checkpoint as checkpoint
 
-    refusals, real_replace = [], os.replace
+    refusals, waits = [], []
 
-    def busy_twice(src: Path, dst: Path) -> None:
-        if len(refusals) < 2:
-            refusals.append(dst)
-            raise PermissionError(13, "The process cannot access the file because it is being used")
+    def busy(times: int):  # noqa: ANN202
+        def replace(src: Path, dst: Path) -> None:
+            if len(refusals) < times:
+                refusals.append(dst)
+                raise PermissionError(13, "The process cannot access the file because it is being used")
+            os.replace(src, dst)
+        return replace
+
+    monkeypatch.setattr(checkpoint, "time", types.SimpleNamespace(sleep=waits.append))
+    for name, times in (("nt", 2), ("nt", 19), ("nt", 20), ("posix", 1)):
+        tries = 20 if name == "nt" else 1
+        refusals.clear()
+        waits.clear()
+        monkeypatch.setattr(checkpoint, "os", types.SimpleNamespace(name=name, replace=busy(times)))
+        (tmp_path / "a").write_text(f"{name} {times}")
+        if times < tries:
+            checkpoint._replace(tmp_path / "a", tmp_path / "b")
+            assert (tmp_path / "b").read_text() == f"{name} {times}" and not (tmp_path / "a").exists()
+        else:
+            with pytest.raises(PermissionError):
+                checkpoint._replace(tmp_path / "a", tmp_path / "b")
+            assert (tmp_path / "a").exists()
+        assert len(refusals) == times and waits == [0.25] * min(times, tries - 1), (name, times)
+
+
+def test_each_write_keeps_the_checkpoint_it_replaces_as_previous(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    """In a folder made for it (its parents too); what is renamed into place was written as NAME.tmp, the
+    files that a resume after a kill clears (``*.tmp``)."""
+    import discrl.training.checkpoint as checkpoint
+
+    folder = tmp_path / "run" / "checkpoints"
+    latest, previous = folder / "latest.pt", folder / "previous.pt"
+    renamed, real_replace = [], checkpoint._replace
+    monkeypatch.setattr(checkpoint, "_replace",
+                        lambda src, dst: (renamed.append((src.name, dst.name)), real_replace(src, dst))[1])
+    for steps in (1, 2, 3):
+        write_checkpoint({"num_timesteps": steps}, latest, previous)
+    assert sorted(p.name for p in folder.iterdir()) == ["latest.pt", "previous.pt"]
+    assert read_checkpoint(latest)["num_timesteps"] == 3 and read_checkpoint(previous)["num_timesteps"] == 2
+    assert renamed == [("latest.pt.tmp", "latest.pt"), *[("previous.pt.tmp", "previous.pt"),
+                                                         ("latest.pt.tmp", "latest.pt")] * 2]
+
+
+def test_where_the_file_system_has_no_hard_links_previous_is_a_copy_on_the_disk(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import discrl.training.checkpoint as checkpoint
+
+    latest, previous = tmp_path / "latest.pt", tmp_path / "previous.pt"
+    write_checkpoint({"num_timesteps": 1, "notes": "x" * 1000}, latest)  # a size of its own
+
+    def no_links(src: Path, dst: Path) -> None:
+        raise OSError(1, "Operation not permitted")
+
+    synced, real_sync = [], checkpoint._sync
+    monkeypatch.setattr(checkpoint.os, "link", no_links)
+    monkeypatch.setattr(checkpoint, "_sync", lambda fd: (synced.append(os.fstat(fd).st_size), real_sync(fd)))
+    write_checkpoint({"num_timesteps": 2}, latest, previous)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["latest.pt", "previous.pt"]
+    assert read_checkpoint(previous)["num_timesteps"] == 1 and read_checkpoint(latest)["num_timesteps"] == 2
+    assert previous.stat().st_ino != latest.stat().st_ino and previous.stat().st_nlink == 1
+    assert previous.stat().st_size in synced  # the copy too reached the disk before it took the name
+
+
+def test_a_write_that_fails_raises_its_own_error_and_leaves_the_old_checkpoints_alone(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A full disk before the new file exists, or a rename that fails after previous.pt's link was made:
+    the error is the write's, latest.pt and previous.pt are the old ones, and no temporary file is left."""
+    import discrl.training.checkpoint as checkpoint
+
+    latest, previous = tmp_path / "latest.pt", tmp_path / "previous.pt"
+    write_checkpoint({"num_timesteps": 1}, latest)
+    write_checkpoint({"num_timesteps": 2}, latest, previous)
+
+    def full_disk(path: Path, state: dict) -> None:
+        raise OSError(28, "No space left on device")
+
+    real_replace = checkpoint._replace
+
+    def failing_rename_to_previous(src: Path, dst: Path) -> None:
+        if dst == previous:
+            raise OSError(5, "Input/output error")
         real_replace(src, dst)
 
-    monkeypatch.setattr(checkpoint.os, "replace", busy_twice)
-    monkeypatch.setattr(checkpoint.os, "name", "nt")
-    (tmp_path / "a").write_text("x")
-    checkpoint._replace(tmp_path / "a", tmp_path / "b", wait_s=0)
-    assert (tmp_path / "b").read_text() == "x" and len(refusals) == 2
-    monkeypatch.setattr(checkpoint.os, "name", "posix")  # elsewhere a refusal is not waited out
-    refusals.clear()
-    (tmp_path / "a").write_text("y")
-    with pytest.raises(PermissionError):
-        checkpoint._replace(tmp_path / "a", tmp_path / "b", wait_s=0)
+    for patch, says in ((("_write_file", full_disk), "No space left"),
+                        (("_replace", failing_rename_to_previous), "Input/output error")):
+        with monkeypatch.context() as patched:
+            patched.setattr(checkpoint, *patch)
+            with pytest.raises(OSError, match=says):
+                write_checkpoint({"num_timesteps": 3}, latest, previous)
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["latest.pt", "previous.pt"], says
+        assert read_checkpoint(latest)["num_timesteps"] == 2 and read_checkpoint(previous)["num_timesteps"] == 1
+
+
+def test_a_folder_that_cannot_be_synced_does_not_fail_the_write(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    """Not every file system syncs a folder (fsync of its descriptor fails there): the file itself is synced."""
+    import stat
+
+    import discrl.training.checkpoint as checkpoint
+
+    real_fsync, refused = os.fsync, []
+
+    def fsync(fd: int) -> None:
+        if stat.S_ISDIR(os.fstat(fd).st_mode):
+            refused.append(fd)
+            raise OSError(22, "Invalid argument")
+        real_fsync(fd)
+
+    monkeypatch.setattr(checkpoint.os, "fsync", fsync)
+    write_checkpoint({"num_timesteps": 1}, tmp_path / "latest.pt")
+    assert refused and read_checkpoint(tmp_path / "latest.pt")["num_timesteps"] == 1
 
 
 def test_resume_falls_back_to_the_previous_checkpoint_and_refuses_when_none_reads(
