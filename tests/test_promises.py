@@ -849,7 +849,7 @@ def test_a_local_ray_instance_is_sized_to_the_machine_and_ray_address_is_joined_
     monkeypatch.setitem(sys.modules, "ray", fake)
     monkeypatch.setattr(cluster, "check_reachable", lambda address: checked.append(address) or False)
     cluster.start_ray(None)
-    assert fake.inits[-1]["num_cpus"] == usable_cores() and "address" not in fake.inits[-1] and not checked
+    assert fake.inits[-1]["num_cpus"] == usable_cores() and fake.inits[-1]["address"] == "local" and not checked
     cluster.start_ray("10.0.0.5:6379")
     assert fake.inits[-1]["address"] == "10.0.0.5:6379" and "num_cpus" not in fake.inits[-1]
     assert checked == ["10.0.0.5:6379"]  # something answers there, before Ray is asked to join
@@ -858,7 +858,8 @@ def test_a_local_ray_instance_is_sized_to_the_machine_and_ray_address_is_joined_
 @pytest.mark.slow
 def test_a_local_ray_instance_listens_on_the_loopback_only(tmp_path: Path) -> None:
     """A real local instance, as ``discrl sweep --backend ray`` without an address starts it: its node and its
-    GCS are at 127.0.0.1, and nothing of it answers at this machine's outward address."""
+    GCS are at 127.0.0.1, and nothing of it answers at this machine's outward address; a new one also where a
+    cluster of another's already runs on the machine (another test's, when the suite runs in parallel)."""
     script = (
         "import json, socket\n"
         "from discrl.sweeps import cluster\n"

@@ -302,7 +302,8 @@ def start_ray(address: str | None) -> Any:
     common = {"log_to_driver": False, "logging_level": "warning"}
     try:
         if address is None:
-            ray.init(num_cpus=usable_cores(), object_store_memory=OBJECT_STORE_BYTES, include_dashboard=False, **common)
+            ray.init(address="local", num_cpus=usable_cores(), object_store_memory=OBJECT_STORE_BYTES,  # not another's
+                     include_dashboard=False, **common)  # cluster on this machine, which Ray would join otherwise
         else:
             with _stderr_without(TOKEN_REFUSED):
                 ray.init(address=address, **common)
