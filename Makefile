@@ -10,7 +10,7 @@ TORCH_SPEC ?= torch==2.13.0
 DEMO_STEPS ?= 100000
 DEMO_DIR ?= runs/demo
 
-.PHONY: install demo test test-all lint bench mutation docs clean FORCE
+.PHONY: install demo test test-all test-oldest lint bench mutation docs clean FORCE
 
 # the torch spec the venv was installed with: rewritten (and so reinstalled) only when TORCH_SPEC changes;
 # a venv from before this file takes the current spec as its own (dated 1970, so nothing is reinstalled)
@@ -45,6 +45,24 @@ test: install
 
 test-all: install
 	$(PYTEST)
+
+# the oldest torch and NumPy the package accepts (pyproject.toml's floors), in a venv of their own: the core
+# tests under them, without the extras (Stable-Baselines3 and Ray ask for a newer torch). Not part of
+# `make test`: PyPI's torch for Linux is the CUDA build, about 3 GB with its libraries. The other packages at
+# constraints.txt's versions; PIP_CONSTRAINT: a machine-wide pip constraint that pins torch would refuse the older one.
+OLDEST_TORCH ?= 2.5.1
+OLDEST_NUMPY ?= 1.26.4
+OLDEST_VENV ?= .venv-oldest
+# (one test left out: it compares a resume with rows recorded under the pinned torch, which another torch does
+# not repeat bit for bit; test_reference.py compares such recordings within its tolerance instead)
+OLDEST_TESTS ?= tests/test_estimators.py tests/test_objectives.py tests/test_trainer.py tests/test_reference.py \
+	tests/test_opening_files.py tests/test_reliability.py tests/test_acktr.py --deselect \
+	tests/test_opening_files.py::test_an_older_format_needs_trust_then_resumes_bit_identical_and_packs_into_the_current_one
+test-oldest:
+	$(PYTHON) -m venv $(OLDEST_VENV)
+	grep -vE '^(torch|numpy)==' constraints.txt > $(OLDEST_VENV)/constraints.txt
+	PIP_CONSTRAINT=/dev/null $(OLDEST_VENV)/bin/python -m pip install --quiet -c $(OLDEST_VENV)/constraints.txt "torch==$(OLDEST_TORCH)" "numpy==$(OLDEST_NUMPY)" -e . pytest pytest-xdist hypothesis
+	OMP_NUM_THREADS=1 $(OLDEST_VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) -m "not slow" $(OLDEST_TESTS)
 
 lint: install
 	$(BIN)/ruff check src tests bench experiments

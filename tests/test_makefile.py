@@ -122,3 +122,19 @@ def test_a_venv_from_before_the_stamp_takes_the_current_spec_as_its_own(tmp_path
     _install(venv, "torch==2.13.0")
     assert _torch_installs(log) == [] and (venv / ".torch-spec").read_text() == "torch==2.13.0\n"
     assert os.stat(venv / ".torch-spec").st_mtime < os.stat(venv / "bin" / ".installed").st_mtime
+
+
+def test_make_test_oldest_runs_the_core_tests_under_the_floors_of_pyproject_toml() -> None:
+    """pyproject.toml's floors for torch and NumPy are the versions ``make test-oldest`` installs and tests."""
+    import re
+
+    import tomllib
+
+    lines = _dry_run("test-oldest")
+    install, run = _the(lines, "pip install"), _the(lines, "-m pytest")
+    versions = dict(re.findall(r'"(torch|numpy)==([\d.]+)"', install))
+    requires = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    floors = dict(re.match(r"(torch|numpy)>=([\d.]+)", r).groups() for r in requires if re.match(r"(torch|numpy)>=", r))
+    assert floors == {"torch": versions["torch"].rsplit(".", 1)[0], "numpy": versions["numpy"].rsplit(".", 1)[0]}
+    assert "PIP_CONSTRAINT=/dev/null" in install and " -e . " in install and ".venv-oldest/bin/python" in install
+    assert '-m "not slow"' in run and "tests/test_trainer.py" in run and "tests/test_opening_files.py" in run

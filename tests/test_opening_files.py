@@ -138,10 +138,13 @@ def test_a_checkpoint_of_the_current_format_opens_without_trust_and_holds_only_d
     assert state["format_version"] == FORMAT_VERSION == 4
     mjdata = state["rollout"]["envs"][0]["mjdata"]
     assert set(mjdata) == {"physics", "arrays", "flags"} and "xipos" in mjdata["arrays"]
-    body = (run / "checkpoints" / "latest.pt").read_bytes()
-    unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(io.BytesIO(body[: body.rindex(FOOTER)]))
-    assert set(unsafe) <= {"numpy.ndarray", "numpy.dtype", "numpy._core.multiarray._reconstruct", "builtins.bytes",
-                           "numpy._core.multiarray.scalar"} | {n for n in unsafe if n.startswith("numpy.dtypes.")}
+    if hasattr(torch.serialization, "get_unsafe_globals_in_checkpoint"):  # torch 2.6+
+        body = (run / "checkpoints" / "latest.pt").read_bytes()
+        unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(io.BytesIO(body[: body.rindex(FOOTER)]))
+        arrays = {f"numpy.{core}.multiarray.{name}" for core in ("core", "_core")
+                  for name in ("_reconstruct", "scalar")}
+        assert set(unsafe) <= {"numpy.ndarray", "numpy.dtype", "builtins.bytes", *arrays} | {
+            n for n in unsafe if n.startswith("numpy.dtypes.")}
 
 
 def test_an_older_format_needs_trust_then_resumes_bit_identical_and_packs_into_the_current_one(
@@ -198,10 +201,12 @@ def test_reads_in_threads_at_once_all_see_numpy_allowed(tmp_path: Path) -> None:
     assert all(float(s["arrays"][199][0]) == 199.0 for s in states)
 
 
-def test_arrays_load_on_a_numpy_without_numpy_core_under_its_new_name(tmp_path: Path,
+@pytest.mark.parametrize("core", ["gone", "a stub"])
+def test_arrays_load_on_a_numpy_without_numpy_core_under_its_new_name(core: str, tmp_path: Path,
                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
-    """NumPy before 2 has ``numpy.core`` only (2 renamed it ``numpy._core``): the allowed functions are found
-    under either name."""
+    """NumPy before 2 has ``numpy.core`` (2 renamed it ``numpy._core``; 1.26 has a ``numpy._core`` whose
+    ``multiarray`` is no attribute until imported): the allowed functions are those NumPy's pickles name."""
+    import types
     import warnings
 
     import numpy as np
@@ -210,11 +215,28 @@ def test_arrays_load_on_a_numpy_without_numpy_core_under_its_new_name(tmp_path: 
 
     path = tmp_path / "latest.pt"
     write_checkpoint({"returns": np.arange(5.0), "best": np.float32(2.5)}, path)
-    monkeypatch.delattr(np, "_core")
+    if core == "gone":
+        monkeypatch.delattr(np, "_core")
+    else:
+        monkeypatch.setattr(np, "_core", types.ModuleType("numpy._core"))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # NumPy 2's numpy.core says it was renamed
         state = read_checkpoint(path)
     assert state["returns"].tolist() == [0.0, 1.0, 2.0, 3.0, 4.0] and state["best"] == np.float32(2.5)
+
+
+def test_a_checkpoint_written_under_the_other_numpy_opens_without_trust() -> None:
+    """NumPy 2 renamed ``numpy.core`` ``numpy._core``, and its array pickles name the new module: a file written
+    under NumPy 1.26 (tests/data/checkpoint_numpy1.pt) opens under NumPy 2 as data, and the other way round
+    (tests/data/checkpoint_v1_a590bfd.pt, written under NumPy 2, reaches its format check under NumPy 1.26:
+    ``make test-oldest``)."""
+    import numpy as np
+
+    state = read_checkpoint(DATA / "checkpoint_numpy1.pt")
+    assert state["returns"].tolist() == [0.0, 1.0, 2.0] and state["best"] == np.float32(2.5)
+    assert state["rng"]["bit_generator"] == "PCG64"
+    with pytest.raises(UntrustedCheckpoint, match="has checkpoint format 1, whose parts are Python pickles"):
+        read_checkpoint(DATA / "checkpoint_v1_a590bfd.pt")
 
 
 # ---------------------------------------------------------------- which checkpoint a resume, a load and a sweep use

@@ -22,6 +22,7 @@ import torch
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from discrl.training import checkpoint as checkpoint_module
 from discrl.training.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from discrl.training.run_folder import TIMING_COLUMNS
 
@@ -363,7 +364,7 @@ def test_a_sweep_whose_checkpoint_read_fails_refuses_that_run_with_the_reason(tm
     assert re.search(r"could not be read .OSError.*Input/output error", outcome.error)
 
 
-@pytest.mark.skipif(not hasattr(torch.serialization, "skip_data"), reason="torch 2.5+")
+@pytest.mark.skipif(not checkpoint_module._skip_data_loads(), reason="a torch that loads under skip_data")
 def test_the_sweep_reads_a_checkpoint_s_counters_without_its_tensors_bytes(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
     """A sweep deciding whether to resume reads counters and settings; a replay buffer of gigabytes stays on
     the disk (the checksum still reads every byte, a chunk at a time, and still catches damage)."""
@@ -387,11 +388,36 @@ def test_the_sweep_reads_a_checkpoint_s_counters_without_its_tensors_bytes(tmp_p
         read_checkpoint(path, tensors=False)
 
 
-def test_on_a_torch_without_skip_data_a_read_without_tensors_reads_them_all(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
-    """torch before 2.5 cannot leave a tensor's bytes unread: ``tensors=False`` then reads them as well."""
+@pytest.mark.parametrize("torch_is", ["without skip_data", "2.5, whose skip_data cannot load"])
+def test_on_a_torch_without_skip_data_a_read_without_tensors_reads_them_all(torch_is: str, tmp_path: Path,
+                                                                            monkeypatch) -> None:  # noqa: ANN001
+    """An older torch cannot leave a tensor's bytes unread: ``tensors=False`` then reads them as well."""
+    import contextlib
+
     path = tmp_path / "latest.pt"
     write_checkpoint({"num_timesteps": 4096, "replay": torch.arange(6.0)}, path)
-    monkeypatch.delattr(torch.serialization, "skip_data", raising=False)
+    # asked anew of the torch below (the cached answer is the real torch's)
+    monkeypatch.setattr(checkpoint_module, "_skip_data_loads", checkpoint_module._skip_data_loads.__wrapped__)
+    if torch_is == "without skip_data":
+        monkeypatch.delattr(torch.serialization, "skip_data", raising=False)
+    else:  # torch 2.5 and 2.6: skip_data for saving; torch.load raises inside it
+
+        @contextlib.contextmanager
+        def saving_only():  # noqa: ANN202
+            real_load = torch.load
+
+            def refusing(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+                raise RuntimeError("`torch.load` called within a torch.serialization.skip_data context manager is "
+                                   "not supported yet.")
+
+            torch.load = refusing
+            try:
+                yield
+            finally:
+                torch.load = real_load
+
+        monkeypatch.setattr(torch.serialization, "skip_data", saving_only)
+    assert not checkpoint_module._skip_data_loads()
     state = read_checkpoint(path, tensors=False)
     assert state["num_timesteps"] == 4096 and torch.equal(state["replay"], torch.arange(6.0))
 
