@@ -162,7 +162,7 @@ def test_without_ray_the_ray_backend_is_one_line_and_status_2(tmp_path: Path, ca
 def test_an_address_where_nothing_answers_is_one_line_and_status_2_at_once(tmp_path: Path, capsys) -> None:
     import socket
 
-    from discrl.sweeps.cluster import check_reachable
+    from discrl.sweeps.ray_address import check_reachable
 
     with socket.socket() as probe:  # a port just freed: nothing listens there
         probe.bind(("127.0.0.1", 0))
@@ -186,7 +186,7 @@ def test_a_cluster_that_listens_on_the_loopback_only_is_told_from_one_that_liste
         bound: str, loopback_only: bool, monkeypatch) -> None:  # noqa: ANN001
     import socket
 
-    from discrl.sweeps import cluster
+    from discrl.sweeps import ray_address as cluster
 
     monkeypatch.setattr(cluster, "_outward_ip", lambda: "127.0.0.2")  # this machine's address as others see it
     with socket.socket() as head:

@@ -866,8 +866,9 @@ def test_a_local_ray_instance_listens_on_the_loopback_only(tmp_path: Path) -> No
         "ray = cluster.start_ray(None)\n"
         "gcs = ray.get_runtime_context().gcs_address\n"
         "host, port = gcs.rsplit(':', 1)\n"
-        "outward = cluster._outward_ip()\n"
-        "answers = outward is not None and cluster._answers(outward, int(port), 5) is None\n"
+        "from discrl.sweeps import ray_address\n"
+        "outward = ray_address._outward_ip()\n"
+        "answers = outward is not None and ray_address._answers(outward, int(port), 5) is None\n"
         "print(json.dumps({'node': ray.util.get_node_ip_address(), 'gcs': host, 'outward': outward,\n"
         "                  'outward_answers': answers}))\n"
         "ray.shutdown()\n")

@@ -23,6 +23,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from discrl.training import checkpoint as checkpoint_module
+from discrl.training import data_only
 from discrl.training.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from discrl.training.run_folder import TIMING_COLUMNS
 
@@ -364,7 +365,7 @@ def test_a_sweep_whose_checkpoint_read_fails_refuses_that_run_with_the_reason(tm
     assert re.search(r"could not be read .OSError.*Input/output error", outcome.error)
 
 
-@pytest.mark.skipif(not checkpoint_module._skip_data_loads(), reason="a torch that loads under skip_data")
+@pytest.mark.skipif(not data_only.skip_data_loads(), reason="a torch that loads under skip_data")
 def test_the_sweep_reads_a_checkpoint_s_counters_without_its_tensors_bytes(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
     """A sweep deciding whether to resume reads counters and settings; a replay buffer of gigabytes stays on
     the disk (the checksum still reads every byte, a chunk at a time, and still catches damage)."""
@@ -397,7 +398,7 @@ def test_on_a_torch_without_skip_data_a_read_without_tensors_reads_them_all(torc
     path = tmp_path / "latest.pt"
     write_checkpoint({"num_timesteps": 4096, "replay": torch.arange(6.0)}, path)
     # asked anew of the torch below (the cached answer is the real torch's)
-    monkeypatch.setattr(checkpoint_module, "_skip_data_loads", checkpoint_module._skip_data_loads.__wrapped__)
+    monkeypatch.setattr(checkpoint_module, "skip_data_loads", data_only.skip_data_loads.__wrapped__)
     if torch_is == "without skip_data":
         monkeypatch.delattr(torch.serialization, "skip_data", raising=False)
     else:  # torch 2.5 and 2.6: skip_data for saving; torch.load raises inside it
@@ -417,7 +418,7 @@ def test_on_a_torch_without_skip_data_a_read_without_tensors_reads_them_all(torc
                 torch.load = real_load
 
         monkeypatch.setattr(torch.serialization, "skip_data", saving_only)
-    assert not checkpoint_module._skip_data_loads()
+    assert not checkpoint_module.skip_data_loads()
     state = read_checkpoint(path, tensors=False)
     assert state["num_timesteps"] == 4096 and torch.equal(state["replay"], torch.arange(6.0))
 

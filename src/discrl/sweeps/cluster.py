@@ -19,13 +19,12 @@ import contextlib
 import os
 import shutil
 import signal
-import socket
 import sys
 import threading
 import time
 import uuid
 from collections import deque
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -33,6 +32,7 @@ from typing import Any
 from discrl.common.locks import wait_for_lock
 from discrl.common.signals import SignalScope
 from discrl.common.threads import usable_cores
+from discrl.sweeps.ray_address import check_reachable, stderr_without
 from discrl.sweeps.sweep import (
     BUSY_POLL_S,
     BUSY_WAIT_S,
@@ -50,7 +50,7 @@ from discrl.sweeps.sweep import (
 from discrl.training.run_folder import RunPaths
 
 __all__ = ["run_sweep_ray", "memory_request", "INSTALL_RAY", "RemoteRuns", "DriverSignals", "start_ray",
-           "check_reachable", "write_token", "SWEEP_ID", "SIGNALS"]
+           "write_token", "SWEEP_ID", "SIGNALS"]
 
 INSTALL_RAY = 'pip install "discrl[ray]"'
 SWEEP_ID = ".sweep-id"  # the driver's token in --out: proof that a node sees the same folder
@@ -58,7 +58,6 @@ SIGNALS = ".sweep-signals"  # the signals the driver passes on to the runs, one 
 BASE_BYTES = 1 << 30  # a run's two processes (trainer and evaluator): Python, torch, the simulator, the networks
 OBJECT_STORE_BYTES = 256 << 20  # a local instance's object store: tasks pass only small records
 POLL_S = 1.0
-REACH_S = 10.0  # how long joining waits for the address to answer at all, before Ray's own retries (minutes)
 EVENTS_WAIT_S = 30.0  # how long an ending task waits for its events to reach the driver's actor
 # the mark of Ray's own warning line for a token the cluster does not take; the refusal's line says it again
 TOKEN_REFUSED = b"InvalidAuthToken"
@@ -222,78 +221,6 @@ def _import_ray(local: bool) -> Any:
     return ray
 
 
-@contextlib.contextmanager
-def _stderr_without(mark: bytes) -> Iterator[None]:
-    """Lines written to file descriptor 2 (Ray's C++ logs too) pass on to stderr as they come, except those with
-    ``mark``. Only around a join: a process started meanwhile would keep the pipe as its stderr."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    read, write = os.pipe()
-    os.dup2(write, 2)
-    os.close(write)
-
-    def pump() -> None:
-        with os.fdopen(read, "rb") as lines, contextlib.suppress(OSError):
-            for line in lines:
-                if mark not in line:
-                    os.write(saved, line)
-
-    thread = threading.Thread(target=pump, daemon=True)
-    thread.start()
-    try:
-        yield
-    finally:
-        sys.stderr.flush()
-        os.dup2(saved, 2)  # the pipe's last writer gone: the pump reads to its end
-        thread.join(timeout=5)
-        if not thread.is_alive():
-            os.close(saved)
-
-
-LOOPBACK = ("127.0.0.1", "localhost", "::1")
-
-
-def _answers(host: str, port: int, timeout: float) -> OSError | None:
-    """``None`` where something accepts a connection at ``host:port`` within ``timeout``, else the error."""
-    try:
-        with socket.create_connection((host, port), timeout=timeout):
-            return None
-    except OSError as exc:
-        return exc
-
-
-def _outward_ip() -> str | None:
-    """The address other machines reach this one at (Ray's own guess: a UDP socket's, which sends nothing)."""
-    try:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            probe.connect(("8.8.8.8", 80))
-            return str(probe.getsockname()[0])
-    except OSError:
-        return None
-
-
-def check_reachable(address: str, timeout: float = REACH_S) -> bool:
-    """``SweepError`` at once where nothing answers at a ``HOST:PORT`` (or ``ray://HOST:PORT``) address, which
-    Ray itself retries for many minutes; ``auto`` and the other names Ray resolves itself are left to it.
-
-    Whether the cluster listens on the loopback only: a loopback address that answers where this machine's
-    outward one does not. Ray on Linux joins a loopback address at the outward one, and waits there for minutes,
-    unless ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` (``start_ray`` sets it then)."""
-    host, sep, port = address.removeprefix("ray://").rpartition(":")
-    if not sep or not host or not port.isdigit():
-        return False
-    host = host.strip("[]")
-    error = _answers(host, int(port), timeout)
-    if error is not None:
-        reason = "no answer" if isinstance(error, TimeoutError) else (error.strerror or type(error).__name__)
-        raise SweepError(f"cannot join Ray at {address}: nothing answers there ({reason} within {timeout:.0f} s); "
-                         f"is the head node started (ray start --head) and is this its address?")
-    if host not in LOOPBACK:
-        return False
-    outward = _outward_ip()
-    return outward is not None and outward not in LOOPBACK and _answers(outward, int(port), timeout) is not None
-
-
 def start_ray(address: str | None) -> Any:
     """Join the cluster at ``address``, or (``None``) start a local instance sized to this machine. A cluster that
     refuses the driver's token (or its lack of one) is one line: Ray's own warning about it is left out."""
@@ -305,7 +232,7 @@ def start_ray(address: str | None) -> Any:
             ray.init(address="local", num_cpus=usable_cores(), object_store_memory=OBJECT_STORE_BYTES,  # not another's
                      include_dashboard=False, **common)  # cluster on this machine, which Ray would join otherwise
         else:
-            with _stderr_without(TOKEN_REFUSED):
+            with stderr_without(TOKEN_REFUSED):
                 ray.init(address=address, **common)
     except (ConnectionError, ValueError, RuntimeError) as exc:  # ray.exceptions.AuthenticationError too
         raise SweepError(f"cannot start or join Ray at {address or 'a local instance'}: {exc}") from None

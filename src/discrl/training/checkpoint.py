@@ -21,13 +21,11 @@ refuses a format-4 file.
 from __future__ import annotations
 
 import contextlib
-import functools
 import hashlib
 import io
 import os
 import pickle
 import shutil
-import threading
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -35,6 +33,8 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import torch
+
+from discrl.training.data_only import SAFE_GLOBALS_LOCK, numpy_globals, skip_data_loads
 
 try:
     import fcntl
@@ -98,45 +98,11 @@ class UntrustedCheckpoint(CheckpointError):
                          f"from, with --trust (trusted=True in Python)")
 
 
-def _alias(function: Any, module: str) -> Any:
-    """``function`` under another module's name: what torch's allow-list of globals matches a pickle against."""
-    def alias(*args: Any) -> Any:
-        return function(*args)
-
-    alias.__module__, alias.__name__, alias.__qualname__ = module, function.__name__, function.__name__
-    return alias
-
-
-def _numpy_globals() -> list[Any]:
-    """What ``torch.load(weights_only=True)`` needs, beyond tensors, to build NumPy arrays and their types:
-    the array, its dtype and dtype classes, and the function pickle rebuilds an array with (which makes an
-    empty array and fills it from bytes)."""
-    import numpy as np
-
-    # the functions this NumPy's own pickles name (numpy.core.multiarray's before 2, numpy._core.multiarray's from
-    # 2), asked of the pickles themselves: NumPy 1.26 has a numpy._core without its multiarray until imported
-    reconstruct, scalar = np.ndarray((0,)).__reduce__()[0], np.float64(0.0).__reduce__()[0]
-    found = [np.ndarray, np.dtype, reconstruct, scalar, bytes]  # bytes: b"", an empty array
-    # and the same two under the other NumPy's name, for a file written by a NumPy before 2 read by one from 2,
-    # or the other way round: torch allows a global by its module and name, which the alias carries
-    other = "numpy.core.multiarray" if reconstruct.__module__.startswith("numpy._core") else "numpy._core.multiarray"
-    found += [_alias(reconstruct, other), _alias(scalar, other)]
-    dtypes = getattr(np, "dtypes", None)  # NumPy 1.25+: a class per dtype
-    if dtypes is not None:
-        found += [getattr(dtypes, name) for name in dir(dtypes) if name.endswith("DType")]
-    return found
-
-
-# torch's list of allowed globals is one for the process, and ``safe_globals`` puts the previous list back on
-# leaving: two threads reading at once (a sweep's) would take NumPy off each other's list in the middle of a read
-_SAFE_GLOBALS_LOCK = threading.Lock()
-
-
 def _load_data(stream: io.BufferedReader, window: _Window, trusted: bool, path: Path) -> Any:
     """``torch.load`` of a file's payload with nothing but data built; a file that holds more is refused, or,
     when ``trusted``, read again with pickle's full powers (a file of formats 1-3 or of another program)."""
     try:
-        with _SAFE_GLOBALS_LOCK, torch.serialization.safe_globals(_numpy_globals()):
+        with SAFE_GLOBALS_LOCK, torch.serialization.safe_globals(numpy_globals()):
             return torch.load(stream, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         refused = "weights_only" in str(exc) or "Weights only" in str(exc)
@@ -147,24 +113,6 @@ def _load_data(stream: io.BufferedReader, window: _Window, trusted: bool, path: 
                 from None
     window.seek(0)
     return torch.load(io.BufferedReader(window, READ_BUFFER), map_location="cpu", weights_only=False)
-
-
-@functools.cache
-def _skip_data_loads() -> bool:
-    """Whether this torch can ``torch.load`` under ``skip_data`` (leaving tensors' bytes unread): newer ones can;
-    those that have ``skip_data`` for saving only raise inside it, and those before it have none."""
-    skip = getattr(torch.serialization, "skip_data", None)
-    if skip is None:
-        return False
-    buffer = io.BytesIO()
-    torch.save({"x": torch.zeros(1)}, buffer)
-    buffer.seek(0)
-    try:
-        with skip():
-            torch.load(buffer, map_location="cpu", weights_only=True)
-    except RuntimeError:
-        return False
-    return True
 
 
 def _sha256(f: BinaryIO, length: int) -> str:
@@ -329,7 +277,7 @@ def read_checkpoint(path: Path, tensors: bool = True, trusted: bool = False) -> 
     """
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
-    skip = torch.serialization.skip_data if _skip_data_loads() else None  # else every byte is read
+    skip = torch.serialization.skip_data if skip_data_loads() else None  # else every byte is read
     with path.open("rb") as f, (contextlib.nullcontext() if tensors or skip is None else skip()):
         length, checked = _payload_length(path, f)
         window = _Window(f, length)
