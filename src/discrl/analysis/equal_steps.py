@@ -107,9 +107,9 @@ def resolve(groups: Mapping[Key, list[Path]], at_steps: AtSteps) -> tuple[dict[K
     # the rows of runs stopped short of their schedule (the report's own rows) do not set the cut where a
     # row of its task and schedule reached it: they are shown whole beside the others, cut at the same steps
     reached = {sets[key] for key in groups if not is_stopped_short(key[1])}
-    setting = {key: runs for key, runs in groups.items() if sets[key] not in reached or not is_stopped_short(key[1])}
-    fewest_of = _common_steps(setting, {key: evals[key] for key in setting}, sets)
-    fewest = {key: fewest_of[next(k for k in setting if sets[k] == sets[key])] for key in groups}
+    setting = [key for key in groups if sets[key] not in reached or not is_stopped_short(key[1])]
+    per_comparison, _ = common({key: evals[key] for key in setting}, sets)
+    fewest = {key: per_comparison[sets[key]] for key in groups}
     for key, runs in groups.items():
         for run, (steps, _) in zip(runs, evals[key]):
             if steps[0] > fewest[key]:
