@@ -8,7 +8,7 @@
 #
 # CAMPAIGN (default ~/campaign) holds the run folders, outside the work tree so that they survive a
 # fresh checkout; DISCRL (default `discrl`) is the command, e.g. a venv of its own pinned to one commit;
-# STAGES (default "1 6 2 4 5 7 10 11 12 8 9") the items to run, in that order (items 2 and 3 are one stage, "2"; item 6 is
+# STAGES (default "1 6 2 4 5 7 10 11 12 13 8 9") the items to run, in that order (items 2 and 3 are one stage, "2"; item 6 is
 # the second seed of item 5's raw-actions comparison, which decides how to read item 2's DISC run). A sweep
 # whose every run has a finished committed copy (COMMITTED, default this checkout's docs/results/campaign,
 # in COMMITTED/<the sweep's folder name>/runs/) is not run again, so on a new machine, whose run folders are
@@ -22,7 +22,7 @@ DISCRL=${DISCRL:-discrl}
 COMMITTED=${COMMITTED:-$(dirname "$0")/../docs/results/campaign}
 RESUME=${RESUME:-$(dirname "$0")/../checkpoints/campaign}
 export OMP_NUM_THREADS=1
-STAGES=${STAGES:-1 6 2 4 5 7 10 11 12 8 9}
+STAGES=${STAGES:-1 6 2 4 5 7 10 11 12 13 8 9}
 mkdir -p "$C"
 
 pids=()
@@ -171,14 +171,18 @@ item6() {
   ablation ppo_rawactions clip_actions=false 0 ppo
   together
 }
-# 7-9. Three seeds everywhere: seeds 1 and 2 of DISC and PPO at the paper's budgets, in order of
-# priority: the 10M-step tasks first (Humanoid-v5, the headline, before HumanoidStandup-v5), into the folder that
-# holds their seed 0 so that the report pools them; then the BipedalWalkers; then seed 2 of the three tasks that
-# have seeds 0 and 1 elsewhere (docs/results/runs, docs/results/cheetah, campaign/ant). One sweep a stage, so that
-# a run starts as another frees a core.
+# 7-9 and 13. Three seeds everywhere: seeds 1 and 2 of DISC and PPO at the paper's budgets, in order of
+# priority: the 10M-step tasks first, Humanoid-v5 (the headline, item 7) then HumanoidStandup-v5 (item 13), into
+# the folder that holds their seed 0 so that the report pools them; then the BipedalWalkers; then seed 2 of the
+# three tasks that have seeds 0 and 1 elsewhere (docs/results/runs, docs/results/cheetah, campaign/ant). One sweep
+# a stage, so that a run starts as another frees a core. Items 10-12 (bf16, Table 2, tuning; about 15 hours on
+# two cores) come between Humanoid and HumanoidStandup, whose four runs take about 30.
 item7() {
-  # shellcheck disable=SC2086
-  sweep --algo disc ppo --env Humanoid-v5 HumanoidStandup-v5 --seeds 1 2 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
+  sweep --algo disc ppo --env Humanoid-v5 --seeds 1 2 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
+  together
+}
+item13() {
+  sweep --algo disc ppo --env HumanoidStandup-v5 --seeds 1 2 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
   together
 }
 item8() {
@@ -241,7 +245,7 @@ item12() {
   together
 }
 for item in $STAGES; do
-  declare -F "item$item" > /dev/null || { echo "STAGES: $item is not one of 1 2 4 5 6 7 8 9 10 11 12" >&2; exit 2; }
+  declare -F "item$item" > /dev/null || { echo "STAGES: $item is not one of 1 2 4 5 6 7 8 9 10 11 12 13" >&2; exit 2; }
 done
 for item in $STAGES; do "item$item"; done
 if [ ${#failed[@]} -gt 0 ]; then  # the later stages ran; running the script again retries what failed

@@ -238,3 +238,21 @@ def test_campaign_sh_puts_a_tune_s_study_back_from_resume_and_leaves_one_it_has(
     (c / "tune_hopper" / "tune.db").write_bytes(b"the study here, further on")
     _run("campaign.sh", tmp_path, **env)
     assert (c / "tune_hopper" / "tune.db").read_bytes() == b"the study here, further on"
+
+
+def test_campaign_sh_default_order_puts_items_10_to_12_between_humanoid_and_humanoidstandup_seeds(
+        tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "STAGES"}
+    out = subprocess.run(["bash", str(EXPERIMENTS / "campaign.sh")], capture_output=True, text=True, timeout=120,
+                         check=True, env={**env, "CAMPAIGN": str(tmp_path / "c"), "COMMITTED": str(tmp_path / "none"),
+                                          "DISCRL": str(_fake_discrl(tmp_path))}).stdout
+    lines = [line for line in out.splitlines() if line.startswith("SWEEP")]
+
+    def first(*parts: str) -> int:
+        return next(i for i, line in enumerate(lines) if all(p in line for p in parts))
+
+    humanoid = first("--algo disc ppo --env Humanoid-v5 --seeds 1 2")
+    standup = first("--algo disc ppo --env HumanoidStandup-v5 --seeds 1 2")
+    assert "HumanoidStandup" not in lines[humanoid] and lines[standup].endswith("humanoid10m")
+    assert humanoid < first("precision_hopper_fp32") < first("table2_hopper") < first("tuned_hopper") < standup
+    assert standup < first("BipedalWalker-v3", "--seeds 1 2") < first("--seeds 2 --jobs 2", "seed2")
