@@ -13,6 +13,7 @@ import torch
 
 from discrl import SQL, SettingsError, SQLSettings, Trainer
 from discrl.algorithms.sql import reward_scale
+from discrl.math.networks import mlp_per_state, normc_mlp
 from discrl.cli import main
 from discrl.training.checkpoint import read_checkpoint
 from discrl.training.run_folder import RunPaths
@@ -50,6 +51,26 @@ def test_a_bad_setting_is_refused_in_one_line(bad: str, message: str, tmp_path: 
     assert main(["train", "--algo", "sql", "--env", TASK, "--out", str(tmp_path / "x"), "--set", bad]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and key in err
+
+
+def test_mlp_per_state_is_the_network_on_each_state_beside_each_of_its_inputs() -> None:
+    torch.manual_seed(0)
+    net = normc_mlp(5 + 3, 2, 16, 2, "relu")
+    with torch.no_grad():
+        net[0].bias.normal_()  # normc's zero bias would hide a bias added K times or not at all
+    states, inputs = torch.randn(4, 5), torch.randn(4, 6, 3, requires_grad=True)
+    got = mlp_per_state(net, states, inputs)
+    (got * torch.arange(12.0).reshape(6, 2)).sum().backward()
+    grads = [p.grad.clone() for p in net.parameters()] + [inputs.grad.clone()]
+    net.zero_grad()
+    inputs.grad = None
+    for b in range(4):  # one state and one input at a time, concatenated as the network's input
+        for k in range(6):
+            row = net(torch.cat([states[b], inputs[b, k]]))
+            assert torch.allclose(got[b, k], row, atol=1e-6)
+            (row * torch.arange(2.0 * k, 2.0 * k + 2)).sum().backward()
+    for got_grad, want in zip(grads, [p.grad for p in net.parameters()] + [inputs.grad]):
+        assert torch.allclose(got_grad, want, atol=1e-5)
 
 
 def test_a_run_folder_predict_and_load(tmp_path: Path) -> None:

@@ -1,4 +1,4 @@
-"""The networks of the native peers (ACKTR, Trust-PCL): MLPs with the "normc" initialisation of OpenAI
+"""The networks of the native peers (ACKTR, Trust-PCL, SQL): MLPs with the "normc" initialisation of OpenAI
 Baselines and the pcl_rl code, and a Gaussian policy with a state-independent log standard deviation."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from torch import Tensor, nn
 
 from discrl.math.policy import NumpyActor
 
-__all__ = ["normc_mlp", "GaussianPolicy", "gaussian_log_prob", "gaussian_kl"]
+__all__ = ["normc_mlp", "mlp_per_state", "GaussianPolicy", "gaussian_log_prob", "gaussian_kl"]
 
 ACTIVATIONS = {"tanh": nn.Tanh, "elu": nn.ELU, "relu": nn.ReLU}
 
@@ -31,6 +31,20 @@ def normc_mlp(in_dim: int, out_dim: int, hidden: int, layers: int, activation: s
         if i < len(dims) - 2:
             modules.append(ACTIVATIONS[activation]())
     return nn.Sequential(*modules)
+
+
+def mlp_per_state(net: nn.Sequential, states: Tensor, inputs: Tensor) -> Tensor:
+    """``net(cat([states[:, None].expand(-1, K, -1), inputs], -1))`` for ``inputs`` ``[B, K, d]``, with the first
+    layer's state half ``W_s s + b`` computed once per state and broadcast over the ``K`` inputs, not ``K`` times:
+    SQL's networks take 16 actions or latents per state, and on Humanoid-v5 (348 of 365 inputs) that half is
+    most of their work. ``net`` starts with an ``nn.Linear`` over ``states``' and ``inputs``' widths."""
+    first, width = net[0], states.shape[-1]
+    assert isinstance(first, nn.Linear) and first.in_features == width + inputs.shape[-1]
+    h = nn.functional.linear(states, first.weight[:, :width], first.bias)[:, None] + nn.functional.linear(
+        inputs, first.weight[:, width:])
+    for layer in list(net)[1:]:
+        h = layer(h)
+    return h
 
 
 def gaussian_log_prob(actions: Tensor, mean: Tensor, log_std: Tensor) -> Tensor:

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from discrl.algorithms.sql import SQLSettings, reward_scale
-from discrl.math.networks import normc_mlp
+from discrl.math.networks import mlp_per_state, normc_mlp
 from discrl.math.normalization import normalize_array
 from discrl.math.svgd import adaptive_isotropic_gaussian_kernel, soft_value, squash_correction, svgd_direction
 from discrl.peers.native import NativeTrainer
@@ -105,13 +105,16 @@ class SQL(NativeTrainer):
         self.updates = 0
         self.scale = reward_scale(s.reward_scale, self.env_id)
 
-    def _q(self, net: nn.Module, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        return net(torch.cat([obs, actions], dim=-1)).squeeze(-1)
+    def _q(self, net: nn.Sequential, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``Q(s, a)`` for ``obs`` ``[B, o]`` and ``actions`` ``[B, d]``, or ``[B, K, d]`` (``K`` per state)."""
+        if actions.dim() == 2:
+            return net(torch.cat([obs, actions], dim=-1)).squeeze(-1)
+        return mlp_per_state(net, obs, actions).squeeze(-1)
 
     def _actions(self, obs: torch.Tensor, particles: int) -> torch.Tensor:
         """``particles`` actions ``tanh(f(s, xi))`` per state ``[B, particles, d]``."""
         latent = torch.randn(obs.shape[0], particles, self.act_dim, device=obs.device)
-        return torch.tanh(self.sampler(torch.cat([obs[:, None].expand(-1, particles, -1), latent], dim=-1)))
+        return torch.tanh(mlp_per_state(self.sampler, obs, latent))
 
     def _train_row(self) -> tuple[dict[str, float], list[float]]:
         s, returns, stats = self.settings, [], []
@@ -151,7 +154,7 @@ class SQL(NativeTrainer):
                                         for a in (self.replay.actions, self.replay.rewards, self.replay.terminated))
         with torch.no_grad():  # eq. (10): M uniform actions, the same for every state of the batch
             uniform = (torch.rand(1, s.value_particles, d, device=self.device) * 2 - 1).expand(len(idx), -1, -1)
-            q_next = self._q(self.target_qf, nxt[:, None].expand(-1, s.value_particles, -1), uniform)
+            q_next = self._q(self.target_qf, nxt, uniform)
             target = self.scale * rewards + (~terminated).float() * s.gamma * soft_value(q_next, d)
         q = self._q(self.qf, obs, actions)
         q_loss = 0.5 * ((target - q) ** 2).mean()  # eq. (11)
@@ -159,7 +162,7 @@ class SQL(NativeTrainer):
         n_fixed = s.kernel_particles - int(s.kernel_particles * s.kernel_update_ratio)
         fixed = particles[:, :n_fixed].detach().requires_grad_(True)
         updated = particles[:, n_fixed:]
-        log_p = self._q(self.qf, obs[:, None].expand(-1, n_fixed, -1), fixed) + squash_correction(fixed)
+        log_p = self._q(self.qf, obs, fixed) + squash_correction(fixed)
         (grad_log_p,) = torch.autograd.grad(log_p.sum(), fixed)
         kappa, kappa_grad = adaptive_isotropic_gaussian_kernel(fixed.detach(), updated.detach())
         phi = svgd_direction(grad_log_p, kappa, kappa_grad)
