@@ -1,4 +1,4 @@
-"""Training speed of DISC, PPO and the SB3 peers under the paper's protocol, one run at a time.
+"""Training speed of DISC, PPO and the Table 2 peers under the paper's protocol, one run at a time.
 
     python -m bench.peers [--envs Hopper-v5 Humanoid-v5] [--rows 3] [--out docs]
 
@@ -22,11 +22,16 @@ from typing import Any
 
 from bench.harness import command_line, fmt, git_commit, machine_info, machine_line, now, table, write_report
 from discrl.algorithms import settings_class
+from discrl.analysis.runs import PAPER_TABLE2, TABLE2_COLUMNS, paper_column
 from discrl.training.envs import PAPER_TASKS
 
 ALGOS = ("disc", "ppo", "sb3-ppo", "sb3-trpo", "sb3-sac", "sb3-td3", "sb3-ddpg", "acktr", "trust-pcl", "sql")
 OFF_POLICY_WARMUP = 10_240  # the zoo's learning_starts (10,000), rounded up to whole rows
 ROW = 2048
+# The measured task whose rate stands in for each Table 2 task that is not measured: the small-bodied tasks
+# Hopper's, the large ones Humanoid's (Ant-v5's 105 observations lie between Hopper's 11 and Humanoid's 348).
+GRID_PROXY = {"Hopper-v5": "Hopper-v5", "Walker2d-v5": "Hopper-v5", "HalfCheetah-v5": "Hopper-v5",
+              "Ant-v5": "Humanoid-v5", "Humanoid-v5": "Humanoid-v5", "HumanoidStandup-v5": "Humanoid-v5"}
 
 
 def row_steps(algo: str) -> int:
@@ -57,6 +62,31 @@ def cpu_hours(rate: float, env_id: str) -> float:
     return PAPER_TASKS.get(env_id, 1_000_000) / rate / 3600
 
 
+def grid_cost(rates: dict[tuple[str, str], float], seeds: int = 1) -> list[str]:
+    """What Table 2's grid (its eight columns, six tasks at the paper's budgets, ``seeds`` seeds) costs at
+    ``rates`` (steps per second by algorithm and task; a task not measured takes its ``GRID_PROXY``'s rate):
+    a table of each column's CPU-hours and longest run, then the whole grid's CPU-hours, its wall time on
+    this machine's two cores, one run per core, and on a cluster with a core per run, where the wall time
+    is the longest run's: a sweep cannot split a run."""
+    rows, total, longest, columns = [], 0.0, 0.0, 0
+    for column in TABLE2_COLUMNS:
+        algo = next((a for a, _ in rates if paper_column(settings_class(a).label) == column), None)
+        runs = {env: PAPER_TASKS[env] / 3600 / rate for env in PAPER_TABLE2
+                if algo is not None and (rate := rates.get((algo, env)) or rates.get((algo, GRID_PROXY[env])))}
+        if len(runs) < len(PAPER_TABLE2):
+            rows.append([column, algo or "", "not measured on Hopper-v5 and Humanoid-v5", ""])
+            continue
+        hours, worst = seeds * sum(runs.values()), max(runs, key=runs.__getitem__)
+        total, longest, columns = total + hours, max(longest, runs[worst]), columns + 1
+        rows.append([column, algo, fmt(hours, 1), f"{fmt(runs[worst], 1)} ({worst})"])
+    n_runs = seeds * columns * len(PAPER_TABLE2)
+    grid = "The grid" if columns == len(TABLE2_COLUMNS) else f"The {columns} columns measured"
+    return [*table(["Table 2 column", "algorithm", f"CPU-hours, {seeds} seed(s)", "longest run, hours"], rows),
+            f"{grid} ({n_runs} runs, {seeds} seed(s)): {fmt(total, 0)} CPU-hours; on two cores at least "
+            f"{fmt(max(total / 2, longest) / 24, 1)} days; through `discrl sweep --backend ray` on a cluster with "
+            f"{n_runs} free cores, the longest run's {fmt(longest, 0)} hours ({fmt(longest / 24, 1)} days)."]
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", nargs="+", default=["Hopper-v5", "Humanoid-v5"])
@@ -72,7 +102,7 @@ def main(argv: list[str] | None = None) -> None:
     rows = [[key.split()[0], key.split()[1], fmt(r["steps_per_second"]), fmt(1e6 / r["steps_per_second"] / 60, 1),
              fmt(cpu_hours(r["steps_per_second"], key.split()[1]), 1)] for key, r in results.items()]
     markdown = [
-        "# Training speed of DISC, PPO and the SB3 peers (the paper's protocol)", "",
+        "# Training speed of DISC, PPO and the Table 2 peers (the paper's protocol)", "",
         f"{now()}; `{command_line('bench.peers', argv)}`; {machine_line(info)}; commit {git_commit()}.",
         "One run at a time, one torch thread, evaluation of 10 episodes every 2,048 steps in the background;",
         f"the rate over {args.rows} rows of 2,048 steps (ACKTR: 2,500) after the first row (SAC, TD3, DDPG: after",
@@ -80,6 +110,13 @@ def main(argv: list[str] | None = None) -> None:
         "this rate, which for the peers holds only while their episodes stay as short as early in training.", "",
         *table(["algorithm", "task", "steps/s", "min per 1M steps", "CPU-hours at the paper's budget"], rows),
     ]
+    rates = {tuple(key.split()): r["steps_per_second"] for key, r in results.items()}
+    if set(GRID_PROXY.values()) <= {env for _, env in rates}:
+        markdown += ["", "## What Table 2's whole grid costs at these rates", "",
+                     "Each task at the paper's budget (1M steps Hopper and Walker2d, 3M HalfCheetah and Ant, 10M",
+                     "Humanoid and HumanoidStandup) at the rate measured on it, or else at Hopper-v5's (Walker2d,",
+                     "HalfCheetah) or Humanoid-v5's (Ant, HumanoidStandup): an estimate where a task was not measured.",
+                     "", *grid_cost(rates), "", "With the paper's five seeds: " + grid_cost(rates, seeds=5)[-1]]
     md, js = write_report(Path(args.out), "peers_speed", markdown, {"machine": info, "results": results})
     print(f"wrote {md} and {js}")
 

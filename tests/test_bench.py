@@ -126,3 +126,23 @@ def test_peers_times_a_run_past_its_warm_up_and_writes_its_table(tmp_path: Path)
     assert results["acktr Pendulum-v1"]["steps"] == 2 * 2500  # a row is ACKTR's batch of 2,500 steps
     table = (tmp_path / "peers_speed.md").read_text()
     assert "| ppo | Pendulum-v1 |" in table and "| acktr | Pendulum-v1 |" in table
+
+
+def test_the_table_2_grid_costs_each_task_at_its_budget_at_the_rate_of_the_task_or_its_stand_in() -> None:
+    from bench.peers import grid_cost
+
+    algos = {"DISC": "disc", "DDPG": "sb3-ddpg", "TRPO": "sb3-trpo", "ACKTR": "acktr", "Trust-PCL": "trust-pcl",
+             "SQL": "sql", "TD3": "sb3-td3", "SAC": "sb3-sac"}
+    rates = {(a, env): rate for a in algos.values() for env, rate in (("Hopper-v5", 100.0), ("Humanoid-v5", 50.0))}
+    rates[("disc", "Ant-v5")] = 1e9  # measured on the task itself: its own rate, not Humanoid-v5's
+    lines = grid_cost(rates)
+    small, large = (1 + 1 + 3) * 1e6 / 100 / 3600, (3 + 10 + 10) * 1e6 / 50 / 3600  # Hopper's tasks, Humanoid's
+    sac = next(line for line in lines if line.startswith("| SAC |")).split(" | ")
+    assert float(sac[2]) == pytest.approx(small + large, abs=0.05) and sac[3].startswith("55.6 (Humanoid-v5)")
+    disc = next(line for line in lines if line.startswith("| DISC |")).split(" | ")
+    assert float(disc[2].replace(",", "")) == pytest.approx(small + large - 3e6 / 50 / 3600, abs=0.05)
+    assert lines[-1].startswith("The grid (48 runs, 1 seed(s))") and "cluster with 48 free cores" in lines[-1]
+    del rates[("sql", "Humanoid-v5")]
+    lines = grid_cost(rates, seeds=5)
+    assert "| SQL | sql | not measured on Hopper-v5 and Humanoid-v5 |" in "\n".join(lines)
+    assert lines[-1].startswith("The 7 columns measured (210 runs, 5 seed(s))")
