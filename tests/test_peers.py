@@ -288,20 +288,28 @@ def test_a_memory_optimised_replay_buffer_keeps_its_last_next_observation_throug
 
 
 @pytest.mark.parametrize("algo", ["sb3-ppo", "sb3-sac"])
-def test_a_peer_evaluates_in_process_after_learning_from_a_seed_and_on_film(algo: str, tmp_path: Path) -> None:
+def test_a_peer_evaluates_in_process_after_learning_from_a_seed_and_on_film(algo: str, tmp_path: Path,
+                                                                           monkeypatch) -> None:  # noqa: ANN001
     """After ``learn`` SB3's PPO keeps its last distribution, whose tensors deepcopy refused: the frozen
-    policy leaves it behind. A seed and filming work for the peers as for ours."""
+    policy leaves it behind. A seed and filming work for the peers as for ours. SB3's logger leaves no
+    folder in the temporary directory, and the losses are still read."""
+    import tempfile
+
     from discrl.algorithms import settings_class, trainer_class
+
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
 
     hyperparams = {"n_steps": 64} if algo == "sb3-ppo" else {"learning_starts": 10}
     settings = settings_class(algo)(n_steps=64, eval_episodes=2, eval_max_steps=400, eval_async=False,
                                     hyperparams={**hyperparams, "policy_kwargs": {"net_arch": [32, 32]}})
     model = trainer_class(algo)("Pendulum-v1", settings=settings)
     model.learn(128)
+    assert list((tmp_path / "tmp").glob("SB3-*")) == [] and any(k.endswith("loss") for k in model._losses)
     count = model.evaluations.count
     plain = model.evaluate(2, seed=5)
-    assert model.evaluate(2, seed=5, video_folder=tmp_path) == plain and model.evaluations.count == count
-    assert sorted(p.name for p in tmp_path.iterdir()) == [f"{algo}_Pendulum-v1_s0_step128-episode-{i}.mp4"
+    assert model.evaluate(2, seed=5, video_folder=tmp_path / "film") == plain and model.evaluations.count == count
+    assert sorted(p.name for p in (tmp_path / "film").iterdir()) == [f"{algo}_Pendulum-v1_s0_step128-episode-{i}.mp4"
                                                          for i in (0, 1)]
     assert model.predict(np.zeros(3, np.float32), deterministic=True)[0].shape == (1,)
     with pytest.raises(ValueError, match=r"NaN or inf in entries \[2\]"):  # as our predict, not a NaN action

@@ -190,10 +190,16 @@ class PeerTrainer(Loadable, ObservedLoop):
         if "policy_kwargs" in hp:
             hp["policy_kwargs"] = _policy_kwargs(hp["policy_kwargs"])
         try:
-            return sb3_class("MlpPolicy", venv, seed=s.seed, device=s.device, verbose=0, **hp)
+            model = sb3_class("MlpPolicy", venv, seed=s.seed, device=s.device, verbose=0, **hp)
         except (TypeError, ValueError, AssertionError) as exc:
             venv.close()
             raise SettingsError(f"{s.algo}: {type(exc).__name__}: {exc}") from None
+        # a logger that only collects the losses (read after each row): SB3's own would make an empty folder
+        # in the temporary directory at every learn, one per run and resume, never removed
+        from stable_baselines3.common.logger import Logger
+
+        model.set_logger(Logger(folder=None, output_formats=[]))
+        return model
 
     def _vec_normalize(self) -> Any:
         from stable_baselines3.common.vec_env import VecNormalize
