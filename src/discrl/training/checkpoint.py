@@ -102,7 +102,7 @@ def _load_data(stream: io.BufferedReader, window: _Window, trusted: bool, path: 
     """``torch.load`` of a file's payload with nothing but data built; a file that holds more is refused, or,
     when ``trusted``, read again with pickle's full powers (a file of formats 1-3 or of another program)."""
     try:
-        with SAFE_GLOBALS_LOCK, torch.serialization.safe_globals(numpy_globals()):
+        with SAFE_GLOBALS_LOCK, torch.serialization.safe_globals(list(numpy_globals())):
             return torch.load(stream, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         refused = "weights_only" in str(exc) or "Weights only" in str(exc)

@@ -26,10 +26,11 @@ def _alias(function: Any, module: str) -> Any:
     return alias
 
 
-def numpy_globals() -> list[Any]:
+@functools.cache
+def numpy_globals() -> tuple[Any, ...]:
     """What ``torch.load(weights_only=True)`` needs, beyond tensors, to build NumPy arrays and their types:
     the array, its dtype and dtype classes, and the function pickle rebuilds an array with (which makes an
-    empty array and fills it from bytes)."""
+    empty array and fills it from bytes). Built once per process: the same NumPy answers every read."""
     import numpy as np
 
     # the functions this NumPy's own pickles name (numpy.core.multiarray's before 2, numpy._core.multiarray's from
@@ -43,7 +44,7 @@ def numpy_globals() -> list[Any]:
     dtypes = getattr(np, "dtypes", None)  # NumPy 1.25+: a class per dtype
     if dtypes is not None:
         found += [getattr(dtypes, name) for name in dir(dtypes) if name.endswith("DType")]
-    return found
+    return tuple(found)
 
 
 # torch's list of allowed globals is one for the process, and ``safe_globals`` puts the previous list back on
