@@ -207,7 +207,8 @@ item10() {
 }
 
 # 11. Table 2's Hopper-v5 row at the paper's 1M steps (seed 0): discrl's ACKTR and Trust-PCL, the SB3 peers; then
-# ACKTR and Trust-PCL on Humanoid-v5 at 300k beside the other peers; SQL (about 80 ms a step here) last.
+# ACKTR and Trust-PCL on Humanoid-v5 at 300k beside the other peers; SQL (76 steps/s on Hopper-v5, 57 on
+# Humanoid-v5 here) last.
 item11() {
   sweep --algo acktr trust-pcl sb3-trpo sb3-td3 sb3-ddpg sb3-sac --env Hopper-v5 --seeds 0 --jobs 2 \
     --out "$C/table2_hopper"

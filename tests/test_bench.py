@@ -142,7 +142,20 @@ def test_the_table_2_grid_costs_each_task_at_its_budget_at_the_rate_of_the_task_
     disc = next(line for line in lines if line.startswith("| DISC |")).split(" | ")
     assert float(disc[2].replace(",", "")) == pytest.approx(small + large - 3e6 / 50 / 3600, abs=0.05)
     assert lines[-1].startswith("The grid (48 runs, 1 seed(s))") and "cluster with 48 free cores" in lines[-1]
+    whole = grid_cost(rates, whole={("sb3-sac", "Humanoid-v5"): 100.0})  # a whole run's hours win over the rate
+    sac = next(line for line in whole if line.startswith("| SAC |")).split(" | ")
+    assert float(sac[2]) == pytest.approx(small + large - 10e6 / 50 / 3600 + 100, abs=0.05)
+    assert sac[3] == "100.0 (Humanoid-v5)" and sac[4] == "Humanoid |" and "longest run's 100 hours" in whole[-1]
     del rates[("sql", "Humanoid-v5")]
     lines = grid_cost(rates, seeds=5)
     assert "| SQL | sql | not measured on Hopper-v5 and Humanoid-v5 |" in "\n".join(lines)
     assert lines[-1].startswith("The 7 columns measured (210 runs, 5 seed(s))")
+
+
+def test_the_grid_takes_whole_runs_only_at_the_paper_s_budget_with_its_settings() -> None:
+    from bench.peers import committed_hours
+
+    hours = committed_hours(Path(__file__).resolve().parents[1] / "docs" / "results")
+    assert 0.1 < hours[("disc", "Hopper-v5")] < 1  # 1M steps at 936 and 1,028 steps/s
+    assert hours[("disc", "Humanoid-v5")] > 5  # 10M steps; not the ablations stopped at 2M, nor the 1M schedule
+    assert ("sb3-sac", "Hopper-v5") not in hours  # its committed run has a 300k schedule
