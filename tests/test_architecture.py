@@ -190,12 +190,14 @@ def test_the_readme_layout_names_every_folder_and_architecture_md_every_module()
     assert not unnamed, f"docs/architecture.md does not name {unnamed}"
 
 
-def test_the_command_line_and_the_report_load_without_torch() -> None:
-    """``discrl --help``, ``table``, ``plot`` and ``report`` answer without the second that torch takes to import."""
+def test_the_command_line_the_report_and_the_background_evaluator_load_without_torch() -> None:
+    """``discrl --help``, ``table``, ``plot`` and ``report`` answer without the second that torch takes to import,
+    and the background evaluator's process (``training.background``) starts without it."""
     import subprocess
     import sys
 
-    code = ("import sys, discrl.cli, discrl.analysis.report, discrl.analysis.plotting, discrl.sweeps.status; "
+    code = ("import sys, discrl.cli, discrl.analysis.report, discrl.analysis.plotting, discrl.sweeps.status, "
+            "discrl.cli.main, discrl.training.background; "
             "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))")
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert loaded.strip() == "[]", loaded

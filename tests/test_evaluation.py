@@ -6,6 +6,7 @@ import functools
 import os
 import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -34,6 +35,8 @@ def test_background_matches_foreground_and_survives_a_dead_child(tiny) -> None:
     bg.submit(1, policy, 11)
     got = bg.collect(block=True)
     assert got == [(1, expected[0])]
+    if sys.platform.startswith("linux"):  # the child evaluated without loading torch: its policies are NumPy
+        assert "libtorch" not in Path(f"/proc/{bg._process.pid}/maps").read_text()
     bg._process.terminate()  # the child dies: the remaining jobs run in the foreground
     bg._process.join()
     with pytest.warns(RuntimeWarning, match="foreground"):

@@ -8,7 +8,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from discrl.math.policy import NumpyActor
+from discrl.math.numpy_actor import NumpyActor
 
 __all__ = ["normc_mlp", "mlp_per_state", "GaussianPolicy", "gaussian_log_prob", "gaussian_kl"]
 

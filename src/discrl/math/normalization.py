@@ -3,16 +3,21 @@
 Statistics are updated on every environment step; the replay store keeps raw
 values, and the trainer re-normalises the whole store with today's statistics
 once per iteration, as the reference code did.
+
+torch is imported by the methods that take tensors, not by the module: the background evaluator's process
+normalises NumPy arrays only (``normalize_array``) and starts without torch, about a second sooner and
+some 200 MB smaller.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 from gymnasium.wrappers.utils import RunningMeanStd
-from torch import Tensor
+
+if TYPE_CHECKING:
+    from torch import Tensor
 
 __all__ = ["ObservationNormalizer", "RewardScaler", "normalize_array"]
 
@@ -71,6 +76,8 @@ class ObservationNormalizer:
         return normalize_array(obs, *self.scale(), self.clip)
 
     def normalize_torch(self, obs: Tensor) -> Tensor:
+        import torch
+
         mean, inv_std = self.scale()
         mean_t = torch.as_tensor(mean, device=obs.device)
         inv_t = torch.as_tensor(inv_std, device=obs.device)
@@ -78,6 +85,8 @@ class ObservationNormalizer:
 
     def normalize_into(self, obs: Tensor, out: Tensor) -> Tensor:
         """``normalize_torch(obs)`` written into ``out`` (a view of the replay table), without temporaries."""
+        import torch
+
         mean, inv_std = self.scale()
         torch.sub(obs, torch.as_tensor(mean, device=out.device), out=out)
         out.mul_(torch.as_tensor(inv_std, device=out.device))
@@ -117,6 +126,8 @@ class RewardScaler:
     def scale_torch(self, rewards: Tensor) -> Tensor:
         if not self.enabled:
             return rewards
+        import torch
+
         return torch.clamp(rewards * self.inv_std(), -self.clip, self.clip)
 
     def state_dict(self) -> dict[str, Any]:

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 from torch import Tensor, nn
+
+from discrl.math.numpy_actor import NumpyActor
 
 __all__ = ["ActorCritic", "NumpyActor", "mlp"]
 
@@ -49,22 +50,3 @@ class ActorCritic(nn.Module):
         weights = [m.weight.detach().cpu().numpy().T.copy() for m in linears]
         biases = [m.bias.detach().cpu().numpy().copy() for m in linears]
         return NumpyActor(weights, biases, self.log_std.detach().cpu().numpy().copy())
-
-
-class NumpyActor:
-    """The mean network as NumPy matrix products: one observation costs a few microseconds."""
-
-    def __init__(self, weights: list[np.ndarray], biases: list[np.ndarray], log_std: np.ndarray) -> None:
-        self.weights = weights
-        self.biases = biases
-        self.log_std = log_std.astype(np.float32)
-        self.std = np.exp(self.log_std)
-
-    def mean(self, obs: np.ndarray) -> np.ndarray:
-        h = obs
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            h = h @ w + b
-            if i < last:
-                h = np.tanh(h)
-        return h

@@ -20,7 +20,7 @@ from discrl.algorithms.acktr import ACKTRSettings
 from discrl.math.estimators import gae
 from discrl.math.kfac import KFAC
 from discrl.math.networks import GaussianPolicy, gaussian_kl, normc_mlp
-from discrl.math.policy import NumpyActor
+from discrl.math.numpy_actor import NumpyActor
 from discrl.math.replay import Batch
 from discrl.peers.native import NativeTrainer
 

@@ -24,7 +24,7 @@ import torch
 from discrl.algorithms.native import NativeSettings
 from discrl.common.config import SettingsError
 from discrl.math.normalization import ObservationNormalizer, RewardScaler
-from discrl.math.policy import NumpyActor
+from discrl.math.numpy_actor import NumpyActor
 from discrl.math.replay import Batch
 from discrl.training.background import Evaluations
 from discrl.training.callbacks import CallbackLike

@@ -19,8 +19,8 @@ import torch
 
 from discrl.algorithms.trust_pcl import TrustPCLSettings
 from discrl.math.networks import GaussianPolicy, normc_mlp
+from discrl.math.numpy_actor import NumpyActor
 from discrl.math.path_consistency import best_relative_entropy_coef, path_consistency, pcl_loss
-from discrl.math.policy import NumpyActor
 from discrl.math.replay import Batch
 from discrl.peers.native import NativeTrainer
 from discrl.training.update import adam

@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from discrl.math.normalization import normalize_array
-from discrl.math.policy import NumpyActor
+from discrl.math.numpy_actor import NumpyActor
 from discrl.training.env_state import unsaveable_reason
 from discrl.training.envs import EnvError, EnvFailure, make_env, registration
 

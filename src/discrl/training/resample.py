@@ -25,7 +25,7 @@ import torch
 
 from discrl.algorithms.sb3 import PEERS
 from discrl.math.normalization import ObservationNormalizer, RewardScaler
-from discrl.math.policy import NumpyActor
+from discrl.math.numpy_actor import NumpyActor
 from discrl.math.replay import Batch
 from discrl.training.checkpoint import read_checkpoint, write_checkpoint
 from discrl.training.rollout import Rollout, collect

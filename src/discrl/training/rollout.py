@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from discrl.math.normalization import ObservationNormalizer, RewardScaler
-from discrl.math.policy import NumpyActor
+from discrl.math.numpy_actor import NumpyActor
 from discrl.math.replay import Batch
 from discrl.training.envs import EnvFailure
 from discrl.training.samplers import EnvColumns, EnvPoolColumns
