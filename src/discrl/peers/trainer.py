@@ -131,6 +131,14 @@ class _Protocol:
         return Protocol()
 
 
+
+def _collecting_logger() -> Any:
+    """An SB3 logger that only collects the values the rows read (the losses): SB3's default one makes an empty
+    folder in the temporary directory at every ``learn``, one per run and resume, never removed."""
+    from stable_baselines3.common.logger import Logger
+
+    return Logger(folder=None, output_formats=[])
+
 class PeerTrainer(Loadable, ObservedLoop):
     """An SB3 peer as a discrl trainer: ``learn``, ``predict``, ``evaluate``, ``save``, ``load``."""
 
@@ -194,11 +202,7 @@ class PeerTrainer(Loadable, ObservedLoop):
         except (TypeError, ValueError, AssertionError) as exc:
             venv.close()
             raise SettingsError(f"{s.algo}: {type(exc).__name__}: {exc}") from None
-        # a logger that only collects the losses (read after each row): SB3's own would make an empty folder
-        # in the temporary directory at every learn, one per run and resume, never removed
-        from stable_baselines3.common.logger import Logger
-
-        model.set_logger(Logger(folder=None, output_formats=[]))
+        model.set_logger(_collecting_logger())
         return model
 
     def _vec_normalize(self) -> Any:
@@ -316,6 +320,7 @@ class PeerTrainer(Loadable, ObservedLoop):
                 venv = norm
             self.model = type(self.settings).sb3().load(io.BytesIO(state["sb3_model"]), env=venv,
                                                         device=self.settings.device)
+            self.model.set_logger(_collecting_logger())
         else:
             self.model = self._build(venv)
             load_sb3_state(self.model, state["sb3"])
