@@ -714,3 +714,23 @@ def test_the_warning_of_a_seed_run_again_points_outside_runs_py(tmp_path: Path) 
     with pytest.warns(UserWarning, match="2 runs of it") as caught:
         group_by_settings(runs)
     assert [Path(w.filename) == Path(runs_module.__file__) for w in caught] == [False]
+
+
+def test_table_2_says_where_each_peer_wins_over_the_columns_that_ran_here_beside_the_paper() -> None:
+    from discrl.analysis.table2 import winners_markdown
+
+    def row(env: str, label: str, score: float, paper: bool = True) -> dict:
+        return {"env": env, "algorithm": label, "max_average_return": score, "paper": paper}
+
+    assert winners_markdown([row("Hopper-v5", "DISC", 3500.0)]).startswith("No task has DISC and a peer")
+    rows = [row("Hopper-v5", "DISC", 3000.0), row("Hopper-v5", "SAC (SB3)", 3400.0),
+            row("Hopper-v5", "ACKTR (discrl)", 1000.0), row("Walker2d-v5", "DISC", 4700.0),
+            row("Walker2d-v5", "SAC (SB3)", 4000.0), row("Walker2d-v5", "TD3 (SB3)", 9999.0, paper=False),
+            row("Ant-v5", "SAC (SB3)", 5000.0)]  # Ant has no DISC run: not ranked
+    text = winners_markdown(rows)
+    assert "- **Hopper-v5**: ours SAC 3,400 > DISC 3,000 > ACKTR 1,000; the paper's DISC 3,570 > SAC 3,323 > " \
+           "ACKTR 3,004" in text
+    assert "- **Walker2d-v5**: ours DISC 4,700 > SAC 4,000;" in text and "TD3" not in text  # not the paper's settings
+    assert "Ant-v5" not in text
+    assert "- SAC beats DISC on 1 of 2 task(s) here (Hopper-v5), on 0 in the paper." in text
+    assert "- ACKTR beats DISC on 0 of 1 task(s) here, on 0 in the paper." in text

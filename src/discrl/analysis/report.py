@@ -57,6 +57,7 @@ from discrl.analysis.statistics import (
     full_window_average,
     max_average_return_interval,
 )
+from discrl.analysis.table2 import winners_markdown
 from discrl.training.envs import PAPER_TASKS
 
 __all__ = ["GroupSummary", "summarize_group", "summarize_runs", "table1_markdown", "write_report",
@@ -334,7 +335,7 @@ def write_report(runs: list[Path], out: Path, at_steps: AtSteps = None, page: Pa
               "that reached its budget (evaluation every k-th iteration allowed: a sparser grid of the same "
               "curve).\n\n")
     (out / "table1_paper_layout.md").write_text(layout + paper_layout(rows, TABLE1_COLUMNS, PAPER_TABLE1) + "\n")
-    table2 = layout + paper_layout(rows, TABLE2_COLUMNS, PAPER_TABLE2) + (
+    table2 = layout + paper_layout(rows, TABLE2_COLUMNS, PAPER_TABLE2) + "\n\n" + winners_markdown(rows) + (
         "\n\nDDPG, TRPO, TD3 and SAC run through Stable-Baselines3 and sb3-contrib (`--algo sb3-*`); ACKTR, "
         "Trust-PCL and SQL in discrl's own PyTorch (`--algo acktr`, `trust-pcl`, `sql`).\n")
     (out / "table2_paper_layout.md").write_text(table2)
