@@ -1,12 +1,14 @@
 """Training speed of DISC, PPO and the Table 2 peers under the paper's protocol, one run at a time.
 
-    python -m bench.peers [--envs Hopper-v5 Humanoid-v5] [--rows 3] [--out docs]
+    python -m bench.peers [--envs Hopper-v5 Humanoid-v5] [--algos ...] [--rows 3] [--out docs]
+    python -m bench.peers --from-json docs/peers_speed_amd_epyc.json --out /tmp/grid   # recost, no measuring
 
 Each algorithm trains through ``discrl train`` (one torch thread, evaluation in the background as in
 every run) past its warm-up (the zoo's 10,000 random steps for SAC, TD3 and DDPG, one row for the
 others), then ``--rows`` more rows of 2,048 steps (ACKTR's are 2,500); the rate is those rows' steps over
 their wall time in metrics.csv. Run it with nothing else on the machine: figures taken beside other runs are not
-the machine's. Writes OUT/peers_speed.md and .json, with the CPU-hours each budget of the paper costs.
+the machine's. Writes OUT/peers_speed.md and .json, with the CPU-hours each budget of the paper costs and,
+with Hopper-v5 and Humanoid-v5 measured, what Table 2's whole grid costs (``grid_cost``).
 """
 
 from __future__ import annotations
