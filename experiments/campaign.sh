@@ -175,8 +175,8 @@ item6() {
 # priority: the 10M-step tasks first, Humanoid-v5 (the headline, item 7) then HumanoidStandup-v5 (item 13), into
 # the folder that holds their seed 0 so that the report pools them; then the BipedalWalkers; then seed 2 of the
 # three tasks that have seeds 0 and 1 elsewhere (docs/results/runs, docs/results/cheetah, campaign/ant). One sweep
-# a stage, so that a run starts as another frees a core. Items 10-12 (bf16, Table 2, tuning; about 15 hours on
-# two cores) come between Humanoid and HumanoidStandup, whose four runs take about 30.
+# a stage, so that a run starts as another frees a core. Items 10-12 (bf16, Table 2, tuning; about 17 hours on
+# two cores) come between Humanoid and HumanoidStandup, whose four runs take about 15 (30 CPU-hours).
 item7() {
   sweep --algo disc ppo --env Humanoid-v5 --seeds 1 2 --jobs 2 "${TEN_M[@]}" --out "$C/humanoid10m"
   together
@@ -206,17 +206,15 @@ item10() {
   together
 }
 
-# 11. Table 2's Hopper-v5 row at the paper's 1M steps (seed 0): discrl's ACKTR and Trust-PCL, the SB3 peers; then
-# ACKTR and Trust-PCL on Humanoid-v5 at 300k beside the other peers; SQL (76 steps/s on Hopper-v5, 57 on
-# Humanoid-v5 here) last.
+# 11. Table 2's Hopper-v5 row at the paper's 1M steps (seed 0): discrl's ACKTR and Trust-PCL and the SB3 peers, the
+# short runs first (ACKTR, Trust-PCL and TRPO take under an hour), then the four off-policy ones (TD3, DDPG and SAC
+# about 4-5 hours each here, SQL 3.7): one sweep, so that a core that frees takes the next run; then ACKTR,
+# Trust-PCL and SQL on Humanoid-v5 at 300k beside the other peers.
 item11() {
-  sweep --algo acktr trust-pcl sb3-trpo sb3-td3 sb3-ddpg sb3-sac --env Hopper-v5 --seeds 0 --jobs 2 \
+  sweep --algo acktr trust-pcl sb3-trpo sb3-td3 sb3-ddpg sb3-sac sql --env Hopper-v5 --seeds 0 --jobs 2 \
     --out "$C/table2_hopper"
   together
-  sweep --algo acktr trust-pcl --env Humanoid-v5 --seeds 0 --jobs 2 --timesteps 300000 --out "$C/peers_humanoid300k"
-  together
-  sweep --algo sql --env Hopper-v5 --seeds 0 --jobs 1 --out "$C/table2_hopper_sql"
-  sweep --algo sql --env Humanoid-v5 --seeds 0 --jobs 1 --timesteps 300000 --out "$C/peers_humanoid300k_sql"
+  sweep --algo acktr trust-pcl sql --env Humanoid-v5 --seeds 0 --jobs 2 --timesteps 300000 --out "$C/peers_humanoid300k"
   together
 }
 

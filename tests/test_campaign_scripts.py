@@ -206,7 +206,7 @@ def test_campaign_sh_items_10_to_12_compare_precisions_fill_table_2s_hopper_row_
     c = tmp_path / "c"
     lines = _run("campaign.sh", tmp_path, CAMPAIGN=str(c), STAGES="10 11 12", COMMITTED=str(tmp_path / "none"),
                  DISCRL=str(_fake_discrl(tmp_path)))
-    assert len(lines) == 10
+    assert len(lines) == 8
     hopper = lines[:2]
     assert all("--algo disc --env Hopper-v5 --seeds 0 1 2 --jobs 1" in line for line in hopper)
     assert hopper[0].endswith(f"--out {c / 'precision_hopper_fp32'}") and "precision=bf16" not in hopper[0]
@@ -215,10 +215,10 @@ def test_campaign_sh_items_10_to_12_compare_precisions_fill_table_2s_hopper_row_
         assert "--env Humanoid-v5 --seeds 0 --jobs 1 --timesteps 10000000 --set eval_interval=5 --stop-after 2000000" \
             in line
     assert "precision=bf16" not in lines[2] and "--set precision=bf16" in lines[3]
-    assert "--algo acktr trust-pcl sb3-trpo sb3-td3 sb3-ddpg sb3-sac --env Hopper-v5 --seeds 0 --jobs 2" in lines[4]
-    assert "--algo acktr trust-pcl --env Humanoid-v5 --seeds 0 --jobs 2 --timesteps 300000" in lines[5]
-    assert "--algo sql --env Hopper-v5" in lines[6] and "--algo sql --env Humanoid-v5" in lines[7]
-    tune = lines[8]
+    assert "--algo acktr trust-pcl sb3-trpo sb3-td3 sb3-ddpg sb3-sac sql --env Hopper-v5 --seeds 0 --jobs 2" \
+        in lines[4]  # the short runs first, then the off-policy ones, in one sweep
+    assert "--algo acktr trust-pcl sql --env Humanoid-v5 --seeds 0 --jobs 2 --timesteps 300000" in lines[5]
+    tune = lines[6]
     assert tune.startswith("SWEEP tune --threads 1 --algo disc --env Hopper-v5 --timesteps 200000")
     assert "--param j_targ=0.0005:0.01:log --param clip_eps=0.1:0.6 --trials 16" in tune
     assert tune.endswith(f"--out {c / 'tune_hopper'}")
