@@ -31,7 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 # where each module lies, under src/discrl/
 FOLDERS = {"estimators": "math", "objectives": "math", "checkpoint": "training", "locks": "common",
            "manifest": "sweeps", "resample": "training", "runs": "analysis", "statistics": "analysis",
-           "aggregate": "analysis"}
+           "aggregate": "analysis", "data_only": "training"}
 
 # module (src/discrl/FOLDER/NAME.py) -> the test files that check it
 MODULES: dict[str, list[str]] = {
@@ -79,6 +79,17 @@ MODULES: dict[str, list[str]] = {
                        "a_write_over_a_previous_that_is_the_same_file_leaves_no_temporary_link",
                        "on_windows_a_rename_refused_while_a_reader_has_the_file_open_is_tried_again",
                        "a_format_1_checkpoint_from_commit_a590bfd_loads_and_says_it_cannot_resume_exactly"))],
+    # what torch.load may build beyond tensors, and the skip_data probe: its own file, and the reads of those
+    # tests that open NumPy arrays under either NumPy's names or leave tensors' bytes unread
+    "data_only": ["tests/test_data_only.py",
+                  *(f"tests/test_opening_files.py::test_{name}" for name in (
+                      "reads_in_threads_at_once_all_see_numpy_allowed",
+                      "arrays_load_on_a_numpy_without_numpy_core_under_its_new_name",
+                      "a_checkpoint_written_under_the_other_numpy_opens_without_trust",
+                      "a_format_3_file_s_simulators_are_migrated_to_arrays_when_trusted")),
+                  *(f"tests/test_reliability.py::test_{name}" for name in (
+                      "the_sweep_reads_a_checkpoint_s_counters_without_its_tensors_bytes",
+                      "on_a_torch_without_skip_data_a_read_without_tensors_reads_them_all"))],
     "locks": ["tests/test_locks.py", "tests/test_status.py"],
     "manifest": ["tests/test_manifest.py"],
     "resample": ["tests/test_resample.py",

@@ -373,6 +373,8 @@ def test_the_sweep_reads_a_checkpoint_s_counters_without_its_tensors_bytes(tmp_p
 
     path = tmp_path / "latest.pt"
     write_checkpoint({"num_timesteps": 4096, "replay": torch.ones(2_000_000)}, path)  # 8 MB of tensor
+    # the probe asked anew of this torch (not its answer cached at this file's import): its yes decides the read
+    monkeypatch.setattr(checkpoint, "skip_data_loads", data_only.skip_data_loads.__wrapped__)
     read_through_torch = []
     real = checkpoint._Window.readinto
     monkeypatch.setattr(checkpoint._Window, "readinto",

@@ -26,11 +26,11 @@ def _alias(function: Any, module: str) -> Any:
     return alias
 
 
-@functools.cache
-def numpy_globals() -> tuple[Any, ...]:
+def _numpy_globals() -> tuple[Any, ...]:
     """What ``torch.load(weights_only=True)`` needs, beyond tensors, to build NumPy arrays and their types:
     the array, its dtype and dtype classes, and the function pickle rebuilds an array with (which makes an
-    empty array and fills it from bytes). Built once per process: the same NumPy answers every read."""
+    empty array and fills it from bytes). ``numpy_globals`` caches it, built once per process: the same
+    NumPy answers every read."""
     import numpy as np
 
     # the functions this NumPy's own pickles name (numpy.core.multiarray's before 2, numpy._core.multiarray's from
@@ -47,15 +47,20 @@ def numpy_globals() -> tuple[Any, ...]:
     return tuple(found)
 
 
+# cached as functions of their own, not under ``@functools.cache``: mutation testing (bench/mutation.py) changes
+# only undecorated functions; ``numpy_globals.__wrapped__`` and ``skip_data_loads.__wrapped__`` ask anew
+numpy_globals = functools.cache(_numpy_globals)
+
+
 # torch's list of allowed globals is one for the process, and ``safe_globals`` puts the previous list back on
 # leaving: two threads reading at once (a sweep's) would take NumPy off each other's list in the middle of a read
 SAFE_GLOBALS_LOCK = threading.Lock()
 
 
-@functools.cache
-def skip_data_loads() -> bool:
+def _skip_data_loads() -> bool:
     """Whether this torch can ``torch.load`` under ``skip_data`` (leaving tensors' bytes unread): newer ones can;
-    those that have ``skip_data`` for saving only raise inside it, and those before it have none."""
+    those that have ``skip_data`` for saving only raise inside it, and those before it have none.
+    ``skip_data_loads`` caches it, asked once per process."""
     skip = getattr(torch.serialization, "skip_data", None)
     if skip is None:
         return False
@@ -68,3 +73,6 @@ def skip_data_loads() -> bool:
     except RuntimeError:
         return False
     return True
+
+
+skip_data_loads = functools.cache(_skip_data_loads)
