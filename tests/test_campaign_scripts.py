@@ -198,8 +198,8 @@ def test_campaign_sh_stopped_by_sigterm_exits_143_and_still_names_a_sweep_that_f
     out, _ = script.communicate(timeout=60)
     assert script.returncode == 143, out
     failed = [line for line in out.splitlines() if "sweep failed" in line]
-    assert len(failed) == 1 and "(exit 3)" in failed[0] and "batch_eps=0.2" in failed[0]  # not the stopped one
-    assert "campaign stopped; run it again to go on (1 failed sweep(s) before the stop" in out
+    assert len(failed) == 1 and "(exit 3)" in failed[0] and "batch_eps=0.2" in failed[0], out  # not the stopped one
+    assert "campaign stopped; run it again to go on (1 failed sweep(s) before the stop" in out, out
 
 
 def test_campaign_sh_items_10_to_12_compare_precisions_fill_table_2s_hopper_row_and_tune(tmp_path: Path) -> None:
