@@ -103,6 +103,8 @@ together() {  # wait for this stage's sweeps, noting those that failed; stop the
     wait "$pid"; code=$?
     while kill -0 "$pid" 2>/dev/null; do wait "$pid"; code=$?; done  # a trapped signal interrupts wait: wait again
     if [ "$code" != 0 ] && { [ "$stopping" = 0 ] || [ "$code" -le 128 ]; }; then  # 128 + N: stopped by the signal
+      # bash 5.2 sometimes answers -1 for a job that ended while a trap ran (under load): its status is lost
+      [ "$code" -lt 0 ] && code="status lost"
       echo "$(date -u +%FT%TZ) sweep failed (exit $code): ${sweeps[$pid]}"
       failed+=("${sweeps[$pid]}")
     fi

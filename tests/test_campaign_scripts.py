@@ -198,7 +198,9 @@ def test_campaign_sh_stopped_by_sigterm_exits_143_and_still_names_a_sweep_that_f
     out, _ = script.communicate(timeout=60)
     assert script.returncode == 143, out
     failed = [line for line in out.splitlines() if "sweep failed" in line]
-    assert len(failed) == 1 and "(exit 3)" in failed[0] and "batch_eps=0.2" in failed[0], out  # not the stopped one
+    assert len(failed) == 1 and "batch_eps=0.2" in failed[0], out  # the failed sweep, not the stopped one
+    # its code, or, where bash 5.2 lost the status of a job that ended while the stop's trap ran, that it was lost
+    assert "(exit 3)" in failed[0] or "(exit status lost)" in failed[0], out
     assert "campaign stopped; run it again to go on (1 failed sweep(s) before the stop" in out, out
 
 
