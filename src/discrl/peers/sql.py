@@ -21,7 +21,7 @@ from torch import nn
 
 from discrl.algorithms.sql import SQLSettings, reward_scale
 from discrl.math.networks import mlp_per_state, normc_mlp
-from discrl.math.normalization import normalize_array
+from discrl.math.numpy_actor import FrozenSampler
 from discrl.math.svgd import adaptive_isotropic_gaussian_kernel, soft_value, squash_correction, svgd_direction
 from discrl.peers.native import NativeTrainer
 from discrl.training.envs import EnvFailure
@@ -62,28 +62,6 @@ class TransitionReplay:
             rows = np.asarray(state[k])
             getattr(self, k)[: len(rows)] = rows
         self.pos, self.full = int(state["pos"]), bool(state["full"])
-
-
-class FrozenSampler:
-    """The sampling network's NumPy copy at ``xi = 0``, on the frozen observation statistics; picklable."""
-
-    def __init__(self, net: nn.Sequential, low: np.ndarray, high: np.ndarray, mean: np.ndarray,
-                 inv_std: np.ndarray, clip: float) -> None:
-        linears = [m for m in net if isinstance(m, nn.Linear)]
-        self.weights = [m.weight.detach().cpu().numpy().T.copy() for m in linears]
-        self.biases = [m.bias.detach().cpu().numpy().copy() for m in linears]
-        self.low, self.high, self.mean, self.inv_std, self.clip = low, high, mean, inv_std, clip
-
-    def squashed(self, obs: np.ndarray, latent: np.ndarray) -> np.ndarray:
-        h = np.concatenate([normalize_array(obs, self.mean, self.inv_std, self.clip), latent], axis=-1)
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            h = h @ w + b
-            h = np.maximum(h, 0.0) if i < len(self.weights) - 1 else np.tanh(h)
-        return h
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        a = self.squashed(obs, np.zeros((*obs.shape[:-1], len(self.low)), np.float32))
-        return self.low + (a + 1.0) * 0.5 * (self.high - self.low)
 
 
 class SQL(NativeTrainer):
@@ -179,7 +157,10 @@ class SQL(NativeTrainer):
 
     def _frozen_policy(self) -> FrozenSampler:
         mean, inv_std = self.obs_norm.scale()
-        return FrozenSampler(self.sampler, *self._bounds, mean, inv_std, self.obs_norm.clip)
+        linears = [m for m in self.sampler if isinstance(m, nn.Linear)]
+        return FrozenSampler([m.weight.detach().cpu().numpy().T.copy() for m in linears],
+                             [m.bias.detach().cpu().numpy().copy() for m in linears], *self._bounds, mean, inv_std,
+                             self.obs_norm.clip)
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: np.ndarray | None = None,
                 deterministic: bool = False) -> tuple[np.ndarray, Any]:
