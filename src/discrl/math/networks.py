@@ -9,6 +9,7 @@ import torch
 from torch import Tensor, nn
 
 from discrl.math.numpy_actor import NumpyActor
+from discrl.math.policy import numpy_layers
 
 __all__ = ["normc_mlp", "mlp_per_state", "GaussianPolicy", "gaussian_log_prob", "gaussian_kl"]
 
@@ -78,7 +79,4 @@ class GaussianPolicy(nn.Module):
 
     def numpy_actor(self) -> NumpyActor:
         """A NumPy copy of the mean network and the log std, which samples and evaluates (DISC's ``collect``)."""
-        linears = [m for m in self.mean_net if isinstance(m, nn.Linear)]
-        return NumpyActor([m.weight.detach().cpu().numpy().T.copy() for m in linears],
-                          [m.bias.detach().cpu().numpy().copy() for m in linears],
-                          self.log_std.detach().cpu().numpy().copy())
+        return NumpyActor(*numpy_layers(self.mean_net), self.log_std.detach().cpu().numpy().copy())

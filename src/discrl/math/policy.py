@@ -4,12 +4,20 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
 from discrl.math.numpy_actor import NumpyActor
 
-__all__ = ["ActorCritic", "NumpyActor", "mlp"]
+__all__ = ["ActorCritic", "NumpyActor", "mlp", "numpy_layers"]
+
+
+def numpy_layers(net: nn.Sequential) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The linear layers of ``net`` as NumPy copies: each weight transposed (``h @ w + b``) and each bias."""
+    linears = [m for m in net if isinstance(m, nn.Linear)]
+    return ([m.weight.detach().cpu().numpy().T.copy() for m in linears],
+            [m.bias.detach().cpu().numpy().copy() for m in linears])
 
 
 def mlp(in_dim: int, out_dim: int, hidden: int, layers: int, out_gain: float) -> nn.Sequential:
@@ -46,7 +54,4 @@ class ActorCritic(nn.Module):
 
     def numpy_actor(self) -> NumpyActor:
         """A frozen NumPy copy of the mean network, for sampling without torch overhead."""
-        linears = [m for m in self.mean_net if isinstance(m, nn.Linear)]
-        weights = [m.weight.detach().cpu().numpy().T.copy() for m in linears]
-        biases = [m.bias.detach().cpu().numpy().copy() for m in linears]
-        return NumpyActor(weights, biases, self.log_std.detach().cpu().numpy().copy())
+        return NumpyActor(*numpy_layers(self.mean_net), self.log_std.detach().cpu().numpy().copy())

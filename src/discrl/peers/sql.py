@@ -22,6 +22,7 @@ from torch import nn
 from discrl.algorithms.sql import SQLSettings, reward_scale
 from discrl.math.networks import mlp_per_state, normc_mlp
 from discrl.math.numpy_actor import FrozenSampler
+from discrl.math.policy import numpy_layers
 from discrl.math.svgd import adaptive_isotropic_gaussian_kernel, soft_value, squash_correction, svgd_direction
 from discrl.peers.native import NativeTrainer
 from discrl.training.envs import EnvFailure
@@ -157,10 +158,7 @@ class SQL(NativeTrainer):
 
     def _frozen_policy(self) -> FrozenSampler:
         mean, inv_std = self.obs_norm.scale()
-        linears = [m for m in self.sampler if isinstance(m, nn.Linear)]
-        return FrozenSampler([m.weight.detach().cpu().numpy().T.copy() for m in linears],
-                             [m.bias.detach().cpu().numpy().copy() for m in linears], *self._bounds, mean, inv_std,
-                             self.obs_norm.clip)
+        return FrozenSampler(*numpy_layers(self.sampler), *self._bounds, mean, inv_std, self.obs_norm.clip)
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: np.ndarray | None = None,
                 deterministic: bool = False) -> tuple[np.ndarray, Any]:
