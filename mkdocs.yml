@@ -108,6 +108,7 @@ nav:
       - Benchmarks: benchmarks.md
       - Peers' speed: peers_speed.md
       - Checkpoint I/O: checkpoint_io.md
+      - "Packing an off-policy peer": peer_packing.md
       - Evaluation share: eval_share.md
       - The SB3 peers: peers.md
       - "Peers in discrl's PyTorch: ACKTR": algorithms/acktr.md

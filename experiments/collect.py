@@ -12,13 +12,14 @@ Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/result
   trajectory from its first batch on, and the line says from which step the two differ. Such a
   committed copy is not lost when the rerun passes it: it moves to ``NAME_earlier/runs/RUN`` beside
   its folder (``NAME_earlier2`` if that is taken), so the figures quoted from it stay reproducible.
-- A live campaign run (a finished one too) is also packed (``discrl pack``: its CSVs and latest.pt without the replay
-  store's samples, which a resume samples again) into ``RESUME/NAME/RUN`` (default ``checkpoints/campaign``
-  in this checkout), whether or not its rows replaced the committed copy: that folder is where it stands,
-  and experiments/campaign.sh puts a run back from it when the run's own folder is gone or behind, so a new
-  machine loses no more than the steps since the stop. A finished run stays packed, so that on a new machine
-  the sweep that holds it counts it done instead of training it again from nothing; a run that cannot pack yet
-  (a discrl before the sampling log) keeps its earlier packed copy, if any.
+- A live campaign run (a finished one too; a peer's but SQL's) is also packed (``discrl pack``: its CSVs and
+  latest.pt without the replay store's samples, which a resume samples again; an off-policy peer's replay buffer
+  as the actions that filled it) into ``RESUME/NAME/RUN`` (default ``checkpoints/campaign`` in this checkout),
+  whether or not its rows replaced the committed copy: that folder is where it stands, and experiments/campaign.sh
+  puts a run back from it when the run's own folder is gone or behind, so a new machine loses no more than the
+  steps since the stop. A finished run stays packed, so that on a new machine the sweep that holds it counts it
+  done instead of training it again from nothing; a run that cannot pack yet (a discrl before the sampling log)
+  keeps its earlier packed copy, if any.
 - A ``discrl tune`` folder (``CAMPAIGN/NAME`` with a ``tune.json`` or ``tune.db``) goes to ``DOCS/tune/NAME``: what
   the tune hands back (``trials.md``, ``trials.csv``, ``tune.json``, ``best.toml``, ``figures/``) and each trial's
   small files under ``trials/``, for ``discrl plot`` and ``status``; its SQLite study is copied to
@@ -42,11 +43,11 @@ from pathlib import Path
 
 from make_results import RUN_FILES, draw
 
-from discrl.algorithms.sb3 import PEERS
 from discrl.analysis.plotting import plot_runs
 from discrl.analysis.report import write_report
 from discrl.analysis.runs import find_runs, run_label
 from discrl.common.config import differing_settings
+from discrl.peers.packing import pack_checkpoint
 from discrl.training.checkpoint import CheckpointError, read_checkpoint
 from discrl.training.resample import PackError, pack_run_folder
 from discrl.training.run_folder import TIMING_COLUMNS, RunPaths, last_step, read_rows
@@ -124,17 +125,16 @@ def _checkpoint_step(path: Path) -> int:
 def pack_into(run: Path, dest: Path) -> str | None:
     """``dest``: the live run packed (``discrl pack``), so that a new machine goes on from it (experiments/
     campaign.sh restores it), unless ``dest`` has got as far (a rerun from nothing, or a run not yet at its first
-    checkpoint, leaves it); none for a peer's. A finished run stays packed too: restored on a new machine, its
-    checkpoint at the target tells the sweep it is done, where a missing folder would start it over from nothing.
+    checkpoint, leaves it); a peer's by its own rule (``discrl.peers.packing``). A finished run stays packed too:
+    restored on a new machine, its checkpoint at the target tells the sweep it is done, where a missing folder
+    would start it over from nothing.
     The line to say, if any."""
-    config = json.loads(RunPaths(run).config.read_text())
-    if config.get("algo") in PEERS:
-        return None
     mine, kept = _checkpoint_step(RunPaths(run).latest), _checkpoint_step(RunPaths(dest).latest)
     if kept >= mine:
         return f"kept    {dest} (step {kept:,}; {run}'s latest.pt is at {max(mine, 0):,})" if kept >= 0 else None
     try:
-        state, size = pack_run_folder(run, dest, trusted=True)  # our own runs; the pack is data only
+        # our own runs (trusted); the pack is data only
+        state, size = pack_run_folder(run, dest, trusted=True, packer=pack_checkpoint)
     except (PackError, CheckpointError) as exc:  # nothing written: dest, if any, stays whole as it was
         return f"not packed {run}: {exc}"
     return f"packed  {run} -> {dest} (step {state['num_timesteps']:,}, {size / 2**20:.1f} MiB)"

@@ -9,6 +9,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from discrl.algorithms import ALGORITHMS, settings_class
 from discrl.cli.common import (
@@ -293,6 +294,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_pack(args: argparse.Namespace) -> int:
+    from discrl.peers.packing import pack_checkpoint
     from discrl.training.checkpoint import CheckpointError
     from discrl.training.resample import PackError, pack_run_folder
 
@@ -301,16 +303,28 @@ def cmd_pack(args: argparse.Namespace) -> int:
         raise UsageError(f"{run}: no {RunPaths(run).latest.relative_to(run)} to pack (a discrl run folder has one "
                          f"while it can go on)")
     try:
-        state, size = pack_run_folder(run, out, trusted=args.trust)
+        state, size = pack_run_folder(run, out, trusted=args.trust, packer=pack_checkpoint)
     except (PackError, CheckpointError) as exc:
         raise UsageError(f"{run}: cannot pack: {exc}") from None
     except OSError as exc:
         raise UsageError(f"{out}: {exc.strerror or exc}") from None
-    stored = len(state["replay_digests"])
     print(f"{run} at step {state['num_timesteps']:,} packed into {out} ({size / 2**20:.1f} MiB, "
-          f"{RunPaths(run).latest.stat().st_size / 2**20:.1f} MiB unpacked): `discrl train --resume {out}` samples "
-          f"its {stored} stored batch{'es' if stored != 1 else ''} again and goes on")
+          f"{RunPaths(run).latest.stat().st_size / 2**20:.1f} MiB unpacked): `discrl train --resume {out}` "
+          f"{_what_a_resume_does(state)}")
     return 0
+
+
+def _what_a_resume_does(state: dict[str, Any]) -> str:
+    """What ``discrl train --resume`` does with a packed checkpoint, by its algorithm."""
+    if "replay_digests" in state:
+        stored = len(state["replay_digests"])
+        return f"samples its {stored} stored batch{'es' if stored != 1 else ''} again and goes on"
+    replay = state.get("replay_buffer")
+    if isinstance(replay, dict) and replay.get("log") is not None:
+        rows = int(replay["buffer_size"]) if replay["full"] else int(replay["pos"])
+        return (f"steps the environments again with the {rows:,} logged actions to rebuild its replay "
+                f"buffer, and goes on")
+    return "goes on (nothing was left out)"
 
 
 def add_pack_parser(sub: argparse._SubParsersAction) -> None:
@@ -321,7 +335,10 @@ def add_pack_parser(sub: argparse._SubParsersAction) -> None:
                     "policies that sampled them kept, with a digest of each batch. `discrl train --resume OUT` (or a "
                     "sweep over OUT) samples the store again and checks it against the digests: the run goes on "
                     "bit-identical on a machine with the same CPU kernels, and says so where it cannot. For runs of "
-                    "DISC, PPO and PPO-AMBER on tasks whose simulator can be saved (MuJoCo's).")
+                    "DISC, PPO and PPO-AMBER on tasks whose simulator can be saved (MuJoCo's). An off-policy SB3 "
+                    "peer's (SAC, TD3, DDPG) replay buffer is kept as the actions that filled it, and rebuilt by "
+                    "stepping the environments again; on-policy peers' checkpoints are copied as they are; "
+                    "Trust-PCL's and SQL's do not pack.")
     pack.add_argument("run", metavar="RUN")
     pack.add_argument("out", metavar="OUT")
     pack.add_argument("--trust", action="store_true",

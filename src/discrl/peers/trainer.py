@@ -24,6 +24,7 @@ import numpy as np
 
 from discrl.algorithms.sb3 import ZOO_KEYS, PeerSettings, zoo_hyperparams
 from discrl.common.config import SettingsError
+from discrl.peers.sb3_replay import ActionLog, is_packed_buffer, pack_buffer, rebuild
 from discrl.peers.sb3_state import (
     load_replay_state,
     load_sb3_state,
@@ -40,7 +41,7 @@ from discrl.training.envs import check_task, make_env
 from discrl.training.evaluation import refuse_non_finite_observation
 from discrl.training.loading import Loadable
 from discrl.training.observers import ObservedLoop, Observer
-from discrl.training.resample import pack
+from discrl.training.resample import PackError
 from discrl.training.run_folder import environment_versions
 
 __all__ = ["PeerTrainer", "FrozenSB3Policy", "PEER_COLUMNS"]
@@ -165,16 +166,20 @@ class PeerTrainer(Loadable, ObservedLoop):
         self._losses: dict[str, Any] = {}
         self._next_row = self._row_clock = self._row_step = 0
         self._episodes_lost = False
+        self._action_log: ActionLog | None = None  # an off-policy model's: what its replay buffer was filled with
         self.model = self._build()
 
     # ------------------------------------------------------------------ the SB3 model
     def _venv(self, steps: int = 0) -> Any:
         """SB3's environments; seeded anew after ``steps`` (a resume), so that they do not replay the start."""
+        return self._venv_seeded(self.settings.seed + steps)
+
+    def _venv_seeded(self, seed: int) -> Any:
         from stable_baselines3.common.env_util import make_vec_env
 
         s = self.settings
         return make_vec_env(lambda: make_env(self.env_id, s.env_kwargs), n_envs=int(self.hyperparams.get("n_envs", 1)),
-                            seed=s.seed + steps)
+                            seed=seed)
 
     def _build(self, venv: Any = None) -> Any:
         """The SB3 model with the zoo's hyperparameters (and VecNormalize if the zoo normalises)."""
@@ -203,7 +208,12 @@ class PeerTrainer(Loadable, ObservedLoop):
             venv.close()
             raise SettingsError(f"{s.algo}: {type(exc).__name__}: {exc}") from None
         model.set_logger(_collecting_logger())
+        self._log_actions(model)
         return model
+
+    def _log_actions(self, model: Any) -> None:
+        """Log what fills an off-policy model's replay buffer (``sb3_replay``), for a pack."""
+        self._action_log = ActionLog(model.replay_buffer, self.settings.seed) if self.settings.off_policy else None
 
     def _vec_normalize(self) -> Any:
         from stable_baselines3.common.vec_env import VecNormalize
@@ -301,7 +311,9 @@ class PeerTrainer(Loadable, ObservedLoop):
         """The model as data, no pickle: SB3's parameters (``get_parameters``: the networks' and optimisers'
         state dicts), its other tensors (SAC's entropy coefficient), its counters and action noise, and
         VecNormalize's statistics; ``load_state_dict`` puts them into a model built anew from the settings."""
-        replay = replay_state(self.model.replay_buffer) if include_replay and self.settings.off_policy else None
+        replay = None
+        if include_replay and self._action_log is not None:
+            replay = {**replay_state(self.model.replay_buffer), "log": self._action_log.state_dict()}
         norm = self._vec_normalize()
         return {"algo": self.settings.algo, "env_id": self.env_id, "settings": self.settings.to_dict(),
                 "sb3": sb3_state(self.model), "vec_normalize": vec_normalize_state(norm) if norm else None,
@@ -321,14 +333,14 @@ class PeerTrainer(Loadable, ObservedLoop):
             self.model = type(self.settings).sb3().load(io.BytesIO(state["sb3_model"]), env=venv,
                                                         device=self.settings.device)
             self.model.set_logger(_collecting_logger())
+            self._log_actions(self.model)
         else:
             self.model = self._build(venv)
             load_sb3_state(self.model, state["sb3"])
             if state["vec_normalize"] is not None:
                 load_vec_normalize_state(self._vec_normalize(), state["vec_normalize"])
         self.model.set_random_seed(self.settings.seed + int(state["num_timesteps"]))  # load re-seeded from the start
-        if state["replay_buffer"] is not None:
-            load_replay_state(self.model.replay_buffer, state["replay_buffer"])
+        self._load_replay(state["replay_buffer"], int(state["num_timesteps"]))
         self.iteration, self.num_timesteps = int(state["iteration"]), int(state["num_timesteps"])
         self.target_timesteps = int(state["target_timesteps"])
         self.schedule_timesteps = int(state["schedule_timesteps"])
@@ -336,12 +348,36 @@ class PeerTrainer(Loadable, ObservedLoop):
         self._wall_offset = float(state["wall_time"])
         self._episodes_lost = self.num_timesteps > 0  # SB3's environments are not in the checkpoint: said at learn
 
+    def _load_replay(self, replay: dict[str, Any] | None, num_timesteps: int) -> None:
+        """The replay buffer put back (a packed one rebuilt by stepping the environments again), and its log
+        told that the run goes on with fresh episodes."""
+        log = self._action_log
+        if replay is not None and is_packed_buffer(replay):
+            assert log is not None
+            same = rebuild(self.model.replay_buffer, replay, self._venv_seeded, self.model.policy.unscale_action)
+            log.segments = [list(map(int, s)) for s in replay["log"]["segments"]]
+            if not same:
+                warnings.warn(f"the replay buffer rebuilt from the packed actions differs from the one packed "
+                              f"(another CPU's or simulator's floating point): the run goes on with this machine's "
+                              f"{len(replay['log']['actions']):,} transitions for the same actions",
+                              RuntimeWarning, stacklevel=3)
+        elif replay is not None:
+            load_replay_state(self.model.replay_buffer, replay)
+            if log is not None:
+                log.load_state_dict(replay.get("log"))
+        if log is not None:
+            log.start_segment(self.settings.seed + num_timesteps)
+
     def save(self, path: str | Path, include_replay: bool = False, previous: str | Path | None = None,
              packed: bool = False) -> None:
-        """As ``Trainer.save``; ``packed`` raises ``discrl.training.resample.PackError`` (SB3's buffer is no
-        sampling log)."""
+        """As ``Trainer.save``; ``packed``: an off-policy peer's replay buffer as the actions that filled it
+        (``sb3_replay``), rebuilt at ``load``; ``PackError`` where it cannot be."""
         state = self.state_dict(include_replay or packed)
-        write_checkpoint(pack(state) if packed else state, Path(path), Path(previous) if previous else None)
+        if packed and state["replay_buffer"] is not None:
+            state = {**state, "replay_buffer": pack_buffer(state["replay_buffer"])}
+        elif packed and self.settings.off_policy:
+            raise PackError("an off-policy peer without its replay buffer")
+        write_checkpoint(state, Path(path), Path(previous) if previous else None)
 
     def close(self) -> None:
         self.evaluations.close()

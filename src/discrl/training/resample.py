@@ -16,6 +16,7 @@ import hashlib
 import json
 import shutil
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -207,11 +208,13 @@ def _whose(config: Path) -> tuple[Any, ...]:
         raise PackError(f"{config} is not a run's config.json ({type(exc).__name__}: {exc})") from None
 
 
-def pack_run_folder(run: Path, out: Path, trusted: bool = False) -> tuple[dict[str, Any], int]:
+def pack_run_folder(run: Path, out: Path, trusted: bool = False,
+                    packer: Callable[[dict[str, Any]], dict[str, Any]] = pack) -> tuple[dict[str, Any], int]:
     """Copy ``run``'s config.json, metrics.csv and eval.csv (their rows to the checkpoint's) into ``out`` beside
     its latest.pt packed; the checkpoint's dictionary and the packed file's size in bytes. ``discrl train
     --resume OUT`` goes on.
 
+    ``packer`` packs the checkpoint (``discrl.peers.packing.pack_checkpoint`` knows the peers' rules too).
     The packed file is of the current, data-only format: ``trusted`` lets a run of an older discrl, whose
     checkpoint holds pickles, be converted (``read_checkpoint``).
 
@@ -225,7 +228,7 @@ def pack_run_folder(run: Path, out: Path, trusted: bool = False) -> tuple[dict[s
         raise PackError(f"{run} has no {src.config.name}: it is not a run folder")
     if dst.config.is_file() and _whose(dst.config) != _whose(src.config):
         raise PackError(f"{out} holds another run ({dst.config}): give a new folder, or this run's own copy")
-    state = pack(read_checkpoint(src.latest, trusted=trusted))
+    state = packer(read_checkpoint(src.latest, trusted=trusted))
     dst.checkpoints.mkdir(parents=True, exist_ok=True)
     for name in ("config", "metrics", "eval"):
         if getattr(src, name).is_file():
