@@ -12,7 +12,7 @@ Usage: python experiments/collect.py [--campaign ~/campaign] [--docs docs/result
   trajectory from its first batch on, and the line says from which step the two differ. Such a
   committed copy is not lost when the rerun passes it: it moves to ``NAME_earlier/runs/RUN`` beside
   its folder (``NAME_earlier2`` if that is taken), so the figures quoted from it stay reproducible.
-- A live campaign run (a finished one too; a peer's but SQL's) is also packed (``discrl pack``: its CSVs and
+- A live campaign run (a finished one too, a peer's too) is also packed (``discrl pack``: its CSVs and
   latest.pt without the replay store's samples, which a resume samples again; an off-policy peer's replay buffer
   as the actions that filled it) into ``RESUME/NAME/RUN`` (default ``checkpoints/campaign`` in this checkout),
   whether or not its rows replaced the committed copy: that folder is where it stands, and experiments/campaign.sh

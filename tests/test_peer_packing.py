@@ -165,14 +165,13 @@ def test_which_runs_pack_and_how() -> None:
     for algo in ("sb3-ppo", "sb3-trpo", "acktr", "trust-pcl"):  # small as they are: copied whole
         state = {"algo": algo, "replay": {"obs": np.zeros(3)}}
         assert pack_checkpoint(state) is state
-    with pytest.raises(PackError, match="sql's replay buffer does not pack"):
-        pack_checkpoint({"algo": "sql", "replay": {}})
     with pytest.raises(PackError, match="holds no replay buffer"):
         pack_checkpoint({"algo": "sb3-sac", "replay_buffer": None})
+    with pytest.raises(PackError, match="holds no replay"):
+        pack_checkpoint({"algo": "sql", "model": {"replay": None}})
 
 
-def test_the_campaign_packs_a_peer_s_run_and_says_why_not_for_sql(stopped_twice: tuple[str, Path],
-                                                                  tmp_path: Path) -> None:
+def test_the_campaign_packs_a_peer_s_run(stopped_twice: tuple[str, Path], tmp_path: Path) -> None:
     import importlib
     import sys
 
@@ -188,10 +187,54 @@ def test_the_campaign_packs_a_peer_s_run_and_says_why_not_for_sql(stopped_twice:
     assert is_packed_buffer(read_checkpoint(RunPaths(tmp_path / "resume" / run.name).latest)["replay_buffer"])
     assert collect.pack_into(run, tmp_path / "resume" / run.name).startswith("kept")
 
-    sql = tmp_path / "sql"
-    assert main(["train", "--algo", "sql", "--env", "Pendulum-v1", "--timesteps", "128", "--out", str(sql),
-                 "--no-progress", "--set", "n_steps=64", "--set", "eval_episodes=1", "--set", "batch_size=16",
-                 "--set", "learning_starts=32"]) == 0
-    line = collect.pack_into(sql, tmp_path / "resume" / "sql")
-    assert line is not None and "not packed" in line and "sql's replay buffer does not pack" in line, line
-    assert not (tmp_path / "resume" / "sql").exists()
+
+
+SQL_SMALL = ["--set", "n_steps=64", "--set", "eval_episodes=1", "--set", "batch_size=16", "--set", "learning_starts=32",
+             "--set", "hidden_size=16", "--set", "checkpoint_interval=1"]
+
+
+def test_sql_packs_its_replay_as_its_actions_and_a_resume_from_the_pack_goes_on_bit_identical(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from discrl.peers.sql import SQL, pack_replay
+
+    run = tmp_path / "sql"
+    assert main(["train", "--algo", "sql", "--env", "Hopper-v5", "--timesteps", "256", "--stop-after", "128",
+                 "--out", str(run), "--no-progress", *SQL_SMALL]) == 0
+    capsys.readouterr()
+    assert main(["pack", str(run), str(tmp_path / "packed")]) == 0
+    assert "with the 128 stored actions to rebuild its replay" in capsys.readouterr().out
+    whole = read_checkpoint(RunPaths(run).latest)["model"]["replay"]
+    packed = read_checkpoint(RunPaths(tmp_path / "packed").latest)["model"]["replay"]
+    assert set(packed) == {"pos", "full", "segments", "complete", "actions", "digest"}
+    assert packed["segments"] == [[0, 0]]
+    model = SQL.load(tmp_path / "packed")
+    assert model.replay.pos == 128
+    assert all(np.array_equal(a, np.asarray(whole[k])) for k, a in model.replay.arrays().items())
+    again = pack_replay(model.replay.state_dict())  # the rebuilt replay packs again, to the same
+    assert again["digest"] == packed["digest"] and again["segments"] == packed["segments"]
+    model.close()
+
+    for copy in (run, tmp_path / "packed"):
+        assert main(["train", "--resume", str(copy), "--stop-after", "256", "--no-progress"]) == 0
+    columns = ("q_loss", "q_mean", "train_return", "eval_return")
+    rows = []
+    for copy in (run, tmp_path / "packed"):
+        with RunPaths(copy).metrics.open() as f:
+            rows.append([tuple(r[k] for k in columns) for r in csv.DictReader(f)])
+    assert len(rows[0]) == 4 and rows[0] == rows[1]  # the exact resume: the same losses and returns
+
+
+def test_a_sql_replay_that_was_overwritten_or_from_before_the_segments_does_not_pack() -> None:
+    from discrl.peers.sql import TransitionReplay, pack_replay
+
+    replay = TransitionReplay(4, 2, 1)
+    replay.start_segment(0)
+    for _ in range(4):
+        replay.add(np.zeros(2), np.zeros(1), 0.0, np.zeros(2), False)
+    assert pack_replay(replay.state_dict())["digest"]  # just full: every row still the first written
+    replay.add(np.zeros(2), np.zeros(1), 0.0, np.zeros(2), False)
+    with pytest.raises(PackError, match="rows were overwritten"):
+        pack_replay(replay.state_dict())
+    old = {k: v for k, v in TransitionReplay(4, 2, 1).state_dict().items() if k not in ("segments", "complete")}
+    with pytest.raises(PackError, match="without its segments"):
+        pack_replay(old)

@@ -324,6 +324,10 @@ def _what_a_resume_does(state: dict[str, Any]) -> str:
         rows = int(replay["buffer_size"]) if replay["full"] else int(replay["pos"])
         return (f"steps the environments again with the {rows:,} logged actions to rebuild its replay "
                 f"buffer, and goes on")
+    sql = (state.get("model") or {}).get("replay") if state.get("algo") == "sql" else None
+    if isinstance(sql, dict) and "digest" in sql:
+        return (f"steps the environments again with the {len(sql['actions']):,} stored actions to rebuild its "
+                f"replay, and goes on")
     return "goes on (nothing was left out)"
 
 
@@ -336,9 +340,9 @@ def add_pack_parser(sub: argparse._SubParsersAction) -> None:
                     "sweep over OUT) samples the store again and checks it against the digests: the run goes on "
                     "bit-identical on a machine with the same CPU kernels, and says so where it cannot. For runs of "
                     "DISC, PPO and PPO-AMBER on tasks whose simulator can be saved (MuJoCo's). An off-policy SB3 "
-                    "peer's (SAC, TD3, DDPG) replay buffer is kept as the actions that filled it, and rebuilt by "
-                    "stepping the environments again; on-policy peers' checkpoints are copied as they are; "
-                    "Trust-PCL's and SQL's do not pack.")
+                    "peer's (SAC, TD3, DDPG, SQL) replay buffer is kept as the actions that filled it, and rebuilt by "
+                    "stepping the environments again; the on-policy peers' and Trust-PCL's checkpoints are copied "
+                    "as they are.")
     pack.add_argument("run", metavar="RUN")
     pack.add_argument("out", metavar="OUT")
     pack.add_argument("--trust", action="store_true",

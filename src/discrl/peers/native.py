@@ -176,23 +176,32 @@ class NativeTrainer(Loadable, ObservedLoop):
     def _start_envs(self) -> None:
         if self.rollout is not None:
             return
-        s = self.settings
-        env = make_sampler(s.sampler, self.env_id, s.num_envs, s.env_kwargs)
         state, self._rollout_state = self._rollout_state, None
-        seed = s.seed + 104_729 * self.iteration
-        try:
-            self.rollout = Rollout.resume(env, seed, state) if state is not None else Rollout.start(env, seed)
-        except Exception as exc:
-            env.close()
-            raise EnvFailure(f"starting the environments: {type(exc).__name__}: {exc}") from exc
+        seed = self.settings.seed + 104_729 * self.iteration
+        self.rollout = self._rollout(seed, state)
+        if state is None:
+            self._on_episodes_start(seed)
         if state is None and self.num_timesteps:
             self._on_fresh_episodes()
             warnings.warn(f"resuming at step {self.num_timesteps} with fresh episodes, because "
                           f"{self._fresh_episodes_note or 'the checkpoint holds no environment state'}: the run "
                           f"goes on, but not bit-identical to one never interrupted", RuntimeWarning, stacklevel=3)
 
+    def _rollout(self, seed: int, state: dict[str, Any] | None = None) -> Rollout:
+        """The sampler's environments, started from ``seed`` or resumed where ``state`` left them."""
+        s = self.settings
+        env = make_sampler(s.sampler, self.env_id, s.num_envs, s.env_kwargs)
+        try:
+            return Rollout.resume(env, seed, state) if state is not None else Rollout.start(env, seed)
+        except Exception as exc:
+            env.close()
+            raise EnvFailure(f"starting the environments: {type(exc).__name__}: {exc}") from exc
+
     def _on_fresh_episodes(self) -> None:
         """What a subclass cuts where a resumed run starts fresh episodes (a replay buffer's open episode)."""
+
+    def _on_episodes_start(self, seed: int) -> None:
+        """What a subclass notes where the environments start from ``seed`` (SQL's replay, for a pack)."""
 
     # ------------------------------------------------------------------ acting
     def _frozen_policy(self) -> FrozenPolicy:
@@ -251,10 +260,14 @@ class NativeTrainer(Loadable, ObservedLoop):
 
     def save(self, path: str | Path, include_replay: bool = False, previous: str | Path | None = None,
              packed: bool = False) -> None:
-        """As ``Trainer.save``; ``packed`` is refused (no sampling log to sample the store again)."""
-        if packed:
-            raise SettingsError(f"{self.settings.algo}: a packed checkpoint is DISC's (its replay store's log)")
-        write_checkpoint(self.state_dict(include_replay), Path(path), Path(previous) if previous else None)
+        """As ``Trainer.save``; ``packed``: the replay left out as ``_pack`` says (``PackError`` where it cannot)."""
+        state = self.state_dict(include_replay or packed)
+        write_checkpoint(self._pack(state) if packed else state, Path(path), Path(previous) if previous else None)
+
+    def _pack(self, state: dict[str, Any]) -> dict[str, Any]:
+        """``state`` packed (``discrl pack``): as it is, ACKTR's and Trust-PCL's being small (Trust-PCL's replay
+        of 5,000 sub-episodes is 2.4 MB on Hopper-v5); SQL's leaves out all but its replay's actions."""
+        return state
 
     def close(self) -> None:
         """Close the environments (a later ``learn`` goes on with their episodes), evaluators and run folder."""

@@ -4,9 +4,9 @@ a resume on another machine gets it back.
 - DISC, PPO and PPO-AMBER: the replay store's batches, sampled again (``training.resample``).
 - An off-policy SB3 peer (SAC, TD3, DDPG): the replay buffer's rows, rebuilt by stepping the
   environments again with the logged actions (``peers.sb3_replay``).
+- SQL: its replay's rows but the actions, rebuilt the same way (``peers.sql.pack_replay``).
 - An on-policy peer (SB3's PPO and TRPO, ACKTR), and Trust-PCL (its replay of 5,000 sub-episodes of
   10 steps is 2.4 MB on Hopper-v5): nothing; the checkpoint is small as it is.
-- SQL's replay of a million transitions does not pack: such a run goes on only where its folder is.
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ from typing import Any
 
 from discrl.algorithms.sb3 import PEERS
 from discrl.peers.sb3_replay import pack_buffer
+from discrl.peers.sql import pack_replay
 from discrl.training.resample import PackError, pack
 
-__all__ = ["pack_checkpoint", "REPLAY_OF_ITS_OWN"]
+__all__ = ["pack_checkpoint", "SMALL_AS_IT_IS"]
 
-REPLAY_OF_ITS_OWN = ("sql",)  # native peers whose replay buffer is large, and in the checkpoint as it is
 SMALL_AS_IT_IS = ("acktr", "trust-pcl")  # native peers whose checkpoint is copied whole
 
 
@@ -32,8 +32,10 @@ def pack_checkpoint(state: dict[str, Any]) -> dict[str, Any]:
         if state.get("replay_buffer") is None:
             raise PackError("it holds no replay buffer (a peer's latest.pt has one, its final.pt not)")
         return {**state, "replay_buffer": pack_buffer(state["replay_buffer"])}
-    if algo in REPLAY_OF_ITS_OWN:
-        raise PackError(f"{algo}'s replay buffer does not pack: the run goes on only where its folder is")
+    if algo == "sql":
+        if state["model"].get("replay") is None:
+            raise PackError("it holds no replay (a run's latest.pt has one, its final.pt not)")
+        return {**state, "model": {**state["model"], "replay": pack_replay(state["model"]["replay"])}}
     if algo in SMALL_AS_IT_IS:
         return state
     return pack(state)

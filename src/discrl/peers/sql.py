@@ -13,6 +13,7 @@ in ``[-1, 1]`` are mapped onto the task's bounds; the deterministic policy is ``
 from __future__ import annotations
 
 import copy
+import warnings
 from typing import Any, ClassVar
 
 import numpy as np
@@ -27,26 +28,42 @@ from discrl.math.svgd import adaptive_isotropic_gaussian_kernel, soft_value, squ
 from discrl.peers.native import NativeTrainer
 from discrl.training.envs import EnvFailure
 from discrl.training.evaluation import refuse_non_finite_observation
+from discrl.training.rollout import Rollout
 from discrl.training.update import adam
 
-__all__ = ["SQL", "FrozenSampler", "TransitionReplay"]
+__all__ = ["SQL", "FrozenSampler", "TransitionReplay", "pack_replay"]
 
 _ARRAYS = ("obs", "actions", "rewards", "next_obs", "terminated")
 
 
 class TransitionReplay:
-    """A FIFO of ``capacity`` transitions ``(s, a, r, s', terminated)``, ``a`` in ``[-1, 1]``."""
+    """A FIFO of ``capacity`` transitions ``(s, a, r, s', terminated)``, ``a`` in ``[-1, 1]``.
+
+    ``segments`` notes the first row and seed of each stretch of episodes (``[row, seed]``), so that the
+    actions column rebuilds the rest by stepping the environments again (``pack_replay``); ``complete``
+    turns false once a row is overwritten, or for a replay loaded from a checkpoint without segments.
+    """
 
     def __init__(self, capacity: int, obs_dim: int, act_dim: int) -> None:
         self.obs, self.next_obs = np.zeros((capacity, obs_dim), np.float32), np.zeros((capacity, obs_dim), np.float32)
         self.actions = np.zeros((capacity, act_dim), np.float32)
         self.rewards, self.terminated = np.zeros(capacity, np.float32), np.zeros(capacity, bool)
         self.pos, self.full = 0, False
+        self.segments: list[list[int]] = []
+        self.complete = True
 
     def __len__(self) -> int:
         return len(self.rewards) if self.full else self.pos
 
+    def start_segment(self, seed: int) -> None:
+        """Episodes from the next row on start from environments reset with ``seed``."""
+        if self.segments and self.segments[-1][0] == self.pos:
+            self.segments[-1][1] = int(seed)
+        else:
+            self.segments.append([self.pos, int(seed)])
+
     def add(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray, terminated: bool) -> None:
+        self.complete = self.complete and not self.full
         i = self.pos
         self.obs[i], self.actions[i], self.rewards[i], self.next_obs[i], self.terminated[i] = (
             obs, action, reward, next_obs, terminated)
@@ -55,14 +72,37 @@ class TransitionReplay:
 
     def state_dict(self) -> dict[str, Any]:
         rows = len(self)
-        return {"pos": self.pos, "full": self.full, **{k: torch.from_numpy(getattr(self, k)[:rows].copy())
-                                                       for k in _ARRAYS}}
+        return {"pos": self.pos, "full": self.full, "segments": [list(x) for x in self.segments],
+                "complete": self.complete, **{k: torch.from_numpy(getattr(self, k)[:rows].copy()) for k in _ARRAYS}}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """A replay's rows put back (a packed replay's only its actions: ``SQL`` rebuilds the rest)."""
         for k in _ARRAYS:
-            rows = np.asarray(state[k])
-            getattr(self, k)[: len(rows)] = rows
+            if k in state:
+                rows = np.asarray(state[k])
+                getattr(self, k)[: len(rows)] = rows
         self.pos, self.full = int(state["pos"]), bool(state["full"])
+        self.segments = [list(map(int, x)) for x in state.get("segments", [])]
+        self.complete = bool(state.get("complete", False))  # a checkpoint from before the segments: unknown
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The filled rows of each column (what ``pack_replay``'s digest covers)."""
+        return {k: getattr(self, k)[: len(self)] for k in _ARRAYS}
+
+
+def pack_replay(replay: dict[str, Any]) -> dict[str, Any]:
+    """A replay's ``state_dict`` as its actions, segments and a digest of every column: ``SQL`` steps the
+    environments again with the actions to rebuild the rest. ``PackError`` where it cannot."""
+    from discrl.peers.sb3_replay import buffer_digest
+    from discrl.training.resample import PackError
+
+    if "digest" in replay:
+        return replay
+    if not replay.get("complete") or not replay.get("segments"):
+        why = "rows were overwritten" if "segments" in replay else "it was written by a discrl without its segments"
+        raise PackError(f"its replay cannot be rebuilt from its actions ({why})")
+    return {k: replay[k] for k in ("pos", "full", "segments", "complete", "actions")} | {
+        "digest": buffer_digest({k: replay[k] for k in _ARRAYS})}
 
 
 class SQL(NativeTrainer):
@@ -97,31 +137,64 @@ class SQL(NativeTrainer):
 
     def _train_row(self) -> tuple[dict[str, float], list[float]]:
         s, returns, stats = self.settings, [], []
-        rollout, (low, high) = self.rollout, self._bounds
+        rollout = self.rollout
         assert rollout is not None
         for _ in range(s.n_steps):
             obs = rollout.obs
             self.obs_norm.update(obs)
             with torch.no_grad():
                 action = self._actions(self.obs_norm.normalize_torch(torch.as_tensor(obs, device=self.device)), 1)
-            action = action[:, 0].cpu().numpy()
-            try:
-                next_obs, reward, terminated, truncated, final = rollout.env.step(low + (action + 1) / 2 * (high - low))
-            except Exception as exc:
-                what = f"row {self.iteration + 1}: the environment raised {type(exc).__name__}: {exc}"
-                raise EnvFailure(what) from exc
-            self.replay.add(obs[0], action[0], float(reward[0]), final.get(0, next_obs[0]), bool(terminated[0]))
+            reward, ended = self._step(rollout, action[:, 0].cpu().numpy())
             rollout.episode_return += reward
-            if terminated[0] or truncated[0]:
+            if ended:
                 returns.append(float(rollout.episode_return[0]))
                 rollout.episode_return[0] = 0.0
-            rollout.obs = next_obs
             self.num_timesteps += 1
             if len(self.replay) >= s.learning_starts:
                 stats += [self._update() for _ in range(s.train_repeat)]
         mean = (lambda i: float(np.mean([x[i] for x in stats]))) if stats else (lambda i: None)
         return {"q_loss": mean(0), "q_mean": mean(1), "svgd_norm": mean(2), "updates": self.updates,
                 "replay_size": len(self.replay), "reward_scale": self.scale}, returns
+
+    def _step(self, rollout: Rollout, action: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Step the environments with ``action`` in ``[-1, 1]`` mapped onto the task's bounds and store the
+        transition (training and a packed replay's rebuild alike); the rewards, and whether the episode ended."""
+        low, high = self._bounds
+        obs = rollout.obs
+        try:
+            next_obs, reward, terminated, truncated, final = rollout.env.step(low + (action + 1) / 2 * (high - low))
+        except Exception as exc:
+            what = f"row {self.iteration + 1}: the environment raised {type(exc).__name__}: {exc}"
+            raise EnvFailure(what) from exc
+        self.replay.add(obs[0], action[0], float(reward[0]), final.get(0, next_obs[0]), bool(terminated[0]))
+        rollout.obs = next_obs
+        return reward, bool(terminated[0] or truncated[0])
+
+    def _on_episodes_start(self, seed: int) -> None:
+        self.replay.start_segment(seed)
+
+    def _rebuild_replay(self, packed: dict[str, Any]) -> None:
+        """Fill the replay from a packed one: each segment's environments started from its seed and stepped
+        with its actions; a RuntimeWarning where the rows differ from the digest (another CPU's simulator)."""
+        from discrl.peers.sb3_replay import buffer_digest
+
+        actions = np.asarray(packed["actions"])
+        starts = [int(row) for row, _ in packed["segments"]]
+        for (first, seed), end in zip(packed["segments"], [*starts[1:], len(actions)]):
+            rollout = self._rollout(int(seed))
+            try:
+                for row in range(int(first), end):
+                    self._step(rollout, actions[row][None])
+            finally:
+                rollout.env.close()
+        self.replay.segments = [list(map(int, x)) for x in packed["segments"]]
+        if buffer_digest(self.replay.arrays()) != packed["digest"]:
+            warnings.warn(f"the replay rebuilt from the packed actions differs from the one packed (another CPU's "
+                          f"or simulator's floating point): the run goes on with this machine's {len(actions):,} "
+                          f"transitions for the same actions", RuntimeWarning, stacklevel=4)
+
+    def _pack(self, state: dict[str, Any]) -> dict[str, Any]:
+        return {**state, "model": {**state["model"], "replay": pack_replay(state["model"]["replay"])}}
 
     def _update(self) -> tuple[float, float, float]:
         """One Adam step of the soft Q-function and one of the sampling network; loss, mean Q, |phi|."""
@@ -186,5 +259,7 @@ class SQL(NativeTrainer):
         for name in ("qf", "target_qf", "sampler", "qf_optimizer", "sampler_optimizer"):
             getattr(self, name).load_state_dict(state[name])
         self.updates = int(state["updates"])
-        if state["replay"] is not None:
+        if state["replay"] is not None and "digest" in state["replay"]:
+            self._rebuild_replay(state["replay"])
+        elif state["replay"] is not None:
             self.replay.load_state_dict(state["replay"])
