@@ -110,10 +110,10 @@ def test_a_buffer_just_full_packs_and_one_that_wrapped_round_does_not_and_says_w
     from discrl.peers.trainer import PeerTrainer
 
     full = tmp_path / "full"  # as a 1M-step run with the zoo's buffer of 1M: every row filled, none overwritten
-    assert main(_train("sb3-sac", full, rows=2, stop_rows=2, hyperparams={**OFF, "buffer_size": 2 * ROW})) == 0
+    assert main(_train("sb3-sac", full, rows=1, stop_rows=1, hyperparams={**OFF, "buffer_size": ROW})) == 0
     capsys.readouterr()
     assert main(["pack", str(full), str(tmp_path / "full_packed")]) == 0
-    assert f"with the {2 * ROW:,} logged actions" in capsys.readouterr().out
+    assert f"with the {ROW:,} logged actions" in capsys.readouterr().out
     whole = read_checkpoint(RunPaths(full).latest)["replay_buffer"]
     model = PeerTrainer.load(tmp_path / "full_packed")
     buffer = model.model.replay_buffer
@@ -122,7 +122,7 @@ def test_a_buffer_just_full_packs_and_one_that_wrapped_round_does_not_and_says_w
     model.close()
 
     run = tmp_path / "run"
-    assert main(_train("sb3-sac", run, rows=2, stop_rows=2, hyperparams={**OFF, "buffer_size": 300})) == 0
+    assert main(_train("sb3-sac", run, rows=1, stop_rows=1, hyperparams={**OFF, "buffer_size": 200})) == 0
     capsys.readouterr()
     assert main(["pack", str(run), str(tmp_path / "packed")]) == 2
     assert "its buffer wrapped round" in capsys.readouterr().err
