@@ -41,7 +41,8 @@ def _filled(algo: str, env_id: str, rows: int) -> tuple[object, float]:
         actions = rng.uniform(-1, 1, (rows, trainer.act_dim)).astype(np.float32)
         with warnings.catch_warnings():  # the synthetic digest below is no buffer's
             warnings.simplefilter("ignore")
-            trainer._rebuild_replay({"actions": actions, "segments": [[0, 0]], "digest": ""})
+            trainer._packed_replay = {"actions": actions, "segments": [[0, 0]], "digest": ""}
+            trainer.rebuild_replay()
         trainer.num_timesteps = rows
         return trainer, time.perf_counter() - t0
     trainer = PeerTrainer(env_id, settings=PEERS[algo](seed=0, torch_threads=1), tensorboard=False)
@@ -89,8 +90,9 @@ def measure(algo: str, env_id: str, rows: int) -> dict[str, float | bool]:
         with warnings.catch_warnings(record=True) as said:
             warnings.simplefilter("always")
             loaded = trainer_class(algo).from_state_dict(read_checkpoint(packed))
+            out["digest_matched"] = loaded.rebuild_replay()  # what the first learn of a resume does
         out["resume_packed_s"] = time.perf_counter() - t0
-        out["digest_matched"] = not any("differs from the one packed" in str(w.message) for w in said)
+        out["digest_warned"] = any("differs from the one packed" in str(w.message) for w in said)
         out["rebuilt_rows"] = _replay_rows(loaded)
         loaded.close()
     return out

@@ -135,7 +135,7 @@ def test_a_checkpoint_of_the_current_format_opens_without_trust_and_holds_only_d
                 "--no-progress", "--out", str(run), *(x for s in OLD_SETTINGS for x in ("--set", s)), cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     state = read_checkpoint(run / "checkpoints" / "latest.pt")
-    assert state["format_version"] == FORMAT_VERSION == 4
+    assert state["format_version"] == FORMAT_VERSION == 5
     mjdata = state["rollout"]["envs"][0]["mjdata"]
     assert set(mjdata) == {"physics", "arrays", "flags"} and "xipos" in mjdata["arrays"]
     if hasattr(torch.serialization, "get_unsafe_globals_in_checkpoint"):  # torch 2.6+

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -76,9 +77,13 @@ def test_a_resume_from_the_packed_copy_rebuilds_the_buffer_and_goes_on_as_the_un
     assert main(["pack", str(run), str(tmp_path / "packed")]) == 0
     whole = read_checkpoint(RunPaths(run).latest)["replay_buffer"]
     rebuilt = PeerTrainer.load(tmp_path / "packed")
+    assert rebuilt.model.replay_buffer.pos == 0  # not rebuilt to evaluate or predict: at the next learn
+    assert is_packed_buffer(rebuilt.state_dict(include_replay=True)["replay_buffer"])  # saved again, still packed
+    with pytest.warns(RuntimeWarning, match="fresh episodes"):
+        rebuilt.learn(ROW, reset_num_timesteps=False)
     buffer = rebuilt.model.replay_buffer
-    assert buffer.pos == 3 * ROW
-    for name, rows in whole["arrays"].items():
+    assert buffer.pos == 4 * ROW
+    for name, rows in whole["arrays"].items():  # the packed rows back, bit for bit, the new ones after them
         assert np.array_equal(getattr(buffer, name)[: len(rows)], np.asarray(rows)), name
     rebuilt.close()
 
@@ -99,9 +104,11 @@ def test_a_rebuilt_buffer_that_differs_from_the_packed_one_is_said_and_the_run_g
     state = pack_checkpoint(read_checkpoint(RunPaths(run).latest))
     state["replay_buffer"]["digest"] = "0" * 64  # as another CPU's simulator would leave it
     write_checkpoint(state, tmp_path / "latest.pt")
+    model = PeerTrainer.load(tmp_path / "latest.pt")
     with pytest.warns(RuntimeWarning, match="differs from the one packed"):
-        model = PeerTrainer.load(tmp_path / "latest.pt")
-    assert model.model.replay_buffer.pos == 3 * ROW
+        warnings.filterwarnings("ignore", message=".*fresh episodes")
+        model.learn(ROW, reset_num_timesteps=False)
+    assert model.model.replay_buffer.pos == 4 * ROW
     model.close()
 
 
@@ -116,6 +123,7 @@ def test_a_buffer_just_full_packs_and_one_that_wrapped_round_does_not_and_says_w
     assert f"with the {ROW:,} logged actions" in capsys.readouterr().out
     whole = read_checkpoint(RunPaths(full).latest)["replay_buffer"]
     model = PeerTrainer.load(tmp_path / "full_packed")
+    assert model.rebuild_replay()  # what learn does first; to the packed digest
     buffer = model.model.replay_buffer
     assert buffer.full and buffer.pos == 0
     assert all(np.array_equal(getattr(buffer, k), np.asarray(v)) for k, v in whole["arrays"].items())
@@ -129,14 +137,18 @@ def test_a_buffer_just_full_packs_and_one_that_wrapped_round_does_not_and_says_w
     assert not (tmp_path / "packed").exists()
 
 
-def test_a_checkpoint_from_before_the_action_log_loads_and_refuses_to_pack(stopped_twice: tuple[str, Path],
-                                                                          tmp_path: Path) -> None:
+def test_a_checkpoint_from_before_the_action_log_loads_and_refuses_to_pack(
+        stopped_twice: tuple[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import discrl.training.checkpoint as checkpoint
     from discrl.peers.trainer import PeerTrainer
 
     _, run = stopped_twice
     state = read_checkpoint(RunPaths(run).latest)
-    del state["replay_buffer"]["log"]  # as discrl wrote a peer's buffer before it logged the actions
-    write_checkpoint(state, tmp_path / "latest.pt")
+    del state["replay_buffer"]["log"]  # as discrl wrote a peer's buffer before it logged the actions: format 4
+    with monkeypatch.context() as m:
+        m.setattr(checkpoint, "FORMAT_VERSION", 4)
+        write_checkpoint({k: v for k, v in state.items() if k != "format_version"}, tmp_path / "latest.pt")
+    assert read_checkpoint(tmp_path / "latest.pt")["format_version"] == checkpoint.FORMAT_VERSION == 5  # migrated
     with pytest.raises(PackError, match="written by a discrl without one"):
         pack_checkpoint(state)
     model = PeerTrainer.load(tmp_path / "latest.pt")
@@ -208,7 +220,8 @@ def test_sql_packs_its_replay_as_its_actions_and_a_resume_from_the_pack_goes_on_
     assert set(packed) == {"pos", "full", "segments", "complete", "actions", "digest"}
     assert packed["segments"] == [[0, 0]]
     model = SQL.load(tmp_path / "packed")
-    assert model.replay.pos == 128
+    assert len(model.replay) == 0 and "digest" in model.state_dict(include_replay=True)["model"]["replay"]
+    assert model.rebuild_replay()  # what learn does first; to the packed digest
     assert all(np.array_equal(a, np.asarray(whole[k])) for k, a in model.replay.arrays().items())
     again = pack_replay(model.replay.state_dict())  # the rebuilt replay packs again, to the same
     assert again["digest"] == packed["digest"] and again["segments"] == packed["segments"]

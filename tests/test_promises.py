@@ -415,9 +415,11 @@ CAMPAIGN = sorted((ROOT / "checkpoints" / "campaign").glob("*/*/checkpoints/late
 
 
 @pytest.mark.parametrize("path", CAMPAIGN, ids=[p.parent.parent.name for p in CAMPAIGN])
-def test_every_committed_campaign_checkpoint_opens_without_trust_as_format_4(path: Path) -> None:
-    state = read_checkpoint(path, tensors=False)
-    assert state["format_version"] == 4
+def test_every_committed_campaign_checkpoint_opens_without_trust(path: Path) -> None:
+    from discrl.training.checkpoint import FORMAT_VERSION
+
+    state = read_checkpoint(path, tensors=False)  # of format 4 or 5, migrated to the current one
+    assert state["format_version"] == FORMAT_VERSION
     algo, env_id, seed = path.parent.parent.name.split("_")
     assert (state["algo"], state["env_id"], f"s{state['settings']['seed']}") == (algo, env_id, seed)
 
@@ -967,7 +969,7 @@ def test_sweep_trust_passes_the_trust_on_to_the_resume_of_a_run_of_an_older_form
     assert main([*argv, "--trust"]) == 0
     assert [r["iteration"] for r in _rows(sweep_dir / "disc_Hopper-v5_s4" / "metrics.csv")] == ["1", "2", "3", "4"]
     latest = read_checkpoint(sweep_dir / "disc_Hopper-v5_s4" / "checkpoints" / "latest.pt", tensors=False)
-    assert latest["format_version"] == 4  # the resumed run writes the current format
+    assert latest["format_version"] == 5  # the resumed run writes the current format
 
 
 # ---------------------------------------------------------------- filming

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -23,7 +24,7 @@ from discrl.common.config import SettingsError
 from discrl.peers.sb3_state import replay_state
 from discrl.training.resample import PackError
 
-__all__ = ["ActionLog", "buffer_digest", "is_packed_buffer", "pack_buffer", "rebuild"]
+__all__ = ["ActionLog", "buffer_digest", "is_packed_buffer", "pack_buffer", "rebuild", "restore"]
 
 
 class ActionLog:
@@ -159,3 +160,18 @@ def rebuild(buffer: Any, replay: dict[str, Any], make_venv: Callable[[int], Any]
         finally:
             venv.close()
     return buffer_digest(replay_state(buffer)["arrays"]) == replay["digest"]
+
+
+def restore(log: ActionLog, replay: dict[str, Any], make_venv: Callable[[int], Any],
+            unscale: Callable[[np.ndarray], np.ndarray], seed: int) -> bool:
+    """``rebuild`` the log's buffer from a packed ``replay``, give the log its segments and a new one from
+    ``seed`` (the run goes on with fresh episodes); whether the rows match, a RuntimeWarning where not."""
+    same = rebuild(log.buffer, replay, make_venv, unscale)
+    log.segments = [list(map(int, s)) for s in replay["log"]["segments"]]
+    log.start_segment(seed)
+    if not same:
+        warnings.warn(f"the replay buffer rebuilt from the packed actions differs from the one packed (another "
+                      f"CPU's or simulator's floating point): the run goes on with this machine's "
+                      f"{len(replay['log']['actions']):,} transitions for the same actions", RuntimeWarning,
+                      stacklevel=4)
+    return same

@@ -121,6 +121,7 @@ class SQL(NativeTrainer):
         self.qf_optimizer = adam(self.qf.parameters(), s.qf_lr, 1e-8)  # TensorFlow's Adam epsilon
         self.sampler_optimizer = adam(self.sampler.parameters(), s.policy_lr, 1e-8)
         self.replay = TransitionReplay(s.buffer_size, self.obs_dim, d)
+        self._packed_replay: dict[str, Any] | None = None  # a packed replay, rebuilt at the next learn
         self.updates = 0
         self.scale = reward_scale(s.reward_scale, self.env_id)
 
@@ -173,11 +174,15 @@ class SQL(NativeTrainer):
     def _on_episodes_start(self, seed: int) -> None:
         self.replay.start_segment(seed)
 
-    def _rebuild_replay(self, packed: dict[str, Any]) -> None:
-        """Fill the replay from a packed one: each segment's environments started from its seed and stepped
-        with its actions; a RuntimeWarning where the rows differ from the digest (another CPU's simulator)."""
+    def rebuild_replay(self) -> bool:
+        """Fill a packed checkpoint's replay now (``learn`` does it first): each segment's environments started
+        from its seed and stepped with its actions; whether the rows match the packed digest (a mismatch, as
+        on another CPU's simulator, also warns). True where nothing is packed."""
         from discrl.peers.sb3_replay import buffer_digest
 
+        packed, self._packed_replay = self._packed_replay, None
+        if packed is None:
+            return True
         actions = np.asarray(packed["actions"])
         starts = [int(row) for row, _ in packed["segments"]]
         for (first, seed), end in zip(packed["segments"], [*starts[1:], len(actions)]):
@@ -188,10 +193,12 @@ class SQL(NativeTrainer):
             finally:
                 rollout.env.close()
         self.replay.segments = [list(map(int, x)) for x in packed["segments"]]
-        if buffer_digest(self.replay.arrays()) != packed["digest"]:
+        same = buffer_digest(self.replay.arrays()) == packed["digest"]
+        if not same:
             warnings.warn(f"the replay rebuilt from the packed actions differs from the one packed (another CPU's "
                           f"or simulator's floating point): the run goes on with this machine's {len(actions):,} "
-                          f"transitions for the same actions", RuntimeWarning, stacklevel=4)
+                          f"transitions for the same actions", RuntimeWarning, stacklevel=3)
+        return same
 
     def _pack(self, state: dict[str, Any]) -> dict[str, Any]:
         return {**state, "model": {**state["model"], "replay": pack_replay(state["model"]["replay"])}}
@@ -253,13 +260,16 @@ class SQL(NativeTrainer):
         return {"qf": self.qf.state_dict(), "target_qf": self.target_qf.state_dict(),
                 "sampler": self.sampler.state_dict(), "qf_optimizer": self.qf_optimizer.state_dict(),
                 "sampler_optimizer": self.sampler_optimizer.state_dict(), "updates": self.updates,
-                "replay": self.replay.state_dict() if include_replay else None}
+                "replay": (self._packed_replay or self.replay.state_dict()) if include_replay else None}
 
     def _load_algo_state(self, state: dict[str, Any]) -> None:
         for name in ("qf", "target_qf", "sampler", "qf_optimizer", "sampler_optimizer"):
             getattr(self, name).load_state_dict(state[name])
         self.updates = int(state["updates"])
-        if state["replay"] is not None and "digest" in state["replay"]:
-            self._rebuild_replay(state["replay"])
-        elif state["replay"] is not None:
+        self._packed_replay = state["replay"] if state["replay"] is not None and "digest" in state["replay"] else None
+        if state["replay"] is not None and self._packed_replay is None:
             self.replay.load_state_dict(state["replay"])
+
+    def _start_envs(self) -> None:
+        self.rebuild_replay()  # loaded packed: the replay is rebuilt before training goes on
+        super()._start_envs()

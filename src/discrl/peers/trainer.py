@@ -24,7 +24,7 @@ import numpy as np
 
 from discrl.algorithms.sb3 import ZOO_KEYS, PeerSettings, zoo_hyperparams
 from discrl.common.config import SettingsError
-from discrl.peers.sb3_replay import ActionLog, is_packed_buffer, pack_buffer, rebuild
+from discrl.peers.sb3_replay import ActionLog, is_packed_buffer, pack_buffer, restore
 from discrl.peers.sb3_state import (
     load_replay_state,
     load_sb3_state,
@@ -83,7 +83,6 @@ def _number(value: Any) -> float | None:
     return None if value is None else float(value)
 
 
-
 def _policy_kwargs(raw: dict[str, Any]) -> dict[str, Any]:
     """The zoo's ``policy_kwargs`` with activation names (``"relu"``) made torch classes."""
     from torch import nn
@@ -140,6 +139,7 @@ def _collecting_logger() -> Any:
 
     return Logger(folder=None, output_formats=[])
 
+
 class PeerTrainer(Loadable, ObservedLoop):
     """An SB3 peer as a discrl trainer: ``learn``, ``predict``, ``evaluate``, ``save``, ``load``."""
 
@@ -167,6 +167,7 @@ class PeerTrainer(Loadable, ObservedLoop):
         self._next_row = self._row_clock = self._row_step = 0
         self._episodes_lost = False
         self._action_log: ActionLog | None = None  # an off-policy model's: what its replay buffer was filled with
+        self._packed_replay: dict[str, Any] | None = None  # a packed buffer, rebuilt at the next learn
         self.model = self._build()
 
     # ------------------------------------------------------------------ the SB3 model
@@ -239,6 +240,7 @@ class PeerTrainer(Loadable, ObservedLoop):
                           RuntimeWarning, stacklevel=2)
         self._open_run_folder()
         self._observers = self._observers_for(progress_bar, callback)
+        self.rebuild_replay()
         self._row_clock, self._row_step = time.perf_counter(), self.num_timesteps
         self._next_row = (self.num_timesteps // self.settings.n_steps + 1) * self.settings.n_steps
 
@@ -312,7 +314,9 @@ class PeerTrainer(Loadable, ObservedLoop):
         state dicts), its other tensors (SAC's entropy coefficient), its counters and action noise, and
         VecNormalize's statistics; ``load_state_dict`` puts them into a model built anew from the settings."""
         replay = None
-        if include_replay and self._action_log is not None:
+        if include_replay and self._packed_replay is not None:  # loaded packed, not yet rebuilt: still packed
+            replay = self._packed_replay
+        elif include_replay and self._action_log is not None:
             replay = {**replay_state(self.model.replay_buffer), "log": self._action_log.state_dict()}
         norm = self._vec_normalize()
         return {"algo": self.settings.algo, "env_id": self.env_id, "settings": self.settings.to_dict(),
@@ -349,24 +353,30 @@ class PeerTrainer(Loadable, ObservedLoop):
         self._episodes_lost = self.num_timesteps > 0  # SB3's environments are not in the checkpoint: said at learn
 
     def _load_replay(self, replay: dict[str, Any] | None, num_timesteps: int) -> None:
-        """The replay buffer put back (a packed one rebuilt by stepping the environments again), and its log
-        told that the run goes on with fresh episodes."""
+        """The replay buffer put back, and its log told that the run goes on with fresh episodes; a packed
+        one is rebuilt at the next ``learn`` (``eval`` and ``predict`` need no buffer)."""
+        self._packed_replay = None
         log = self._action_log
         if replay is not None and is_packed_buffer(replay):
-            assert log is not None
-            same = rebuild(self.model.replay_buffer, replay, self._venv_seeded, self.model.policy.unscale_action)
-            log.segments = [list(map(int, s)) for s in replay["log"]["segments"]]
-            if not same:
-                warnings.warn(f"the replay buffer rebuilt from the packed actions differs from the one packed "
-                              f"(another CPU's or simulator's floating point): the run goes on with this machine's "
-                              f"{len(replay['log']['actions']):,} transitions for the same actions",
-                              RuntimeWarning, stacklevel=3)
-        elif replay is not None:
+            self._packed_replay = replay
+            return
+        if replay is not None:
             load_replay_state(self.model.replay_buffer, replay)
             if log is not None:
                 log.load_state_dict(replay.get("log"))
         if log is not None:
             log.start_segment(self.settings.seed + num_timesteps)
+
+    def rebuild_replay(self) -> bool:
+        """Fill a packed checkpoint's replay buffer now, by stepping the environments with its actions
+        (``sb3_replay.restore``; ``learn`` does it first); whether it matches the packed digest (a mismatch
+        also warns). True where nothing is packed."""
+        replay, self._packed_replay = self._packed_replay, None
+        if replay is None:
+            return True
+        assert self._action_log is not None
+        return restore(self._action_log, replay, self._venv_seeded, self.model.policy.unscale_action,
+                       self.settings.seed + self.num_timesteps)
 
     def save(self, path: str | Path, include_replay: bool = False, previous: str | Path | None = None,
              packed: bool = False) -> None:

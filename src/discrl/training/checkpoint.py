@@ -46,7 +46,7 @@ __all__ = [
     "first_good_checkpoint", "newest_checkpoint",
 ]
 
-FORMAT_VERSION = 4
+FORMAT_VERSION = 5
 DATA_ONLY = 4  # the first format whose files hold only data
 FOOTER = b"\ndiscrl-sha256:"  # then 64 hex digits and a newline
 _FOOTER_LEN = len(FOOTER) + 64 + 1
@@ -80,8 +80,15 @@ def _to_v4(state: dict[str, Any]) -> dict[str, Any]:
     return {**state, "rollout": {**rollout, "envs": envs}}
 
 
+def _to_v5(state: dict[str, Any]) -> dict[str, Any]:
+    """Nothing to convert: format 5 adds the off-policy peers' replay logs (an SB3 buffer's ``log``, SQL's
+    replay ``segments``), which a packed peer checkpoint needs; a format-4 peer's replay has none and loads
+    as before, refusing only to pack."""
+    return state
+
+
 # version -> the function that turns that version's dictionary into the next version's
-MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {1: _to_v2, 2: _to_v3, 3: _to_v4}
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {1: _to_v2, 2: _to_v3, 3: _to_v4, 4: _to_v5}
 
 
 class CheckpointError(ValueError):
