@@ -211,7 +211,8 @@ item10() {
 # 11. Table 2's Hopper-v5 row at the paper's 1M steps (seed 0): discrl's ACKTR and Trust-PCL and the SB3 peers, the
 # short runs first (ACKTR, Trust-PCL and TRPO take under an hour), then the four off-policy ones (TD3, DDPG and SAC
 # about 4-5 hours each here, SQL 3.7): one sweep, so that a core that frees takes the next run; then ACKTR,
-# Trust-PCL and SQL on Humanoid-v5 at 300k beside the other peers.
+# Trust-PCL and SQL on Humanoid-v5 at 300k beside the other peers. The off-policy ones outlast a session: they
+# are packed at each stop (their replay as the actions that filled it) and go on from there on the next machine.
 item11() {
   sweep --algo acktr trust-pcl sb3-trpo sb3-td3 sb3-ddpg sb3-sac sql --env Hopper-v5 --seeds 0 --jobs 2 \
     --out "$C/table2_hopper"
