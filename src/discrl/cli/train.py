@@ -339,10 +339,10 @@ def add_pack_parser(sub: argparse._SubParsersAction) -> None:
                     "policies that sampled them kept, with a digest of each batch. `discrl train --resume OUT` (or a "
                     "sweep over OUT) samples the store again and checks it against the digests: the run goes on "
                     "bit-identical on a machine with the same CPU kernels, and says so where it cannot. For runs of "
-                    "DISC, PPO and PPO-AMBER on tasks whose simulator can be saved (MuJoCo's). An off-policy SB3 "
-                    "peer's (SAC, TD3, DDPG, SQL) replay buffer is kept as the actions that filled it, and rebuilt by "
-                    "stepping the environments again; the on-policy peers' and Trust-PCL's checkpoints are copied "
-                    "as they are.")
+                    "DISC, PPO and PPO-AMBER on tasks whose simulator can be saved (MuJoCo's). An off-policy "
+                    "peer's (SB3's SAC, TD3 and DDPG, and SQL) replay buffer is kept as the actions that filled it, "
+                    "and rebuilt by stepping the environments again; the on-policy peers' and Trust-PCL's "
+                    "checkpoints are copied as they are.")
     pack.add_argument("run", metavar="RUN")
     pack.add_argument("out", metavar="OUT")
     pack.add_argument("--trust", action="store_true",
