@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from discrl.training.checkpoint import read_checkpoint, write_checkpoint
+from discrl.training.checkpoint import FORMAT_VERSION, read_checkpoint, write_checkpoint
 from discrl.training.resample import SamplingLog, is_packed
 from discrl.training.run_folder import TIMING_COLUMNS, RunPaths
 
@@ -489,4 +489,4 @@ def test_pack_run_folder_makes_the_folders_it_needs_and_converts_an_older_format
         pack_run_folder(old, out)
     assert not out.exists()
     state, _ = pack_run_folder(old, out, trusted=True)
-    assert read_checkpoint(out / "checkpoints" / "latest.pt")["format_version"] == 4 and is_packed(state)
+    assert read_checkpoint(out / "checkpoints" / "latest.pt")["format_version"] == FORMAT_VERSION and is_packed(state)
