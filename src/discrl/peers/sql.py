@@ -99,7 +99,8 @@ def pack_replay(replay: dict[str, Any]) -> dict[str, Any]:
     if "digest" in replay:
         return replay
     if not replay.get("complete") or not replay.get("segments"):
-        why = "rows were overwritten" if "segments" in replay else "it was written by a discrl without its segments"
+        why = ("rows were overwritten, or it was put back from a checkpoint without its segments"
+               if "segments" in replay else "it was written by a discrl without its segments")
         raise PackError(f"its replay cannot be rebuilt from its actions ({why})")
     return {k: replay[k] for k in ("pos", "full", "segments", "complete", "actions")} | {
         "digest": buffer_digest({k: replay[k] for k in _ARRAYS})}
