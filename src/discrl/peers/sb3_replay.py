@@ -1,10 +1,11 @@
 """An SB3 off-policy peer's replay buffer as the actions that filled it, so that a run packs small.
 
 A SAC run on Hopper-v5 at 1M steps holds a replay buffer of about 200 MB (float64 observations, twice),
-too large to carry from one machine to the next at every stop; the actions that filled it are 12 MB
-(24 MB for TD3's and DDPG's noisy float64 ones). ``ActionLog`` records each action as the buffer was
-given it (before the buffer rounds it to float32; the environment got SB3's ``unscale_action`` of that
-very array) and the first row and seed of each stretch of fresh episodes. ``pack`` keeps the log and a
+too large to carry from one machine to the next at every stop; the actions that filled it are 12 MB.
+``ActionLog`` records each action as the buffer was given it, in its own dtype (float32 from SB3's policy
+and action noise; an older noise's float64 is kept, since the environment got SB3's ``unscale_action`` of
+that very array, not of the buffer's float32 copy), and the first row and seed of each stretch of fresh
+episodes. ``pack`` keeps the log and a
 digest in place of the buffer's arrays; ``rebuild`` steps new environments, seeded as the run's were,
 with the same actions and stores every transition as SB3's ``_store_transition`` does, then checks the
 digest. MuJoCo is deterministic on the same build and CPU, so the rows come back bit for bit.
