@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import json
 import shutil
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +19,8 @@ from discrl.peers.sb3_replay import is_packed_buffer  # noqa: E402
 from discrl.training.checkpoint import read_checkpoint, write_checkpoint  # noqa: E402
 from discrl.training.resample import PackError  # noqa: E402
 from discrl.training.run_folder import RunPaths  # noqa: E402
+
+pytestmark = pytest.mark.xdist_group("peer_packing")  # one worker: the trained runs below are made once
 
 ROW = 256
 OFF = {"learning_starts": 100, "buffer_size": 5000, "batch_size": 32, "policy_kwargs": {"net_arch": [32, 32]}}
@@ -79,11 +80,10 @@ def test_a_resume_from_the_packed_copy_rebuilds_the_buffer_and_goes_on_as_the_un
     rebuilt = PeerTrainer.load(tmp_path / "packed")
     assert rebuilt.model.replay_buffer.pos == 0  # not rebuilt to evaluate or predict: at the next learn
     assert is_packed_buffer(rebuilt.state_dict(include_replay=True)["replay_buffer"])  # saved again, still packed
-    with pytest.warns(RuntimeWarning, match="fresh episodes"):
-        rebuilt.learn(ROW, reset_num_timesteps=False)
+    assert rebuilt.rebuild_replay()  # what learn does first (the resumes below go through it)
     buffer = rebuilt.model.replay_buffer
-    assert buffer.pos == 4 * ROW
-    for name, rows in whole["arrays"].items():  # the packed rows back, bit for bit, the new ones after them
+    assert buffer.pos == 3 * ROW
+    for name, rows in whole["arrays"].items():  # the packed rows back, bit for bit
         assert np.array_equal(getattr(buffer, name)[: len(rows)], np.asarray(rows)), name
     rebuilt.close()
 
@@ -106,9 +106,8 @@ def test_a_rebuilt_buffer_that_differs_from_the_packed_one_is_said_and_the_run_g
     write_checkpoint(state, tmp_path / "latest.pt")
     model = PeerTrainer.load(tmp_path / "latest.pt")
     with pytest.warns(RuntimeWarning, match="differs from the one packed"):
-        warnings.filterwarnings("ignore", message=".*fresh episodes")
-        model.learn(ROW, reset_num_timesteps=False)
-    assert model.model.replay_buffer.pos == 4 * ROW
+        assert not model.rebuild_replay()  # what learn does first: said, and the run goes on with these rows
+    assert model.model.replay_buffer.pos == 3 * ROW
     model.close()
 
 
