@@ -265,8 +265,7 @@ class NativeTrainer(Loadable, ObservedLoop):
         write_checkpoint(self._pack(state) if packed else state, Path(path), Path(previous) if previous else None)
 
     def _pack(self, state: dict[str, Any]) -> dict[str, Any]:
-        """``state`` packed (``discrl pack``): as it is, ACKTR's and Trust-PCL's being small (Trust-PCL's replay
-        of 5,000 sub-episodes is 2.4 MB on Hopper-v5); SQL's leaves out all but its replay's actions."""
+        """``state`` packed (``peers.packing``): as it is, ACKTR's and Trust-PCL's being small; SQL overrides."""
         return state
 
     def close(self) -> None:

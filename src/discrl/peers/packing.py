@@ -15,7 +15,7 @@ from typing import Any
 
 from discrl.algorithms.sb3 import PEERS
 from discrl.peers.sb3_replay import pack_buffer
-from discrl.peers.sql import pack_replay
+from discrl.peers.sql import pack_sql_checkpoint
 from discrl.training.resample import PackError, pack
 
 __all__ = ["pack_checkpoint", "SMALL_AS_IT_IS"]
@@ -33,9 +33,7 @@ def pack_checkpoint(state: dict[str, Any]) -> dict[str, Any]:
             raise PackError("it holds no replay buffer (a peer's latest.pt has one, its final.pt not)")
         return {**state, "replay_buffer": pack_buffer(state["replay_buffer"])}
     if algo == "sql":
-        if state["model"].get("replay") is None:
-            raise PackError("it holds no replay (a run's latest.pt has one, its final.pt not)")
-        return {**state, "model": {**state["model"], "replay": pack_replay(state["model"]["replay"])}}
+        return pack_sql_checkpoint(state)
     if algo in SMALL_AS_IT_IS:
         return state
     return pack(state)

@@ -31,7 +31,7 @@ from discrl.training.evaluation import refuse_non_finite_observation
 from discrl.training.rollout import Rollout
 from discrl.training.update import adam
 
-__all__ = ["SQL", "FrozenSampler", "TransitionReplay", "pack_replay"]
+__all__ = ["SQL", "FrozenSampler", "TransitionReplay", "pack_replay", "pack_sql_checkpoint"]
 
 _ARRAYS = ("obs", "actions", "rewards", "next_obs", "terminated")
 
@@ -104,6 +104,15 @@ def pack_replay(replay: dict[str, Any]) -> dict[str, Any]:
         raise PackError(f"its replay cannot be rebuilt from its actions ({why})")
     return {k: replay[k] for k in ("pos", "full", "segments", "complete", "actions")} | {
         "digest": buffer_digest({k: replay[k] for k in _ARRAYS})}
+
+
+def pack_sql_checkpoint(state: dict[str, Any]) -> dict[str, Any]:
+    """A SQL checkpoint with its replay packed (``pack_replay``); ``PackError`` where it holds none."""
+    from discrl.training.resample import PackError
+
+    if state["model"].get("replay") is None:
+        raise PackError("it holds no replay (a run's latest.pt has one, its final.pt not)")
+    return {**state, "model": {**state["model"], "replay": pack_replay(state["model"]["replay"])}}
 
 
 class SQL(NativeTrainer):
@@ -202,7 +211,7 @@ class SQL(NativeTrainer):
         return same
 
     def _pack(self, state: dict[str, Any]) -> dict[str, Any]:
-        return {**state, "model": {**state["model"], "replay": pack_replay(state["model"]["replay"])}}
+        return pack_sql_checkpoint(state)
 
     def _update(self) -> tuple[float, float, float]:
         """One Adam step of the soft Q-function and one of the sampling network; loss, mean Q, |phi|."""

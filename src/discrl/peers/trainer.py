@@ -24,7 +24,7 @@ import numpy as np
 
 from discrl.algorithms.sb3 import ZOO_KEYS, PeerSettings, zoo_hyperparams
 from discrl.common.config import SettingsError
-from discrl.peers.sb3_replay import ActionLog, is_packed_buffer, pack_buffer, restore
+from discrl.peers.sb3_replay import ActionLog, is_packed_buffer, restore
 from discrl.peers.sb3_state import (
     load_replay_state,
     load_sb3_state,
@@ -41,7 +41,6 @@ from discrl.training.envs import check_task, make_env
 from discrl.training.evaluation import refuse_non_finite_observation
 from discrl.training.loading import Loadable
 from discrl.training.observers import ObservedLoop, Observer
-from discrl.training.resample import PackError
 from discrl.training.run_folder import environment_versions
 
 __all__ = ["PeerTrainer", "FrozenSB3Policy", "PEER_COLUMNS"]
@@ -380,14 +379,12 @@ class PeerTrainer(Loadable, ObservedLoop):
 
     def save(self, path: str | Path, include_replay: bool = False, previous: str | Path | None = None,
              packed: bool = False) -> None:
-        """As ``Trainer.save``; ``packed``: an off-policy peer's replay buffer as the actions that filled it
-        (``sb3_replay``), rebuilt at ``load``; ``PackError`` where it cannot be."""
+        """As ``Trainer.save``; ``packed``: by ``peers.packing``'s rule (an off-policy peer's replay buffer as
+        the actions that filled it, rebuilt at the next ``learn``); ``PackError`` where it cannot be."""
+        from discrl.peers.packing import pack_checkpoint
+
         state = self.state_dict(include_replay or packed)
-        if packed and state["replay_buffer"] is not None:
-            state = {**state, "replay_buffer": pack_buffer(state["replay_buffer"])}
-        elif packed and self.settings.off_policy:
-            raise PackError("an off-policy peer without its replay buffer")
-        write_checkpoint(state, Path(path), Path(previous) if previous else None)
+        write_checkpoint(pack_checkpoint(state) if packed else state, Path(path), Path(previous) if previous else None)
 
     def close(self) -> None:
         self.evaluations.close()
